@@ -1,0 +1,1 @@
+"""The `sphere-track` command line (Typer front, Hydra configs)."""

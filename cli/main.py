@@ -1,0 +1,155 @@
+"""`sphere-track`: run experiments, print configs (and, as they land: report, paper, bench).
+
+Exit codes: 0 success; 1 a run failed (a bug or a numerical failure: see run.log); 2 bad input
+(unknown group option or key, wrong type or value); 130 interrupted (Ctrl-C or SIGTERM; the run's
+metrics.json says ``complete: false``).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from cli.hydra_bridge import UserError, compose, conf_dir, group_choices, sweep_jobs, validate
+
+app = typer.Typer(
+    name="sphere-track",
+    help="Trajectory tracking of pendulum-driven spherical robots on multiple terrains: "
+    "MPC, AN-MPC and VAN-MPC planners over HSMC/HTSMC bottom controllers.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+err = Console(stderr=True)
+out = Console()
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def _fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
+    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def _run_help() -> str:
+    lines = [
+        "Usage: sphere-track run [-m] [OVERRIDE ...]",
+        "",
+        "  Run one experiment (or, with -m, a Hydra multirun sweep) composed from conf/.",
+        "  Every argument is a Hydra override: group=option, key=value, +new.key=value.",
+        "",
+        "Config groups (default first where set in conf/config.yaml):",
+    ]
+    for group, choices in group_choices().items():
+        lines.append(f"  {group:<12} {', '.join(choices)}")
+    lines += [
+        "",
+        "Common keys:",
+        "  seed=INT                 seeds every stochastic element (default 0)",
+        "  trajectory.t_end=SEC     length of the run",
+        "  planner.horizon=INT      MPC horizon N (shared by all planners)",
+        "  uncertainty.xi_v=FLOAT   artificial Δv = xi_v·v_d;  uncertainty.dq_r=RAD",
+        "  initial_pose=[X,Y,PHI]   start pose (default: reference start, heading 0)",
+        "  hydra.run.dir=DIR        run dir (default runs/<date>/<time>_<planner>_<terrain>_<trajectory>_<uncertainty>)",
+        "  hydra.sweep.dir=DIR      sweep dir for -m",
+        "  progress=false           no progress bar;  log_mcap=false  no run.mcap",
+        "",
+        "Options:",
+        "  -m, --multirun           sweep: comma lists and range(a,b) expand to one job each",
+        "  -h, --help               show this message",
+        "",
+        "Examples:",
+        "  sphere-track run planner=vanmpc uncertainty=dv02",
+        "  sphere-track run planner=mpc trajectory=gerono trajectory.t_end=20 hydra.run.dir=/tmp/r1",
+        "  sphere-track run -m planner=mpc,vanmpc 'seed=range(0,3)'",
+        "",
+        "Exit codes: 0 ok, 1 run failed, 2 bad input, 130 interrupted.",
+    ]
+    return "\n".join(lines)
+
+
+def _sigterm_as_interrupt(signum, frame):  # SIGTERM stops a run like Ctrl-C: metrics complete=false
+    raise KeyboardInterrupt
+
+
+def _print_indicators(metrics: dict) -> None:
+    table = Table(title=f"{metrics['planner']} · {metrics['terrain']} · {metrics['trajectory']} · "
+                  f"{metrics['uncertainty']} · seed {metrics['seed']}")
+    for key in ("t_r", "d_m", "d_mr", "d_fp", "e_rmsv", "e_rmsq", "t_re", "e_rmser", "planner_ms_p50",
+                "solver_failures"):
+        table.add_column(key, justify="right")
+    row = []
+    for key in ("t_r", "d_m", "d_mr", "d_fp", "e_rmsv", "e_rmsq", "t_re", "e_rmser", "planner_ms_p50",
+                "solver_failures"):
+        v = metrics[key]
+        row.append("None" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v)))
+    table.add_row(*row)
+    out.print(table)
+
+
+@app.command(
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []},
+    help="Run an experiment; arguments are Hydra overrides (see `sphere-track run --help`).",
+)
+def run(
+    ctx: typer.Context,
+    multirun: bool = typer.Option(False, "-m", "--multirun", help="Hydra multirun sweep."),
+    show_help: bool = typer.Option(False, "-h", "--help", help="Groups, keys and examples."),
+) -> None:
+    if show_help:
+        out.print(_run_help(), highlight=False, markup=False)
+        raise typer.Exit(0)
+    overrides = list(ctx.args)
+    try:
+        jobs = sweep_jobs(overrides) if multirun else [overrides]
+        for job in jobs:
+            validate(job)
+    except UserError as exc:
+        _fail(str(exc))
+    import hydra
+
+    from cli.task import run_task
+
+    result: dict = {}
+
+    @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
+    def _entry(cfg):
+        result.update(run_task(cfg) or {})
+
+    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    sys.argv = ["sphere-track", *(["--multirun"] if multirun else []), *overrides]
+    try:
+        _entry()
+    except KeyboardInterrupt:
+        err.print("interrupted: metrics.json written with complete: false")
+        raise typer.Exit(EXIT_INTERRUPTED)
+    if not multirun and result:
+        _print_indicators(result)
+
+
+@app.command(
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+    help="Print the composed config as YAML for the given overrides, e.g. `sphere-track config planner=mpc`.",
+)
+def config(ctx: typer.Context) -> None:
+    from omegaconf import OmegaConf
+
+    try:
+        cfg = compose(list(ctx.args))
+        out.print(OmegaConf.to_yaml(cfg, resolve=True), highlight=False, markup=False, end="")
+    except UserError as exc:
+        _fail(str(exc))
+
+
+def main(argv: Optional[list[str]] = None) -> None:
+    app(argv)
+
+
+if __name__ == "__main__":
+    main()

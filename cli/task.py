@@ -1,0 +1,84 @@
+"""The Hydra task: one experiment in the run dir Hydra made for it."""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from cli.hydra_bridge import to_plain
+
+log = logging.getLogger("sphere_track")
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+            cwd=Path(__file__).resolve().parents[1],
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _versions() -> dict[str, str]:
+    names = ("sphere-track", "casadi", "numpy", "scipy", "hydra-core", "mcap")
+    out = {"python": platform.python_version()}
+    for n in names:
+        try:
+            out[n] = metadata.version(n)
+        except metadata.PackageNotFoundError:
+            out[n] = "not installed"
+    return out
+
+
+def run_task(cfg: DictConfig) -> dict:
+    """Build, run, and write metrics.json (and run.mcap) into Hydra's output dir."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from sphere_track.experiment import build, run, write_metrics
+
+    plain = to_plain(cfg)
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    components = build(plain)
+    writer = None
+    if plain.get("log_mcap", True):
+        from sphere_track.log import RunLogWriter
+
+        writer = RunLogWriter(out_dir / "run.mcap")
+        writer.metadata("run", {
+            "config": OmegaConf.to_yaml(cfg, resolve=True),
+            "git_commit": _git_commit(),
+            **{f"version.{k}": v for k, v in _versions().items()},
+        })
+    show = bool(plain.get("progress", True)) and os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
+    t_end = components.trajectory.t_end
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    label = " ".join(str(components.labels[k]) for k in ("planner", "terrain", "trajectory", "uncertainty"))
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(),
+        TextColumn("{task.completed:5.1f}/{task.total:.1f} s sim"), TimeRemainingColumn(),
+        disable=not show, transient=True,
+    ) as bar:
+        task = bar.add_task(label, total=t_end)
+        try:
+            result = run(components, log=writer, progress=lambda t: bar.update(task, completed=min(t, t_end)))
+        except KeyboardInterrupt as exc:
+            partial = getattr(exc, "result", None)
+            if partial is not None:
+                write_metrics(out_dir / "metrics.json", partial.metrics)
+            raise
+        finally:
+            if writer is not None:
+                writer.close()
+    write_metrics(out_dir / "metrics.json", result.metrics)
+    log.info("metrics: %s", result.metrics)
+    return result.metrics

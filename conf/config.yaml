@@ -1,0 +1,27 @@
+# sphere-track: the default experiment. Every group below is a folder of conf/; override any of them
+# on the command line, e.g. `sphere-track run planner=vanmpc trajectory=gerono seed=3`.
+defaults:
+  - planner: mpc
+  - terrain: flat
+  - trajectory: sine
+  - uncertainty: dv02
+  - robot: rotunbot
+  - controller: smc
+  - backend: sim
+  - metrics: paper
+  - override hydra/job_logging: sphere_track
+  - _self_
+
+seed: 0                 # seeds every stochastic element of a run (terrain disturbances); recorded in metrics.json
+initial_pose: null      # [X, Y, phi]; null = the reference's start position with heading 0, as in the paper's figures
+progress: true          # Rich progress bar of simulated time (switched off in sweeps and tests)
+log_mcap: true          # write run.mcap (Foxglove) in the run dir
+
+hydra:
+  run:
+    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${planner.name}_${terrain.name}_${trajectory.name}_${uncertainty.name}
+  sweep:
+    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_sweep
+    subdir: ${hydra.job.num}_${planner.name}_${terrain.name}_${trajectory.name}_${uncertainty.name}_s${seed}
+  job:
+    chdir: false

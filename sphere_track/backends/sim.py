@@ -1,0 +1,55 @@
+"""The simulated backend: the Euler–Lagrange sphere of ``sphere_track.plant`` behind the
+``Backend`` interface, so the experiment loop cannot tell it from the robot."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from sphere_track.interfaces import Observation
+from sphere_track.model.params import RobotParams
+from sphere_track.plant.plant import PlantState, SpherePlant
+
+_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+
+
+class SimBackend:
+    """Integrates the plant over each control interval with the torque held (zero-order hold)."""
+
+    def __init__(self, plant: SpherePlant, R: float) -> None:
+        self._plant = plant
+        self._R = R
+
+    def _observe(self, s: PlantState) -> Observation:
+        return Observation(
+            t_s=s.t_s,
+            x=np.array(s.pose, dtype=float),
+            q=np.array(s.q, dtype=float),
+            qdot=np.array(s.qdot, dtype=float),
+            u=np.array([self._R * s.qdot[0], s.q[2]]),
+        )
+
+    def reset(self, pose: np.ndarray) -> Observation:
+        return self._observe(self._plant.reset(np.asarray(pose, dtype=float)))
+
+    def apply(self, tau: np.ndarray, dt_s: float) -> Observation:
+        return self._observe(self._plant.step(np.asarray(tau, dtype=float), dt_s))
+
+    def close(self) -> None:
+        pass
+
+
+def make_backend(cfg: Mapping, robot: RobotParams) -> SimBackend:
+    """Build the backend named by ``cfg['name']`` (only ``sim`` so far)."""
+    if cfg["name"] != "sim":
+        raise ValueError(f"unknown backend {cfg['name']!r} (choose: sim)")
+    method = cfg["method"]
+    if method not in _METHODS:
+        raise ValueError(f"backend.method must be one of {', '.join(_METHODS)} (got {method!r})")
+    for key in ("rtol", "atol"):
+        value = cfg[key]
+        if not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
+            raise ValueError(f"backend.{key} must be a positive number (got {value!r})")
+    plant = SpherePlant(robot, rtol=float(cfg["rtol"]), atol=float(cfg["atol"]), method=method)
+    return SimBackend(plant, robot.R)

@@ -1,0 +1,236 @@
+"""The closed loop of Fig. 6: reference → planner (10 Hz) → Δu module → bottom controllers
+(50 Hz) → backend, and back through the observation.
+
+This module is the only place that knows the two rates. It builds every component once per run
+from the composed config (plain mappings), runs the loop, and returns the indicators; the CLI
+decides where files go.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sphere_track import metrics
+from sphere_track.backends import make_backend
+from sphere_track.control import make_bottom_controllers
+from sphere_track.interfaces import Backend, BottomController, Observation, Planner, PlannerOutput
+from sphere_track.model.params import RobotParams
+from sphere_track.planners import make_planner
+from sphere_track.records import Records
+from sphere_track.trajectories import Trajectory, make_trajectory
+from sphere_track.uncertainty import ArtificialUncertainty
+
+# metrics.json keys in the order a reader expects them (issue #2 item 10, plus overruns/clip events).
+METRIC_KEYS = (
+    "planner", "terrain", "trajectory", "uncertainty", "seed",
+    *metrics.INDICATORS,
+    "planner_ms_p50", "planner_ms_p95", "planner_ms_max", "solver_failures", "overruns",
+    "clip_events", "sim_time_s", "wall_time_s", "complete",
+)
+
+
+@dataclass
+class Components:
+    robot: RobotParams
+    trajectory: Trajectory
+    planner: Planner
+    controllers: BottomController
+    du_module: ArtificialUncertainty
+    backend: Backend
+    metric_params: metrics.MetricParams
+    control_dt_s: float
+    initial_pose: np.ndarray
+    labels: dict = field(default_factory=dict)
+
+
+def _initial_pose(cfg: Mapping, trajectory: Trajectory) -> np.ndarray:
+    pose = cfg.get("initial_pose")
+    if pose is None:
+        start = trajectory.x_ref(0.0)
+        return np.array([start[0], start[1], 0.0])  # at the reference's start, heading 0 (paper figures)
+    arr = np.asarray(pose, dtype=float) if isinstance(pose, (list, tuple)) else None
+    if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"initial_pose must be null or a list [X, Y, phi] of 3 finite numbers (got {pose!r})")
+    return arr
+
+
+def _check_trajectory_cfg(cfg: Mapping) -> None:
+    t_end = cfg.get("t_end")
+    if isinstance(t_end, bool) or not isinstance(t_end, (int, float)) or not math.isfinite(t_end) or t_end <= 0:
+        raise ValueError(f"trajectory.t_end must be a positive number of seconds (got {t_end!r})")
+    for key, value in cfg.items():
+        if key == "name":
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"trajectory.{key} must be a finite number (got {value!r})")
+
+
+def build(cfg: Mapping) -> Components:
+    """Every component of a run, built once, from the composed config. Raises ValueError with one
+    line naming the problem for any bad value."""
+    seed = cfg.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer (got {seed!r})")
+    robot = RobotParams.from_config(cfg["robot"])
+    _check_trajectory_cfg(cfg["trajectory"])
+    trajectory = make_trajectory(cfg["trajectory"], robot.R)
+    du_module = ArtificialUncertainty.from_config(cfg["uncertainty"])
+    planner = make_planner(cfg["planner"], trajectory, robot.R, uncertainty=cfg["uncertainty"])
+    controllers = make_bottom_controllers(robot, cfg["controller"])
+    control_dt = float(cfg["controller"]["dt_s"])
+    ratio = planner.dt_s / control_dt
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ValueError(
+            f"planner.dt_s ({planner.dt_s}) must be a whole multiple of controller.dt_s ({control_dt})"
+        )
+    if cfg["terrain"]["name"] != "flat":
+        raise ValueError(f"unknown terrain {cfg['terrain']['name']!r} (choose: flat)")
+    backend = make_backend(cfg["backend"], robot)
+    labels = {
+        "planner": cfg["planner"]["name"],
+        "terrain": cfg["terrain"]["name"],
+        "trajectory": cfg["trajectory"]["name"],
+        "uncertainty": cfg["uncertainty"]["name"],
+        "seed": seed,
+    }
+    return Components(
+        robot=robot,
+        trajectory=trajectory,
+        planner=planner,
+        controllers=controllers,
+        du_module=du_module,
+        backend=backend,
+        metric_params=metrics.MetricParams.from_config(cfg["metrics"]),
+        control_dt_s=control_dt,
+        initial_pose=_initial_pose(cfg, trajectory),
+        labels=labels,
+    )
+
+
+class _NullLog:
+    """Stands in for the MCAP writer when logging is off."""
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: None
+
+
+def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray) -> None:
+    t = obs.t_s
+    log.robot_pose(t, *obs.x)
+    log.reference_pose(t, *ref)
+    log.transform(t, *obs.x)
+    log.scalars("/tracking/distance", t, {"distance": float(np.hypot(*(obs.x[:2] - ref[:2])))})
+    names = ("theta", "alpha", "q_r", "beta")
+    state = {n: float(v) for n, v in zip(names, obs.q)}
+    state.update({f"{n}_dot": float(v) for n, v in zip(names, obs.qdot)})
+    state.update({"tau_v": float(tau[0]), "tau_r": float(tau[1]), "v": float(obs.u[0])})
+    log.scalars("/plant/state", t, state)
+
+
+def _log_plan(log, t: float, out: PlannerOutput, du_true: np.ndarray, step_ms: float) -> None:
+    log.scalars("/planner/command", t, {"v_d": float(out.command[0]), "q_rd": float(out.command[1])})
+    log.scalars("/planner/uncertainty", t, {
+        "dv_hat": float(out.du_hat[0]), "dqr_hat": float(out.du_hat[1]),
+        "Gamma1": float(out.Gamma[0]), "Gamma2": float(out.Gamma[1]),
+        "zeta_bar_v": float(out.zeta_bar[0]), "zeta_bar_q": float(out.zeta_bar[1]),
+        "dv_true": float(du_true[0]), "dqr_true": float(du_true[1]),
+    })
+    log.scalars("/planner/solver", t, {
+        "status": out.solver.status, "success": int(out.solver.success),
+        "iterations": int(out.solver.iterations), "solve_ms": float(out.solver.solve_ms),
+        "step_ms": float(step_ms), "clf_slack": float(out.solver.clf_slack),
+        "fallback": int(out.fallback),
+    })
+    log.prediction(t, out.prediction)
+
+
+@dataclass
+class RunResult:
+    metrics: dict
+    records: Records
+
+
+def summarize(c: Components, rec: Records, wall_s: float, complete: bool) -> dict:
+    """metrics.json content: the labels, the eight indicators, timing and solver counts."""
+    if rec.t:
+        t = rec.array("t")
+        pose, ref = rec.array("pose"), rec.array("ref")
+        adaptive = bool(np.any(rec.array("Gamma") != 0.0))
+        du_true = rec.array("du_true")
+        ind = metrics.indicators(
+            t, pose[:, :2], ref[:, :2],
+            du_hat=rec.array("du_hat") if adaptive else None,
+            du_true=du_true if np.any(du_true != 0.0) else None,
+            params=c.metric_params,
+        ).as_dict()
+        sim_time = float(t[-1] + c.control_dt_s)
+    else:
+        ind = {k: None for k in metrics.INDICATORS}
+        sim_time = 0.0
+    step_ms = np.asarray(rec.step_ms) if rec.step_ms else np.zeros(1)
+    out = dict(c.labels)
+    out.update(ind)
+    out.update({
+        "planner_ms_p50": float(np.percentile(step_ms, 50)),
+        "planner_ms_p95": float(np.percentile(step_ms, 95)),
+        "planner_ms_max": float(np.max(step_ms)),
+        "solver_failures": rec.solver_failures,
+        "overruns": int(np.sum(step_ms > c.planner.dt_s * 1000.0)),
+        "clip_events": rec.clip_events,
+        "sim_time_s": sim_time,
+        "wall_time_s": float(wall_s),
+        "complete": bool(complete),
+    })
+    return {k: out[k] for k in METRIC_KEYS}
+
+
+def run(c: Components, log=None, progress: Callable[[float], None] | None = None) -> RunResult:
+    """Run the closed loop to the trajectory's end. On KeyboardInterrupt the partial result is
+    attached to the exception (``exc.result``) with ``complete: false`` and the exception re-raised."""
+    log = log if log is not None else _NullLog()
+    rec = Records()
+    wall0 = time.perf_counter()
+    planner_dt = c.planner.dt_s
+    n_sub = int(round(planner_dt / c.control_dt_s))
+    n_plan = int(math.ceil(c.trajectory.t_end / planner_dt - 1e-9))
+    log.reference_path(0.0, c.trajectory.x_ref(np.arange(0.0, c.trajectory.t_end, 0.1)))
+    try:
+        obs = c.backend.reset(c.initial_pose)
+        c.planner.reset(obs)
+        for k in range(n_plan):
+            t0 = time.perf_counter()
+            out = c.planner.step(obs, k)                       # instruction planner, 10 Hz
+            step_ms = (time.perf_counter() - t0) * 1000.0
+            du_true = c.du_module.true_du(out.command)          # Fig. 12: what the planner never sees
+            command = c.du_module.apply(out.command)            # u − Δu reaches the bottom controllers
+            rec.plan(obs.t_s, out, step_ms)
+            _log_plan(log, obs.t_s, out, du_true, step_ms)
+            for _ in range(n_sub):                              # HSMC + HTSMC, 50 Hz
+                tau = c.controllers.torque(obs.q, obs.qdot, command)
+                ref = c.trajectory.x_ref(obs.t_s)
+                rec.sample(obs, ref, tau, out, du_true)
+                _log_sample(log, obs, ref, tau)
+                obs = c.backend.apply(tau, c.control_dt_s)      # plant (or robot) over 20 ms
+            if progress is not None:
+                progress(obs.t_s)
+    except KeyboardInterrupt as exc:
+        exc.result = RunResult(summarize(c, rec, time.perf_counter() - wall0, False), rec)
+        raise
+    finally:
+        c.backend.close()
+    return RunResult(summarize(c, rec, time.perf_counter() - wall0, True), rec)
+
+
+def write_metrics(path: Path, result_metrics: dict) -> None:
+    """metrics.json with JSON null for None; written atomically so a reader never sees half a file."""
+    import json
+
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result_metrics, indent=2) + "\n")
+    tmp.replace(path)

@@ -1,0 +1,164 @@
+"""The paper's indicators (Section IV.A), as pure functions over time series.
+
+Every function returns ``None`` where the quantity does not exist for the run (the paper's
+"None"): e.g. no rise time when the distance never falls below the threshold, no estimate-based
+indicator for a planner without an estimate.
+
+Precise definitions (the paper names the indicators; where it leaves the definition open, ours is
+stated here and its parameters live in ``conf/metrics/paper.yaml``):
+
+- distance d(t) = ‖(X, Y)(t) − (X_ref, Y_ref)(t)‖, sampled at the bottom-controller rate (50 Hz);
+- t_r: the first sample time with d < 0.2 m;
+- d_m: the mean of d over the whole run;
+- d_mr: the mean of d over t ≥ t_r;
+- d_fp: the value of the first local maximum of d whose topographic prominence is at least
+  ``peak_prominence_m`` (scipy.signal.find_peaks); a curve that only falls or only rises has none;
+- e_rmsv, e_rmsq: fluctuation of the estimates Δv̂, Δq̂_r (the paper's text uses them that way):
+  the RMS deviation of the estimate from its centred moving mean over ``fluctuation_window_s``;
+- relative error of the estimate: ε(t) = (Δv̂ − Δv)/|Δv| for the velocity channel wherever the true
+  |Δv| exceeds ``relative_error_min_truth`` (the channel with a non-zero truth; velocity first);
+- t_re: the first time ε reaches zero — the first sample where ε changes sign or is exactly 0;
+- e_rmser: the RMS of ε over all samples where it is defined.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.signal import find_peaks
+
+INDICATORS = ("t_r", "d_m", "d_mr", "d_fp", "e_rmsv", "e_rmsq", "t_re", "e_rmser")
+
+
+@dataclass(frozen=True)
+class MetricParams:
+    rise_threshold_m: float = 0.2
+    peak_prominence_m: float = 0.05
+    fluctuation_window_s: float = 1.0
+    relative_error_min_truth: float = 1e-3
+
+    @classmethod
+    def from_config(cls, cfg) -> "MetricParams":
+        keys = cls.__dataclass_fields__
+        return cls(**{k: float(cfg[k]) for k in keys if k in cfg})
+
+
+def distance(pos: np.ndarray, ref_pos: np.ndarray) -> np.ndarray:
+    """d(t): Euclidean distance between the robot's and the reference's (X, Y)."""
+    return np.hypot(pos[:, 0] - ref_pos[:, 0], pos[:, 1] - ref_pos[:, 1])
+
+
+def rise_time(t: np.ndarray, d: np.ndarray, threshold: float = 0.2) -> float | None:
+    """t_r: first time d < threshold."""
+    idx = np.flatnonzero(d < threshold)
+    return float(t[idx[0]]) if idx.size else None
+
+
+def mean_distance(d: np.ndarray) -> float | None:
+    """d_m: mean distance over the run."""
+    return float(np.mean(d)) if d.size else None
+
+
+def mean_distance_after_rise(t: np.ndarray, d: np.ndarray, t_r: float | None) -> float | None:
+    """d_mr: mean distance over t ≥ t_r (None without t_r)."""
+    if t_r is None:
+        return None
+    return float(np.mean(d[t >= t_r]))
+
+
+def first_peak(d: np.ndarray, prominence: float = 0.05) -> float | None:
+    """d_fp: value of the first local maximum of d with at least ``prominence``."""
+    peaks, _ = find_peaks(d, prominence=prominence)
+    return float(d[peaks[0]]) if peaks.size else None
+
+
+def fluctuation(t: np.ndarray, est: np.ndarray | None, window_s: float = 1.0) -> float | None:
+    """e_rms of an estimate: RMS deviation from its centred moving mean over ``window_s``.
+
+    The estimate is piecewise constant between planner steps; the moving mean is taken over
+    the samples given (any uniform rate). None when there is no estimate.
+    """
+    if est is None or est.size < 2 or not np.all(np.isfinite(est)):
+        return None
+    dt = float(np.median(np.diff(t)))
+    half = max(1, int(round(window_s / dt / 2)))
+    kernel = np.ones(2 * half + 1)
+    # Centred mean with the window shrunk at the ends (divide by the count actually covered).
+    sums = np.convolve(est, kernel, mode="same")
+    counts = np.convolve(np.ones_like(est), kernel, mode="same")
+    return float(np.sqrt(np.mean((est - sums / counts) ** 2)))
+
+
+def relative_error(est: np.ndarray, truth: np.ndarray, min_truth: float = 1e-3):
+    """ε = (est − truth)/|truth| where |truth| > min_truth; returns (mask, ε[mask])."""
+    mask = np.abs(truth) > min_truth
+    return mask, (est[mask] - truth[mask]) / np.abs(truth[mask])
+
+
+def relative_error_rise_time(t: np.ndarray, eps: np.ndarray) -> float | None:
+    """t_re: first time ε reaches zero (sign change or exact zero)."""
+    if eps.size == 0:
+        return None
+    zero = np.flatnonzero(eps == 0.0)
+    flips = np.flatnonzero(np.sign(eps[1:]) * np.sign(eps[:-1]) < 0) + 1
+    hits = np.concatenate([zero, flips])
+    return float(t[hits.min()]) if hits.size else None
+
+
+def rms(x: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(x**2))) if x.size else None
+
+
+@dataclass(frozen=True)
+class Indicators:
+    t_r: float | None
+    d_m: float | None
+    d_mr: float | None
+    d_fp: float | None
+    e_rmsv: float | None
+    e_rmsq: float | None
+    t_re: float | None
+    e_rmser: float | None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def indicators(
+    t: np.ndarray,
+    pos: np.ndarray,
+    ref_pos: np.ndarray,
+    du_hat: np.ndarray | None = None,
+    du_true: np.ndarray | None = None,
+    params: MetricParams = MetricParams(),
+) -> Indicators:
+    """All eight indicators of Section IV.A from one run's series.
+
+    t (n,), pos and ref_pos (n, 2); du_hat (n, 2) the planner's estimate held between planner
+    steps (None for planners without one); du_true (n, 2) the artificial module's Δu (None or zeros
+    when the truth is unknown, e.g. on real terrains).
+    """
+    d = distance(pos, ref_pos)
+    t_r = rise_time(t, d, params.rise_threshold_m)
+    e_v = e_q = t_re = e_rmser = None
+    if du_hat is not None:
+        e_v = fluctuation(t, du_hat[:, 0], params.fluctuation_window_s)
+        e_q = fluctuation(t, du_hat[:, 1], params.fluctuation_window_s)
+        if du_true is not None:
+            for ch in (0, 1):
+                mask, eps = relative_error(du_hat[:, ch], du_true[:, ch], params.relative_error_min_truth)
+                if eps.size:
+                    t_re = relative_error_rise_time(t[mask], eps)
+                    e_rmser = rms(eps)
+                    break
+    return Indicators(
+        t_r=t_r,
+        d_m=mean_distance(d),
+        d_mr=mean_distance_after_rise(t, d, t_r),
+        d_fp=first_peak(d, params.peak_prominence_m),
+        e_rmsv=e_v,
+        e_rmsq=e_q,
+        t_re=t_re,
+        e_rmser=e_rmser,
+    )

@@ -1,0 +1,66 @@
+"""The indicators of Section IV.A on series whose answers are known by construction."""
+
+import numpy as np
+import pytest
+
+from sphere_track import metrics
+from sphere_track.uncertainty import ArtificialUncertainty
+
+T = np.arange(0.0, 20.0, 0.02)
+
+
+def _run_with_distance(d):
+    ref = np.stack([T * 0.5, np.zeros_like(T)], -1)
+    pos = ref + np.stack([np.zeros_like(T), d], -1)
+    return pos, ref
+
+
+def test_rise_mean_and_first_peak():
+    # distance rises to 0.8 m at t = 2 s, then decays exponentially, with a later smaller bump
+    d = np.where(T < 2.0, 0.4 * T, 0.8 * np.exp(-(T - 2.0)))
+    d = d + 0.1 * np.exp(-((T - 15.0) ** 2))
+    pos, ref = _run_with_distance(d)
+    ind = metrics.indicators(T, pos, ref)
+    t_expected = T[np.flatnonzero(d < 0.2)[0]]
+    assert ind.t_r == pytest.approx(t_expected)
+    assert ind.d_m == pytest.approx(np.mean(d))
+    assert ind.d_mr == pytest.approx(np.mean(d[T >= t_expected]))
+    assert ind.d_fp == pytest.approx(0.8, abs=1e-3)
+    assert ind.e_rmsv is None and ind.t_re is None
+
+
+def test_none_when_distance_never_falls_below_threshold():
+    d = 0.5 + 0.0 * T
+    pos, ref = _run_with_distance(d)
+    ind = metrics.indicators(T, pos, ref)
+    assert ind.t_r is None and ind.d_mr is None and ind.d_fp is None
+    assert ind.d_m == pytest.approx(0.5)
+
+
+def test_estimate_indicators():
+    truth_v = 0.2 * 0.5 * np.ones_like(T)
+    est_v = truth_v * (1.0 - np.exp(-T / 2.0) * np.cos(T))  # crosses the truth first at t = π/2
+    du_hat = np.stack([est_v, np.zeros_like(T)], -1)
+    du_true = np.stack([truth_v, np.zeros_like(T)], -1)
+    pos, ref = _run_with_distance(0.1 * np.ones_like(T))
+    ind = metrics.indicators(T, pos, ref, du_hat=du_hat, du_true=du_true)
+    eps = (est_v - truth_v) / truth_v
+    assert ind.t_re == pytest.approx(np.pi / 2, abs=0.021)
+    assert ind.e_rmser == pytest.approx(np.sqrt(np.mean(eps**2)))
+    assert ind.e_rmsv is not None and ind.e_rmsv > 0
+    assert ind.e_rmsq == pytest.approx(0.0)
+
+
+def test_fluctuation_of_a_constant_is_zero_and_of_noise_is_its_std():
+    rng = np.random.default_rng(0)
+    assert metrics.fluctuation(T, np.full_like(T, 3.0)) == pytest.approx(0.0)
+    noise = rng.normal(0.0, 0.01, T.size)
+    assert metrics.fluctuation(T, noise) == pytest.approx(0.01, rel=0.1)
+
+
+def test_artificial_uncertainty_module():
+    m = ArtificialUncertainty(xi_v=0.2, dq_r=0.05)
+    np.testing.assert_allclose(m.true_du(np.array([0.5, 0.1])), [0.1, 0.05])
+    np.testing.assert_allclose(m.apply(np.array([0.5, 0.1])), [0.4, 0.05])
+    with pytest.raises(ValueError, match="xi_v"):
+        ArtificialUncertainty(xi_v=float("nan"))
