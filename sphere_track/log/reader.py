@@ -1,0 +1,205 @@
+"""MCAP run-log reader: one pandas DataFrame per topic.
+
+Layout of the frames (all sorted by ``t_s``, stable, index 0..n-1):
+
+* every topic: ``t_s`` (float seconds, from the message log time);
+* ``foxglove.PoseInFrame`` and ``foxglove.FrameTransform``: ``x``, ``y``, ``phi``; ``phi``
+  is the yaw recovered from the quaternion, wrapped to [-pi, pi];
+* ``foxglove.PosesInFrame``: ``poses``, one ``(n, 3)`` float array ``[x, y, phi]`` per
+  message (use ``explode_poses`` for a long-format frame);
+* anything else (the scalar series): one column per field except ``timestamp``.  ``null``
+  becomes NaN in numeric columns (the writer stores NaN/inf as null).
+
+Files cut short (process killed before ``close``) have no summary or footer.  The seeking
+reader then fails, and we re-read the file linearly, keeping every record up to the
+first unreadable one.  A chunk is decoded only once it has been read whole and its CRC
+checks out, so the result is exactly the messages of the complete chunks.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import pandas as pd
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from sphere_track.log import schemas as sc
+
+
+@dataclass
+class RunLog:
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    topics: dict[str, pd.DataFrame] = field(default_factory=dict)
+    # False when the file had no valid summary/footer (run killed) and was recovered.
+    complete_file: bool = True
+
+
+def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """Yaw (rotation about +z) of a quaternion, in [-pi, pi]; NaN if any part is null."""
+    if x is None or y is None or z is None or w is None:
+        return math.nan
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _f(value: Any) -> float:
+    return math.nan if value is None else float(value)
+
+
+def _xyphi(position: dict[str, Any], q: dict[str, Any]) -> tuple[float, float, float]:
+    phi = yaw_from_quaternion(q.get("x", 0.0), q.get("y", 0.0), q.get("z"), q.get("w"))
+    return _f(position.get("x")), _f(position.get("y")), phi
+
+
+def _row(schema_name: str, msg: dict[str, Any]) -> dict[str, Any]:
+    """Flatten one decoded message to a row (without ``t_s``)."""
+    if schema_name == sc.POSE_IN_FRAME:
+        pose = msg.get("pose", {})
+        x, y, phi = _xyphi(pose.get("position", {}), pose.get("orientation", {}))
+        return {"x": x, "y": y, "phi": phi}
+    if schema_name == sc.FRAME_TRANSFORM:
+        x, y, phi = _xyphi(msg.get("translation", {}), msg.get("rotation", {}))
+        return {"x": x, "y": y, "phi": phi}
+    if schema_name == sc.POSES_IN_FRAME:
+        rows = [
+            _xyphi(p.get("position", {}), p.get("orientation", {})) for p in msg.get("poses", [])
+        ]
+        return {"poses": np.array(rows, dtype=float).reshape(len(rows), 3)}
+    return {k: v for k, v in msg.items() if k != "timestamp"}
+
+
+def _numeric_where_possible(df: pd.DataFrame) -> pd.DataFrame:
+    """Make object columns holding only numbers/None numeric (None -> NaN)."""
+    for col in df.columns:
+        s = df[col]
+        if s.dtype != object or col == "poses":
+            continue
+        vals = [v for v in s if v is not None and not (isinstance(v, float) and math.isnan(v))]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+            df[col] = pd.to_numeric(s.where(s.notna(), np.nan), errors="coerce").astype(float)
+    return df
+
+
+def _frames(rows: dict[str, list[dict[str, Any]]]) -> dict[str, pd.DataFrame]:
+    out: dict[str, pd.DataFrame] = {}
+    for topic, recs in rows.items():
+        df = pd.DataFrame.from_records(recs)
+        df = _numeric_where_possible(df)
+        df = df.sort_values("t_s", kind="stable").reset_index(drop=True)
+        out[topic] = df
+    return out
+
+
+def _decode(message: Message) -> dict[str, Any]:
+    return json.loads(message.data)
+
+
+class _Collector:
+    """Accumulates rows per topic and metadata from either read path."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, list[dict[str, Any]]] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.n_messages = 0
+
+    def message(self, schema: Schema | None, channel: Channel, message: Message) -> None:
+        if channel.message_encoding != sc.MESSAGE_ENCODING:
+            return  # not ours; skip rather than fail the whole run
+        row = {"t_s": message.log_time * 1e-9}
+        row.update(_row(schema.name if schema else "", _decode(message)))
+        self.rows.setdefault(channel.topic, []).append(row)
+        self.n_messages += 1
+
+    def meta(self, record: Metadata) -> None:
+        self.metadata[record.name] = dict(record.metadata)
+
+    def result(self, complete: bool) -> RunLog:
+        return RunLog(metadata=self.metadata, topics=_frames(self.rows), complete_file=complete)
+
+
+def _read_indexed(path: Path) -> RunLog:
+    """Fast path for files closed properly: uses the summary and chunk indexes."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()  # raises on a missing/garbled footer
+        if summary is None:
+            raise ValueError("no summary")
+        col = _Collector()
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            col.message(schema, channel, message)
+        for record in reader.iter_metadata():
+            col.meta(record)
+    return col.result(complete=True)
+
+
+def _records_until_error(f: Any) -> Iterator[Any]:
+    """Records of a linear read, stopping quietly at the first unreadable byte.
+
+    A truncated file ends in the middle of some record; depending on where the cut
+    falls the mcap library raises EndOfFile, struct.error, a decompression error or a
+    CRC error.  All mean the same thing here: nothing after this point is usable.
+    """
+    it = StreamReader(f, validate_crcs=True).records
+    while True:
+        try:
+            record = next(it)
+        except StopIteration:
+            return
+        except Exception:  # noqa: BLE001 - any decode failure marks the end of good data
+            return
+        yield record
+
+
+def _read_linear(path: Path) -> RunLog:
+    col = _Collector()
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with open(path, "rb") as f:
+        for record in _records_until_error(f):
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Metadata):
+                col.meta(record)
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    continue
+                col.message(schemas.get(channel.schema_id), channel, record)
+    if col.n_messages == 0 and not col.metadata:
+        raise ValueError(f"{path}: not a readable MCAP run log (no messages or metadata recovered)")
+    return col.result(complete=False)
+
+
+def read_run(path: Path | str) -> RunLog:
+    """Read a run log; recovers the complete chunks of a file that was cut short."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(path)
+    try:
+        return _read_indexed(path)
+    except Exception:  # noqa: BLE001 - any failure here means "not a complete file"
+        return _read_linear(path)
+
+
+def explode_poses(df: pd.DataFrame) -> pd.DataFrame:
+    """Long format of a PosesInFrame frame: columns ``t_s``, ``k`` (index in list), x, y, phi."""
+    parts = []
+    for t_s, poses in zip(df["t_s"], df["poses"]):
+        n = len(poses)
+        parts.append(
+            pd.DataFrame(
+                {"t_s": np.full(n, t_s), "k": np.arange(n), "x": poses[:, 0], "y": poses[:, 1],
+                 "phi": poses[:, 2]}
+            )
+        )
+    if not parts:
+        return pd.DataFrame(columns=["t_s", "k", "x", "y", "phi"])
+    return pd.concat(parts, ignore_index=True)
