@@ -1,0 +1,151 @@
+"""The simulated sphere: the Euler–Lagrange model (eq. 3) plus the rolling kinematics (eq. 2).
+
+State s = [q (4), q̇ (4), X, Y, φ]. Over one control interval the torque is held (zero-order hold,
+as the 50 Hz bottom controllers apply it) and ``scipy.integrate.solve_ivp`` integrates
+
+    q̈ = M(q)⁻¹ (E τ + Q_extra − N(q, q̇)),
+    Ẋ = v cos φ,  Ẏ = v sin φ,  φ̇ = v tan(q_r) / R,   v = R θ̇   (eq. 2).
+
+The right-hand side is one CasADi Function of one stacked vector, built once per plant: a single
+dense input keeps the per-call overhead (the dominant cost at these sizes) low.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from sphere_track.model.dynamics import EulerLagrangeModel
+from sphere_track.model.params import RobotParams
+
+GeneralizedForce = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""Hook (t, pose, q, q̇, τ) -> (4,) generalised force added to E τ (terrain effects)."""
+
+_N_STATE = 11
+_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+
+
+@dataclass(frozen=True)
+class PlantState:
+    t_s: float
+    pose: np.ndarray  # (3,) [X, Y, φ]
+    q: np.ndarray  # (4,) [θ, α, q_r, β]
+    qdot: np.ndarray  # (4,)
+    R: float = 0.4  # shell radius, so that v needs nothing else
+
+    @property
+    def v(self) -> float:
+        """Forward speed R θ̇ (m/s)."""
+        return float(self.R * self.qdot[0])
+
+
+def rhs_function(model: EulerLagrangeModel) -> ca.Function:
+    """ṡ = f([s, τ, Q_extra]) as one SX Function (eq. 2 + eq. 3)."""
+    R = model.params.R
+    z = ca.SX.sym("z", _N_STATE + 2 + 4)
+    q, qdot, pose = z[0:4], z[4:8], z[8:11]
+    tau, extra = z[11:13], z[13:17]
+    qddot = model.qddot_fn(q, qdot, tau, extra)
+    v = R * qdot[0]
+    phi = pose[2]
+    pose_dot = ca.vertcat(v * ca.cos(phi), v * ca.sin(phi), v * ca.tan(q[2]) / R)
+    return ca.Function("sphere_rhs", [z], [ca.vertcat(qdot, qddot, pose_dot)], ["z"], ["sdot"])
+
+
+class SpherePlant:
+    """Integrates the sphere over control intervals with the torque held."""
+
+    def __init__(
+        self,
+        params: RobotParams,
+        rtol: float = 1e-6,
+        atol: float = 1e-8,
+        method: str = "RK45",
+        generalized_force: GeneralizedForce | None = None,
+    ) -> None:
+        if method not in _METHODS:
+            raise ValueError(f"method must be one of {', '.join(_METHODS)} (got {method!r})")
+        if not (np.isfinite(rtol) and rtol > 0 and np.isfinite(atol) and atol > 0):
+            raise ValueError(f"rtol and atol must be finite and > 0 (got rtol={rtol!r}, atol={atol!r})")
+        self.params = params
+        self.model = EulerLagrangeModel(params)
+        self.rtol, self.atol, self.method = float(rtol), float(atol), method
+        self.generalized_force = generalized_force
+        self._rhs = rhs_function(self.model)
+        self._z = np.zeros(_N_STATE + 6)  # reused input buffer [s, τ, Q_extra]
+        self._t = 0.0
+        self._s = np.zeros(_N_STATE)
+
+    # ---------------------------------------------------------------------------------------
+    @property
+    def state(self) -> PlantState:
+        s = self._s
+        return PlantState(self._t, s[8:11].copy(), s[0:4].copy(), s[4:8].copy(), self.params.R)
+
+    def reset(self, pose: np.ndarray, q0: np.ndarray | None = None, qdot0: np.ndarray | None = None) -> PlantState:
+        """Start at ``pose`` = [X, Y, φ]; joints default to the pendulum-down rest state."""
+        s = np.zeros(_N_STATE)
+        s[8:11] = _vector(pose, 3, "pose")
+        if q0 is not None:
+            s[0:4] = _vector(q0, 4, "q0")
+        if qdot0 is not None:
+            s[4:8] = _vector(qdot0, 4, "qdot0")
+        self._t, self._s = 0.0, s
+        return self.state
+
+    def step(self, tau: np.ndarray, dt_s: float) -> PlantState:
+        """Advance by ``dt_s`` seconds with ``tau`` = [τ_v, τ_r] held constant."""
+        tau = np.asarray(tau, dtype=float).reshape(-1)
+        if tau.shape != (2,):
+            raise ValueError(f"tau must have shape (2,) (got {tau.shape})")
+        if not np.all(np.isfinite(tau)):
+            raise FloatingPointError(f"non-finite torque {tau.tolist()} at t = {self._t:.3f} s")
+        if not (np.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s must be finite and > 0 (got {dt_s!r})")
+        t0 = self._t
+        sol = solve_ivp(
+            self._derivative,
+            (t0, t0 + dt_s),
+            self._s,
+            method=self.method,
+            args=(tau,),
+            rtol=self.rtol,
+            atol=self.atol,
+        )
+        if sol.status != 0:
+            raise FloatingPointError(f"plant integration failed at t = {t0:.3f} s: {sol.message}")
+        s = sol.y[:, -1]
+        if not np.all(np.isfinite(s)):
+            raise FloatingPointError(f"plant state became non-finite at t = {t0 + dt_s:.3f} s")
+        self._t, self._s = t0 + float(dt_s), s
+        return self.state
+
+    # ---------------------------------------------------------------------------------------
+    def _derivative(self, t: float, s: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        z = self._z
+        z[0:_N_STATE] = s
+        z[11:13] = tau
+        if self.generalized_force is None:
+            z[13:17] = 0.0
+        else:
+            extra = np.asarray(self.generalized_force(t, s[8:11], s[0:4], s[4:8], tau), dtype=float).reshape(-1)
+            if extra.shape != (4,):
+                raise ValueError(f"generalized_force must return shape (4,) (got {extra.shape})")
+            z[13:17] = extra
+        sdot = np.asarray(self._rhs(z)).ravel()
+        if not np.all(np.isfinite(sdot)):
+            raise FloatingPointError(f"non-finite state derivative at t = {t:.4f} s (state {s.tolist()})")
+        return sdot
+
+
+def _vector(x, n: int, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},) (got {a.shape})")
+    if not np.all(np.isfinite(a)):
+        raise FloatingPointError(f"{name} is not finite: {a.tolist()}")
+    return a
