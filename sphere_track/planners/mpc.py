@@ -1,0 +1,340 @@
+"""The instruction planner's NLP (paper eq. 24 with 16a–16g) and the plain MPC planner.
+
+One direct-multiple-shooting NLP serves every planner: plain MPC (Δû = 0), AN-MPC / VAN-MPC
+(Δû from the RBFNN, optional CLF constraint 16g) and the oracle (the true Δu of the artificial
+module). It is built ONCE per planner with CasADi SX and solved every 0.1 s with new parameters
+and a shifted primal warm start.
+
+Model used in 16a (eq. 17 with an input-dependent compensation):
+    ẋ = f̂(x, u) − f̂ᵤ′(x, u) Δu(u),   Δu(u) = Δû + [ξ·v, 0]
+ξ = 0 for MPC / AN-MPC / VAN-MPC; the oracle sets ξ = xi_v and Δû = [0, dq_r], which is exactly
+what the artificial module does to a command ([v_d − ξ v_d, q_rd − dq_r]).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Mapping
+
+import casadi as ca
+import numpy as np
+
+from sphere_track.interfaces import Observation, PlannerOutput, SolverStats
+from sphere_track.model.kinematics import f_adaptive
+from sphere_track.trajectories import Trajectory
+
+# H_clf builder: (f0, E_e, E_r, xdot_prev, xdot_ref) -> scalar CasADi expression (eq. 27).
+ClfBuilder = Callable[[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX], ca.SX]
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """The settings every planner shares (conf/planner/shared/mpc.yaml)."""
+
+    dt_s: float
+    horizon: int
+    Q: np.ndarray  # (3,) diagonal of Q
+    R: np.ndarray  # (2,) diagonal of R
+    x_min: np.ndarray  # (3,) state bounds 16c
+    x_max: np.ndarray
+    u_min: np.ndarray  # (2,) bounds 16d on the effective input u − Δu
+    u_max: np.ndarray
+    substeps: int  # RK4 steps per dt_s interval
+    max_iter: int
+    tol: float
+
+    @staticmethod
+    def from_cfg(cfg: Mapping) -> "MPCSettings":
+        arr = lambda key: np.asarray(cfg[key], dtype=float)  # noqa: E731
+        return MPCSettings(
+            dt_s=float(cfg["dt_s"]),
+            horizon=int(cfg["horizon"]),
+            Q=arr("Q"),
+            R=arr("R"),
+            x_min=arr("x_min"),
+            x_max=arr("x_max"),
+            u_min=arr("u_min"),
+            u_max=arr("u_max"),
+            substeps=int(cfg["substeps"]),
+            max_iter=int(cfg["solver"]["max_iter"]),
+            tol=float(cfg["solver"]["tol"]),
+        )
+
+
+@dataclass
+class ClfTerms:
+    """Numeric parameters of H_clf (eq. 27) for one solve."""
+
+    E_e: np.ndarray  # (3,) x_i − x(1|k−1)
+    E_r: np.ndarray  # (3,) x_i − x_ref(k)
+    xdot_prev: np.ndarray  # (3,) ẋ̂_[−1] = ẋ(1|k−1)
+    xdot_ref: np.ndarray  # (3,) ẋ_ref(k)
+    enabled: bool = True
+
+
+@dataclass
+class NLPSolution:
+    X: np.ndarray  # (N+1, 3)
+    U: np.ndarray  # (N, 2)
+    slack: float
+    stats: SolverStats
+
+
+def rk4_step(f: Callable, x, u, h: float, substeps: int):
+    """Integrate ẋ = f(x, u) over substeps·h with classic RK4 (u held constant)."""
+    for _ in range(substeps):
+        k1 = f(x, u)
+        k2 = f(x + h / 2 * k1, u)
+        k3 = f(x + h / 2 * k2, u)
+        k4 = f(x + h * k3, u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+class TrackingNLP:
+    """Eq. 24 s.t. 16a–16d (+16g when a CLF builder is given), direct multiple shooting.
+
+    Decision variables w = [X(0..N), U(0..N−1), s]: s ≥ 0 is the CLF slack, penalised linearly
+    (an exact penalty: s = 0 whenever the CLF can hold) with weight ``clf_slack_weight``.
+    Parameters p = [x_k, x_ref window, u_ref window, Δû, ξ, E_e, E_r, ẋ̂_[−1], ẋ_ref, clf_on].
+    """
+
+    def __init__(
+        self,
+        s: MPCSettings,
+        R_sphere: float,
+        clf: ClfBuilder | None = None,
+        clf_slack_weight: float = 0.0,
+    ) -> None:
+        self.s = s
+        N = s.horizon
+        self._N = N
+        X = ca.SX.sym("X", 3, N + 1)
+        U = ca.SX.sym("U", 2, N)
+        slack = ca.SX.sym("s")
+        x0 = ca.SX.sym("x0", 3)
+        x_ref = ca.SX.sym("x_ref", 3, N + 1)
+        u_ref = ca.SX.sym("u_ref", 2, N)
+        du = ca.SX.sym("du_hat", 2)
+        xi = ca.SX.sym("xi")
+        E_e, E_r = ca.SX.sym("E_e", 3), ca.SX.sym("E_r", 3)
+        xdot_prev, xdot_ref = ca.SX.sym("xdot_prev", 3), ca.SX.sym("xdot_ref", 3)
+        clf_on = ca.SX.sym("clf_on")
+
+        def du_of(u):  # Δu(u) = Δû + [ξ v, 0]
+            return du + ca.vertcat(xi * u[0], 0)
+
+        def f(x, u):  # 16a: the adaptive kinematics of eq. 17
+            return f_adaptive(x, u, du_of(u), R_sphere)
+
+        Qm, Rm = ca.diag(s.Q), ca.diag(s.R)
+        J = 0
+        g = [X[:, 0] - x0]  # 16b
+        for i in range(N + 1):
+            e = X[:, i] - x_ref[:, i]
+            J += ca.mtimes([e.T, Qm, e])
+        for i in range(N):
+            eu = U[:, i] - du_of(U[:, i]) - u_ref[:, i]
+            J += ca.mtimes([eu.T, Rm, eu])
+            g.append(X[:, i + 1] - rk4_step(f, X[:, i], U[:, i], s.dt_s / s.substeps, s.substeps))
+        n_eq = 3 * (N + 1)
+        if clf is not None:
+            H = clf(f(X[:, 0], U[:, 0]), E_e, E_r, xdot_prev, xdot_ref)
+            g.append(clf_on * H + slack)  # soft 16g: H_clf + s ≥ 0
+            J += clf_slack_weight * slack
+        else:
+            J += slack  # keeps s pinned at its lower bound 0
+        self._has_clf = clf is not None
+
+        w = ca.vertcat(ca.vec(X), ca.vec(U), slack)
+        p = ca.vertcat(
+            x0, ca.vec(x_ref), ca.vec(u_ref), du, xi, E_e, E_r, xdot_prev, xdot_ref, clf_on
+        )
+        opts = {
+            "ipopt.max_iter": s.max_iter,
+            "ipopt.tol": s.tol,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "print_time": False,
+        }
+        self._solver = ca.nlpsol("tracking_nlp", "ipopt", {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)}, opts)
+        n_g = n_eq + (1 if clf is not None else 0)
+        self._lbg = np.zeros(n_g)
+        self._ubg = np.zeros(n_g)
+        if clf is not None:
+            self._ubg[-1] = np.inf
+        self._nX = 3 * (N + 1)
+        self._nU = 2 * N
+        self._predict = ca.Function(
+            "predict_one",
+            [X[:, 0], U[:, 0], du, xi],
+            [rk4_step(f, X[:, 0], U[:, 0], s.dt_s / s.substeps, s.substeps)],
+        )
+
+    @property
+    def horizon(self) -> int:
+        return self._N
+
+    def input_box(self, du_hat: np.ndarray, xi: float) -> tuple[np.ndarray, np.ndarray]:
+        """16d: the effective input u − Δu(u) stays in [u_min, u_max].
+
+        With Δu(u) = Δû + [ξ v, 0] that is a box on u: v ∈ [(v_min + Δv̂), (v_max + Δv̂)]/(1 − ξ),
+        q_r ∈ [q_min + Δq̂_r, q_max + Δq̂_r] (ξ = 0 gives the paper's 16d)."""
+        scale = np.array([1.0 / (1.0 - xi), 1.0])
+        return (self.s.u_min + du_hat) * scale, (self.s.u_max + du_hat) * scale
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        x_ref: np.ndarray,
+        u_ref: np.ndarray,
+        du_hat: np.ndarray,
+        xi: float,
+        clf_terms: ClfTerms | None,
+        X_guess: np.ndarray,
+        U_guess: np.ndarray,
+    ) -> NLPSolution:
+        N = self._N
+        z3 = np.zeros(3)
+        ct = clf_terms or ClfTerms(z3, z3, z3, z3, enabled=False)
+        p = np.concatenate(
+            [
+                x0,
+                x_ref.reshape(-1),  # row-major (N+1,3) == column-major (3,N+1)
+                u_ref.reshape(-1),
+                du_hat,
+                [xi],
+                ct.E_e,
+                ct.E_r,
+                ct.xdot_prev,
+                ct.xdot_ref,
+                [1.0 if (ct.enabled and self._has_clf) else 0.0],
+            ]
+        )
+        u_lo, u_hi = self.input_box(du_hat, xi)
+        lbx = np.concatenate([np.tile(self.s.x_min, N + 1), np.tile(u_lo, N), [0.0]])
+        ubx = np.concatenate([np.tile(self.s.x_max, N + 1), np.tile(u_hi, N), [np.inf]])
+        U0 = np.clip(U_guess, u_lo, u_hi)
+        w0 = np.concatenate([X_guess.reshape(-1), U0.reshape(-1), [0.0]])
+        t0 = time.perf_counter()
+        sol = self._solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+        solve_ms = 1e3 * (time.perf_counter() - t0)
+        st = self._solver.stats()
+        w = np.asarray(sol["x"]).reshape(-1)
+        X = w[: self._nX].reshape(N + 1, 3)
+        U = w[self._nX : self._nX + self._nU].reshape(N, 2)
+        slack = float(w[-1])
+        ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(w)))
+        stats = SolverStats(
+            status=str(st.get("return_status", "unknown")),
+            success=ok,
+            iterations=int(st.get("iter_count", 0)),
+            solve_ms=solve_ms,
+            clf_slack=slack if self._has_clf else 0.0,
+        )
+        return NLPSolution(X=X, U=U, slack=slack, stats=stats)
+
+    def predict_one(self, x: np.ndarray, u: np.ndarray, du_hat: np.ndarray, xi: float) -> np.ndarray:
+        """x(1|k) from x, u over one interval with the NLP's own integrator (used by fallbacks)."""
+        return np.asarray(self._predict(x, u, du_hat, xi)).reshape(-1)
+
+
+def align_heading(x_ref: np.ndarray, phi: float) -> np.ndarray:
+    """Shift the reference heading by a multiple of 2π so it starts within π of the robot's
+    continuous heading: the cost then never asks the robot to unwind a full turn."""
+    out = np.array(x_ref, dtype=float, copy=True)
+    out[:, 2] += 2.0 * np.pi * np.round((phi - out[0, 2]) / (2.0 * np.pi))
+    return out
+
+
+class RecedingHorizon:
+    """Reference windows, shifted warm start and the fallback policy around a TrackingNLP.
+
+    A failed solve never sends NaN: the command comes from the previous successful plan shifted
+    by the number of steps since it was made (holding its last input once exhausted), or a stop
+    [0, 0] when there is no plan yet.
+    """
+
+    def __init__(self, nlp: TrackingNLP, trajectory: Trajectory) -> None:
+        self.nlp = nlp
+        self.trajectory = trajectory
+        self.dt_s = nlp.s.dt_s
+        self.N = nlp.horizon
+        self.reset()
+
+    def reset(self) -> None:
+        self.X_plan: np.ndarray | None = None  # last successful plan
+        self.U_plan: np.ndarray | None = None
+        self.age = 0  # steps since that plan was made
+        self.failures = 0
+
+    def references(self, k: int, phi: float) -> tuple[np.ndarray, np.ndarray]:
+        t = (k + np.arange(self.N + 1)) * self.dt_s
+        x_ref = align_heading(self.trajectory.x_ref(t), phi)
+        return x_ref, self.trajectory.u_ref(t[:-1])
+
+    def _shifted(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Previous plan advanced by n steps, tails held at their last value."""
+        idx_x = np.minimum(np.arange(self.N + 1) + n, self.N)
+        idx_u = np.minimum(np.arange(self.N) + n, self.N - 1)
+        return self.X_plan[idx_x], self.U_plan[idx_u]
+
+    def plan(
+        self, x0: np.ndarray, k: int, du_hat: np.ndarray, xi: float, clf_terms: ClfTerms | None
+    ) -> tuple[np.ndarray, np.ndarray, SolverStats, bool]:
+        """Solve at step k; returns (X (N+1,3), U (N,2), stats, fallback)."""
+        x_ref, u_ref = self.references(k, float(x0[2]))
+        if self.X_plan is not None:
+            Xg, Ug = self._shifted(self.age + 1)
+            Xg = Xg + (x0 - Xg[0])  # translate the guess so it starts at the measured pose
+        else:
+            Xg, Ug = x_ref.copy(), u_ref.copy()
+            Xg[0] = x0
+        sol = self.nlp.solve(x0, x_ref, u_ref, du_hat, xi, clf_terms, Xg, Ug)
+        if sol.stats.success:
+            self.X_plan, self.U_plan, self.age = sol.X, sol.U, 0
+            return sol.X, sol.U, sol.stats, False
+        self.failures += 1
+        if self.X_plan is None:
+            U = np.zeros((self.N, 2))
+            X = np.repeat(np.asarray(x0, dtype=float)[None, :], self.N + 1, axis=0)
+            return X, U, sol.stats, True
+        self.age += 1
+        X, U = self._shifted(self.age)
+        return X, U, sol.stats, True
+
+
+class MPCPlanner:
+    """Plain MPC (eq. 24 with Δû = 0) and, with ``true_du``, the oracle MPC.
+
+    The oracle is not in the paper: its model gets the artificial module's true Δu =
+    [xi_v·v, dq_r] (v the decision variable), a lower bound for what adaptation can reach.
+    """
+
+    def __init__(
+        self,
+        settings: MPCSettings,
+        trajectory: Trajectory,
+        R: float,
+        true_du: tuple[float, float] | None = None,
+    ) -> None:
+        self.dt_s = settings.dt_s
+        self._rh = RecedingHorizon(TrackingNLP(settings, R), trajectory)
+        xi_v, dq_r = true_du if true_du is not None else (0.0, 0.0)
+        self._xi = float(xi_v)
+        self._du = np.array([0.0, float(dq_r)])
+
+    def reset(self, obs: Observation) -> None:
+        self._rh.reset()
+
+    def step(self, obs: Observation, k: int) -> PlannerOutput:
+        X, U, stats, fallback = self._rh.plan(np.asarray(obs.x, dtype=float), k, self._du, self._xi, None)
+        return PlannerOutput(
+            command=U[0].copy(),
+            prediction=X.copy(),
+            # the oracle knows Δu; report it where the adaptive planners report their estimate
+            du_hat=self._du + np.array([self._xi * U[0, 0], 0.0]),
+            solver=stats,
+            fallback=fallback,
+        )

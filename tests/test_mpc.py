@@ -1,0 +1,213 @@
+"""Plain MPC, the shared NLP, the planner configs and the factory's validation.
+
+Closed-loop checks run on a kinematic stand-in for the real loop (``simulate_standin``): eq. 2
+integrated at 50 Hz, the command passed through the artificial module [v_d(1−ξ), q_rd − dq_r]
+and a first-order lag (0.3 s on v, 0.2 s on q_r) mimicking the bottom controllers.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sphere_track.interfaces import Observation
+from sphere_track.model.kinematics import f_hat
+from sphere_track.planners import make_planner
+from sphere_track.trajectories import sine
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+R_SPHERE = 0.4
+PLANNERS = ("mpc", "anmpc_small", "anmpc_large", "vanmpc", "mpc_oracle")
+
+
+@lru_cache(maxsize=None)
+def _compose_dir() -> str:
+    """A config dir holding only the planner group and a two-line config.yaml, so the planner
+    configs compose while the rest of conf/ is still being written."""
+    d = Path(tempfile.mkdtemp(prefix="planner_conf_"))
+    (d / "planner").symlink_to(CONF / "planner", target_is_directory=True)
+    (d / "config.yaml").write_text("defaults:\n  - planner: mpc\n  - _self_\n")
+    return str(d)
+
+
+def planner_cfg(name: str, *overrides: str) -> dict:
+    """conf/planner/<name>.yaml composed by Hydra, as a plain dict."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=_compose_dir(), version_base=None):
+        cfg = compose(config_name="config", overrides=[f"planner={name}", *overrides])
+    return OmegaConf.to_container(cfg.planner, resolve=True)
+
+
+@lru_cache(maxsize=None)
+def sine_ref():
+    return sine(0.5, 2.0, 0.25, 12 * np.pi, R_SPHERE)
+
+
+def simulate_standin(planner, traj, xi_v: float = 0.0, dq_r: float = 0.0, n_steps: int | None = None) -> dict:
+    """Closed loop on the kinematic stand-in; returns per-planner-step logs (arrays)."""
+    dt_sim, per_step, tau = 0.02, 5, np.array([0.3, 0.2])
+    lag = np.exp(-dt_sim / tau)  # exact discretisation of the first-order lag
+    x, u_act = np.zeros(3), np.zeros(2)  # at rest at (0, 0), heading 0
+    n = n_steps or int(round(traj.t_end / planner.dt_s))
+    obs = Observation(0.0, x.copy(), np.zeros(4), np.zeros(4), u_act.copy())
+    planner.reset(obs)
+    log: dict[str, list] = {k: [] for k in ("t", "d", "cmd", "du_hat", "fallback", "slack", "clipped")}
+    for k in range(n):
+        t = k * planner.dt_s
+        out = planner.step(obs, k)
+        log["t"].append(t)
+        log["d"].append(math.hypot(*(x[:2] - traj.x_ref(t)[:2])))
+        log["cmd"].append(out.command.copy())
+        log["du_hat"].append(out.du_hat.copy())
+        log["fallback"].append(out.fallback)
+        log["slack"].append(out.solver.clf_slack)
+        log["clipped"].append(out.clipped)
+        target = np.array([out.command[0] * (1.0 - xi_v), out.command[1] - dq_r])
+        for _ in range(per_step):
+            u_act = lag * u_act + (1.0 - lag) * target
+            k1 = f_hat(x, u_act, R_SPHERE)
+            k2 = f_hat(x + dt_sim / 2 * k1, u_act, R_SPHERE)
+            k3 = f_hat(x + dt_sim / 2 * k2, u_act, R_SPHERE)
+            k4 = f_hat(x + dt_sim * k3, u_act, R_SPHERE)
+            x = x + dt_sim / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        obs = Observation((k + 1) * planner.dt_s, x.copy(), np.zeros(4), np.zeros(4), u_act.copy())
+    return {k: np.asarray(v) for k, v in log.items()}
+
+
+def rise_index(d: np.ndarray, threshold: float = 0.2) -> int | None:
+    """Index of t_r, the first step with distance below 0.2 m (Section IV.A)."""
+    below = np.nonzero(d < threshold)[0]
+    return int(below[0]) if below.size else None
+
+
+# --- configs and factory -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", PLANNERS)
+def test_planner_configs_compose_and_share_mpc_settings(name):
+    cfg = planner_cfg(name)
+    ref = planner_cfg("mpc")
+    assert cfg["name"] == name
+    for key in ("dt_s", "horizon", "Q", "R", "x_min", "x_max", "u_min", "u_max", "substeps", "solver"):
+        assert cfg[key] == ref[key], key
+    if cfg["kind"] in ("anmpc", "vanmpc"):
+        assert cfg["adaptive"] == planner_cfg("vanmpc")["adaptive"]
+
+
+def test_planner_configs_compose_against_the_project_config():
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import MissingConfigException
+    from omegaconf import OmegaConf
+
+    if not (CONF / "config.yaml").exists():
+        pytest.skip("conf/config.yaml not written yet")
+    try:
+        with initialize_config_dir(config_dir=str(CONF), version_base=None):
+            cfg = compose(config_name="config", overrides=["planner=vanmpc"])
+    except MissingConfigException as e:  # another group not written yet
+        pytest.skip(f"project config incomplete: {e}".splitlines()[0])
+    assert OmegaConf.to_container(cfg.planner)["kind"] == "vanmpc"
+
+
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("horizon", -3, "planner.horizon must be a positive integer (got -3)"),
+        ("horizon", 0, "planner.horizon"),
+        ("Q", [1.0, float("nan"), 1.0], "planner.Q"),
+        ("kind", "lqr", "planner.kind"),
+        ("solver", {"max_iter": 10, "tol": 1e-6, "bogus": 1}, "planner.solver.bogus"),
+        ("u_min", [2.0, -0.35], "planner.u_min"),
+    ],
+)
+def test_factory_rejects_bad_config(key, value, message):
+    cfg = planner_cfg("mpc")
+    cfg[key] = value
+    with pytest.raises(ValueError) as err:
+        make_planner(cfg, sine_ref(), R_SPHERE)
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_factory_rejects_bad_adaptive_config():
+    cfg = planner_cfg("vanmpc")
+    cfg["adaptive"]["gamma"] = 0.3
+    with pytest.raises(ValueError, match="planner.adaptive.gamma"):
+        make_planner(cfg, sine_ref(), R_SPHERE)
+    with pytest.raises(ValueError, match="oracle"):
+        make_planner(planner_cfg("mpc_oracle"), sine_ref(), R_SPHERE, None)
+
+
+# --- plain MPC -----------------------------------------------------------------------------
+
+
+def test_mpc_tracks_sine_on_flat_standin():
+    planner = make_planner(planner_cfg("mpc"), sine_ref(), R_SPHERE)
+    log = simulate_standin(planner, sine_ref())
+    i_r = rise_index(log["d"])
+    assert i_r is not None
+    assert log["d"][i_r:].mean() < 0.1
+    assert log["d"].max() < 0.6  # the heading-0 start costs a bounded detour, no divergence
+    assert not log["fallback"].any()
+    assert np.all(np.isfinite(log["cmd"]))
+    # 16d: commands inside the input box (Δû = 0)
+    assert log["cmd"][:, 0].min() >= -1e-6 and log["cmd"][:, 0].max() <= 1.0 + 1e-6
+    assert np.abs(log["cmd"][:, 1]).max() <= 0.35 + 1e-6
+
+
+def test_failed_solve_falls_back_to_finite_command():
+    cfg = planner_cfg("mpc", "planner.solver.max_iter=1")
+    planner = make_planner(cfg, sine_ref(), R_SPHERE)
+    log = simulate_standin(planner, sine_ref(), n_steps=5)
+    assert log["fallback"].all()  # IPOPT cannot converge in one iteration
+    assert np.all(np.isfinite(log["cmd"]))
+    np.testing.assert_allclose(log["cmd"][0], [0.0, 0.0])  # no plan yet: stop
+    assert planner._rh.failures == 5
+
+
+def test_fallback_uses_shifted_previous_plan():
+    planner = make_planner(planner_cfg("mpc"), sine_ref(), R_SPHERE)
+    obs = Observation(0.0, np.zeros(3), np.zeros(4), np.zeros(4), np.zeros(2))
+    planner.reset(obs)
+    first = planner.step(obs, 0)
+    assert first.solver.success and not first.fallback
+    assert first.prediction.shape == (planner._rh.N + 1, 3)
+    # force failures from now on: the command walks along the stored plan
+    planner._rh.nlp._solver = _FailingSolver(planner._rh.nlp._solver)
+    out1 = planner.step(obs, 1)
+    out2 = planner.step(obs, 2)
+    assert out1.fallback and out2.fallback
+    U_plan = planner._rh.U_plan
+    np.testing.assert_allclose(out1.command, U_plan[1])
+    np.testing.assert_allclose(out2.command, U_plan[2])
+
+
+class _FailingSolver:
+    """Wraps a CasADi nlpsol and reports failure with NaN primal values."""
+
+    def __init__(self, solver):
+        self._solver = solver
+
+    def __call__(self, **kw):
+        sol = self._solver(**kw)
+        return {"x": np.full(np.asarray(sol["x"]).shape, np.nan)}
+
+    def stats(self):
+        return {"success": False, "return_status": "Forced_Failure", "iter_count": 0}
+
+
+def test_oracle_matches_mpc_without_uncertainty_and_beats_it_with():
+    traj = sine_ref()
+    n = 150
+    mpc_dv = simulate_standin(make_planner(planner_cfg("mpc"), traj, R_SPHERE), traj, xi_v=0.2, n_steps=n)
+    ora_dv = simulate_standin(
+        make_planner(planner_cfg("mpc_oracle"), traj, R_SPHERE, {"xi_v": 0.2, "dq_r": 0.0}), traj, xi_v=0.2, n_steps=n
+    )
+    assert ora_dv["d"][50:].mean() < 0.5 * mpc_dv["d"][50:].mean()
+    np.testing.assert_allclose(ora_dv["du_hat"][:, 0], 0.2 * ora_dv["cmd"][:, 0])
