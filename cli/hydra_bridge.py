@@ -24,11 +24,26 @@ def conf_dir() -> Path:
 
 
 def group_choices() -> dict[str, list[str]]:
-    """Each config group with its options, from the files in conf/ (subfolders of shared parts skipped)."""
+    """Each config group with its options, from the files in conf/ (subfolders holding shared
+    parts are not options, and empty groups are left out)."""
     root = conf_dir()
     out = {}
     for group in sorted(p for p in root.iterdir() if p.is_dir() and p.name != "hydra"):
-        out[group.name] = sorted(f.stem for f in group.glob("*.yaml"))
+        choices = sorted(f.stem for f in group.glob("*.yaml"))
+        if choices:
+            out[group.name] = choices
+    return out
+
+
+def group_defaults() -> dict[str, str]:
+    """The option each group takes when not overridden (conf/config.yaml's defaults list)."""
+    defaults = OmegaConf.load(conf_dir() / "config.yaml").get("defaults", [])
+    out = {}
+    for entry in defaults:
+        if isinstance(entry, DictConfig) or isinstance(entry, dict):
+            for key, value in entry.items():
+                if not str(key).startswith("override") and value is not None:
+                    out[str(key)] = str(value)
     return out
 
 
@@ -40,6 +55,10 @@ def _one_line(exc: BaseException) -> str:
         group, name = missing.groups()
         choices = group_choices().get(group, [])
         return f"unknown {group} '{name}' (choose from: {', '.join(choices)})"
+    unknown = re.search(r"Could not override '([^']+)'", text)
+    if unknown and "To append to your config" in text:
+        key = unknown.group(1)
+        return f"unknown key '{key}' (see `sphere-track config` for the keys; +{key}=... adds a new one)"
     text = " ".join(line.strip() for line in text.splitlines() if line.strip())
     text = re.sub(r"\s*full_key: .*$", "", text)
     return text

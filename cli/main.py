@@ -15,7 +15,15 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from cli.hydra_bridge import UserError, compose, conf_dir, group_choices, sweep_jobs, validate
+from cli.hydra_bridge import (
+    UserError,
+    compose,
+    conf_dir,
+    group_choices,
+    group_defaults,
+    sweep_jobs,
+    validate,
+)
 
 app = typer.Typer(
     name="sphere-track",
@@ -44,10 +52,12 @@ def _run_help() -> str:
         "  Run one experiment (or, with -m, a Hydra multirun sweep) composed from conf/.",
         "  Every argument is a Hydra override: group=option, key=value, +new.key=value.",
         "",
-        "Config groups (default first where set in conf/config.yaml):",
+        "Config groups (* marks the default):",
     ]
+    defaults = group_defaults()
     for group, choices in group_choices().items():
-        lines.append(f"  {group:<12} {', '.join(choices)}")
+        marked = [f"{c}*" if defaults.get(group) == c else c for c in choices]
+        lines.append(f"  {group:<12} {', '.join(marked)}")
     lines += [
         "",
         "Common keys:",

@@ -1,7 +1,7 @@
 # sphere-track: the default experiment. Every group below is a folder of conf/; override any of them
 # on the command line, e.g. `sphere-track run planner=vanmpc trajectory=gerono seed=3`.
 defaults:
-  - planner: mpc
+  - planner: vanmpc
   - terrain: flat
   - trajectory: sine
   - uncertainty: dv02

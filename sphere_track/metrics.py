@@ -8,7 +8,9 @@ Precise definitions (the paper names the indicators; where it leaves the definit
 stated here and its parameters live in ``conf/metrics/paper.yaml``):
 
 - distance d(t) = ‖(X, Y)(t) − (X_ref, Y_ref)(t)‖, sampled at the bottom-controller rate (50 Hz);
-- t_r: the first sample time with d < 0.2 m;
+- t_r: the first time the distance *falls* below 0.2 m: the first sample with d < 0.2 m that
+  follows a sample with d ≥ 0.2 m (the robot starts on the reference's start, so d(0) = 0 and the
+  curve first rises; a run whose distance never reaches 0.2 m has t_r = 0);
 - d_m: the mean of d over the whole run;
 - d_mr: the mean of d over t ≥ t_r;
 - d_fp: the value of the first local maximum of d whose topographic prominence is at least
@@ -50,9 +52,14 @@ def distance(pos: np.ndarray, ref_pos: np.ndarray) -> np.ndarray:
 
 
 def rise_time(t: np.ndarray, d: np.ndarray, threshold: float = 0.2) -> float | None:
-    """t_r: first time d < threshold."""
-    idx = np.flatnonzero(d < threshold)
-    return float(t[idx[0]]) if idx.size else None
+    """t_r: first time d falls below ``threshold`` (a downward crossing); t[0] if d never reaches
+    it, None if d never falls back below it."""
+    above = d >= threshold
+    if not np.any(above):
+        return float(t[0]) if t.size else None
+    first_above = int(np.argmax(above))
+    below_after = np.flatnonzero(~above[first_above:])
+    return float(t[first_above + below_after[0]]) if below_after.size else None
 
 
 def mean_distance(d: np.ndarray) -> float | None:

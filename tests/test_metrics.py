@@ -21,12 +21,17 @@ def test_rise_mean_and_first_peak():
     d = d + 0.1 * np.exp(-((T - 15.0) ** 2))
     pos, ref = _run_with_distance(d)
     ind = metrics.indicators(T, pos, ref)
-    t_expected = T[np.flatnonzero(d < 0.2)[0]]
+    t_expected = T[np.flatnonzero((d < 0.2) & (T > 2.0))[0]]  # the fall, not the start at d = 0
     assert ind.t_r == pytest.approx(t_expected)
     assert ind.d_m == pytest.approx(np.mean(d))
     assert ind.d_mr == pytest.approx(np.mean(d[T >= t_expected]))
     assert ind.d_fp == pytest.approx(0.8, abs=1e-3)
     assert ind.e_rmsv is None and ind.t_re is None
+
+
+def test_rise_time_is_zero_when_distance_never_reaches_threshold():
+    pos, ref = _run_with_distance(0.05 + 0.0 * T)
+    assert metrics.indicators(T, pos, ref).t_r == 0.0
 
 
 def test_none_when_distance_never_falls_below_threshold():
