@@ -1,7 +1,7 @@
 """`sphere-track`: run experiments, print configs (and, as they land: report, paper, bench).
 
 Exit codes: 0 success; 1 a run failed (a bug or a numerical failure: see run.log); 2 bad input
-(unknown group option or key, wrong type or value); 130 interrupted (Ctrl-C or SIGTERM; the run's
+(unknown group option or key, wrong type or value); 3 the robot link was lost; 130 interrupted (Ctrl-C or SIGTERM; the run's
 metrics.json says ``complete: false``).
 """
 
@@ -37,6 +37,7 @@ err = Console(stderr=True)
 out = Console()
 
 EXIT_BAD_INPUT = 2
+EXIT_LINK_LOST = 3
 EXIT_INTERRUPTED = 130
 
 
@@ -79,7 +80,7 @@ def _run_help() -> str:
         "  sphere-track run planner=mpc trajectory=gerono trajectory.t_end=20 hydra.run.dir=/tmp/r1",
         "  sphere-track run -m planner=mpc,vanmpc 'seed=range(0,3)'",
         "",
-        "Exit codes: 0 ok, 1 run failed, 2 bad input, 130 interrupted.",
+        "Exit codes: 0 ok, 1 run failed, 2 bad input, 3 robot link lost, 130 interrupted.",
     ]
     return "\n".join(lines)
 
@@ -134,11 +135,15 @@ def run(
 
     signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     sys.argv = ["sphere-track", *(["--multirun"] if multirun else []), *overrides]
+    from cli.task import LinkLostExit
+
     try:
         _entry()
     except KeyboardInterrupt:
         err.print("interrupted: metrics.json written with complete: false")
         raise typer.Exit(EXIT_INTERRUPTED)
+    except LinkLostExit as exc:
+        _fail(f"robot link lost: {exc} (metrics.json written with complete: false)", EXIT_LINK_LOST)
     if not multirun and result:
         _print_indicators(result)
 
@@ -155,6 +160,9 @@ def config(ctx: typer.Context) -> None:
         out.print(OmegaConf.to_yaml(cfg, resolve=True), highlight=False, markup=False, end="")
     except UserError as exc:
         _fail(str(exc))
+
+
+# --- commands that live in modules of their own register here (one line each) ---
 
 
 def main(argv: Optional[list[str]] = None) -> None:

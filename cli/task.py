@@ -38,11 +38,17 @@ def _versions() -> dict[str, str]:
     return out
 
 
+class LinkLostExit(BaseException):
+    """Carries a lost robot link out of Hydra's task wrapper (which would turn an Exception into
+    exit code 1) to the CLI, which reports it in one line with exit code 3."""
+
+
 def run_task(cfg: DictConfig) -> dict:
     """Build, run, and write metrics.json (and run.mcap) into Hydra's output dir."""
     from hydra.core.hydra_config import HydraConfig
 
     from sphere_track.experiment import build, run, write_metrics
+    from sphere_track.interfaces import LinkLost
 
     plain = to_plain(cfg)
     out_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -71,10 +77,12 @@ def run_task(cfg: DictConfig) -> dict:
         task = bar.add_task(label, total=t_end)
         try:
             result = run(components, log=writer, progress=lambda t: bar.update(task, completed=min(t, t_end)))
-        except KeyboardInterrupt as exc:
+        except (KeyboardInterrupt, LinkLost) as exc:
             partial = getattr(exc, "result", None)
             if partial is not None:
                 write_metrics(out_dir / "metrics.json", partial.metrics)
+            if isinstance(exc, LinkLost):
+                raise LinkLostExit(str(exc)) from None
             raise
         finally:
             if writer is not None:

@@ -19,7 +19,7 @@ import numpy as np
 from sphere_track import metrics
 from sphere_track.backends import make_backend
 from sphere_track.control import make_bottom_controllers
-from sphere_track.interfaces import Backend, BottomController, Observation, Planner, PlannerOutput
+from sphere_track.interfaces import Backend, BottomController, LinkLost, Observation, Planner, PlannerOutput
 from sphere_track.model.params import RobotParams
 from sphere_track.planners import make_planner
 from sphere_track.records import Records
@@ -89,9 +89,7 @@ def build(cfg: Mapping) -> Components:
         raise ValueError(
             f"planner.dt_s ({planner.dt_s}) must be a whole multiple of controller.dt_s ({control_dt})"
         )
-    if cfg["terrain"]["name"] != "flat":
-        raise ValueError(f"unknown terrain {cfg['terrain']['name']!r} (choose: flat)")
-    backend = make_backend(cfg["backend"], robot)
+    backend = make_backend(cfg["backend"], robot, terrain=cfg["terrain"], seed=seed)
     labels = {
         "planner": cfg["planner"]["name"],
         "terrain": cfg["terrain"]["name"],
@@ -120,8 +118,10 @@ class _NullLog:
         return lambda *args, **kwargs: None
 
 
-def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray) -> None:
+def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_region: str | None) -> None:
     t = obs.t_s
+    if obs.region != last_region:  # region changes matter (varied terrain); log only the changes
+        log.scalars("/terrain/region", t, {"region": obs.region})
     log.robot_pose(t, *obs.x)
     log.reference_pose(t, *ref)
     log.transform(t, *obs.x)
@@ -191,8 +191,9 @@ def summarize(c: Components, rec: Records, wall_s: float, complete: bool) -> dic
 
 
 def run(c: Components, log=None, progress: Callable[[float], None] | None = None) -> RunResult:
-    """Run the closed loop to the trajectory's end. On KeyboardInterrupt the partial result is
-    attached to the exception (``exc.result``) with ``complete: false`` and the exception re-raised."""
+    """Run the closed loop to the trajectory's end. On KeyboardInterrupt or LinkLost the partial
+    result is attached to the exception (``exc.result``) with ``complete: false`` and the exception
+    re-raised, so the caller writes what there is and exits with its code."""
     log = log if log is not None else _NullLog()
     rec = Records()
     wall0 = time.perf_counter()
@@ -214,12 +215,15 @@ def run(c: Components, log=None, progress: Callable[[float], None] | None = None
             for _ in range(n_sub):                              # HSMC + HTSMC, 50 Hz
                 tau = c.controllers.torque(obs.q, obs.qdot, command)
                 ref = c.trajectory.x_ref(obs.t_s)
+                _log_sample(log, obs, ref, tau, rec.region[-1] if rec.region else None)
                 rec.sample(obs, ref, tau, out, du_true)
-                _log_sample(log, obs, ref, tau)
                 obs = c.backend.apply(tau, c.control_dt_s)      # plant (or robot) over 20 ms
+            link = c.backend.stats()
+            if link:
+                log.scalars("/link/stats", obs.t_s, link)
             if progress is not None:
                 progress(obs.t_s)
-    except KeyboardInterrupt as exc:
+    except (KeyboardInterrupt, LinkLost) as exc:
         exc.result = RunResult(summarize(c, rec, time.perf_counter() - wall0, False), rec)
         raise
     finally:

@@ -56,6 +56,10 @@ class PlannerOutput:
     clipped: int = 0  # adaptive-state clip events in this step (Ŵ, normaliser)
 
 
+class LinkLost(RuntimeError):
+    """The backend lost its link to the robot (no valid state frame within the timeout)."""
+
+
 class Planner(Protocol):
     dt_s: float
 
@@ -74,3 +78,7 @@ class Backend(Protocol):
     def apply(self, tau: np.ndarray, dt_s: float) -> Observation: ...
 
     def close(self) -> None: ...
+
+    def stats(self) -> dict[str, float]:
+        """Counters worth logging (e.g. link statistics); an empty dict when there are none."""
+        ...

@@ -1,5 +1,20 @@
-"""Backends: where torques go and observations come from (simulation now, the robot later)."""
+"""Backends: where torques go and observations come from (the simulated sphere, or the robot)."""
 
-from sphere_track.backends.sim import SimBackend, make_backend
+from __future__ import annotations
 
-__all__ = ["SimBackend", "make_backend"]
+from collections.abc import Mapping
+
+from sphere_track.interfaces import Backend
+from sphere_track.model.params import RobotParams
+
+BACKENDS = ("sim",)
+
+
+def make_backend(cfg: Mapping, robot: RobotParams, terrain: Mapping, seed: int) -> Backend:
+    """Build the backend named by ``cfg['name']``."""
+    name = cfg["name"]
+    if name == "sim":
+        from sphere_track.backends.sim import make_sim_backend
+
+        return make_sim_backend(cfg, robot, terrain, seed)
+    raise ValueError(f"unknown backend {name!r} (choose: {', '.join(BACKENDS)})")

@@ -39,11 +39,12 @@ class SimBackend:
     def close(self) -> None:
         pass
 
+    def stats(self) -> dict[str, float]:
+        return {}
 
-def make_backend(cfg: Mapping, robot: RobotParams) -> SimBackend:
-    """Build the backend named by ``cfg['name']`` (only ``sim`` so far)."""
-    if cfg["name"] != "sim":
-        raise ValueError(f"unknown backend {cfg['name']!r} (choose: sim)")
+
+def make_sim_backend(cfg: Mapping, robot: RobotParams, terrain: Mapping, seed: int) -> SimBackend:
+    """The simulated backend for the ``sim`` backend group (terrain and seed reach the plant only)."""
     method = cfg["method"]
     if method not in _METHODS:
         raise ValueError(f"backend.method must be one of {', '.join(_METHODS)} (got {method!r})")
@@ -51,5 +52,7 @@ def make_backend(cfg: Mapping, robot: RobotParams) -> SimBackend:
         value = cfg[key]
         if not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
             raise ValueError(f"backend.{key} must be a positive number (got {value!r})")
+    if terrain["name"] != "flat":
+        raise ValueError(f"unknown terrain {terrain['name']!r} (choose: flat)")
     plant = SpherePlant(robot, rtol=float(cfg["rtol"]), atol=float(cfg["atol"]), method=method)
     return SimBackend(plant, robot.R)
