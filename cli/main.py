@@ -85,10 +85,6 @@ def _run_help() -> str:
     return "\n".join(lines)
 
 
-def _sigterm_as_interrupt(signum, frame):  # SIGTERM stops a run like Ctrl-C: metrics complete=false
-    raise KeyboardInterrupt
-
-
 def _print_indicators(metrics: dict) -> None:
     table = Table(title=f"{metrics['planner']} · {metrics['terrain']} · {metrics['trajectory']} · "
                   f"{metrics['uncertainty']} · seed {metrics['seed']}")
@@ -125,7 +121,7 @@ def run(
         _fail(str(exc))
     import hydra
 
-    from cli.task import run_task
+    from cli.task import request_stop, run_task
 
     result: dict = {}
 
@@ -133,7 +129,9 @@ def run(
     def _entry(cfg):
         result.update(run_task(cfg) or {})
 
-    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    # Ctrl-C and SIGTERM stop a run at the next planner step: metrics complete=false, exit 130.
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
     sys.argv = ["sphere-track", *(["--multirun"] if multirun else []), *overrides]
     from cli.task import LinkLostExit
 

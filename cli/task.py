@@ -6,6 +6,7 @@ import logging
 import os
 import platform
 import subprocess
+import threading
 from importlib import metadata
 from pathlib import Path
 
@@ -14,6 +15,17 @@ from omegaconf import DictConfig, OmegaConf
 from cli.hydra_bridge import to_plain
 
 log = logging.getLogger("sphere_track")
+
+STOP = threading.Event()
+
+
+def request_stop(signum, frame) -> None:
+    """SIGINT/SIGTERM handler: ask the loop to stop at the next planner step (a second signal
+    stops at once). Raising from the handler would land inside IPOPT, which CasADi turns into a
+    failed solve and carries on."""
+    if STOP.is_set():
+        raise KeyboardInterrupt
+    STOP.set()
 
 
 def _git_commit() -> str:
@@ -76,7 +88,10 @@ def run_task(cfg: DictConfig) -> dict:
     ) as bar:
         task = bar.add_task(label, total=t_end)
         try:
-            result = run(components, log=writer, progress=lambda t: bar.update(task, completed=min(t, t_end)))
+            result = run(
+                components, log=writer, should_stop=STOP.is_set,
+                progress=lambda t: bar.update(task, completed=min(t, t_end)),
+            )
         except (KeyboardInterrupt, LinkLost) as exc:
             partial = getattr(exc, "result", None)
             if partial is not None:

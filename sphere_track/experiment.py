@@ -190,10 +190,17 @@ def summarize(c: Components, rec: Records, wall_s: float, complete: bool) -> dic
     return {k: out[k] for k in METRIC_KEYS}
 
 
-def run(c: Components, log=None, progress: Callable[[float], None] | None = None) -> RunResult:
+def run(
+    c: Components,
+    log=None,
+    progress: Callable[[float], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> RunResult:
     """Run the closed loop to the trajectory's end. On KeyboardInterrupt or LinkLost the partial
     result is attached to the exception (``exc.result``) with ``complete: false`` and the exception
-    re-raised, so the caller writes what there is and exits with its code."""
+    re-raised, so the caller writes what there is and exits with its code. ``should_stop`` is
+    polled once per planner step: a stop request (Ctrl-C, SIGTERM) is honoured between steps,
+    because a signal that lands inside IPOPT is swallowed by CasADi as a failed solve."""
     log = log if log is not None else _NullLog()
     rec = Records()
     wall0 = time.perf_counter()
@@ -205,6 +212,8 @@ def run(c: Components, log=None, progress: Callable[[float], None] | None = None
         obs = c.backend.reset(c.initial_pose)
         c.planner.reset(obs)
         for k in range(n_plan):
+            if should_stop is not None and should_stop():
+                raise KeyboardInterrupt
             t0 = time.perf_counter()
             out = c.planner.step(obs, k)                       # instruction planner, 10 Hz
             step_ms = (time.perf_counter() - t0) * 1000.0

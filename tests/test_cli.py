@@ -94,7 +94,8 @@ def test_bad_sweep_value_is_caught_before_any_job(tmp_path):
     assert not (tmp_path / "s").exists()
 
 
-def test_ctrl_c_stops_cleanly_with_incomplete_metrics(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_stops_cleanly_with_incomplete_metrics(tmp_path, sig):
     run_dir = tmp_path / "int"
     proc = subprocess.Popen([EXE, "run", "planner=mpc", f"hydra.run.dir={run_dir}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
@@ -104,7 +105,7 @@ def test_ctrl_c_stops_cleanly_with_incomplete_metrics(tmp_path):
             time.sleep(0.1)
         assert (run_dir / "run.mcap").exists(), "the run never started"
         time.sleep(1.5)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         _, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -114,3 +115,7 @@ def test_ctrl_c_stops_cleanly_with_incomplete_metrics(tmp_path):
     assert m["complete"] is False
     assert 0 < m["sim_time_s"] < 37.0
     assert "Traceback" not in stderr
+    from sphere_track.log import read_run
+
+    log = read_run(run_dir / "run.mcap")  # closed and readable after the stop
+    assert log.complete_file and len(log.topics["/robot/pose"]) > 0
