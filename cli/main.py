@@ -85,19 +85,35 @@ def _run_help() -> str:
     return "\n".join(lines)
 
 
-def _print_indicators(metrics: dict) -> None:
-    table = Table(title=f"{metrics['planner']} · {metrics['terrain']} · {metrics['trajectory']} · "
-                  f"{metrics['uncertainty']} · seed {metrics['seed']}")
-    for key in ("t_r", "d_m", "d_mr", "d_fp", "e_rmsv", "e_rmsq", "t_re", "e_rmser", "planner_ms_p50",
-                "solver_failures"):
-        table.add_column(key, justify="right")
-    row = []
-    for key in ("t_r", "d_m", "d_mr", "d_fp", "e_rmsv", "e_rmsq", "t_re", "e_rmser", "planner_ms_p50",
-                "solver_failures"):
+_INDICATOR_ROWS = (
+    ("t_r", "s", "first fall of the distance below 0.2 m"),
+    ("d_m", "m", "mean distance"),
+    ("d_mr", "m", "mean distance after t_r"),
+    ("d_fp", "m", "first peak of the distance"),
+    ("e_rmsv", "m/s", "fluctuation of the estimate Δv̂"),
+    ("e_rmsq", "rad", "fluctuation of the estimate Δq̂_r"),
+    ("t_re", "s", "first zero of the relative error"),
+    ("e_rmser", "", "RMS of the estimate's relative error"),
+    ("planner_ms_p50", "ms", "planner step, median"),
+    ("solver_failures", "", "failed solves (fallback commands)"),
+)
+
+
+def _print_indicators(metrics: dict, run_dir: str | None = None) -> None:
+    title = (f"{metrics['planner']} · {metrics['terrain']} · {metrics['trajectory']} · "
+             f"{metrics['uncertainty']} · seed {metrics['seed']}")
+    table = Table(title=title, title_justify="left")
+    table.add_column("indicator")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    table.add_column("meaning", style="dim")
+    for key, unit, meaning in _INDICATOR_ROWS:
         v = metrics[key]
-        row.append("None" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v)))
-    table.add_row(*row)
+        text = "None" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
+        table.add_row(key, text, unit, meaning)
     out.print(table)
+    if run_dir:
+        out.print(f"run dir: {run_dir}", highlight=False)
 
 
 @app.command(
@@ -127,7 +143,10 @@ def run(
 
     @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
     def _entry(cfg):
+        from hydra.core.hydra_config import HydraConfig
+
         result.update(run_task(cfg) or {})
+        result["_run_dir"] = HydraConfig.get().runtime.output_dir
 
     # Ctrl-C and SIGTERM stop a run at the next planner step: metrics complete=false, exit 130.
     signal.signal(signal.SIGINT, request_stop)
@@ -143,7 +162,7 @@ def run(
     except LinkLostExit as exc:
         _fail(f"robot link lost: {exc} (metrics.json written with complete: false)", EXIT_LINK_LOST)
     if not multirun and result:
-        _print_indicators(result)
+        _print_indicators(result, result.get("_run_dir"))
 
 
 @app.command(
