@@ -30,7 +30,7 @@ class Observation:
     q: np.ndarray  # (4,) joints
     qdot: np.ndarray  # (4,) joint rates
     u: np.ndarray  # (2,) measured inputs [v, q_r] (v = R * theta_dot)
-    region: str = ""  # terrain region the robot is in ("" when the terrain has one region)
+    region: str = ""  # terrain region the robot is in (the terrain name when it has one region)
 
 
 @dataclass

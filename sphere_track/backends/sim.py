@@ -10,6 +10,7 @@ import numpy as np
 from sphere_track.interfaces import Observation
 from sphere_track.model.params import RobotParams
 from sphere_track.plant.plant import PlantState, SpherePlant
+from sphere_track.terrain import Terrain, make_terrain
 
 _METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 
@@ -17,9 +18,11 @@ _METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 class SimBackend:
     """Integrates the plant over each control interval with the torque held (zero-order hold)."""
 
-    def __init__(self, plant: SpherePlant, R: float) -> None:
+    def __init__(self, plant: SpherePlant, R: float, terrain: Terrain | None = None, floor: str = "flat") -> None:
         self._plant = plant
         self._R = R
+        self._terrain = terrain
+        self._floor = floor  # the region label when there is no terrain model (the nominal floor)
 
     def _observe(self, s: PlantState) -> Observation:
         return Observation(
@@ -28,6 +31,7 @@ class SimBackend:
             q=np.array(s.q, dtype=float),
             qdot=np.array(s.qdot, dtype=float),
             u=np.array([self._R * s.qdot[0], s.q[2]]),
+            region=self._floor if self._terrain is None else self._terrain.region(s.pose[0], s.pose[1]),
         )
 
     def reset(self, pose: np.ndarray) -> Observation:
@@ -52,7 +56,6 @@ def make_sim_backend(cfg: Mapping, robot: RobotParams, terrain: Mapping, seed: i
         value = cfg[key]
         if not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
             raise ValueError(f"backend.{key} must be a positive number (got {value!r})")
-    if terrain["name"] != "flat":
-        raise ValueError(f"unknown terrain {terrain['name']!r} (choose: flat)")
-    plant = SpherePlant(robot, rtol=float(cfg["rtol"]), atol=float(cfg["atol"]), method=method)
-    return SimBackend(plant, robot.R)
+    model_terrain = make_terrain(terrain, robot, seed)  # None: the nominal flat floor, nothing added
+    plant = SpherePlant(robot, rtol=float(cfg["rtol"]), atol=float(cfg["atol"]), method=method, terrain=model_terrain)
+    return SimBackend(plant, robot.R, model_terrain, floor=str(terrain["name"]))

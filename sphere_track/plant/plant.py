@@ -8,12 +8,18 @@ as the 50 Hz bottom controllers apply it) and ``scipy.integrate.solve_ivp`` inte
 
 The right-hand side is one CasADi Function of one stacked vector, built once per plant: a single
 dense input keeps the per-call overhead (the dominant cost at these sizes) low.
+
+With a ``Terrain`` (``sphere_track.terrain``) the plant is the paper's *real* model: the
+terrain's generalised force enters eq. 11 beside E τ, and its realised kinematics (slip, creep:
+the Δδ of eq. 14) replace eq. 2 in the pose rate. Both are folded into the same compiled RHS;
+the only per-call input from Python is the terrain's time-indexed disturbance n(t).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -22,10 +28,15 @@ from scipy.integrate import solve_ivp
 from sphere_track.model.dynamics import EulerLagrangeModel
 from sphere_track.model.params import RobotParams
 
+if TYPE_CHECKING:
+    from sphere_track.terrain.base import Terrain
+
 GeneralizedForce = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """Hook (t, pose, q, q̇, τ) -> (4,) generalised force added to E τ (terrain effects)."""
 
 _N_STATE = 11
+_N_NOISE = 2  # terrain disturbance channels (sphere_track.terrain.base.N_NOISE)
+_N_Z = _N_STATE + 2 + 4 + _N_NOISE  # [s, τ, Q_extra, n]
 _METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 
 
@@ -43,16 +54,21 @@ class PlantState:
         return float(self.R * self.qdot[0])
 
 
-def rhs_function(model: EulerLagrangeModel) -> ca.Function:
-    """ṡ = f([s, τ, Q_extra]) as one SX Function (eq. 2 + eq. 3)."""
+def rhs_function(model: EulerLagrangeModel, terrain: Terrain | None = None) -> ca.Function:
+    """ṡ = f([s, τ, Q_extra, n]) as one SX Function: eq. 2 + eq. 3 (nominal), or with a
+    terrain the real eq. 11 (Q_terrain added to E τ) and eq. 14 (realised pose rate)."""
     R = model.params.R
-    z = ca.SX.sym("z", _N_STATE + 2 + 4)
+    z = ca.SX.sym("z", _N_Z)
     q, qdot, pose = z[0:4], z[4:8], z[8:11]
-    tau, extra = z[11:13], z[13:17]
+    tau, extra, noise = z[11:13], z[13:17], z[17:19]
+    if terrain is None:
+        v = R * qdot[0]
+        phi = pose[2]
+        pose_dot = ca.vertcat(v * ca.cos(phi), v * ca.sin(phi), v * ca.tan(q[2]) / R)
+    else:
+        Q_terrain, pose_dot, _ = terrain.symbolic(pose, q, qdot, tau, noise)
+        extra = extra + Q_terrain
     qddot = model.qddot_fn(q, qdot, tau, extra)
-    v = R * qdot[0]
-    phi = pose[2]
-    pose_dot = ca.vertcat(v * ca.cos(phi), v * ca.sin(phi), v * ca.tan(q[2]) / R)
     return ca.Function("sphere_rhs", [z], [ca.vertcat(qdot, qddot, pose_dot)], ["z"], ["sdot"])
 
 
@@ -66,6 +82,7 @@ class SpherePlant:
         atol: float = 1e-8,
         method: str = "RK45",
         generalized_force: GeneralizedForce | None = None,
+        terrain: Terrain | None = None,
     ) -> None:
         if method not in _METHODS:
             raise ValueError(f"method must be one of {', '.join(_METHODS)} (got {method!r})")
@@ -75,8 +92,9 @@ class SpherePlant:
         self.model = EulerLagrangeModel(params)
         self.rtol, self.atol, self.method = float(rtol), float(atol), method
         self.generalized_force = generalized_force
-        self._rhs = rhs_function(self.model)
-        self._z = np.zeros(_N_STATE + 6)  # reused input buffer [s, τ, Q_extra]
+        self.terrain = terrain
+        self._rhs = rhs_function(self.model, terrain)
+        self._z = np.zeros(_N_Z)  # reused input buffer [s, τ, Q_extra, n]
         self._t = 0.0
         self._s = np.zeros(_N_STATE)
 
@@ -136,6 +154,8 @@ class SpherePlant:
             if extra.shape != (4,):
                 raise ValueError(f"generalized_force must return shape (4,) (got {extra.shape})")
             z[13:17] = extra
+        if self.terrain is not None:
+            z[17:19] = self.terrain.noise(t)  # a function of t alone: same for any step sequence
         sdot = np.asarray(self._rhs(z)).ravel()
         if not np.all(np.isfinite(sdot)):
             raise FloatingPointError(f"non-finite state derivative at t = {t:.4f} s (state {s.tolist()})")

@@ -1,0 +1,54 @@
+"""Seeded band-limited disturbance: a unit-variance Ornstein–Uhlenbeck process, a function of time.
+
+The process is sampled exactly on a fixed grid t_k = k·Δ,
+
+    n_{k+1} = a n_k + √(1 − a²) ξ_k,   a = exp(−Δ/τ_c),   ξ_k ~ N(0, 1),   n_0 ~ N(0, 1),
+
+(stationary, unit variance, correlation exp(−|t|/τ_c), i.e. a first-order low-pass with corner
+1/(2π τ_c)) and read between grid points by linear interpolation. The samples depend only on the
+seed and k — never on how often or in which order the integrator asks — so every planner run at
+the same seed meets the same ground. The grid grows lazily, in order, in fixed-size blocks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_BLOCK = 4096
+_STREAM = 0x7E22A1  # keeps the terrain's stream apart from any other use of the run seed
+
+
+class OUDisturbance:
+    def __init__(self, seed: int, corr_time_s: float, channels: int = 2, dt_s: float = 0.02) -> None:
+        if not (math.isfinite(corr_time_s) and corr_time_s > 0):
+            raise ValueError(f"terrain.disturbance_corr_time_s must be > 0 (got {corr_time_s!r})")
+        self.seed, self.corr_time_s, self.channels, self.dt_s = int(seed), float(corr_time_s), int(channels), float(dt_s)
+        self._rng = np.random.default_rng([self.seed, _STREAM])
+        self._a = math.exp(-self.dt_s / self.corr_time_s)
+        self._b = math.sqrt(1.0 - self._a * self._a)
+        first = self._rng.standard_normal(self.channels)  # n_0 from the stationary law
+        self._rows: list[list[float]] = [first.tolist()]
+        self._grow()
+
+    def _grow(self) -> None:
+        xi = self._rng.standard_normal((_BLOCK, self.channels))
+        n = np.array(self._rows[-1])
+        for k in range(_BLOCK):
+            n = self._a * n + self._b * xi[k]
+            self._rows.append(n.tolist())
+
+    def __call__(self, t_s: float) -> tuple[float, ...]:
+        """n(t) for t ≥ 0 (t < 0 reads n(0))."""
+        x = max(t_s, 0.0) / self.dt_s
+        k = int(x)
+        while k + 1 >= len(self._rows):
+            self._grow()
+        w = x - k
+        r0, r1 = self._rows[k], self._rows[k + 1]
+        return tuple(a + w * (b - a) for a, b in zip(r0, r1))
+
+    def samples(self, t_s: np.ndarray) -> np.ndarray:
+        """n at many times, shape (len(t), channels) (tests, plots)."""
+        return np.array([self(float(t)) for t in np.asarray(t_s, float).ravel()])
