@@ -2,15 +2,16 @@
 # on the command line, e.g. `sphere-track run planner=vanmpc trajectory=gerono seed=3`.
 defaults:
   - planner: vanmpc
-  - terrain: flat
+  - terrain: grass
   - trajectory: sine
-  - uncertainty: dv02
+  - uncertainty: none
   - robot: rotunbot
   - controller: smc
   - backend: sim
   - metrics: paper
-  - override hydra/job_logging: sphere_track
   - _self_
+  - optional experiment: null   # experiment=table1|table2|varied|paper: override sets for the paper's sweeps
+  - override hydra/job_logging: sphere_track
 
 seed: 0                 # seeds every stochastic element of a run (terrain disturbances); recorded in metrics.json
 initial_pose: null      # [X, Y, phi]; null = the reference's start position with heading 0, as in the paper's figures

@@ -39,7 +39,7 @@ def test_config_prints_composed_yaml():
 
 def test_short_run_writes_valid_metrics(tmp_path):
     run_dir = tmp_path / "r1"
-    res = sphere_track("run", "planner=mpc", "uncertainty=none", "trajectory.t_end=3",
+    res = sphere_track("run", "planner=mpc", "terrain=flat", "uncertainty=none", "trajectory.t_end=3",
                        f"hydra.run.dir={run_dir}")
     assert res.returncode == 0, res.stderr
     m = json.loads((run_dir / "metrics.json").read_text())
@@ -47,7 +47,7 @@ def test_short_run_writes_valid_metrics(tmp_path):
                 "d_fp", "e_rmsv", "e_rmsq", "t_re", "e_rmser", "planner_ms_p50", "planner_ms_p95",
                 "planner_ms_max", "solver_failures", "sim_time_s", "wall_time_s", "complete"}
     assert expected <= set(m)
-    assert m["complete"] is True and m["planner"] == "mpc" and m["uncertainty"] == "none"
+    assert m["complete"] is True and m["planner"] == "mpc" and m["terrain"] == "flat" and m["uncertainty"] == "none"
     assert m["sim_time_s"] == pytest.approx(3.0, abs=0.05)
     assert m["e_rmsv"] is None  # plain MPC has no estimate
     assert (run_dir / ".hydra" / "config.yaml").is_file()

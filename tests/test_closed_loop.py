@@ -11,7 +11,7 @@ from sphere_track.experiment import build, run
 
 
 def closed_loop(*overrides: str):
-    cfg = to_plain(compose(["progress=false", "log_mcap=false", *overrides]))
+    cfg = to_plain(compose(["progress=false", "log_mcap=false", "terrain=flat", *overrides]))
     return run(build(cfg))
 
 

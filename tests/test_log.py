@@ -275,3 +275,70 @@ def test_sigkill_mid_run_keeps_completed_chunks(tmp_path: Path) -> None:
     assert len(pose) >= 200
     assert np.array_equal(pose["x"], np.arange(len(pose), dtype=float))
     assert np.allclose(pose["t_s"], np.arange(len(pose)) * 0.01)
+
+
+# --- a real closed-loop run, logged and read back ---------------------------------------------
+
+ISSUE_TOPICS = {  # issue 5, part 1: every topic a run writes, with the schema Foxglove must see
+    "/robot/pose": "foxglove.PoseInFrame",
+    "/reference/pose": "foxglove.PoseInFrame",
+    "/reference/path": "foxglove.PosesInFrame",
+    "/planner/prediction": "foxglove.PosesInFrame",
+    "/tf": "foxglove.FrameTransform",
+    "/tracking/distance": "sphere_track.Distance",
+    "/planner/command": "sphere_track.Command",
+    "/planner/uncertainty": "sphere_track.Uncertainty",
+    "/planner/solver": "sphere_track.SolverStats",
+    "/plant/state": "sphere_track.PlantState",
+    "/terrain/region": "sphere_track.TerrainRegion",
+}
+
+
+@pytest.fixture(scope="module")
+def real_run(tmp_path_factory) -> dict:
+    """A 2 s VAN-MPC run with Δv = 0.2v, logged to MCAP, with its in-memory records."""
+    from cli.hydra_bridge import compose, to_plain
+    from sphere_track.experiment import build, run as run_loop
+
+    cfg = to_plain(compose(["planner=vanmpc", "uncertainty=dv02", "trajectory.t_end=2", "progress=false"]))
+    path = tmp_path_factory.mktemp("real") / "run.mcap"
+    with RunLogWriter(path) as w:
+        w.metadata("run", {"config": "planner: {name: vanmpc}\n"})
+        result = run_loop(build(cfg), log=w)
+    return {"path": path, "rec": result.records}
+
+
+def test_real_run_has_every_topic_with_foxglove_schema(real_run: dict) -> None:
+    with open(real_run["path"], "rb") as f:
+        summary = make_reader(f, validate_crcs=True).get_summary()
+    names = {summary.channels[c].topic: summary.schemas[summary.channels[c].schema_id].name
+             for c in summary.channels}
+    for topic, schema in ISSUE_TOPICS.items():
+        assert names.get(topic) == schema, topic
+    with open(real_run["path"], "rb") as f:  # data-section and chunk CRCs
+        assert sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages()) > 0
+
+
+def test_real_run_round_trip_equals_in_memory_series(real_run: dict) -> None:
+    rec = real_run["rec"]
+    log = read_run(real_run["path"])
+    assert log.complete_file
+    pose, ref = log.topics["/robot/pose"], log.topics["/reference/pose"]
+    assert np.allclose(pose["t_s"], rec.array("t"), rtol=0, atol=1e-9)
+    assert np.array_equal(pose[["x", "y"]].to_numpy(), rec.array("pose")[:, :2])  # JSON keeps every bit
+    assert _angles_close(pose["phi"], rec.array("pose")[:, 2])
+    assert np.array_equal(ref[["x", "y"]].to_numpy(), rec.array("ref")[:, :2])
+    state = log.topics["/plant/state"]
+    assert np.array_equal(state[["tau_v", "tau_r"]].to_numpy(), rec.array("tau"))
+    assert np.array_equal(state[["theta", "alpha", "q_r", "beta"]].to_numpy(), rec.array("q"))
+    unc = log.topics["/planner/uncertainty"]
+    assert np.allclose(unc["t_s"], rec.plan_t, rtol=0, atol=1e-9)
+    # the estimate held over each planner step: the first 50 Hz sample of each step carries it
+    n_sub = len(rec.t) // len(rec.plan_t)
+    assert np.array_equal(unc[["dv_hat", "dqr_hat"]].to_numpy(), rec.array("du_hat")[::n_sub])
+    assert np.array_equal(unc[["Gamma1", "Gamma2"]].to_numpy(), rec.array("Gamma")[::n_sub])
+    assert np.array_equal(unc[["dv_true", "dqr_true"]].to_numpy(), rec.array("du_true")[::n_sub])
+    solver = log.topics["/planner/solver"]
+    assert np.allclose(solver["step_ms"], rec.step_ms)
+    d = log.topics["/tracking/distance"]["distance"].to_numpy()
+    assert np.allclose(d, np.hypot(*(rec.array("pose")[:, :2] - rec.array("ref")[:, :2]).T))

@@ -1,0 +1,217 @@
+"""`sphere-track report` (tables, figures and documents from run logs) and `sphere-track paper`
+(the paper's whole experiment set, then its report).
+
+`paper` runs each of the paper's sweeps (conf/experiment/table1, table2, varied) as its own Hydra
+multirun with the joblib launcher in a child process: one process per job, no shared state, and a
+job that fails leaves the others running (Hydra raises only after the whole batch).  The sweeps
+are run one after the other because the paper's set is a union of three Cartesian products and
+Hydra's basic sweeper sweeps one product.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+err = Console(stderr=True, soft_wrap=True, highlight=False)
+out = Console(soft_wrap=True, highlight=False)
+
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+PAPER_SWEEPS = ("table1", "table2", "varied")
+
+
+def _bad(message: str) -> None:
+    err.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(EXIT_BAD_INPUT)
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), console=err, transient=True,
+                    disable=os.environ.get("SPHERE_TRACK_NO_PROGRESS") == "1" or not err.is_terminal)
+
+
+def build(root: Path, dest: Path) -> "object":
+    """The report of root into dest, with a progress bar and one warning line per bad log."""
+    from sphere_track.report.document import build_report
+
+    with _progress() as bar:
+        tasks: dict[str, int] = {}
+
+        def step(phase: str, done: int, total: int) -> None:
+            if phase not in tasks:
+                tasks[phase] = bar.add_task(phase, total=total)
+            bar.update(tasks[phase], completed=done, total=total)
+
+        rep = build_report(root, dest, progress=step)
+    for path, why in rep.collection.skipped:
+        err.print(f"[yellow]warning:[/] skipped {path}: {why}")
+    for line in rep.collection.warnings:
+        err.print(f"[yellow]warning:[/] {line}")
+    return rep
+
+
+def report(
+    directory: Path = typer.Argument(..., help="A run dir or a sweep dir (searched recursively for run.mcap)."),
+    out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default DIR/report)."),
+) -> None:
+    """Rebuild the paper's tables and figures from the runs' MCAP logs: tables/, figures/, report.md, report.html."""
+    from sphere_track.report.collect import find_logs
+    from sphere_track.report.document import NoRuns
+
+    if not directory.is_dir():
+        _bad(f"no such directory: {directory}")
+    if not find_logs(directory):
+        _bad(f"no runs (run.mcap) under {directory}")
+    dest = out_dir or directory / "report"
+    try:
+        rep = build(directory, dest)
+    except NoRuns as exc:
+        _bad(str(exc))
+    runs = rep.collection.runs
+    n_inc = sum(not r.complete for r in runs)
+    out.print(f"report: {dest / 'report.html'} ({len(runs)} runs, {n_inc} incomplete, "
+              f"{len(rep.collection.skipped)} skipped)")
+
+
+# --- paper ------------------------------------------------------------------------------------
+
+
+def _sweep_params(name: str) -> dict[str, str]:
+    from omegaconf import OmegaConf
+
+    from cli.hydra_bridge import conf_dir
+
+    cfg = OmegaConf.load(conf_dir() / "experiment" / f"{name}.yaml")
+    params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
+    return {str(k): str(v) for k, v in params.items()}
+
+
+def _plan(name: str, extra: list[str]) -> tuple[list[str], int, list[str]]:
+    """Overrides for one sweep, its number of jobs, and the terrains left out because conf/terrain
+    lacks them (another part of the project may not have written them yet)."""
+    from cli.hydra_bridge import group_choices, sweep_jobs
+
+    params = _sweep_params(name)
+    have = set(group_choices().get("terrain", []))
+    missing: list[str] = []
+    overrides: list[str] = []
+    if "terrain" in params:
+        wanted = [t.strip() for t in params["terrain"].split(",")]
+        missing = [t for t in wanted if t not in have]
+        kept = [t for t in wanted if t in have]
+        if not kept:
+            return [], 0, missing
+        if missing:
+            overrides.append(f"terrain={','.join(kept)}")
+    given = {o.split("=", 1)[0].lstrip("+~") for o in extra}
+    swept = [f"{k}={v}" for k, v in params.items() if k not in given and k != "terrain"]
+    if "terrain" in params and "terrain" not in given:
+        swept.append(f"terrain={','.join(kept)}")
+    n_jobs = len(sweep_jobs(swept + extra))
+    return overrides, n_jobs, missing
+
+
+def _count_finished(sweep_dir: Path) -> int:
+    return sum(1 for _ in sweep_dir.rglob("metrics.json")) if sweep_dir.is_dir() else 0
+
+
+def paper(
+    ctx: typer.Context,
+    out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default runs/paper-<date-time>)."),
+    jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Local worker processes (joblib launcher)."),
+    seeds: int = typer.Option(1, "--seeds", "-s", min=1, help="Seeds per condition and planner (0..K-1)."),
+    only: Optional[str] = typer.Option(None, "--only", help="Comma list of sweeps to run: table1,table2,varied (default all)."),
+) -> None:
+    """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
+
+    Extra arguments are Hydra overrides applied to every run, e.g. `trajectory.t_end=10`."""
+    from cli.hydra_bridge import UserError, validate
+
+    extra = list(ctx.args)
+    names = [n.strip() for n in only.split(",")] if only else list(PAPER_SWEEPS)
+    unknown = [n for n in names if n not in PAPER_SWEEPS]
+    if unknown:
+        _bad(f"unknown sweep '{unknown[0]}' (choose from: {', '.join(PAPER_SWEEPS)})")
+    dest = out_dir or Path("runs") / f"paper-{dt.datetime.now():%Y-%m-%d_%H-%M-%S}"
+    seed_override = [f"seed=range(0,{seeds})"] if seeds > 1 else ["seed=0"]
+    plans = []
+    try:
+        for name in names:
+            overrides, n, missing = _plan(name, extra + seed_override)
+            if missing:
+                err.print(f"[yellow]warning:[/] {name}: terrain {', '.join(missing)} not in conf/terrain, "
+                          f"{'sweep skipped' if n == 0 else 'those rows left out'}")
+            if n == 0:
+                continue
+            validate([f"experiment={name}", *[o for o in extra if "=" in o and "," not in o]])
+            plans.append((name, overrides, n))
+    except UserError as exc:
+        _bad(str(exc))
+    if not plans:
+        _bad("nothing to run (no sweep has its terrains in conf/terrain)")
+    dest.mkdir(parents=True, exist_ok=True)
+    total = sum(n for _, _, n in plans)
+    out.print(f"paper: {total} runs on {jobs} processes into {dest}")
+    t0 = time.perf_counter()
+    failed: list[str] = []
+    env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=err,
+                  disable=os.environ.get("SPHERE_TRACK_NO_PROGRESS") == "1") as bar:
+        task = bar.add_task("runs finished", total=total)
+        done_before = 0
+        for name, overrides, n in plans:
+            sweep_dir = dest / name
+            cmd = [sys.executable, "-m", "cli.main", "run", "-m", f"experiment={name}",
+                   f"hydra.sweep.dir={sweep_dir}", f"hydra.launcher.n_jobs={jobs}",
+                   *overrides, *seed_override, *extra]
+            with open(dest / f"{name}.log", "w") as log:
+                proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+                try:
+                    while proc.poll() is None:
+                        bar.update(task, completed=done_before + min(_count_finished(sweep_dir), n))
+                        time.sleep(0.5)
+                except KeyboardInterrupt:
+                    proc.send_signal(signal.SIGINT)
+                    proc.wait(timeout=60)
+                    err.print(f"interrupted: partial runs in {dest}; `sphere-track report {dest}` reports them")
+                    raise typer.Exit(EXIT_INTERRUPTED)
+            if proc.returncode != 0:
+                failed.append(name)
+                err.print(f"[yellow]warning:[/] {name}: a job failed (exit {proc.returncode}), see {dest / (name + '.log')}; "
+                          "the other runs are reported")
+            done_before += n
+            bar.update(task, completed=done_before)
+    run_s = time.perf_counter() - t0
+    rep = build(dest, dest / "report") if any(dest.rglob("run.mcap")) else None
+    total_s = time.perf_counter() - t0
+    summary = {"runs_planned": total, "jobs": jobs, "seeds": seeds, "sweeps": [p[0] for p in plans],
+               "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),
+               "total_wall_s": round(total_s, 1),
+               "runs_reported": len(rep.collection.runs) if rep else 0}
+    (dest / "paper.json").write_text(json.dumps(summary, indent=2) + "\n")
+    out.print(f"paper: {summary['runs_reported']}/{total} runs reported in {total_s:.0f} s "
+              f"(runs {run_s:.0f} s); report: {dest / 'report' / 'report.html'}")
+    if failed or rep is None:
+        raise typer.Exit(EXIT_FAILED)
+
+
+def register(app: typer.Typer) -> None:
+    """Add `report` and `paper` to the CLI."""
+    app.command(help=report.__doc__)(report)
+    app.command(help=paper.__doc__, context_settings={"allow_extra_args": True, "ignore_unknown_options": True})(paper)

@@ -1,0 +1,136 @@
+"""Runs under a directory → one record per run, every indicator recomputed from its run.mcap.
+
+A run dir is any directory holding ``run.mcap``.  metrics.json is read only for the one thing
+the log cannot say by itself: whether the loop reached the trajectory's end (``complete``); a run
+without it (killed with SIGKILL) is incomplete by definition.  The labels, the indicator
+parameters and the provenance come from the "run" metadata record (the resolved config).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from sphere_track import metrics
+from sphere_track.log import read_run
+from sphere_track.report.series import RunSeries, indicators_of, run_series
+
+LABELS = ("planner", "terrain", "trajectory", "uncertainty", "seed")
+
+
+@dataclass
+class Run:
+    path: Path                          # the run dir
+    labels: dict                        # planner, terrain, trajectory, uncertainty, seed
+    indicators: dict[str, float | None]
+    series: RunSeries
+    params: metrics.MetricParams
+    complete: bool
+    why_incomplete: str = ""
+    config_yaml: str = ""
+    provenance: dict[str, str] = field(default_factory=dict)  # git commit, versions
+
+    @property
+    def condition(self) -> tuple[str, str, str]:
+        return (self.labels["terrain"], self.labels["trajectory"], self.labels["uncertainty"])
+
+    @property
+    def sim_time_s(self) -> float:
+        return float(self.series.t[-1]) if self.series.t.size else 0.0
+
+
+@dataclass
+class Collection:
+    runs: list[Run]
+    skipped: list[tuple[Path, str]]     # (run.mcap, one-line reason)
+    warnings: list[str]
+
+
+def find_logs(root: Path) -> list[Path]:
+    """Every run.mcap under root (root itself may be a run dir), in a stable order."""
+    if (root / "run.mcap").is_file():
+        return [root / "run.mcap"]
+    return sorted(root.rglob("run.mcap"))
+
+
+def _completion(run_dir: Path, complete_file: bool) -> tuple[bool, str]:
+    mpath = run_dir / "metrics.json"
+    if not complete_file:
+        return False, "log cut short (process killed?)"
+    if not mpath.is_file():
+        return False, "no metrics.json (run did not finish)"
+    try:
+        done = json.loads(mpath.read_text()).get("complete") is True
+    except (OSError, ValueError):
+        return False, "unreadable metrics.json"
+    return (True, "") if done else (False, "stopped before the trajectory's end")
+
+
+def read_one(mcap: Path) -> tuple[Run, str | None]:
+    """One run from its log; the second value is a warning to show (None if clean).
+    Raises ValueError (one line) if nothing usable can be read."""
+    try:
+        log = read_run(mcap)
+    except Exception as exc:  # noqa: BLE001 - any failure to read means: skip this file
+        raise ValueError(f"unreadable MCAP ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+    meta = log.metadata.get("run", {})
+    cfg = yaml.safe_load(meta.get("config", "")) or {}
+    if not isinstance(cfg, dict) or "planner" not in cfg:
+        raise ValueError("no run metadata (resolved config) in the log")
+    try:
+        series = run_series(log)
+    except (ValueError, KeyError) as exc:
+        raise ValueError(str(exc)) from None
+    params = metrics.MetricParams.from_config(cfg.get("metrics", {}))
+    labels = {
+        "planner": str(cfg["planner"]["name"]),
+        "terrain": str(cfg["terrain"]["name"]),
+        "trajectory": str(cfg["trajectory"]["name"]),
+        "uncertainty": str(cfg["uncertainty"]["name"]),
+        "seed": int(cfg.get("seed", 0)),
+    }
+    complete, why = _completion(mcap.parent, log.complete_file)
+    warning = None
+    if not log.complete_file:
+        warning = (f"{mcap}: truncated log, recovered {series.t[-1]:.1f} s up to the last whole chunk; "
+                   "marked incomplete")
+    run = Run(
+        path=mcap.parent, labels=labels, indicators=indicators_of(series, params), series=series,
+        params=params, complete=complete, why_incomplete=why, config_yaml=meta.get("config", ""),
+        provenance={k: v for k, v in meta.items() if k != "config"},
+    )
+    return run, warning
+
+
+def collect(root: Path, on_progress: Callable[[int, int], None] | None = None) -> Collection:
+    """Read every run under root; an unreadable log is skipped with a reason, never fatal."""
+    logs = find_logs(root)
+    runs, skipped, warnings = [], [], []
+    for i, mcap in enumerate(logs):
+        try:
+            run, warning = read_one(mcap)
+            runs.append(run)
+            if warning:
+                warnings.append(warning)
+        except ValueError as exc:
+            skipped.append((mcap, str(exc)))
+        if on_progress is not None:
+            on_progress(i + 1, len(logs))
+    return Collection(runs=runs, skipped=skipped, warnings=warnings)
+
+
+def frame(runs: Iterable[Run]) -> pd.DataFrame:
+    """One row per run: labels, the eight indicators, completeness, sim time, path."""
+    rows = []
+    for r in runs:
+        rows.append({**r.labels, **r.indicators, "complete": r.complete, "sim_time_s": r.sim_time_s,
+                     "planner_ms_p50": float(np.median(r.series.solve_ms)) if r.series.solve_ms.size else None,
+                     "path": str(r.path)})
+    cols = [*LABELS, *metrics.INDICATORS, "complete", "sim_time_s", "planner_ms_p50", "path"]
+    return pd.DataFrame(rows, columns=cols)

@@ -1,0 +1,233 @@
+"""The report on disk: tables/, figures/, report.md and a self-contained report.html.
+
+``build_report`` is the one entry point; it reads the runs (``collect``), renders the tables and
+figures, and ties them together with the configuration and versions the runs came from.  It
+never raises for a bad run (those are listed as skipped); it raises ``NoRuns`` when there is
+nothing to report.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as dt
+import html
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sphere_track.report import figures as F
+from sphere_track.report.collect import Collection, Run, collect
+from sphere_track.report.tables import (
+    MISSING,
+    TABLES,
+    Table,
+    build_table,
+    header,
+    legend,
+    other_runs,
+    to_csv,
+    to_latex,
+    to_markdown,
+)
+from sphere_track.metrics import INDICATORS
+
+
+class NoRuns(Exception):
+    """Nothing to report under the given directory (one line, exit code 2 in the CLI)."""
+
+
+@dataclass
+class Figure:
+    stem: str
+    caption: str
+    png: Path
+
+
+@dataclass
+class Report:
+    out: Path
+    collection: Collection
+    tables: list[Table]
+    figures: list[Figure] = field(default_factory=list)
+
+
+Progress = Callable[[str, int, int], None]  # (phase, done, total)
+
+
+def _figures(runs: list[Run], out: Path, progress: Progress | None) -> list[Figure]:
+    conditions: dict[tuple, list[Run]] = {}
+    for r in runs:
+        conditions.setdefault(r.condition, []).append(r)
+    known = [c for spec in TABLES for c, _ in spec.conditions]
+    order = sorted(conditions, key=lambda c: (known.index(c) if c in known else len(known), c))
+    jobs: list[tuple[str, str, Callable]] = []
+    for c in order:
+        rs, s, title = conditions[c], F.slug(c), F.condition_title(c)
+        jobs += [
+            (f"path_{s}", f"Real path vs reference (dashed): {title}", lambda c=c, rs=rs: F.path_figure(c, rs)),
+            (f"distance_{s}", f"Tracking distance of every planner: {title}", lambda c=c, rs=rs: F.distance_figure(c, rs)),
+            (f"relerr_{s}", f"Relative error of the estimated Δv: {title}", lambda c=c, rs=rs: F.relative_error_figure(c, rs)),
+            (f"gamma_{s}", f"VAN-MPC step size Γ over time: {title}", lambda c=c, rs=rs: F.gamma_figure(c, rs)),
+        ]
+    jobs.append(("solve_time", "Planner solve time per step, all runs", lambda: F.solve_time_figure(runs)))
+    made = []
+    for i, (stem, caption, draw) in enumerate(jobs):
+        fig = draw()
+        if fig is not None:
+            made.append(Figure(stem, caption, F.save(fig, out / "figures", stem)))
+        if progress:
+            progress("figures", i + 1, len(jobs))
+    return made
+
+
+def _provenance(runs: list[Run]) -> dict[str, list[str]]:
+    """Each provenance key (git commit, versions) with the distinct values across the runs."""
+    out: dict[str, set[str]] = {}
+    for r in runs:
+        for k, v in r.provenance.items():
+            out.setdefault(k, set()).add(v)
+    return {k: sorted(v) for k, v in sorted(out.items())}
+
+
+def _runs_table_rows(runs: list[Run]) -> list[list[str]]:
+    rows = []
+    for r in sorted(runs, key=lambda r: str(r.path)):
+        status = "complete" if r.complete else f"incomplete: {r.why_incomplete}"
+        rows.append([str(r.path), r.labels["planner"], r.labels["terrain"], r.labels["trajectory"],
+                     r.labels["uncertainty"], str(r.labels["seed"]), f"{r.sim_time_s:.2f}", status])
+    return rows
+
+
+RUN_COLUMNS = ["run dir", "planner", "terrain", "trajectory", "uncertainty", "seed", "logged to (s)", "status"]
+
+
+def _markdown(rep: Report, root: Path, when: str) -> str:
+    c = rep.collection
+    n_inc = sum(not r.complete for r in c.runs)
+    lines = [
+        "# sphere-track report", "",
+        f"Built {when} from `{root}`: {len(c.runs)} runs ({n_inc} incomplete), {len(c.skipped)} skipped. "
+        "Every indicator is recomputed from the runs' `run.mcap`. Published values: Y. Liu et al., *Adaptive "
+        "Model Prediction Control-Based Multi-Terrain Trajectory Tracking Framework for Mobile Spherical "
+        "Robots*, Section IV, Tables I and II.", "",
+    ]
+    if c.skipped:
+        lines += ["**Skipped (unreadable logs):**", ""] + [f"- `{p}`: {why}" for p, why in c.skipped] + [""]
+    lines += ["## Tables", ""]
+    for t in rep.tables:
+        lines += [to_markdown(t) if t.has_data else f"### {t.spec.title}\n\nNo runs for this table.\n", ""]
+    others = other_runs(c.runs)
+    if others:
+        lines += ["### Other runs (conditions outside the paper's tables)", "",
+                  "| " + " | ".join(["run dir", "planner", "terrain", "trajectory", "uncertainty", *INDICATORS]) + " |",
+                  "|" + "---|" * (5 + len(INDICATORS))]
+        from sphere_track.report.tables import _text
+        for r in others:
+            vals = [_text(k, r.indicators[k]) for k in INDICATORS]
+            lines.append("| " + " | ".join([f"`{r.path.name}`", r.labels["planner"], *r.condition, *vals]) + " |")
+        lines.append("")
+    lines += ["## Figures", ""]
+    for f in rep.figures:
+        lines += [f"![{f.caption}](figures/{f.png.name})", "", f"*{f.caption}* (PDF: `figures/{f.stem}.pdf`)", ""]
+    lines += ["## Runs", "", "| " + " | ".join(RUN_COLUMNS) + " |", "|" + "---|" * len(RUN_COLUMNS)]
+    lines += ["| " + " | ".join(row) + " |" for row in _runs_table_rows(c.runs)]
+    lines += ["", "## Provenance", ""]
+    for k, vs in _provenance(c.runs).items():
+        lines.append(f"- **{k}**: {', '.join(vs)}")
+    lines += ["", "Resolved configuration of one run per condition:", ""]
+    seen = set()
+    for r in c.runs:
+        key = (r.condition, r.labels["planner"])
+        if key in seen or not r.config_yaml:
+            continue
+        seen.add(key)
+        lines += [f"<details><summary>{r.labels['planner']} · {' · '.join(r.condition)}</summary>", "",
+                  "```yaml", r.config_yaml.rstrip(), "```", "", "</details>", ""]
+    return "\n".join(lines) + "\n"
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
+table{border-collapse:collapse;font-size:12px;margin:.5em 0}th,td{border:1px solid #ccc;padding:2px 6px;text-align:right}
+th{background:#f3f3f3}td.l{text-align:left}td.paper{color:#777}figure{margin:1.5em 0}img{max-width:100%}
+pre{background:#f7f7f7;padding:.5em;overflow:auto;font-size:12px}.note{font-size:12px;color:#555}
+"""
+
+
+def _html_table(t: Table) -> str:
+    from sphere_track.report.tables import _text
+
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header())
+    body = []
+    for row in t.rows:
+        cells = [f'<td class="l">{html.escape(row.condition_label)}</td>',
+                 f'<td class="l">{html.escape(row.planner_label)}</td>', f"<td>{row.n_runs}</td>"]
+        for k in INDICATORS:
+            v = html.escape(_text(k, row.values[k]))
+            cells.append(f"<td><b>{v}</b></td>" if k in row.bold else f"<td>{v}</td>")
+            cells.append(f'<td class="paper">{html.escape(_text(k, row.paper[k]))}</td>')
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return (f"<h3>{html.escape(t.spec.title)}</h3><table><tr>{head}</tr>{''.join(body)}</table>"
+            f'<p class="note">{html.escape(legend(t))}</p>')
+
+
+def _html(rep: Report, root: Path, when: str) -> str:
+    c = rep.collection
+    n_inc = sum(not r.complete for r in c.runs)
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>sphere-track report</title>"
+             f"<style>{_CSS}</style></head><body><h1>sphere-track report</h1>",
+             f"<p>Built {html.escape(when)} from <code>{html.escape(str(root))}</code>: {len(c.runs)} runs "
+             f"({n_inc} incomplete), {len(c.skipped)} skipped. Every indicator is recomputed from the runs' "
+             "<code>run.mcap</code>. Published values: Y. Liu et al., <i>Adaptive Model Prediction Control-Based "
+             "Multi-Terrain Trajectory Tracking Framework for Mobile Spherical Robots</i>, Section IV, Tables I and II.</p>"]
+    if c.skipped:
+        parts.append("<p><b>Skipped (unreadable logs):</b></p><ul>" + "".join(
+            f"<li><code>{html.escape(str(p))}</code>: {html.escape(w)}</li>" for p, w in c.skipped) + "</ul>")
+    parts.append("<h2>Tables</h2>")
+    for t in rep.tables:
+        parts.append(_html_table(t) if t.has_data else f"<h3>{html.escape(t.spec.title)}</h3><p>No runs for this table.</p>")
+    parts.append("<h2>Figures</h2>")
+    for f in rep.figures:
+        data = base64.b64encode(f.png.read_bytes()).decode("ascii")  # embedded: the file stands alone
+        parts.append(f"<figure><img alt='{html.escape(f.caption)}' src='data:image/png;base64,{data}'>"
+                     f"<figcaption>{html.escape(f.caption)}</figcaption></figure>")
+    parts.append("<h2>Runs</h2><table><tr>" + "".join(f"<th>{h}</th>" for h in RUN_COLUMNS) + "</tr>")
+    for row in _runs_table_rows(c.runs):
+        parts.append("<tr>" + "".join(f'<td class="l">{html.escape(x)}</td>' for x in row) + "</tr>")
+    parts.append("</table><h2>Provenance</h2><ul>")
+    for k, vs in _provenance(c.runs).items():
+        parts.append(f"<li><b>{html.escape(k)}</b>: {html.escape(', '.join(vs))}</li>")
+    parts.append("</ul><p>Resolved configuration of one run per condition and planner:</p>")
+    seen = set()
+    for r in c.runs:
+        key = (r.condition, r.labels["planner"])
+        if key in seen or not r.config_yaml:
+            continue
+        seen.add(key)
+        parts.append(f"<details><summary>{html.escape(r.labels['planner'] + ' · ' + ' · '.join(r.condition))}"
+                     f"</summary><pre>{html.escape(r.config_yaml)}</pre></details>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def build_report(root: Path, out: Path, progress: Progress | None = None) -> Report:
+    """Read every run under root and write the whole report into out."""
+    collection = collect(root, on_progress=(lambda i, n: progress("reading runs", i, n)) if progress else None)
+    if not collection.runs:
+        raise NoRuns(f"no readable runs (run.mcap) under {root}")
+    tables = [build_table(spec, collection.runs) for spec in TABLES]
+    tdir = out / "tables"
+    tdir.mkdir(parents=True, exist_ok=True)
+    for t in tables:
+        (tdir / f"{t.spec.name}.md").write_text(to_markdown(t))
+        (tdir / f"{t.spec.name}.tex").write_text(to_latex(t))
+        (tdir / f"{t.spec.name}.csv").write_text(to_csv(t))
+    rep = Report(out=out, collection=collection, tables=tables)
+    rep.figures = _figures(collection.runs, out, progress)
+    when = dt.datetime.now().strftime("%Y-%m-%d %H:%M")
+    (out / "report.md").write_text(_markdown(rep, root, when))
+    (out / "report.html").write_text(_html(rep, root, when))
+    return rep
+
+
+__all__ = ["MISSING", "NoRuns", "Report", "build_report"]

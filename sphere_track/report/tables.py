@@ -1,0 +1,242 @@
+"""The paper's three tables as cells (pure), rendered to Markdown, LaTeX and CSV.
+
+Rows are condition × planner, columns the eight indicators, each followed by the paper's
+published value.  A cell is one of: a number, ``None`` (the quantity does not exist for the run,
+as the paper writes it), or MISSING (no such run under the report's directory, never invented).
+The best value per condition and indicator is bold as in the paper: smaller is better for all
+eight, and only the paper's four planners compete (our oracle is a lower bound, not a rival).
+Several seeds of one cell are averaged; the row says how many.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+
+from sphere_track.metrics import INDICATORS
+from sphere_track.report.collect import Run
+from sphere_track.report.published import Condition, published
+
+MISSING = object()  # no run in the directory (distinct from None: "does not exist for the run")
+
+PAPER_PLANNERS = ("mpc", "anmpc_small", "anmpc_large", "vanmpc")
+EXTRA_PLANNERS = ("mpc_oracle",)
+PLANNER_LABELS = {
+    "mpc": "MPC", "anmpc_small": "AN-MPC (Small)", "anmpc_large": "AN-MPC (Large)",
+    "vanmpc": "VAN-MPC", "mpc_oracle": "MPC oracle (ours)",
+}
+UNITS = {"t_r": "s", "d_m": "m", "d_mr": "m", "d_fp": "m", "e_rmsv": "m", "e_rmsq": "m", "t_re": "s",
+         "e_rmser": "m"}  # the paper's own units row, e_rms* included
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    name: str           # file stem: table1, table2, table3
+    title: str
+    source: str         # where the published values come from
+    conditions: tuple[tuple[Condition, str], ...]  # (condition, row label)
+
+
+TABLES = (
+    TableSpec("table1", "Trajectory tracking on the flat tiled floor (paper Table I)", "Table I", (
+        (("flat", "sine", "none"), "No uncertainty"),
+        (("flat", "sine", "dv02"), "Δv = 0.2v"),
+        (("flat", "sine", "dv04"), "Δv = 0.4v"),
+    )),
+    TableSpec("table2", "Trajectory tracking on multiple terrains (paper Table II)", "Table II", (
+        (("rubber", "sine", "none"), "Rubber ground"),
+        (("hollow_tiles", "sine", "none"), "Ground with hollow tiles"),
+        (("grass", "sine", "none"), "Grass"),
+    )),
+    TableSpec("table3", "Varied terrain, Lemniscate of Gerono (paper Section IV.C, Fig. 20; no published table)",
+              "none", (
+        (("varied", "gerono", "none"), "Varied terrain"),
+    )),
+)
+
+Cell = object  # float | None | MISSING
+
+
+@dataclass
+class Row:
+    condition: Condition
+    condition_label: str
+    planner: str
+    values: dict[str, Cell]
+    paper: dict[str, Cell]
+    n_runs: int
+    n_incomplete: int
+    bold: set[str] = field(default_factory=set)
+
+    @property
+    def planner_label(self) -> str:
+        label = PLANNER_LABELS.get(self.planner, self.planner)
+        if self.n_incomplete:
+            label += " (incomplete)" if self.n_runs == 1 else f" ({self.n_incomplete}/{self.n_runs} incomplete)"
+        return label
+
+
+@dataclass
+class Table:
+    spec: TableSpec
+    rows: list[Row]
+
+    @property
+    def has_data(self) -> bool:
+        return any(r.n_runs for r in self.rows)
+
+
+def _mean(values: list[float | None]) -> Cell:
+    nums = [v for v in values if v is not None]
+    if not values:
+        return MISSING
+    return sum(nums) / len(nums) if nums else None
+
+
+def build_table(spec: TableSpec, runs: list[Run]) -> Table:
+    rows: list[Row] = []
+    for condition, label in spec.conditions:
+        here = [r for r in runs if r.condition == condition]
+        extras = [p for p in EXTRA_PLANNERS if any(r.labels["planner"] == p for r in here)]
+        others = sorted({r.labels["planner"] for r in here} - set(PAPER_PLANNERS) - set(EXTRA_PLANNERS))
+        block = []
+        for planner in (*PAPER_PLANNERS, *extras, *others):
+            mine = [r for r in here if r.labels["planner"] == planner]
+            pub = published(condition, planner)
+            block.append(Row(
+                condition=condition, condition_label=label, planner=planner,
+                values={k: _mean([r.indicators[k] for r in mine]) for k in INDICATORS},
+                paper={k: pub.get(k, MISSING) for k in INDICATORS},
+                n_runs=len(mine), n_incomplete=sum(not r.complete for r in mine),
+            ))
+        for k in INDICATORS:  # bold: smallest among the paper's planners that have a number
+            nums = [r.values[k] for r in block if r.planner in PAPER_PLANNERS and isinstance(r.values[k], float)]
+            if len(nums) >= 2:  # "best" needs a rival; one number alone is not bolded
+                best = min(nums)
+                for r in block:
+                    if r.planner in PAPER_PLANNERS and r.values[k] == best:
+                        r.bold.add(k)
+        rows.extend(block)
+    return Table(spec, rows)
+
+
+def fmt(value: Cell) -> str:
+    """Numbers the way the paper prints them: times to 0.01 s (our 50 Hz grid), tiny values in
+    E-notation, the rest to four decimals."""
+    if value is MISSING:
+        return "—"
+    if value is None:
+        return "None"
+    v = float(value)
+    if not math.isfinite(v):
+        return str(v)
+    if v != 0.0 and abs(v) < 1e-3:
+        return f"{v:.2E}"
+    return f"{v:.4f}"
+
+
+def _fmt_time(value: Cell) -> str:
+    return f"{float(value):.2f}" if isinstance(value, float) else fmt(value)
+
+
+def _text(key: str, value: Cell) -> str:
+    return _fmt_time(value) if UNITS[key] == "s" else fmt(value)
+
+
+def header() -> list[str]:
+    cols = ["Condition", "Planner", "runs"]
+    for k in INDICATORS:
+        cols += [f"{k} ({UNITS[k]})", "paper"]
+    return cols
+
+
+def _cells(row: Row, bold: str) -> list[str]:
+    out = [row.condition_label, row.planner_label, str(row.n_runs)]
+    for k in INDICATORS:
+        text = _text(k, row.values[k])
+        out += [bold.format(text) if k in row.bold else text, _text(k, row.paper[k])]
+    return out
+
+
+def legend(table: Table) -> str:
+    src = (f"'paper' columns: the published values (Liu et al., {table.spec.source})."
+           if table.spec.source != "none" else "The paper publishes no numbers for this experiment.")
+    return (f"{src} Bold: best (smallest) of the paper's four planners in the condition (where two or more have a value). "
+            "None: the quantity does not exist for the run (as in the paper). —: no such run in the "
+            "directory (or not reported by the paper). 'incomplete': the run stopped before the "
+            "trajectory's end; its indicators cover what was logged. Several runs: mean over seeds.")
+
+
+def to_markdown(table: Table) -> str:
+    head = header()
+    lines = [f"### {table.spec.title}", "", "| " + " | ".join(head) + " |",
+             "|" + "|".join([":--", ":--", "--:"] + ["--:"] * (len(head) - 3)) + "|"]
+    for row in table.rows:
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in _cells(row, "**{}**")) + " |")
+    lines += ["", legend(table), ""]
+    return "\n".join(lines)
+
+
+_TEX_ESCAPE = {"&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}",
+               "Δ": r"$\Delta$", "—": "--"}
+
+
+def _tex(text: str) -> str:
+    return "".join(_TEX_ESCAPE.get(ch, ch) for ch in text)
+
+
+def to_latex(table: Table) -> str:
+    head = ["Condition", "Planner", "runs"]
+    for k in INDICATORS:
+        sym = k.replace("_", "_{", 1) + "}"
+        head += [f"${sym}$ ({UNITS[k]})", "paper"]
+    lines = [
+        "% Generated by sphere-track report; paper values from Liu et al., " + table.spec.source + ".",
+        r"\begin{table*}[t]", r"\centering", rf"\caption{{{_tex(table.spec.title)}}}",
+        rf"\label{{tab:{table.spec.name}}}", r"\resizebox{\textwidth}{!}{%",
+        r"\begin{tabular}{ll r" + " rr" * len(INDICATORS) + "}", r"\toprule",
+        " & ".join(head) + r" \\", r"\midrule",
+    ]
+    previous = None
+    for row in table.rows:
+        if previous is not None and row.condition != previous:
+            lines.append(r"\midrule")
+        cells = [_tex(c) for c in _cells(row, "\x00{}\x01")]
+        cells = [c.replace("\x00", r"\textbf{").replace("\x01", "}") for c in cells]
+        if row.condition == previous:
+            cells[0] = ""
+        lines.append(" & ".join(cells) + r" \\")
+        previous = row.condition
+    lines += [r"\bottomrule", r"\end{tabular}}", rf"\par\footnotesize {_tex(legend(table))}", r"\end{table*}", ""]
+    return "\n".join(lines)
+
+
+def _csv_value(value: Cell) -> str:
+    if value is MISSING:
+        return ""
+    if value is None:
+        return "None"
+    return repr(float(value))
+
+
+def to_csv(table: Table) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    cols = ["terrain", "trajectory", "uncertainty", "planner", "runs", "incomplete"]
+    for k in INDICATORS:
+        cols += [k, f"{k}_paper"]
+    w.writerow(cols)
+    for row in table.rows:
+        out = [*row.condition, row.planner, row.n_runs, row.n_incomplete]
+        for k in INDICATORS:
+            out += [_csv_value(row.values[k]), _csv_value(row.paper[k])]
+        w.writerow(out)
+    return buf.getvalue()
+
+
+def other_runs(runs: list[Run]) -> list[Run]:
+    """Runs whose condition is in none of the three tables (reported in a list, not a table)."""
+    known = {c for spec in TABLES for c, _ in spec.conditions}
+    return [r for r in runs if r.condition not in known]
