@@ -1,0 +1,365 @@
+"""The robot backend: torque commands to the robot's motor/IMU bridge over UDP, state frames back.
+
+The experiment loop cannot tell it from the simulator: ``reset`` opens a session, ``apply`` sends
+one torque command and returns the newest state at the next 20 ms tick of the wall clock. What the
+simulator never has to do lives here: pacing, ordering and validating datagrams, measuring the
+round trip, and a watchdog that stops the robot and aborts the run when the bridge goes quiet.
+
+Single-threaded on purpose: datagrams wait in the socket buffer while the planner solves, and every
+``apply`` drains the buffer before judging the link, so a slow planner step is not mistaken for a
+silent bridge.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import socket
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from sphere_track.backends import protocol as p
+from sphere_track.interfaces import LinkLost, Observation
+
+log = logging.getLogger("sphere_track")
+
+_RTT_WINDOW = 128  # command send times kept for matching echoes; older echoes are too late to matter
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """``conf/backend/robot.yaml``, checked."""
+
+    host: str = "127.0.0.1"
+    port: int = 47210
+    bridge_host: str = "127.0.0.1"
+    bridge_port: int = 47211
+    link_timeout_ms: float = 100.0
+    connect_timeout_ms: float = 3000.0
+    hello_interval_ms: float = 50.0
+    stop_repeat: int = 10
+    stop_interval_ms: float = 10.0
+
+    @classmethod
+    def from_config(cls, cfg: Mapping) -> LinkConfig:
+        known = set(cls.__dataclass_fields__) | {"name"}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ValueError(f"unknown backend key(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+        values = {k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg}
+        for key in ("host", "bridge_host"):
+            if key in values and (not isinstance(values[key], str) or not values[key]):
+                raise ValueError(f"backend.{key} must be a host name or address (got {values[key]!r})")
+        for key, low in (("port", 0), ("bridge_port", 1)):
+            v = values.get(key, getattr(cls, key))
+            if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= 65535:
+                raise ValueError(f"backend.{key} must be an integer port in [{low}, 65535] (got {v!r})")
+        for key in ("link_timeout_ms", "connect_timeout_ms", "hello_interval_ms", "stop_interval_ms"):
+            v = values.get(key, getattr(cls, key))
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"backend.{key} must be a positive number of milliseconds (got {v!r})")
+            values[key] = float(v)
+        v = values.get("stop_repeat", cls.stop_repeat)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"backend.stop_repeat must be an integer >= 1 (got {v!r})")
+        return cls(**values)
+
+
+class LinkStats:
+    """Counters of one session; ``as_dict`` always has the same keys (the MCAP schema is fixed by
+    the first message)."""
+
+    def __init__(self) -> None:
+        self.received = 0  # valid, newer state frames
+        self.lost = 0  # gaps in the bridge's sequence numbers
+        self.stale = 0  # duplicates and out-of-order frames
+        self.rejected: dict[str, int] = {r: 0 for r in p.REJECT_REASONS}
+        self.rejected.update(source=0, no_session=0, type=0)
+        self.commands_sent = 0
+        self.stops_sent = 0
+        self.overruns = 0  # apply() entered after its tick had already passed
+        self.bridge_stopped = 0  # state frames saying a STOP is latched on the bridge
+        self._rtt: list[float] = []
+        self._net_rtt: list[float] = []
+        self.frame_age_s = math.nan
+
+    def rtt(self, total_s: float, net_s: float) -> None:
+        self._rtt.append(total_s)
+        self._net_rtt.append(net_s)
+
+    def as_dict(self) -> dict[str, float]:
+        rtt = np.asarray(self._rtt) * 1000.0
+        net = np.asarray(self._net_rtt) * 1000.0
+        out = {
+            "frames_received": float(self.received),
+            "frames_lost": float(self.lost),
+            "frames_stale": float(self.stale),
+            "frames_rejected": float(sum(self.rejected.values())),
+            **{f"rejected_{k}": float(v) for k, v in self.rejected.items()},
+            "commands_sent": float(self.commands_sent),
+            "stops_sent": float(self.stops_sent),
+            "tick_overruns": float(self.overruns),
+            "bridge_stopped": float(self.bridge_stopped),
+            # command -> first state frame that reflects it (includes the bridge's wait for its tick)
+            "rtt_ms_mean": float(rtt.mean()) if rtt.size else math.nan,
+            "rtt_ms_max": float(rtt.max()) if rtt.size else math.nan,
+            # the same minus the bridge's hold time: the network and the two ends' processing
+            "net_rtt_ms_mean": float(net.mean()) if net.size else math.nan,
+            "frame_age_ms": self.frame_age_s * 1000.0,
+        }
+        return out
+
+
+class RobotBackend:
+    """``Backend`` over UDP. No socket exists until ``reset`` (``build`` also runs at validation)."""
+
+    def __init__(self, link: LinkConfig, R: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.link = link
+        self._R = float(R)
+        self._clock = clock
+        self._sock: socket.socket | None = None
+        self._bridge: tuple[str, int] | None = None
+        self._seq = 0
+        self._sent: OrderedDict[int, float] = OrderedDict()
+        self._echo_seen = -1
+        self._last_seq: int | None = None
+        self._newest: p.State | None = None
+        self._last_valid = 0.0
+        self._t0 = 0.0
+        self._deadline = 0.0
+        self._ticks = 0
+        self._t_s = 0.0
+        self._stopped = True
+        self._stats = LinkStats()
+        self._warned: set[str] = set()
+
+    # --- Backend -------------------------------------------------------------------------------
+    def reset(self, pose: np.ndarray) -> Observation:
+        """Open the socket and a session: HELLO with ``pose`` until the bridge acknowledges it."""
+        self._open()
+        pose = np.asarray(pose, dtype=float).reshape(3)
+        self._stats = LinkStats()
+        self._last_seq, self._newest = None, None
+        start = self._clock()
+        give_up = start + self.link.connect_timeout_ms / 1000.0
+        # one HELLO, retransmitted unchanged: the same seq lets the bridge tell a repeat from a
+        # new session, so a lost acknowledgement never resets the robot's pose twice
+        hello_seq = self._next_seq()
+        hello = p.encode_hello(hello_seq, start, pose)
+        next_hello = start
+        while True:
+            now = self._clock()
+            if now >= next_hello:
+                self._send(hello, track=hello_seq)
+                next_hello = now + self.link.hello_interval_ms / 1000.0
+            self._wait_readable(min(next_hello, give_up) - now)
+            self._drain(self._clock(), need_session=False)
+            s = self._newest
+            if s is not None and s.flags & p.FLAG_SESSION and s.echo_seq == hello_seq:
+                break
+            if self._clock() >= give_up:
+                self._close_socket()
+                raise LinkLost(
+                    f"no answer from the robot bridge at {self._bridge_name()} within "
+                    f"{self.link.connect_timeout_ms:.0f} ms (is it running? backend.bridge_host/bridge_port)"
+                )
+        self._stopped = False
+        self._t0 = self._deadline = self._last_valid = self._clock()
+        self._ticks, self._t_s = 0, 0.0
+        return self._observe(self._newest)
+
+    def apply(self, tau: np.ndarray, dt_s: float) -> Observation:
+        """Send ``tau`` now, then return the newest valid state at the next tick (t0 + n·dt)."""
+        if self._sock is None or self._stopped:
+            raise LinkLost("apply() without an open session (reset() first)")
+        tau = np.asarray(tau, dtype=float).reshape(2)
+        now = self._clock()
+        self._drain(now)
+        self._watchdog(now)
+        if not np.all(np.isfinite(tau)):
+            # a non-finite torque never leaves this machine: the bridge gets STOP, the run fails
+            self._stop_burst(p.StopReason.SHUTDOWN)
+            raise FloatingPointError(f"non-finite torque {tau.tolist()} at t = {self._t_s:.3f} s")
+        seq = self._next_seq()
+        self._send(p.encode_command(seq, now, tau[0], tau[1]), track=seq)
+        self._stats.commands_sent += 1
+        # Fixed deadlines (no re-anchoring) keep t_s equal to the wall time since reset, so the
+        # reference is sampled when the robot is really there; a late call just returns at once.
+        self._deadline += float(dt_s)
+        if now > self._deadline:
+            self._stats.overruns += 1
+        while True:
+            now = self._clock()
+            remaining = self._deadline - now
+            if remaining <= 0:
+                break
+            bark = self._last_valid + self.link.link_timeout_ms / 1000.0 - now
+            self._wait_readable(min(remaining, max(bark, 0.0) + 1e-4))
+            now = self._clock()
+            self._drain(now)
+            self._watchdog(now)
+        self._ticks += 1
+        self._t_s = self._ticks * float(dt_s)
+        return self._observe(self._newest)
+
+    def close(self) -> None:
+        """STOP the robot (also on Ctrl-C and after errors: the loop calls this in ``finally``)."""
+        if self._sock is None:
+            return
+        if not self._stopped:
+            self._stop_burst(p.StopReason.SHUTDOWN)
+        self._close_socket()
+
+    def stats(self) -> dict[str, float]:
+        if self._newest is not None:
+            self._stats.frame_age_s = self._clock() - self._last_valid
+        return self._stats.as_dict()
+
+    # --- link ----------------------------------------------------------------------------------
+    def _open(self) -> None:
+        self._close_socket()
+        try:
+            info = socket.getaddrinfo(self.link.bridge_host, self.link.bridge_port, socket.AF_INET, socket.SOCK_DGRAM)
+        except socket.gaierror as exc:
+            raise LinkLost(f"cannot resolve robot bridge host {self.link.bridge_host!r}: {exc}") from None
+        self._bridge = info[0][4][:2]
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((self.link.host, self.link.port))
+        except OSError as exc:
+            sock.close()
+            raise LinkLost(f"cannot bind {self.link.host}:{self.link.port} for the robot link: {exc}") from None
+        sock.setblocking(False)
+        self._sock = sock
+
+    def _close_socket(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """Where this end listens (useful with ``port: 0``)."""
+        if self._sock is None:
+            raise RuntimeError("no socket before reset()")
+        return self._sock.getsockname()[:2]
+
+    def _bridge_name(self) -> str:
+        host, port = self._bridge or (self.link.bridge_host, self.link.bridge_port)
+        return f"{host}:{port}"
+
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) % (1 << 32)
+        return self._seq
+
+    def _send(self, frame: bytes, track: int | None = None) -> None:
+        """Send one frame; ``track`` = its seq when its echo should yield a round-trip time."""
+        if track is not None:
+            self._sent[track] = self._clock()
+            while len(self._sent) > _RTT_WINDOW:
+                self._sent.popitem(last=False)
+        try:
+            self._sock.sendto(frame, self._bridge)
+        except OSError as exc:  # e.g. no route: the watchdog will report the silence
+            self._warn("send", f"sending to the robot bridge {self._bridge_name()} failed: {exc}")
+
+    def _wait_readable(self, timeout_s: float) -> None:
+        if timeout_s > 0:
+            select.select([self._sock], [], [], timeout_s)
+
+    def _drain(self, now: float, need_session: bool = True) -> None:
+        """Read every pending datagram; keep the newest valid state frame, count the rest."""
+        while True:
+            try:
+                data, addr = self._sock.recvfrom(p.MAX_FRAME + 1)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # ICMP errors surface here on some systems
+                self._warn("recv", f"receiving from the robot bridge failed: {exc}")
+                return
+            self._accept(data, addr[:2], now, need_session)
+
+    def _accept(self, data: bytes, addr: tuple[str, int], now: float, need_session: bool) -> None:
+        st = self._stats
+        if addr != self._bridge:
+            st.rejected["source"] += 1
+            self._warn("source", f"ignoring datagrams from {addr[0]}:{addr[1]} (the bridge is {self._bridge_name()})")
+            return
+        try:
+            frame = p.decode(data)
+        except p.FrameError as exc:
+            st.rejected[exc.reason] += 1
+            self._warn(exc.reason, f"rejected a frame from the robot bridge: {exc}")
+            return
+        if frame.type is not p.MsgType.STATE:
+            st.rejected["type"] += 1
+            self._warn("type", f"the robot bridge sent a {frame.type.name} frame; only STATE is expected")
+            return
+        state: p.State = frame.payload
+        if need_session and not state.flags & p.FLAG_SESSION:
+            st.rejected["no_session"] += 1
+            self._warn("no_session", "the robot bridge reports no session (did it restart?)")
+            return
+        if self._last_seq is not None:
+            if not p.seq_newer(frame.seq, self._last_seq):
+                st.stale += 1
+                return
+            st.lost += p.seq_gap(frame.seq, self._last_seq)
+        self._last_seq = frame.seq
+        self._newest = state
+        self._last_valid = now
+        st.received += 1
+        if state.flags & p.FLAG_STOPPED and not self._stopped:
+            st.bridge_stopped += 1
+        sent = self._sent.get(state.echo_seq)
+        if sent is not None and state.echo_seq != self._echo_seen:
+            self._echo_seen = state.echo_seq
+            st.rtt(now - sent, max(now - sent - state.echo_age_s, 0.0))
+
+    def _watchdog(self, now: float) -> None:
+        silent = now - self._last_valid
+        if silent * 1000.0 <= self.link.link_timeout_ms:
+            return
+        n = self._stop_burst(p.StopReason.WATCHDOG)
+        self._close_socket()
+        raise LinkLost(
+            f"no valid state frame from the robot bridge at {self._bridge_name()} for {silent * 1000:.0f} ms "
+            f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s; "
+            f"sent {n} STOP frames"
+        )
+
+    def _stop_burst(self, reason: p.StopReason) -> int:
+        """STOP, repeated: UDP may lose any one datagram, and a lost STOP is the costly kind."""
+        self._stopped = True
+        for i in range(self.link.stop_repeat):
+            self._send(p.encode_stop(self._next_seq(), self._clock(), reason))
+            self._stats.stops_sent += 1
+            if i + 1 < self.link.stop_repeat:
+                time.sleep(self.link.stop_interval_ms / 1000.0)
+        return self.link.stop_repeat
+
+    def _warn(self, key: str, message: str) -> None:
+        # once per kind and session: the counters in stats() carry the totals
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning("%s (further ones are only counted in /link/stats)", message)
+
+    def _observe(self, s: p.State) -> Observation:
+        q = np.array(s.q, dtype=float)
+        qdot = np.array(s.qdot, dtype=float)
+        return Observation(
+            t_s=self._t_s,
+            x=np.array(s.pose, dtype=float),
+            q=q,
+            qdot=qdot,
+            u=np.array([self._R * qdot[0], q[2]]),
+        )
+
+
+def make_robot_backend(cfg: Mapping, R: float) -> RobotBackend:
+    return RobotBackend(LinkConfig.from_config(cfg), R)
