@@ -182,6 +182,7 @@ def config(ctx: typer.Context) -> None:
 # --- commands that live in modules of their own register here (one line each) ---
 __import__("cli.report_cmd").report_cmd.register(app)  # report, paper
 __import__("cli.robot_cmd").robot_cmd.register(app)  # robot-emulator
+__import__("cli.bench_cmd").bench_cmd.register(app)  # bench
 
 
 def main(argv: Optional[list[str]] = None) -> None:

@@ -10,6 +10,7 @@ import math
 from typing import Any, Mapping
 
 from sphere_track.interfaces import Planner
+from sphere_track.planners import solvers
 from sphere_track.planners.adaptive import (
     AdaptivePlanner,
     AdaptiveSettings,
@@ -121,9 +122,17 @@ def _check_mpc(cfg: dict) -> None:
     solver = _section(cfg, "solver")
     _pos_int(solver, "max_iter", "planner.solver")
     _num(solver, "tol", "planner.solver", lo=0.0)
-    extra = sorted(set(solver) - {"max_iter", "tol"})
+    extra = sorted(set(solver) - solvers.KEYS)
     if extra:
-        raise ValueError(f"planner.solver.{extra[0]} is not a solver option we pass to IPOPT")
+        raise ValueError(f"planner.solver.{extra[0]} is not a solver setting ({', '.join(sorted(solvers.KEYS))})")
+    if solver.get("name", "ipopt") not in solvers.NAMES:
+        raise ValueError(f"planner.solver.name must be one of {', '.join(solvers.NAMES)} (got {solver.get('name')!r})")
+    if solver.get("qpsol", "qrqp") not in solvers.QP_SOLVERS:
+        raise ValueError(
+            f"planner.solver.qpsol must be one of {', '.join(solvers.QP_SOLVERS)} (got {solver.get('qpsol')!r})"
+        )
+    if not isinstance(solver.get("jit", False), bool):
+        raise ValueError(f"planner.solver.jit must be true or false (got {solver.get('jit')!r})")
 
 
 def _check_adaptive(ad: dict) -> None:

@@ -218,7 +218,7 @@ class AdaptivePlanner:
                 self.Gamma = variable_step_size(self.zeta_bar, s.a, s.b, s.c)
             h = rbfnn.basis(chi, self.C, self.O, self.a.b)
             # 2. errors and the weight update BEFORE the estimate (Algorithm 1, line 4)
-            x_ref_k = self._rh.references(k, float(x_i[2]))[0][0]
+            x_ref_k = self._rh.references(k, float(x_i[2]))[0][0]  # heading aligned as the NLP sees it
             E_e = _pose_error(x_i, X_prev[1])
             E_r = _pose_error(x_i, x_ref_k)
             E_c = composite_error(E_e, E_r, self.a.gamma)
@@ -233,7 +233,7 @@ class AdaptivePlanner:
             else:
                 clipped += 1
             xdot_prev = f_adaptive(X_prev[1], U_prev[1 if len(U_prev) > 1 else 0], du_prev, self.R)
-            xdot_ref = self.trajectory.xdot_ref(k * self.dt_s)
+            xdot_ref = self._rh.table.xdot_at(k)
             clf_terms = ClfTerms(E_e, E_r, xdot_prev, xdot_ref, enabled=self.a.clf)
         # 4. solve
         X, U, stats, fallback = self._rh.plan(x_i, k, self.du_hat, 0.0, clf_terms)

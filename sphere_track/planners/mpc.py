@@ -3,7 +3,8 @@
 One direct-multiple-shooting NLP serves every planner: plain MPC (Δû = 0), AN-MPC / VAN-MPC
 (Δû from the RBFNN, optional CLF constraint 16g) and the oracle (the true Δu of the artificial
 module). It is built ONCE per planner with CasADi SX and solved every 0.1 s with new parameters
-and a shifted primal warm start.
+and a shifted primal-dual warm start, by the solver named in ``planner.solver`` (default
+sqpmethod; IPOPT, the paper's, as its backup and as an option; see planners/solvers.py).
 
 Model used in 16a (eq. 17 with an input-dependent compensation):
     ẋ = f̂(x, u) − f̂ᵤ′(x, u) Δu(u),   Δu(u) = Δû + [ξ·v, 0]
@@ -13,6 +14,7 @@ what the artificial module does to a command ([v_d − ξ v_d, q_rd − dq_r]).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Callable, Mapping
@@ -22,6 +24,8 @@ import numpy as np
 
 from sphere_track.interfaces import Observation, PlannerOutput, SolverStats
 from sphere_track.model.kinematics import f_adaptive
+from sphere_track.planners.reference_table import ReferenceTable
+from sphere_track.planners.solvers import SolverSettings, nlpsol_options
 from sphere_track.trajectories import Trajectory
 
 # H_clf builder: (f0, E_e, E_r, xdot_prev, xdot_ref) -> scalar CasADi expression (eq. 27).
@@ -41,8 +45,7 @@ class MPCSettings:
     u_min: np.ndarray  # (2,) bounds 16d on the effective input u − Δu
     u_max: np.ndarray
     substeps: int  # RK4 steps per dt_s interval
-    max_iter: int
-    tol: float
+    solver: SolverSettings  # which nlpsol plugin and its tolerances (planners/solvers.py)
 
     @staticmethod
     def from_cfg(cfg: Mapping) -> "MPCSettings":
@@ -57,8 +60,7 @@ class MPCSettings:
             u_min=arr("u_min"),
             u_max=arr("u_max"),
             substeps=int(cfg["substeps"]),
-            max_iter=int(cfg["solver"]["max_iter"]),
-            tol=float(cfg["solver"]["tol"]),
+            solver=SolverSettings.from_cfg(cfg["solver"]),
         )
 
 
@@ -98,6 +100,12 @@ class TrackingNLP:
     Decision variables w = [X(0..N), U(0..N−1), s]: s ≥ 0 is the CLF slack, penalised linearly
     (an exact penalty: s = 0 whenever the CLF can hold) with weight ``clf_slack_weight``.
     Parameters p = [x_k, x_ref window, u_ref window, Δû, ξ, E_e, E_r, ẋ̂_[−1], ẋ_ref, clf_on].
+
+    A solve touches no CasADi symbol and converts nothing: the parameter vector, the bounds and
+    the warm start are slices of preallocated arrays, filled in place, which the solver reads
+    (and writes its result into) through a FunctionBuffer bound once at build time.
+    The multipliers of the last solve, shifted one stage like the primal guess, warm-start the
+    next (an SQP then starts next to the active set it ends on).
     """
 
     def __init__(
@@ -151,14 +159,15 @@ class TrackingNLP:
         p = ca.vertcat(
             x0, ca.vec(x_ref), ca.vec(u_ref), du, xi, E_e, E_r, xdot_prev, xdot_ref, clf_on
         )
-        opts = {
-            "ipopt.max_iter": s.max_iter,
-            "ipopt.tol": s.tol,
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "print_time": False,
-        }
-        self._solver = ca.nlpsol("tracking_nlp", "ipopt", {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)}, opts)
+        nlp = {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)}
+        self._solver = ca.nlpsol("tracking_nlp", s.solver.name, nlp, nlpsol_options(s.solver))
+        # A fast solver that fails (an SQP far from its last active set: a robot far off the
+        # path) hands the same problem to IPOPT before the receding horizon falls back to the
+        # old plan; it costs a second NLP build (~0.1 s) and nothing while the fast one succeeds.
+        self._backup = None
+        if s.solver.name != "ipopt":
+            backup = dataclasses.replace(s.solver, name="ipopt", jit=False)
+            self._backup = ca.nlpsol("tracking_nlp_backup", "ipopt", nlp, nlpsol_options(backup))
         n_g = n_eq + (1 if clf is not None else 0)
         self._lbg = np.zeros(n_g)
         self._ubg = np.zeros(n_g)
@@ -166,6 +175,31 @@ class TrackingNLP:
             self._ubg[-1] = np.inf
         self._nX = 3 * (N + 1)
         self._nU = 2 * N
+        nw = self._nX + self._nU + 1
+        # p's layout, as slices of one preallocated vector
+        self._p = np.zeros(p.numel())
+        o = 0
+        self._sl: dict[str, slice] = {}
+        for name, n in (("x0", 3), ("x_ref", 3 * (N + 1)), ("u_ref", 2 * N), ("du", 2), ("xi", 1),
+                        ("E_e", 3), ("E_r", 3), ("xdot_prev", 3), ("xdot_ref", 3), ("clf_on", 1)):
+            self._sl[name] = slice(o, o + n)
+            o += n
+        assert o == p.numel(), "parameter layout out of step with p"
+        # state bounds never change; the input box moves with Δû, ξ (filled per solve)
+        self._lbx = np.concatenate([np.tile(s.x_min, N + 1), np.zeros(self._nU), [0.0]])
+        self._ubx = np.concatenate([np.tile(s.x_max, N + 1), np.zeros(self._nU), [np.inf]])
+        self._w0 = np.zeros(nw)
+        self._lam_x0 = np.zeros(nw)
+        self._lam_g0 = np.zeros(n_g)
+        # views of the input-box and input-guess blocks, written in place every solve
+        iu = slice(self._nX, self._nX + self._nU)
+        self._iu = iu
+        self._lbx_U, self._ubx_U = self._lbx[iu].reshape(N, 2), self._ubx[iu].reshape(N, 2)
+        self._w0_U = self._w0[iu].reshape(N, 2)
+        # solver outputs land here (zero-copy path below)
+        self._out = {"x": np.zeros(nw), "f": np.zeros(1), "g": np.zeros(n_g),
+                     "lam_x": np.zeros(nw), "lam_g": np.zeros(n_g), "lam_p": np.zeros(p.numel())}
+        self._bind_buffers()
         self._predict = ca.Function(
             "predict_one",
             [X[:, 0], U[:, 0], du, xi],
@@ -175,6 +209,11 @@ class TrackingNLP:
     @property
     def horizon(self) -> int:
         return self._N
+
+    def reset(self) -> None:
+        """Forget the multipliers of the last solve (a new run starts cold)."""
+        self._lam_x0[:] = 0.0
+        self._lam_g0[:] = 0.0
 
     def input_box(self, du_hat: np.ndarray, xi: float) -> tuple[np.ndarray, np.ndarray]:
         """16d: the effective input u − Δu(u) stays in [u_min, u_max].
@@ -195,39 +234,53 @@ class TrackingNLP:
         X_guess: np.ndarray,
         U_guess: np.ndarray,
     ) -> NLPSolution:
-        N = self._N
-        z3 = np.zeros(3)
-        ct = clf_terms or ClfTerms(z3, z3, z3, z3, enabled=False)
-        p = np.concatenate(
-            [
-                x0,
-                x_ref.reshape(-1),  # row-major (N+1,3) == column-major (3,N+1)
-                u_ref.reshape(-1),
-                du_hat,
-                [xi],
-                ct.E_e,
-                ct.E_r,
-                ct.xdot_prev,
-                ct.xdot_ref,
-                [1.0 if (ct.enabled and self._has_clf) else 0.0],
-            ]
-        )
+        N, sl, p = self._N, self._sl, self._p
+        p[sl["x0"]] = x0
+        p[sl["x_ref"]] = x_ref.reshape(-1)  # row-major (N+1,3) == column-major (3,N+1)
+        p[sl["u_ref"]] = u_ref.reshape(-1)
+        p[sl["du"]] = du_hat
+        p[sl["xi"]] = xi
+        if clf_terms is not None:
+            p[sl["E_e"]], p[sl["E_r"]] = clf_terms.E_e, clf_terms.E_r
+            p[sl["xdot_prev"]], p[sl["xdot_ref"]] = clf_terms.xdot_prev, clf_terms.xdot_ref
+        else:
+            p[sl["E_e"].start : sl["xdot_ref"].stop] = 0.0
+        p[sl["clf_on"]] = 1.0 if (clf_terms is not None and clf_terms.enabled and self._has_clf) else 0.0
         u_lo, u_hi = self.input_box(du_hat, xi)
-        lbx = np.concatenate([np.tile(self.s.x_min, N + 1), np.tile(u_lo, N), [0.0]])
-        ubx = np.concatenate([np.tile(self.s.x_max, N + 1), np.tile(u_hi, N), [np.inf]])
-        U0 = np.clip(U_guess, u_lo, u_hi)
-        w0 = np.concatenate([X_guess.reshape(-1), U0.reshape(-1), [0.0]])
+        lbx, ubx, w0 = self._lbx, self._ubx, self._w0
+        self._lbx_U[:] = u_lo
+        self._ubx_U[:] = u_hi
+        w0[: self._nX] = X_guess.reshape(-1)
+        np.clip(U_guess, u_lo, u_hi, out=self._w0_U)
+        w0[-1] = 0.0
         t0 = time.perf_counter()
-        sol = self._solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+        if self._solver is self._bound:
+            self._eval()  # reads the arrays above, writes self._out: no conversion, no dict
+            st = self._buf.stats()
+            sol = self._out
+        else:  # any callable with nlpsol's keyword interface (tests wrap the solver)
+            sol = self._solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg,
+                               lam_x0=self._lam_x0, lam_g0=self._lam_g0)
+            st = self._solver.stats()
+        w = _flat(sol["x"]).copy()
+        ok = bool(st.get("success", False)) and bool(np.isfinite(w).all())
+        status = str(st.get("return_status", "unknown"))
+        if not ok and self._backup is not None and self._solver is self._bound:
+            # the backup belongs to the solver built here; a solver swapped in from outside
+            # (tests) is used as given
+            sol = self._backup(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+            st = self._backup.stats()
+            w = _flat(sol["x"]).copy()
+            ok = bool(st.get("success", False)) and bool(np.isfinite(w).all())
+            status = f"ipopt after {self.s.solver.name} {status}: {st.get('return_status', 'unknown')}"
         solve_ms = 1e3 * (time.perf_counter() - t0)
-        st = self._solver.stats()
-        w = np.asarray(sol["x"]).reshape(-1)
         X = w[: self._nX].reshape(N + 1, 3)
-        U = w[self._nX : self._nX + self._nU].reshape(N, 2)
+        U = w[self._iu].reshape(N, 2)
         slack = float(w[-1])
-        ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(w)))
+        if ok and "lam_g" in sol:
+            self._shift_multipliers(_flat(sol["lam_x"]), _flat(sol["lam_g"]))
         stats = SolverStats(
-            status=str(st.get("return_status", "unknown")),
+            status=status,
             success=ok,
             iterations=int(st.get("iter_count", 0)),
             solve_ms=solve_ms,
@@ -235,9 +288,41 @@ class TrackingNLP:
         )
         return NLPSolution(X=X, U=U, slack=slack, stats=stats)
 
+    def _bind_buffers(self) -> None:
+        """Point the solver's inputs and outputs at our arrays once (CasADi's FunctionBuffer):
+        a solve then converts nothing between numpy and DM."""
+        S = self._solver
+        self._buf, self._eval = S.buffer()
+        for name, arr in (("x0", self._w0), ("p", self._p), ("lbx", self._lbx), ("ubx", self._ubx),
+                          ("lbg", self._lbg), ("ubg", self._ubg), ("lam_x0", self._lam_x0),
+                          ("lam_g0", self._lam_g0)):
+            self._buf.set_arg(S.index_in(name), memoryview(arr))
+        for name, arr in self._out.items():
+            self._buf.set_res(S.index_out(name), memoryview(arr))
+        self._bound = S
+
+    def _shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
+        """Next solve's dual guess: stage i takes stage i+1's multipliers, the last stage keeps
+        its own (the same shift the primal guess gets)."""
+        nX, nU = self._nX, self._nU
+        lx, lg = self._lam_x0, self._lam_g0
+        lx[0 : nX - 3] = lam_x[3:nX]
+        lx[nX - 3 : nX] = lam_x[nX - 3 : nX]
+        lx[nX : nX + nU - 2] = lam_x[nX + 2 : nX + nU]
+        lx[nX + nU - 2 : nX + nU] = lam_x[nX + nU - 2 : nX + nU]
+        lx[-1] = lam_x[-1]
+        lg[0 : nX - 3] = lam_g[3:nX]
+        lg[nX - 3 : nX] = lam_g[nX - 3 : nX]
+        lg[nX:] = lam_g[nX:]
+
     def predict_one(self, x: np.ndarray, u: np.ndarray, du_hat: np.ndarray, xi: float) -> np.ndarray:
         """x(1|k) from x, u over one interval with the NLP's own integrator (used by fallbacks)."""
         return np.asarray(self._predict(x, u, du_hat, xi)).reshape(-1)
+
+
+def _flat(v) -> np.ndarray:
+    """A solver output as a flat float array (DM from CasADi, numpy from wrappers)."""
+    return v.full().ravel() if isinstance(v, ca.DM) else np.asarray(v, dtype=float).reshape(-1)
 
 
 def align_heading(x_ref: np.ndarray, phi: float) -> np.ndarray:
@@ -261,18 +346,20 @@ class RecedingHorizon:
         self.trajectory = trajectory
         self.dt_s = nlp.s.dt_s
         self.N = nlp.horizon
+        self.table = ReferenceTable(trajectory, self.dt_s, self.N)
         self.reset()
 
     def reset(self) -> None:
+        self.nlp.reset()
         self.X_plan: np.ndarray | None = None  # last successful plan
         self.U_plan: np.ndarray | None = None
         self.age = 0  # steps since that plan was made
         self.failures = 0
 
     def references(self, k: int, phi: float) -> tuple[np.ndarray, np.ndarray]:
-        t = (k + np.arange(self.N + 1)) * self.dt_s
-        x_ref = align_heading(self.trajectory.x_ref(t), phi)
-        return x_ref, self.trajectory.u_ref(t[:-1])
+        """x_ref (N+1, 3) with the heading aligned to φ (a fresh array), u_ref (N, 2) (a view)."""
+        x_ref, u_ref = self.table.window(k)
+        return align_heading(x_ref, phi), u_ref
 
     def _shifted(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Previous plan advanced by n steps, tails held at their last value."""

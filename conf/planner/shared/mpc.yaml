@@ -10,5 +10,8 @@ x_max: [100.0, 100.0, .inf]
 u_min: [0.0, -0.35]  # 16d on the effective input: no reversing; lean limited below the 0.5236 rad roll joint limit
 u_max: [1.0, 0.35]   # 1.0 m/s: robot top speed with margin above the sine's 0.71 m/s peak reference speed
 solver:
-  max_iter: 100      # IPOPT iterations; warm-started solves need < 20, the cap bounds a bad step's time
-  tol: 1.0e-6        # IPOPT tolerance: far below the mm-level effect on the command
+  name: sqpmethod    # nlpsol plugin: sqpmethod (SQP over a dense QP, qrqp) or ipopt (the paper's); same closed-loop indicators to 3e-6 m (docs/bench.md)
+  qpsol: qrqp        # sqpmethod's QP solver: qrqp (active set) or osqp
+  jit: false         # compile the NLP's derivatives with gcc at build time
+  max_iter: 100      # iterations; warm-started solves need < 20, the cap bounds a bad step's time
+  tol: 1.0e-6        # tolerance (IPOPT tol; SQP primal and dual): far below the mm-level effect on the command

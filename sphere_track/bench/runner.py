@@ -1,0 +1,236 @@
+"""The bench itself: every measurement of issue #8 in one process, returned as bench.json's dict.
+
+1. each planner over the full flat/sine/dv02 closed loop, logging off: every step's wall time;
+2. our plain MPC and the do-mpc peer stepped side by side on the same closed loop (ours drives,
+   the peer is handed the same observation at every step): both step times and how far apart
+   their first commands are;
+3. one full flat/sine/dv02 run of the default planner with the MCAP log written, components wrapped in
+   timing proxies: the real-time factor and where the wall time goes.
+The configs come from the caller (composed by Hydra), so the bench times what `run` runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sphere_track.bench import peer_dompc
+from sphere_track.bench.timing import CpuSampled, Stopwatch, TimedProxy, percentiles_ms
+from sphere_track.experiment import build, run
+from sphere_track.interfaces import Observation, PlannerOutput
+from sphere_track.planners.mpc import MPCSettings
+
+PLANNERS = ("mpc", "anmpc_small", "anmpc_large", "vanmpc")
+LOOP = ["terrain=flat", "trajectory=sine", "uncertainty=dv02"]  # the paper's main condition (Table I, Fig. 14)
+# <planner>_<setting>: planners under the solver settings that are not the default (docs/bench.md)
+VARIANTS = {
+    "vanmpc_ipopt": ["planner.solver.name=ipopt"],
+    "mpc_ipopt": ["planner.solver.name=ipopt"],
+    "vanmpc_sqp_jit": ["planner.solver.name=sqpmethod", "planner.solver.jit=true"],
+}
+AGREE_TOL = 1e-3  # max |Δ first command| (m/s, rad): far below what the bottom controllers resolve
+
+ComposeFn = Callable[[list[str]], dict]
+
+
+class SideBySide:
+    """Our planner drives the loop; the peer gets the same observation each step and is timed
+    and compared, so both solve exactly the same sequence of problems' initial states."""
+
+    def __init__(self, ours: Any, peer: peer_dompc.DoMPCPlanner) -> None:
+        self.ours, self.peer = ours, peer
+        self.dt_s = ours.dt_s
+        self.ours_ms: list[float] = []
+        self.peer_ms: list[float] = []
+        self.diff: list[float] = []
+        self.peer_failures = 0
+
+    def reset(self, obs: Observation) -> None:
+        self.ours.reset(obs)
+        self.peer.reset(obs)
+
+    def step(self, obs: Observation, k: int) -> PlannerOutput:
+        t0 = time.perf_counter()
+        out = self.ours.step(obs, k)
+        t1 = time.perf_counter()
+        peer_out = self.peer.step(obs, k)
+        t2 = time.perf_counter()
+        self.ours_ms.append(1e3 * (t1 - t0))
+        self.peer_ms.append(1e3 * (t2 - t1))
+        self.peer_failures += not peer_out.solver.success
+        self.diff.append(float(np.max(np.abs(out.command - peer_out.command))))
+        return out
+
+
+def _load() -> float | None:
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:
+        return None
+
+
+def planner_steps(compose: ComposeFn, planner: str, extra: list[str]) -> dict[str, Any]:
+    """Step times (ms) of one planner over a closed loop with logging off."""
+    cfg = compose([f"planner={planner}", *LOOP, *extra])
+    t0 = time.perf_counter()
+    c = build(cfg)
+    build_s = time.perf_counter() - t0
+    sampled = CpuSampled(c.planner)
+    res = run(dataclasses.replace(c, planner=sampled))
+    stats: dict[str, Any] = percentiles_ms(res.records.step_ms)
+    stats.update({
+        "cpu": percentiles_ms(sampled.cpu_ms),
+        "steps": len(res.records.step_ms),
+        "build_s": build_s,
+        "solver": cfg["planner"]["solver"]["name"],
+        "solver_failures": res.metrics["solver_failures"],
+        "d_m": res.metrics["d_m"],
+        "d_mr": res.metrics["d_mr"],
+        "t_r": res.metrics["t_r"],
+    })
+    return stats
+
+
+def peer_side_by_side(compose: ComposeFn, extra: list[str]) -> dict[str, Any]:
+    """Our MPC and do-mpc's on the same loop (flat/sine/dv02), or a note when do-mpc is missing."""
+    if not peer_dompc.available():
+        return {"available": False, "note": "do-mpc not installed (pip install 'sphere-track[bench]')"}
+    cfg = compose(["planner=mpc", *LOOP, *extra])
+    c = build(cfg)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # do-mpc's "rterm not set" (none is intended) and casadi notices
+        peer = peer_dompc.DoMPCPlanner(MPCSettings.from_cfg(cfg["planner"]), c.trajectory, c.robot.R)
+        sbs = SideBySide(c.planner, peer)
+        run(dataclasses.replace(c, planner=sbs))
+    diff = np.asarray(sbs.diff)
+    return {
+        "available": True,
+        "ours_ms": percentiles_ms(sbs.ours_ms),
+        "peer_ms": percentiles_ms(sbs.peer_ms, ("p50", "p95", "max")),
+        "agreement": {
+            "tolerance": AGREE_TOL,
+            "max_abs_diff": float(diff.max()) if diff.size else None,
+            "p50_abs_diff": float(np.median(diff)) if diff.size else None,
+            "fraction_within": float(np.mean(diff <= AGREE_TOL)) if diff.size else None,
+            "first_step_abs_diff": float(diff[0]) if diff.size else None,
+            "agree": bool(diff.size and np.all(diff <= AGREE_TOL)),
+            "peer_failures": sbs.peer_failures,
+            "steps": int(diff.size),
+        },
+    }
+
+
+def closed_loop_split(compose: ComposeFn, extra: list[str]) -> dict[str, Any]:
+    """Real-time factor and time split of one full run (the default planner on flat/sine/dv02)
+    with its MCAP log written, as `sphere-track run` writes it."""
+    from sphere_track.log import RunLogWriter
+
+    cfg = compose([*LOOP, *extra])
+    c = build(cfg)
+    w = {k: Stopwatch() for k in ("planner", "controllers", "plant", "logging")}
+    timed = dataclasses.replace(
+        c,
+        planner=TimedProxy(c.planner, w["planner"], ("step",)),
+        controllers=TimedProxy(c.controllers, w["controllers"], ("torque",)),
+        backend=TimedProxy(c.backend, w["plant"], ("apply",)),
+    )
+    with tempfile.TemporaryDirectory(prefix="sphere_track_bench_") as tmp:
+        writer = RunLogWriter(Path(tmp) / "run.mcap")
+        t0 = time.perf_counter()
+        try:
+            res = run(timed, log=TimedProxy(writer, w["logging"]))
+        finally:
+            writer.close()
+        wall = time.perf_counter() - t0
+    split = {k: v.total_s for k, v in w.items()}
+    split["other"] = max(wall - sum(split.values()), 0.0)  # loop body: references, records, log dicts
+    sim = float(res.metrics["sim_time_s"])
+    return {
+        "labels": c.labels,
+        "sim_time_s": sim,
+        "wall_s": wall,
+        "realtime_factor": sim / wall if wall > 0 else None,
+        "split_s": split,
+        "plant_calls": w["plant"].calls,
+        "plant_ms_per_call": 1e3 * w["plant"].total_s / max(w["plant"].calls, 1),
+        "controller_us_per_call": 1e6 * w["controllers"].total_s / max(w["controllers"].calls, 1),
+    }
+
+
+def bench(
+    compose: ComposeFn,
+    quick: bool = False,
+    paper: Callable[[], tuple[float | None, str]] | None = None,
+    progress: Callable[[str], None] = lambda msg: None,
+) -> dict[str, Any]:
+    """bench.json's content. ``quick`` shortens every run to 3 s of trajectory (smoke test);
+    ``paper`` runs the paper sweep and returns (wall seconds or None, note)."""
+    extra = ["trajectory.t_end=3"] if quick else []
+    load0 = _load()
+    t_start = time.perf_counter()
+    planner_ms: dict[str, Any] = {}
+    for name in PLANNERS:
+        progress(f"planner {name}")
+        planner_ms[name] = planner_steps(compose, name, extra)
+    variants: dict[str, Any] = {}
+    if not quick:  # the other solver settings on the paper's main planner, for the record
+        for label, overrides in VARIANTS.items():
+            progress(f"variant {label}")
+            variants[label] = planner_steps(compose, label.split("_")[0], [*extra, *overrides])
+    progress("do-mpc peer")
+    peer = peer_side_by_side(compose, extra)
+    progress("closed loop")
+    loop = closed_loop_split(compose, extra)
+    paper_wall, paper_note = (None, "not run (pass --paper)")
+    if paper is not None:
+        progress("paper sweep")
+        paper_wall, paper_note = paper()
+    speedup = None
+    if peer.get("available"):
+        speedup = peer["peer_ms"]["p50"] / peer["ours_ms"]["p50"]
+    solver = compose(["planner=vanmpc", *extra])["planner"]["solver"]
+    return {
+        "planner_ms": planner_ms,
+        "variants": variants,
+        "peer_ms": {"do_mpc": peer.get("peer_ms")},
+        "peer": peer,
+        "speedup_vs_do_mpc": speedup,
+        "realtime_factor": loop["realtime_factor"],
+        "split_s": loop["split_s"],
+        "closed_loop": loop,
+        "paper_wall_s": paper_wall,
+        "paper_note": paper_note,
+        "targets": _targets(planner_ms, speedup, loop["realtime_factor"], paper_wall),
+        "solver": solver,
+        "quick": quick,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "load_avg_1min_start": load0,
+            "load_avg_1min_end": _load(),
+        },
+        "bench_wall_s": time.perf_counter() - t_start,
+    }
+
+
+def _targets(planner_ms: Mapping, speedup: float | None, rtf: float | None, paper_wall: float | None) -> dict:
+    """Issue #8's targets, each with the measured value and whether it is met (None: not measured)."""
+    v = planner_ms["vanmpc"]
+    met = lambda ok, measured: {"measured": measured, "met": ok}  # noqa: E731
+    return {
+        "vanmpc_p50_le_1ms": met(v["p50"] <= 1.0, v["p50"]),
+        "vanmpc_p99_le_5ms": met(v["p99"] <= 5.0, v["p99"]),
+        "speedup_ge_5": met(None if speedup is None else speedup >= 5.0, speedup),
+        "realtime_factor_ge_50": met(None if rtf is None else rtf >= 50.0, rtf),
+        "paper_wall_lt_60s": met(None if paper_wall is None else paper_wall < 60.0, paper_wall),
+    }

@@ -1,0 +1,62 @@
+"""`sphere-track bench --quick`: bench.json carries every key of issue #8 with sane types.
+
+No wall-clock assertions: the bench measures this machine, the test only checks its report."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sphere_track.bench import peer_dompc
+from sphere_track.bench.timing import percentiles_ms
+
+EXE = str(Path(sys.executable).with_name("sphere-track"))
+ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
+
+
+def _positive(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+def test_percentiles_ms():
+    s = percentiles_ms([1.0, 2.0, 3.0, 4.0, 100.0])
+    assert s["p50"] == 3.0 and s["max"] == 100.0 and s["p50"] <= s["p95"] <= s["p99"] <= s["max"]
+
+
+@pytest.fixture(scope="module")
+def quick_bench(tmp_path_factory) -> tuple[dict, str]:
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    res = subprocess.run([EXE, "bench", "--quick", "--out", str(out)], capture_output=True, text=True,
+                         timeout=280, env=ENV)
+    assert res.returncode == 0, res.stderr
+    return json.loads(out.read_text()), res.stdout
+
+
+def test_quick_bench_writes_every_key(quick_bench):
+    b, stdout = quick_bench
+    for name in ("mpc", "anmpc_small", "anmpc_large", "vanmpc"):
+        r = b["planner_ms"][name]
+        assert all(_positive(r[k]) for k in ("p50", "p95", "p99", "max")), (name, r)
+        assert r["p50"] <= r["p95"] <= r["p99"] <= r["max"]
+        assert r["steps"] == 30 and r["solver_failures"] == 0
+    if peer_dompc.available():
+        d = b["peer_ms"]["do_mpc"]
+        assert all(_positive(d[k]) for k in ("p50", "p95", "max"))
+        assert _positive(b["speedup_vs_do_mpc"])
+        assert isinstance(b["peer"]["agreement"]["agree"], bool)
+        assert b["peer"]["agreement"]["steps"] == 30
+    else:
+        assert b["peer_ms"]["do_mpc"] is None and b["speedup_vs_do_mpc"] is None
+    assert _positive(b["realtime_factor"])
+    assert set(b["split_s"]) >= {"planner", "controllers", "plant", "logging"}
+    assert all(isinstance(v, float) and v >= 0 for v in b["split_s"].values())
+    assert sum(b["split_s"].values()) == pytest.approx(b["closed_loop"]["wall_s"], rel=0.05)
+    assert b["paper_wall_s"] is None and isinstance(b["paper_note"], str)
+    assert b["quick"] is True
+    assert "real-time factor" in stdout and "planner step" in stdout
