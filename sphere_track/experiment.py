@@ -124,7 +124,6 @@ def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_re
         log.scalars("/terrain/region", t, {"region": obs.region})
     log.robot_pose(t, *obs.x)
     log.reference_pose(t, *ref)
-    log.transform(t, *obs.x)
     log.scalars("/tracking/distance", t, {"distance": float(np.hypot(*(obs.x[:2] - ref[:2])))})
     names = ("theta", "alpha", "q_r", "beta")
     state = {n: float(v) for n, v in zip(names, obs.q)}
@@ -133,7 +132,9 @@ def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_re
     log.scalars("/plant/state", t, state)
 
 
-def _log_plan(log, t: float, out: PlannerOutput, du_true: np.ndarray, step_ms: float) -> None:
+def _log_plan(log, obs: Observation, out: PlannerOutput, du_true: np.ndarray, step_ms: float) -> None:
+    t = obs.t_s
+    log.transform(t, *obs.x)  # /tf at the planner rate: enough for Foxglove's 3D view to follow
     log.scalars("/planner/command", t, {"v_d": float(out.command[0]), "q_rd": float(out.command[1])})
     log.scalars("/planner/uncertainty", t, {
         "dv_hat": float(out.du_hat[0]), "dqr_hat": float(out.du_hat[1]),
@@ -220,7 +221,7 @@ def run(
             du_true = c.du_module.true_du(out.command)          # Fig. 12: what the planner never sees
             command = c.du_module.apply(out.command)            # u − Δu reaches the bottom controllers
             rec.plan(obs.t_s, out, step_ms)
-            _log_plan(log, obs.t_s, out, du_true, step_ms)
+            _log_plan(log, obs, out, du_true, step_ms)
             for _ in range(n_sub):                              # HSMC + HTSMC, 50 Hz
                 tau = c.controllers.torque(obs.q, obs.qdot, command)
                 ref = c.trajectory.x_ref(obs.t_s)

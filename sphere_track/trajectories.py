@@ -40,6 +40,13 @@ class Trajectory:
 
     def x_ref(self, t) -> np.ndarray:
         """Reference pose [X, Y, φ] at time(s) t: shape (3,) or (n, 3)."""
+        if isinstance(t, float):  # the loop's 50 Hz scalar query: index the uniform grid directly
+            u = min(max(t, 0.0), self.t_end) / _GRID_DT_S
+            i = min(int(u), self.t.size - 2)
+            w = u - i
+            a = np.array([self.pos[i, 0], self.pos[i, 1], self.phi[i]])
+            b = np.array([self.pos[i + 1, 0], self.pos[i + 1, 1], self.phi[i + 1]])
+            return a + w * (b - a)
         xy = self._interp(t, self.pos)
         phi = self._interp(t, self.phi)
         return np.concatenate([xy, np.asarray(phi)[..., None]], axis=-1)

@@ -76,10 +76,15 @@ class HSMC:
         self.tau_max = float(tau_max)
         self.R = model.params.R
         self._alpha_star = _alpha_star_function(model)
+        self._alpha_star_last = (float("nan"), 0.0)  # v_d is held for 5 ticks: remember the last
 
     def alpha_star(self, v_d: float) -> float:
         """Pendulum pitch (rad) that balances the nominal dissipation at speed v_d."""
-        return float(self._alpha_star(v_d))
+        v_last, alpha = self._alpha_star_last
+        if v_d != v_last:
+            alpha = float(self._alpha_star(v_d))
+            self._alpha_star_last = (v_d, alpha)
+        return alpha
 
     def sliding_variable(self, q: np.ndarray, qdot: np.ndarray, v_d: float) -> float:
         g = self.gains

@@ -151,6 +151,16 @@ class EulerLagrangeModel:
         self.potential_fn = ca.Function("potential", [q], [U], ["q"], ["U"], opts)
         # Symbols kept so the plant can compose one right-hand side from the same expressions.
         self._sym = {"q": q, "qdot": qdot, "tau": tau, "extra": extra, "qddot": qddot}
+        # affine() is on the 50 Hz path, called by both bottom controllers with the same state:
+        # evaluate it through bound arrays (no DM conversions) and remember the last state.
+        packed = ca.Function("affine_packed", [ca.vertcat(q, qdot)], [ca.densify(ca.vertcat(a, ca.vec(Minv_E)))])
+        self._aff_z = np.zeros(8)
+        self._aff_out = np.zeros(12)  # a (4), then B column-major (4×2)
+        self._aff_fn = packed  # the buffer below must not outlive its Function
+        self._aff_buffer, self._aff_eval = packed.buffer()
+        self._aff_buffer.set_arg(0, memoryview(self._aff_z))
+        self._aff_buffer.set_res(0, memoryview(self._aff_out))
+        self._aff_key: bytes | None = None
 
     # numpy front ----------------------------------------------------------------------------
     def M(self, q: np.ndarray) -> np.ndarray:
@@ -165,9 +175,15 @@ class EulerLagrangeModel:
         return np.asarray(out, dtype=float).ravel()
 
     def affine(self, q: np.ndarray, qdot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(a, B) with q̈ = a(q, q̇) + B(q) τ: the control-affine form the SMCs use."""
-        a, B = self.affine_fn(np.asarray(q, float), np.asarray(qdot, float))
-        return np.asarray(a, dtype=float).ravel(), np.asarray(B, dtype=float)
+        """(a, B) with q̈ = a(q, q̇) + B(q) τ: the control-affine form the SMCs use (fresh arrays)."""
+        z = np.concatenate([np.asarray(q, float).ravel(), np.asarray(qdot, float).ravel()])
+        key = z.tobytes()
+        if key != self._aff_key:
+            self._aff_z[:] = z
+            self._aff_eval()
+            self._aff_key = key
+        out = self._aff_out
+        return out[:4].copy(), out[4:].reshape(2, 4).T.copy()
 
     def energy(self, q: np.ndarray, qdot: np.ndarray) -> float:
         return float(self.energy_fn(np.asarray(q, float), np.asarray(qdot, float)))

@@ -1,13 +1,17 @@
 """The simulated sphere: the Euler–Lagrange model (eq. 3) plus the rolling kinematics (eq. 2).
 
 State s = [q (4), q̇ (4), X, Y, φ]. Over one control interval the torque is held (zero-order hold,
-as the 50 Hz bottom controllers apply it) and ``scipy.integrate.solve_ivp`` integrates
+as the 50 Hz bottom controllers apply it) and SciPy integrates
 
     q̈ = M(q)⁻¹ (E τ + Q_extra − N(q, q̇)),
     Ẋ = v cos φ,  Ẏ = v sin φ,  φ̇ = v tan(q_r) / R,   v = R θ̇   (eq. 2).
 
-The right-hand side is one CasADi Function of one stacked vector, built once per plant: a single
-dense input keeps the per-call overhead (the dominant cost at these sizes) low.
+The right-hand side is one CasADi Function of one stacked vector, built once per plant and bound
+to preallocated arrays (``Function.buffer``): at these sizes the per-call overhead, not the
+arithmetic, is the cost. The explicit Runge–Kutta methods run through one persistent
+``scipy.integrate.ode`` integrator per plant (RK45 → ``dopri5``, the same Dormand–Prince 5(4)
+pair; DOP853 → ``dop853``; LSODA → ``lsoda``), restarted at each interval, which avoids
+``solve_ivp``'s set-up on every 20 ms step; the implicit ones (Radau, BDF) use ``solve_ivp``.
 
 With a ``Terrain`` (``sphere_track.terrain``) the plant is the paper's *real* model: the
 terrain's generalised force enters eq. 11 beside E τ, and its realised kinematics (slip, creep:
@@ -23,7 +27,7 @@ from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import ode, solve_ivp
 
 from sphere_track.model.dynamics import EulerLagrangeModel
 from sphere_track.model.params import RobotParams
@@ -38,6 +42,7 @@ _N_STATE = 11
 _N_NOISE = 2  # terrain disturbance channels (sphere_track.terrain.base.N_NOISE)
 _N_Z = _N_STATE + 2 + 4 + _N_NOISE  # [s, τ, Q_extra, n]
 _METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+_ODE_INTEGRATORS = {"RK45": "dopri5", "DOP853": "dop853", "LSODA": "lsoda"}  # Fortran codes, one set-up per plant
 
 
 @dataclass(frozen=True)
@@ -94,7 +99,17 @@ class SpherePlant:
         self.generalized_force = generalized_force
         self.terrain = terrain
         self._rhs = rhs_function(self.model, terrain)
-        self._z = np.zeros(_N_Z)  # reused input buffer [s, τ, Q_extra, n]
+        self._z = np.zeros(_N_Z)  # input buffer [s, τ, Q_extra, n], bound to the Function below
+        self._sdot = np.zeros(_N_STATE)  # output buffer
+        # The buffer object must outlive every call: keep it as an attribute.
+        self._rhs_buffer, self._rhs_eval = self._rhs.buffer()
+        self._rhs_buffer.set_arg(0, memoryview(self._z))
+        self._rhs_buffer.set_res(0, memoryview(self._sdot))
+        self._ode = None
+        if method in _ODE_INTEGRATORS:
+            self._ode = ode(self._derivative).set_integrator(
+                _ODE_INTEGRATORS[method], rtol=self.rtol, atol=self.atol, nsteps=100_000
+            )
         self._t = 0.0
         self._s = np.zeros(_N_STATE)
 
@@ -125,18 +140,20 @@ class SpherePlant:
         if not (np.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s must be finite and > 0 (got {dt_s!r})")
         t0 = self._t
-        sol = solve_ivp(
-            self._derivative,
-            (t0, t0 + dt_s),
-            self._s,
-            method=self.method,
-            args=(tau,),
-            rtol=self.rtol,
-            atol=self.atol,
-        )
-        if sol.status != 0:
-            raise FloatingPointError(f"plant integration failed at t = {t0:.3f} s: {sol.message}")
-        s = sol.y[:, -1]
+        self._z[11:13] = tau  # held over the interval (zero-order hold)
+        if self._ode is not None:
+            self._ode.set_initial_value(self._s, t0).set_f_params(tau)
+            s = np.array(self._ode.integrate(t0 + dt_s))
+            if not self._ode.successful():
+                raise FloatingPointError(f"plant integration failed at t = {t0:.3f} s "
+                                         f"({self.method}, status {self._ode.get_return_code()})")
+        else:
+            sol = solve_ivp(self._derivative, (t0, t0 + dt_s), self._s, method=self.method,
+                            args=(tau,), rtol=self.rtol, atol=self.atol)
+            if sol.status != 0:
+                raise FloatingPointError(f"plant integration failed at t = {t0:.3f} s: {sol.message}")
+            s = sol.y[:, -1]
+        # One check per interval: a non-finite derivative makes the end state non-finite too.
         if not np.all(np.isfinite(s)):
             raise FloatingPointError(f"plant state became non-finite at t = {t0 + dt_s:.3f} s")
         self._t, self._s = t0 + float(dt_s), s
@@ -144,22 +161,20 @@ class SpherePlant:
 
     # ---------------------------------------------------------------------------------------
     def _derivative(self, t: float, s: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """ṡ at (t, s) with τ held; called ~14 times per interval, so it does only what changes:
+        τ is written into the input buffer once per interval (``step``), Q_extra stays zero
+        unless a ``generalized_force`` hook is set."""
         z = self._z
         z[0:_N_STATE] = s
-        z[11:13] = tau
-        if self.generalized_force is None:
-            z[13:17] = 0.0
-        else:
+        if self.generalized_force is not None:
             extra = np.asarray(self.generalized_force(t, s[8:11], s[0:4], s[4:8], tau), dtype=float).reshape(-1)
             if extra.shape != (4,):
                 raise ValueError(f"generalized_force must return shape (4,) (got {extra.shape})")
             z[13:17] = extra
         if self.terrain is not None:
             z[17:19] = self.terrain.noise(t)  # a function of t alone: same for any step sequence
-        sdot = np.asarray(self._rhs(z)).ravel()
-        if not np.all(np.isfinite(sdot)):
-            raise FloatingPointError(f"non-finite state derivative at t = {t:.4f} s (state {s.tolist()})")
-        return sdot
+        self._rhs_eval()
+        return self._sdot  # dopri5/dop853/lsoda copy the values into their own work arrays
 
 
 def _vector(x, n: int, name: str) -> np.ndarray:
