@@ -73,12 +73,22 @@ def _run_help() -> str:
         "",
         "Options:",
         "  -m, --multirun           sweep: comma lists and range(a,b) expand to one job each",
+        "  -j, --jobs N             N local processes (joblib launcher); implies -m",
+        "  --resume                 sweep again, skipping jobs already complete",
         "  -h, --help               show this message",
         "",
         "Examples:",
         "  sphere-track run planner=vanmpc uncertainty=dv02",
         "  sphere-track run planner=mpc trajectory=gerono trajectory.t_end=20 hydra.run.dir=/tmp/r1",
         "  sphere-track run -m planner=mpc,vanmpc 'seed=range(0,3)'",
+        "  sphere-track run --jobs 2 experiment=table2 hydra.sweep.dir=runs/t2",
+        "  sphere-track run --jobs 2 --resume experiment=table2 hydra.sweep.dir=runs/t2",
+        "  sphere-track run -m hydra/launcher=slurm hydra.launcher.partition=cpu",
+        "",
+        "Sweeps: a live line counts jobs done, running and failed, with the time left;",
+        "a job that raises leaves <run dir>/failed.json and the others go on; at the",
+        "end sweep.json in the sweep dir sums up. --resume needs the first sweep's",
+        "overrides and hydra.sweep.dir. hydra/launcher=joblib|local|slurm (conf/hydra).",
         "",
         "Exit codes: 0 ok, 1 run failed, 2 bad input, 3 robot link lost, 130 interrupted.",
     ]
@@ -123,15 +133,37 @@ def _print_indicators(metrics: dict, run_dir: str | None = None) -> None:
 def run(
     ctx: typer.Context,
     multirun: bool = typer.Option(False, "-m", "--multirun", help="Hydra multirun sweep."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Parallel local processes (joblib launcher); N > 1 implies -m."),
+    resume: bool = typer.Option(False, "--resume", help="Sweep: skip jobs whose run dir already holds a complete run."),
     show_help: bool = typer.Option(False, "-h", "--help", help="Groups, keys and examples."),
 ) -> None:
     if show_help:
         out.print(_run_help(), highlight=False, markup=False)
         raise typer.Exit(0)
     overrides = list(ctx.args)
+    multirun = multirun or jobs > 1
+    if resume and not multirun:
+        _fail("--resume applies to sweeps (-m): give the same overrides and hydra.sweep.dir as the first time")
+    plan = None
     try:
-        jobs = sweep_jobs(overrides) if multirun else [overrides]
-        for job in jobs:
+        if multirun:
+            from cli.sweep import plan as sweep_plan
+
+            chosen = [o.split("=", 1)[1] for o in overrides if o.lstrip("+~").startswith("hydra/launcher=")]
+            if jobs > 1:
+                if chosen and chosen[-1] != "joblib":
+                    raise UserError(f"--jobs runs the joblib launcher; with hydra/launcher={chosen[-1]} "
+                                    "set its own parallelism (e.g. hydra.launcher.array_parallelism=N)")
+                overrides += [*([] if chosen else ["hydra/launcher=joblib"]), f"hydra.launcher.n_jobs={jobs}"]
+            plan = sweep_plan(overrides)
+            if not any(o.startswith("hydra.sweep.dir=") for o in overrides):
+                overrides.append(f"hydra.sweep.dir={plan.sweep_dir}")  # fixed now, so it can be watched
+            from cli.sweep import covering
+
+            job_list = covering(plan.jobs)
+        else:
+            job_list = [overrides]
+        for job in job_list:
             validate(job)
     except UserError as exc:
         _fail(str(exc))
@@ -154,6 +186,13 @@ def run(
     sys.argv = ["sphere-track", *(["--multirun"] if multirun else []), *overrides]
     from cli.task import LinkLostExit
 
+    if plan is not None:
+        from cli.sweep import run_sweep
+
+        code = run_sweep(_entry, plan, overrides, resume, err)
+        if code:
+            raise typer.Exit(code)
+        return
     try:
         _entry()
     except KeyboardInterrupt:
@@ -161,7 +200,7 @@ def run(
         raise typer.Exit(EXIT_INTERRUPTED)
     except LinkLostExit as exc:
         _fail(f"robot link lost: {exc} (metrics.json written with complete: false)", EXIT_LINK_LOST)
-    if not multirun and result:
+    if result:
         _print_indicators(result, result.get("_run_dir"))
 
 
@@ -180,9 +219,11 @@ def config(ctx: typer.Context) -> None:
 
 
 # --- commands that live in modules of their own register here (one line each) ---
-__import__("cli.report_cmd").report_cmd.register(app)  # report, paper
-__import__("cli.robot_cmd").robot_cmd.register(app)  # robot-emulator
-__import__("cli.bench_cmd").bench_cmd.register(app)  # bench
+from cli import bench_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
+
+report_cmd.register(app)  # report, paper
+robot_cmd.register(app)  # robot-emulator
+bench_cmd.register(app)  # bench
 
 
 def main(argv: Optional[list[str]] = None) -> None:

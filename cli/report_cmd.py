@@ -5,7 +5,9 @@
 multirun with the joblib launcher in a child process: one process per job, no shared state, and a
 job that fails leaves the others running (Hydra raises only after the whole batch).  The sweeps
 are run one after the other because the paper's set is a union of three Cartesian products and
-Hydra's basic sweeper sweeps one product.
+Hydra's basic sweeper sweeps one product.  One display (``cli.sweep.SweepMonitor``) counts the
+jobs done, running and failed across the three, with the time left; with ``--seeds K`` the report
+adds mean ± 95 % t-intervals over seeds and the paired VAN-MPC comparison on d_m.
 """
 
 from __future__ import annotations
@@ -58,6 +60,8 @@ def build(root: Path, dest: Path) -> "object":
             bar.update(tasks[phase], completed=done, total=total)
 
         rep = build_report(root, dest, progress=step)
+    for f in rep.collection.failed:  # first: a failed job is a hole in the tables
+        err.print(f"[bold red]failed job:[/] {f.path}: {f.type}: {f.error}")
     for path, why in rep.collection.skipped:
         err.print(f"[yellow]warning:[/] skipped {path}: {why}")
     for line in rep.collection.warnings:
@@ -65,17 +69,36 @@ def build(root: Path, dest: Path) -> "object":
     return rep
 
 
+def _print_paired(rep) -> None:
+    """The paired d_m comparison on the console: the question a seed sweep is run to answer."""
+    from rich.table import Table as RichTable
+
+    from sphere_track.report import seed_tables as S
+
+    if rep.seeds is None or not rep.seeds.pairs or rep.seeds.max_seeds < 2:
+        return
+    t = RichTable(title="VAN-MPC vs each planner, d_m paired over seeds (Δ < 0: VAN-MPC closer)",
+                  title_justify="left")
+    for i, h in enumerate(S.pair_header()):
+        t.add_column(h, justify="left" if i < 2 else "right")
+    for p in rep.seeds.pairs:
+        t.add_row(*S.pair_cells(p))
+    out.print(t)
+
+
 def report(
     directory: Path = typer.Argument(..., help="A run dir or a sweep dir (searched recursively for run.mcap)."),
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default DIR/report)."),
 ) -> None:
     """Rebuild the paper's tables and figures from the runs' MCAP logs: tables/, figures/, report.md, report.html."""
-    from sphere_track.report.collect import find_logs
+    from sphere_track.report.collect import find_failures, find_logs
     from sphere_track.report.document import NoRuns
 
     if not directory.is_dir():
         _bad(f"no such directory: {directory}")
     if not find_logs(directory):
+        for f in find_failures(directory):  # a sweep whose every job failed still says why
+            err.print(f"[bold red]failed job:[/] {f.path}: {f.type}: {f.error}")
         _bad(f"no runs (run.mcap) under {directory}")
     dest = out_dir or directory / "report"
     try:
@@ -84,8 +107,9 @@ def report(
         _bad(str(exc))
     runs = rep.collection.runs
     n_inc = sum(not r.complete for r in runs)
+    _print_paired(rep)
     out.print(f"report: {dest / 'report.html'} ({len(runs)} runs, {n_inc} incomplete, "
-              f"{len(rep.collection.skipped)} skipped)")
+              f"{len(rep.collection.skipped)} skipped, {len(rep.collection.failed)} failed jobs)")
 
 
 # --- paper ------------------------------------------------------------------------------------
@@ -126,16 +150,13 @@ def _plan(name: str, extra: list[str]) -> tuple[list[str], int, list[str]]:
     return overrides, n_jobs, missing
 
 
-def _count_finished(sweep_dir: Path) -> int:
-    return sum(1 for _ in sweep_dir.rglob("metrics.json")) if sweep_dir.is_dir() else 0
-
-
 def paper(
     ctx: typer.Context,
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default runs/paper-<date-time>)."),
     jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Local worker processes (joblib launcher)."),
     seeds: int = typer.Option(1, "--seeds", "-s", min=1, help="Seeds per condition and planner (0..K-1)."),
     only: Optional[str] = typer.Option(None, "--only", help="Comma list of sweeps to run: table1,table2,varied (default all)."),
+    resume: bool = typer.Option(False, "--resume", help="Into an existing --out: skip runs that are already complete."),
 ) -> None:
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
 
@@ -170,22 +191,21 @@ def paper(
     t0 = time.perf_counter()
     failed: list[str] = []
     env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=err,
-                  disable=os.environ.get("SPHERE_TRACK_NO_PROGRESS") == "1") as bar:
-        task = bar.add_task("runs finished", total=total)
-        done_before = 0
+    from cli.sweep import SweepMonitor
+
+    show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
+    # One display for the whole set, fed by the run dirs every child's workers write into.
+    with SweepMonitor([dest / name for name, _, _ in plans], total, resume, err, label="paper", enabled=show):
         for name, overrides, n in plans:
             sweep_dir = dest / name
-            cmd = [sys.executable, "-m", "cli.main", "run", "-m", f"experiment={name}",
-                   f"hydra.sweep.dir={sweep_dir}", f"hydra.launcher.n_jobs={jobs}",
+            cmd = [sys.executable, "-m", "cli.main", "run", "-m", *(["--resume"] if resume else []),
+                   f"experiment={name}", f"hydra.sweep.dir={sweep_dir}",
+                   "hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}",
                    *overrides, *seed_override, *extra]
             with open(dest / f"{name}.log", "w") as log:
                 proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
                 try:
-                    while proc.poll() is None:
-                        bar.update(task, completed=done_before + min(_count_finished(sweep_dir), n))
-                        time.sleep(0.5)
+                    proc.wait()
                 except KeyboardInterrupt:
                     proc.send_signal(signal.SIGINT)
                     proc.wait(timeout=60)
@@ -193,19 +213,19 @@ def paper(
                     raise typer.Exit(EXIT_INTERRUPTED)
             if proc.returncode != 0:
                 failed.append(name)
-                err.print(f"[yellow]warning:[/] {name}: a job failed (exit {proc.returncode}), see {dest / (name + '.log')}; "
-                          "the other runs are reported")
-            done_before += n
-            bar.update(task, completed=done_before)
+                err.print(f"[yellow]warning:[/] {name}: a job failed (exit {proc.returncode}), see "
+                          f"{sweep_dir / 'sweep.json'} and {dest / (name + '.log')}; the other runs are reported")
     run_s = time.perf_counter() - t0
     rep = build(dest, dest / "report") if any(dest.rglob("run.mcap")) else None
     total_s = time.perf_counter() - t0
-    summary = {"runs_planned": total, "jobs": jobs, "seeds": seeds, "sweeps": [p[0] for p in plans],
+    summary = {"runs_planned": total, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
                "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),
                "total_wall_s": round(total_s, 1),
                "runs_reported": len(rep.collection.runs) if rep else 0}
     (dest / "paper.json").write_text(json.dumps(summary, indent=2) + "\n")
-    out.print(f"paper: {summary['runs_reported']}/{total} runs reported in {total_s:.0f} s "
+    if rep is not None:
+        _print_paired(rep)
+    out.print(f"paper: {total} runs planned, {summary['runs_reported']} reported from {dest} in {total_s:.0f} s "
               f"(runs {run_s:.0f} s); report: {dest / 'report' / 'report.html'}")
     if failed or rep is None:
         raise typer.Exit(EXIT_FAILED)

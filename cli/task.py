@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import platform
 import subprocess
 import threading
+import traceback
 from importlib import metadata
 from pathlib import Path
 
@@ -55,16 +57,76 @@ class LinkLostExit(BaseException):
     exit code 1) to the CLI, which reports it in one line with exit code 3."""
 
 
+RESUME_ENV = "SPHERE_TRACK_RESUME"
+FAULT_ENV = "SPHERE_TRACK_FAULT"
+
+
+def _complete_metrics(out_dir: Path) -> dict | None:
+    """metrics.json of a run dir that already holds a finished run, else None."""
+    path = out_dir / "metrics.json"
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return metrics if isinstance(metrics, dict) and metrics.get("complete") is True else None
+
+
+def _injected_fault(plain: dict) -> None:
+    """For tests of failure isolation only: SPHERE_TRACK_FAULT=KEY=VALUE (e.g. ``seed=1`` or
+    ``planner.name=mpc``) makes every job whose resolved config has that value raise here, inside
+    the run, after validation has passed.  Unset in normal use."""
+    spec = os.environ.get(FAULT_ENV, "")
+    if "=" not in spec:
+        return
+    key, want = spec.split("=", 1)
+    value: object = plain
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    if value is not None and str(value) == want:
+        raise RuntimeError(f"injected fault ({FAULT_ENV}={spec})")
+
+
+def _write_failed(out_dir: Path, exc: BaseException) -> None:
+    """failed.json: the error of a job that raised, for the sweep summary and `report`."""
+    info = {"error": str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
+            "type": type(exc).__name__, "traceback": traceback.format_exc(limit=8)}
+    tmp = out_dir / "failed.json.tmp"
+    tmp.write_text(json.dumps(info, indent=2) + "\n")
+    tmp.replace(out_dir / "failed.json")
+
+
 def run_task(cfg: DictConfig) -> dict:
-    """Build, run, and write metrics.json (and run.mcap) into Hydra's output dir."""
+    """Build, run, and write metrics.json (and run.mcap) into Hydra's output dir.
+
+    With SPHERE_TRACK_RESUME=1 (set by `run --resume`), a run dir that already holds a complete
+    metrics.json is left as it is and its metrics returned.  A job that raises leaves failed.json
+    {error, type, traceback} and re-raises, so Hydra records it; the launcher's other jobs go on."""
     from hydra.core.hydra_config import HydraConfig
 
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    if os.environ.get(RESUME_ENV) == "1":
+        done = _complete_metrics(out_dir)
+        if done is not None:
+            return done  # nothing logged: run.log must stay as the finished run left it
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "failed.json").unlink(missing_ok=True)  # a retry's earlier failure is history
+    try:
+        return _run(cfg, out_dir)
+    except LinkLostExit as exc:
+        _write_failed(out_dir, exc)
+        raise
+    except Exception as exc:
+        _write_failed(out_dir, exc)
+        log.error("job failed: %s: %s", type(exc).__name__, exc)
+        raise
+
+
+def _run(cfg: DictConfig, out_dir: Path) -> dict:
     from sphere_track.experiment import build, run, write_metrics
     from sphere_track.interfaces import LinkLost
 
     plain = to_plain(cfg)
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    _injected_fault(plain)
     components = build(plain)
     writer = None
     if plain.get("log_mcap", True):

@@ -97,14 +97,15 @@ def test_bad_sweep_value_is_caught_before_any_job(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_ctrl_c_stops_cleanly_with_incomplete_metrics(tmp_path, sig):
     run_dir = tmp_path / "int"
-    proc = subprocess.Popen([EXE, "run", "planner=mpc", f"hydra.run.dir={run_dir}"],
+    # Gerono's 100 s take a few seconds of wall time: long enough to be stopped part way.
+    proc = subprocess.Popen([EXE, "run", "planner=mpc", "trajectory=gerono", f"hydra.run.dir={run_dir}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
         deadline = time.monotonic() + 120
         while not (run_dir / "run.mcap").exists() and time.monotonic() < deadline:
             time.sleep(0.1)
         assert (run_dir / "run.mcap").exists(), "the run never started"
-        time.sleep(1.5)
+        time.sleep(0.5)
         proc.send_signal(sig)
         _, stderr = proc.communicate(timeout=60)
     finally:
@@ -113,7 +114,7 @@ def test_ctrl_c_stops_cleanly_with_incomplete_metrics(tmp_path, sig):
     assert proc.returncode == 130, stderr
     m = json.loads((run_dir / "metrics.json").read_text())
     assert m["complete"] is False
-    assert 0 < m["sim_time_s"] < 37.0
+    assert 0 < m["sim_time_s"] < 100.0
     assert "Traceback" not in stderr
     from sphere_track.log import read_run
 

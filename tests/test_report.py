@@ -31,11 +31,11 @@ def sphere_track(*args: str, timeout: float = 120.0) -> subprocess.CompletedProc
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory) -> Path:
-    """Six 3 s runs (3 planners × no Δu / 0.2v) through experiment=table1, 4 local processes."""
+    """Six 3 s runs (3 planners × no Δu / 0.2v) through experiment=table1, 2 local processes."""
     out = tmp_path_factory.mktemp("sweep") / "s"
     res = sphere_track("run", "-m", "experiment=table1", f"planner={','.join(PLANNERS)}",
                        "uncertainty=none,dv02", "trajectory.t_end=3", f"hydra.sweep.dir={out}",
-                       "hydra.launcher.n_jobs=4")
+                       "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     assert res.returncode == 0, res.stderr[-2000:]
     assert len(list(out.glob("*/run.mcap"))) == 6
     return out

@@ -45,11 +45,21 @@ class Run:
         return float(self.series.t[-1]) if self.series.t.size else 0.0
 
 
+@dataclass(frozen=True)
+class Failure:
+    """A job that raised: its run dir and the error it left in failed.json."""
+
+    path: Path
+    error: str
+    type: str
+
+
 @dataclass
 class Collection:
     runs: list[Run]
     skipped: list[tuple[Path, str]]     # (run.mcap, one-line reason)
     warnings: list[str]
+    failed: list[Failure] = field(default_factory=list)
 
 
 def find_logs(root: Path) -> list[Path]:
@@ -57,6 +67,18 @@ def find_logs(root: Path) -> list[Path]:
     if (root / "run.mcap").is_file():
         return [root / "run.mcap"]
     return sorted(root.rglob("run.mcap"))
+
+
+def find_failures(root: Path) -> list[Failure]:
+    """Every failed job under root, from the failed.json each leaves (cli.task writes them)."""
+    out = []
+    for f in sorted(root.rglob("failed.json")):
+        try:
+            info = json.loads(f.read_text())
+            out.append(Failure(f.parent, str(info.get("error", "")), str(info.get("type", ""))))
+        except (OSError, ValueError):
+            out.append(Failure(f.parent, "unreadable failed.json", ""))
+    return out
 
 
 def _completion(run_dir: Path, complete_file: bool) -> tuple[bool, str]:
@@ -122,7 +144,7 @@ def collect(root: Path, on_progress: Callable[[int, int], None] | None = None) -
             skipped.append((mcap, str(exc)))
         if on_progress is not None:
             on_progress(i + 1, len(logs))
-    return Collection(runs=runs, skipped=skipped, warnings=warnings)
+    return Collection(runs=runs, skipped=skipped, warnings=warnings, failed=find_failures(root))
 
 
 def frame(runs: Iterable[Run]) -> pd.DataFrame:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sphere_track.report import figures as F
+from sphere_track.report import seed_tables as S
 from sphere_track.report.collect import Collection, Run, collect
 from sphere_track.report.tables import (
     MISSING,
@@ -49,6 +50,7 @@ class Report:
     collection: Collection
     tables: list[Table]
     figures: list[Figure] = field(default_factory=list)
+    seeds: S.SeedReport | None = None
 
 
 Progress = Callable[[str, int, int], None]  # (phase, done, total)
@@ -111,6 +113,9 @@ def _markdown(rep: Report, root: Path, when: str) -> str:
         "Model Prediction Control-Based Multi-Terrain Trajectory Tracking Framework for Mobile Spherical "
         "Robots*, Section IV, Tables I and II.", "",
     ]
+    if c.failed:
+        lines += [f"**Failed jobs ({len(c.failed)}):**", ""] + [
+            f"- `{f.path}`: {f.type}: {f.error}" for f in c.failed] + [""]
     if c.skipped:
         lines += ["**Skipped (unreadable logs):**", ""] + [f"- `{p}`: {why}" for p, why in c.skipped] + [""]
     lines += ["## Tables", ""]
@@ -126,6 +131,8 @@ def _markdown(rep: Report, root: Path, when: str) -> str:
             vals = [_text(k, r.indicators[k]) for k in INDICATORS]
             lines.append("| " + " | ".join([f"`{r.path.name}`", r.labels["planner"], *r.condition, *vals]) + " |")
         lines.append("")
+    if rep.seeds is not None and rep.seeds.groups:
+        lines += [S.to_markdown(rep.seeds), ""]
     lines += ["## Figures", ""]
     for f in rep.figures:
         lines += [f"![{f.caption}](figures/{f.png.name})", "", f"*{f.caption}* (PDF: `figures/{f.stem}.pdf`)", ""]
@@ -180,12 +187,18 @@ def _html(rep: Report, root: Path, when: str) -> str:
              f"({n_inc} incomplete), {len(c.skipped)} skipped. Every indicator is recomputed from the runs' "
              "<code>run.mcap</code>. Published values: Y. Liu et al., <i>Adaptive Model Prediction Control-Based "
              "Multi-Terrain Trajectory Tracking Framework for Mobile Spherical Robots</i>, Section IV, Tables I and II.</p>"]
+    if c.failed:
+        parts.append(f"<p><b>Failed jobs ({len(c.failed)}):</b></p><ul>" + "".join(
+            f"<li><code>{html.escape(str(f.path))}</code>: {html.escape(f.type)}: {html.escape(f.error)}</li>"
+            for f in c.failed) + "</ul>")
     if c.skipped:
         parts.append("<p><b>Skipped (unreadable logs):</b></p><ul>" + "".join(
             f"<li><code>{html.escape(str(p))}</code>: {html.escape(w)}</li>" for p, w in c.skipped) + "</ul>")
     parts.append("<h2>Tables</h2>")
     for t in rep.tables:
         parts.append(_html_table(t) if t.has_data else f"<h3>{html.escape(t.spec.title)}</h3><p>No runs for this table.</p>")
+    if rep.seeds is not None and rep.seeds.groups:
+        parts.append(S.to_html(rep.seeds))
     parts.append("<h2>Figures</h2>")
     for f in rep.figures:
         data = base64.b64encode(f.png.read_bytes()).decode("ascii")  # embedded: the file stands alone
@@ -222,7 +235,10 @@ def build_report(root: Path, out: Path, progress: Progress | None = None) -> Rep
         (tdir / f"{t.spec.name}.md").write_text(to_markdown(t))
         (tdir / f"{t.spec.name}.tex").write_text(to_latex(t))
         (tdir / f"{t.spec.name}.csv").write_text(to_csv(t))
-    rep = Report(out=out, collection=collection, tables=tables)
+    rep = Report(out=out, collection=collection, tables=tables, seeds=S.seed_report(collection.runs))
+    (tdir / "seed_stats.md").write_text(S.to_markdown(rep.seeds))
+    (tdir / "seed_stats.csv").write_text(S.groups_csv(rep.seeds))
+    (tdir / "paired_d_m.csv").write_text(S.pairs_csv(rep.seeds))
     rep.figures = _figures(collection.runs, out, progress)
     when = dt.datetime.now().strftime("%Y-%m-%d %H:%M")
     (out / "report.md").write_text(_markdown(rep, root, when))

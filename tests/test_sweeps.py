@@ -1,0 +1,200 @@
+"""Sweeps at scale: joblib and submitit_local multiruns, failure isolation, --resume, and the seed
+statistics of the report (t-intervals, paired VAN-MPC comparison).  Runs are 3 s long."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from scipy import stats
+
+from cli.sweep import Counts, JobFiles, classify, covering, time_left_s
+from sphere_track.report.seed_stats import Sample, group_stats, paired, t_interval
+
+EXE = str(Path(sys.executable).with_name("sphere-track"))
+ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
+SHORT = "trajectory.t_end=3"
+
+
+def sphere_track(*args: str, env: dict | None = None, timeout: float = 240.0) -> subprocess.CompletedProcess:
+    return subprocess.run([EXE, *args], capture_output=True, text=True, timeout=timeout, env=env or ENV)
+
+
+def _sweep_json(d: Path) -> dict:
+    return json.loads((d / "sweep.json").read_text())
+
+
+def _complete(run_dir: Path) -> bool:
+    p = run_dir / "metrics.json"
+    return p.is_file() and json.loads(p.read_text()).get("complete") is True
+
+
+# --- pure parts ---------------------------------------------------------------------------
+
+
+def test_t_interval_matches_scipy():
+    xs = [0.31, 0.29, 0.35, 0.30]
+    iv = t_interval(xs)
+    lo, hi = stats.t.interval(0.95, len(xs) - 1, loc=sum(xs) / 4, scale=stats.sem(xs))
+    assert iv.n == 4 and iv.low == pytest.approx(lo) and iv.high == pytest.approx(hi)
+    assert t_interval([0.3]).half is None and t_interval([]).mean is None
+    assert t_interval([0.3, None, 0.5]).n == 2  # a quantity that does not exist is left out
+
+
+def test_paired_comparison_pairs_by_seed():
+    c = ("grass", "sine", "none")
+    van = {0: 0.30, 1: 0.40, 2: 0.20}
+    mpc = {0: 0.35, 1: 0.38, 2: 0.30, 3: 0.10}  # seed 3 has no VAN-MPC partner
+    ss = [Sample(c, "vanmpc", s, {"d_m": v, "t_r": None}) for s, v in van.items()]
+    ss += [Sample(c, "mpc", s, {"d_m": v, "t_r": 1.0}) for s, v in mpc.items()]
+    [p] = paired(ss)
+    diffs = [-0.05, 0.02, -0.10]
+    assert p.other == "mpc" and p.n_pairs == 3 and p.wins == 2
+    assert p.diff.mean == pytest.approx(sum(diffs) / 3)
+    assert p.diff.half == pytest.approx(stats.t.ppf(0.975, 2) * stats.sem(diffs))
+    g = {x.planner: x for x in group_stats(ss)}
+    assert g["mpc"].n_seeds == 4 and g["mpc"].t_r_exists == 4 and g["vanmpc"].t_r_exists == 0
+    assert g["vanmpc"].values["t_r"].mean is None
+
+
+def test_job_states_and_time_left():
+    j = JobFiles("0_x", started_at=10.0, complete_at=None, incomplete_at=None, failed_at=None)
+    assert classify(j, since=5.0, resume=False) == "running"
+    assert classify(j, since=20.0, resume=False) == "stale"
+    old = JobFiles("1_x", 1.0, 2.0, None, None)
+    assert classify(old, since=5.0, resume=True) == "skipped"
+    assert classify(old, since=5.0, resume=False) == "stale"
+    assert classify(JobFiles("2_x", 6.0, None, None, 7.0), since=5.0, resume=False) == "failed"
+    assert time_left_s(Counts(total=10), 30.0) is None
+    # 4 jobs worked in 40 s, 2 skipped for free: the 4 left take as long again
+    assert time_left_s(Counts(total=10, done=3, failed=1, skipped=2), 40.0) == pytest.approx(40.0)
+
+
+def test_covering_holds_every_value_once():
+    jobs = [[f"planner={p}", f"seed={s}"] for p in ("mpc", "vanmpc", "foo") for s in range(3)]
+    cover = covering(jobs)
+    assert {o for j in cover for o in j} == {o for j in jobs for o in j}
+    assert len(cover) == 5  # 3 planners + seeds 1 and 2, instead of 9 jobs
+
+
+def test_launcher_configs_compose():
+    from hydra import compose, initialize_config_dir
+
+    from cli.hydra_bridge import conf_dir
+
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        slurm = compose(config_name="config", overrides=["hydra/launcher=slurm"], return_hydra_config=True)
+        local = compose(config_name="config", overrides=["hydra/launcher=local"], return_hydra_config=True)
+    assert slurm.hydra.launcher._target_.endswith("SlurmLauncher")
+    assert slurm.hydra.launcher.array_parallelism > 0 and slurm.hydra.launcher.cpus_per_task == 1
+    assert local.hydra.launcher._target_.endswith("LocalLauncher")
+
+
+def test_bad_sweep_flags_exit_2(tmp_path):
+    res = sphere_track("run", "--resume", "planner=mpc", f"hydra.run.dir={tmp_path / 'r'}", timeout=60)
+    assert res.returncode == 2 and "--resume" in res.stderr
+    res = sphere_track("run", "--jobs", "2", "hydra/launcher=submitit_local", "planner=mpc,vanmpc",
+                       f"hydra.sweep.dir={tmp_path / 's'}", timeout=60)
+    assert res.returncode == 2 and "joblib" in res.stderr
+    assert not (tmp_path / "s").exists()
+
+
+# --- joblib: a 2 × 2 sweep and its report -------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory) -> Path:
+    """planner mpc, vanmpc × seed 0, 1 on grass, two joblib processes."""
+    out = tmp_path_factory.mktemp("grid") / "s"
+    res = sphere_track("run", "--jobs", "2", "planner=mpc,vanmpc", "seed=0,1", SHORT, f"hydra.sweep.dir={out}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "sweep: 4 done, 0 skipped, 0 failed of 4" in res.stderr
+    return out
+
+
+def test_joblib_grid_gives_four_complete_runs(grid: Path):
+    dirs = sorted(p for p in grid.iterdir() if p.is_dir() and (p / ".hydra").is_dir())
+    assert [d.name for d in dirs] == [
+        "0_mpc_grass_sine_none_s0", "1_mpc_grass_sine_none_s1",
+        "2_vanmpc_grass_sine_none_s0", "3_vanmpc_grass_sine_none_s1"]
+    assert all(_complete(d) and (d / "run.mcap").is_file() for d in dirs)
+    s = _sweep_json(grid)
+    assert s["counts"] == {"total": 4, "done": 4, "skipped": 0, "failed": 0} and s["launcher"] == "joblib"
+
+
+def test_report_has_confidence_intervals(grid: Path, tmp_path: Path):
+    res = sphere_track("report", str(grid), "--out", str(tmp_path / "rep"))
+    assert res.returncode == 0, res.stderr
+    tables = tmp_path / "rep" / "tables"
+    rows = list(csv.DictReader((tables / "seed_stats.csv").open()))
+    assert {(r["planner"], r["seeds"]) for r in rows} == {("mpc", "2"), ("vanmpc", "2")}
+    for r in rows:
+        assert r["d_m_n"] == "2" and float(r["d_m_ci_half"]) >= 0.0 and math.isfinite(float(r["d_m_mean"]))
+    [pair] = list(csv.DictReader((tables / "paired_d_m.csv").open()))
+    assert pair["other"] == "mpc" and pair["n_pairs"] == "2"
+    assert float(pair["ci_low"]) <= float(pair["d_m_diff_mean"]) <= float(pair["ci_high"])
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "## Seed statistics" in md and " ± " in md and "VAN-MPC wins" in md
+    assert "Seed statistics" in (tmp_path / "rep" / "report.html").read_text()
+
+
+# --- failure isolation, then --resume -----------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def failed_sweep(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """mpc, vanmpc with a fault injected into the mpc job (SPHERE_TRACK_FAULT, see cli/task.py)."""
+    out = tmp_path_factory.mktemp("fail") / "s"
+    env = {**ENV, "SPHERE_TRACK_FAULT": "planner.name=mpc"}
+    res = sphere_track("run", "--jobs", "2", "planner=mpc,vanmpc", SHORT, f"hydra.sweep.dir={out}", env=env)
+    return out, res
+
+
+def test_failing_job_is_recorded_and_others_finish(failed_sweep, tmp_path: Path):
+    out, res = failed_sweep
+    assert res.returncode == 1
+    assert "failed: 0_mpc_grass_sine_none_s0: RuntimeError: injected fault" in res.stderr
+    assert _complete(out / "1_vanmpc_grass_sine_none_s0")
+    info = json.loads((out / "0_mpc_grass_sine_none_s0" / "failed.json").read_text())
+    assert info["type"] == "RuntimeError" and "injected fault" in info["error"]
+    s = _sweep_json(out)
+    assert s["done"] == ["1_vanmpc_grass_sine_none_s0"] and [f["job"] for f in s["failed"]] == ["0_mpc_grass_sine_none_s0"]
+    rep = sphere_track("report", str(out), "--out", str(tmp_path / "rep"))
+    assert rep.returncode == 0, rep.stderr
+    assert "failed job:" in rep.stderr and "0_mpc_grass_sine_none_s0" in rep.stderr
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert md.index("Failed jobs (1)") < md.index("## Tables")
+
+
+def test_resume_skips_complete_jobs_and_reruns_the_failed(failed_sweep):
+    out, _ = failed_sweep
+    done = out / "1_vanmpc_grass_sine_none_s0"
+    files = [done / n for n in ("metrics.json", "run.mcap", "run.log")]
+    before = {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files}
+    res = sphere_track("run", "--jobs", "2", "--resume", "planner=mpc,vanmpc", SHORT, f"hydra.sweep.dir={out}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files} == before
+    assert _complete(out / "0_mpc_grass_sine_none_s0")
+    assert not (out / "0_mpc_grass_sine_none_s0" / "failed.json").exists()
+    s = _sweep_json(out)
+    assert s["skipped"] == ["1_vanmpc_grass_sine_none_s0"] and s["done"] == ["0_mpc_grass_sine_none_s0"]
+    assert s["failed"] == []
+
+
+# --- submitit_local -------------------------------------------------------------------------
+
+
+def test_submitit_local_runs_a_two_job_sweep(tmp_path: Path):
+    out = tmp_path / "s"
+    res = sphere_track("run", "-m", "hydra/launcher=submitit_local", "planner=mpc,vanmpc", SHORT,
+                       f"hydra.sweep.dir={out}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert _complete(out / "0_mpc_grass_sine_none_s0") and _complete(out / "1_vanmpc_grass_sine_none_s0")
+    assert (out / ".submitit").is_dir()  # the jobs went through submitit, one process each
+    assert _sweep_json(out)["counts"]["done"] == 2
