@@ -94,6 +94,13 @@ def bench(
 
     from cli.hydra_bridge import UserError
 
+    try:  # before minutes of measuring: a bench.json that cannot be written loses them all
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        if not os.access(out_path.parent, os.W_OK) or out_path.is_dir():
+            raise PermissionError(13, "not a writable file path")
+    except OSError as exc:
+        err.print(f"[bold red]error:[/] cannot write {out_path}: {exc.strerror}", highlight=False, soft_wrap=True)
+        raise typer.Exit(2)
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     try:
         result = run_bench(
@@ -103,7 +110,6 @@ def bench(
     except UserError as exc:  # the configs in conf/ do not compose: say which, exit 2 like `run`
         err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         raise typer.Exit(2)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(result, indent=2) + "\n")
     _print(result)
     out.print(f"wrote {out_path}", highlight=False)

@@ -97,7 +97,8 @@ def validate(overrides: list[str]) -> dict:
     try:
         build(plain)
     except (ValueError, TypeError, KeyError) as exc:
-        raise UserError(str(exc).strip("'\"").splitlines()[0]) from None
+        text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        raise UserError(text.splitlines()[0]) from None
     return plain
 
 

@@ -126,6 +126,21 @@ def _print_indicators(metrics: dict, run_dir: str | None = None) -> None:
         out.print(f"run dir: {run_dir}", highlight=False)
 
 
+def _check_output_dirs(overrides: list[str]) -> None:
+    """A run or sweep dir the user named must be creatable: say so now, not in a traceback later
+    (it is created here, as Hydra would a moment later; the config was validated before)."""
+    from pathlib import Path
+
+    for o in overrides:
+        key, _, value = o.partition("=")
+        if key not in ("hydra.run.dir", "hydra.sweep.dir") or not value or "${" in value:
+            continue
+        try:
+            Path(value).expanduser().mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"{key}={value}: cannot create the directory ({exc.strerror or exc})") from None
+
+
 @app.command(
     context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []},
     help="Run an experiment; arguments are Hydra overrides (see `sphere-track run --help`).",
@@ -165,6 +180,7 @@ def run(
             job_list = [overrides]
         for job in job_list:
             validate(job)
+        _check_output_dirs(overrides)
     except UserError as exc:
         _fail(str(exc))
     import hydra

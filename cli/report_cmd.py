@@ -105,6 +105,8 @@ def report(
         rep = build(directory, dest)
     except NoRuns as exc:
         _bad(str(exc))
+    except OSError as exc:
+        _bad(f"cannot write the report into {dest}: {exc.strerror or exc}")
     runs = rep.collection.runs
     n_inc = sum(not r.complete for r in runs)
     _print_paired(rep)

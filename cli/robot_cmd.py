@@ -56,11 +56,14 @@ def robot_emulator(
                         freeze_after_s=freeze_after, crash_after_s=crash_after)
         if not hold_ms > 0:
             raise ValueError(f"--hold-ms must be > 0 (got {hold_ms})")
+        for name, value, low in (("--port", port, 1), ("--bridge-port", bridge_port, 0)):
+            if not low <= value <= 65535:
+                raise ValueError(f"{name} must be a UDP port in [{low}, 65535] (got {value})")
         emu = BridgeEmulator(
             plant, bind=(bridge_host, bridge_port), peer=(host, port), hold_s=hold_ms / 1000.0,
             tau_max=(robot.tau_v_max, robot.tau_r_max), faults=faults, seed=seed, say=_say,
         )
-    except (UserError, ValueError, TypeError, KeyError, OSError) as exc:
+    except (UserError, ValueError, TypeError, KeyError, OSError, OverflowError) as exc:
         _err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_BAD_INPUT)
 

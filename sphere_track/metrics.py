@@ -42,8 +42,16 @@ class MetricParams:
 
     @classmethod
     def from_config(cls, cfg) -> "MetricParams":
-        keys = cls.__dataclass_fields__
-        return cls(**{k: float(cfg[k]) for k in keys if k in cfg})
+        """From the metrics group; every value must be a positive finite number."""
+        values = {}
+        for key in cls.__dataclass_fields__:
+            if key not in cfg:
+                continue
+            v = cfg[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+                raise ValueError(f"metrics.{key} must be a positive number (got {v!r})")
+            values[key] = float(v)
+        return cls(**values)
 
 
 def distance(pos: np.ndarray, ref_pos: np.ndarray) -> np.ndarray:
@@ -89,7 +97,8 @@ def fluctuation(t: np.ndarray, est: np.ndarray | None, window_s: float = 1.0) ->
     if est is None or est.size < 2 or not np.all(np.isfinite(est)):
         return None
     dt = float(np.median(np.diff(t)))
-    half = max(1, int(round(window_s / dt / 2)))
+    # The window never exceeds the series (np.convolve's "same" is as long as the longer input).
+    half = max(1, min(int(round(window_s / dt / 2)), (est.size - 1) // 2))
     kernel = np.ones(2 * half + 1)
     # Centred mean with the window shrunk at the ends (divide by the count actually covered).
     sums = np.convolve(est, kernel, mode="same")

@@ -120,3 +120,10 @@ def test_ctrl_c_stops_cleanly_with_incomplete_metrics(tmp_path, sig):
 
     log = read_run(run_dir / "run.mcap")  # closed and readable after the stop
     assert log.complete_file and len(log.topics["/robot/pose"]) > 0
+
+
+def test_a_run_dir_that_cannot_be_created_is_a_user_error():
+    res = sphere_track("run", "trajectory.t_end=1", "hydra.run.dir=/proc/no/such/run", timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert "hydra.run.dir" in res.stderr

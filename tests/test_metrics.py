@@ -69,3 +69,10 @@ def test_artificial_uncertainty_module():
     np.testing.assert_allclose(m.apply(np.array([0.5, 0.1])), [0.4, 0.05])
     with pytest.raises(ValueError, match="xi_v"):
         ArtificialUncertainty(xi_v=float("nan"))
+
+
+def test_fluctuation_of_a_series_shorter_than_the_window():
+    t = np.arange(0.0, 0.6, 0.02)  # 30 samples, a 1 s window would need 51
+    est = np.where(t < 0.3, 0.0, 1.0)
+    value = metrics.fluctuation(t, est, window_s=1.0)
+    assert value is not None and 0.0 < value < 0.5

@@ -16,7 +16,7 @@ import pytest
 
 from sphere_track.log import read_run
 from sphere_track.metrics import INDICATORS
-from sphere_track.report.collect import collect
+from sphere_track.report.collect import collect, frame
 from sphere_track.report.published import published
 from sphere_track.report.tables import PAPER_PLANNERS, TABLES
 
@@ -55,6 +55,9 @@ def test_indicators_from_mcap_equal_metrics_json(sweep: Path) -> None:
         for k in INDICATORS:
             assert _close(r.indicators[k], m[k]), (r.path.name, k, r.indicators[k], m[k])
         assert r.complete and r.labels["planner"] == m["planner"]
+        assert r.sim_time_s == pytest.approx(m["sim_time_s"], abs=1e-6)
+        row = frame([r]).iloc[0]
+        assert row["planner_ms_p50"] == pytest.approx(m["planner_ms_p50"], rel=1e-6)
 
 
 def _bold_cells(md: Path) -> dict[tuple[str, str], set[str]]:

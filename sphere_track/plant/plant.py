@@ -174,7 +174,9 @@ class SpherePlant:
         if self.terrain is not None:
             z[17:19] = self.terrain.noise(t)  # a function of t alone: same for any step sequence
         self._rhs_eval()
-        return self._sdot  # dopri5/dop853/lsoda copy the values into their own work arrays
+        # dopri5/dop853/lsoda copy the values into their own work arrays; solve_ivp's methods keep
+        # references (RK23's stored f, BDF's Jacobian differences), so they get a fresh array.
+        return self._sdot if self._ode is not None else self._sdot.copy()
 
 
 def _vector(x, n: int, name: str) -> np.ndarray:

@@ -42,7 +42,11 @@ class Run:
 
     @property
     def sim_time_s(self) -> float:
-        return float(self.series.t[-1]) if self.series.t.size else 0.0
+        """Simulated time covered, as metrics.json counts it: the last sample plus its interval."""
+        t = self.series.t
+        if t.size < 2:
+            return 0.0
+        return float(t[-1] + np.median(np.diff(t)))
 
 
 @dataclass(frozen=True)
@@ -152,7 +156,7 @@ def frame(runs: Iterable[Run]) -> pd.DataFrame:
     rows = []
     for r in runs:
         rows.append({**r.labels, **r.indicators, "complete": r.complete, "sim_time_s": r.sim_time_s,
-                     "planner_ms_p50": float(np.median(r.series.solve_ms)) if r.series.solve_ms.size else None,
+                     "planner_ms_p50": float(np.percentile(r.series.step_ms, 50)) if r.series.step_ms.size else None,
                      "path": str(r.path)})
     cols = [*LABELS, *metrics.INDICATORS, "complete", "sim_time_s", "planner_ms_p50", "path"]
     return pd.DataFrame(rows, columns=cols)

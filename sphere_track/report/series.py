@@ -36,6 +36,7 @@ class RunSeries:
     du_true: np.ndarray   # (n, 2) held true Δu of the artificial module (zeros where unknown)
     Gamma: np.ndarray     # (n, 2) held step size Γ
     solve_ms: np.ndarray  # (m,) planner solve time per planner step (ms)
+    step_ms: np.ndarray  # (m,) whole planner step time (ms), what metrics.json's planner_ms_* use
     reference_path: np.ndarray  # (k, 2) the whole reference path as logged once (may be empty)
 
     @property
@@ -89,7 +90,8 @@ def run_series(log: RunLog) -> RunSeries:
     path = log.topics.get("/reference/path")
     ref_path = (np.asarray(path["poses"].iloc[0])[:, :2] if path is not None and len(path)
                 else np.zeros((0, 2)))
-    solve_ms = (solver["solve_ms"].to_numpy(dtype=float) if solver is not None and "solve_ms" in solver
+    def solver_field(name: str) -> np.ndarray:
+        return (solver[name].to_numpy(dtype=float) if solver is not None and name in solver
                 else np.zeros(0))
     return RunSeries(
         t=t_ns.to_numpy(dtype=float) * 1e-9,
@@ -99,7 +101,8 @@ def run_series(log: RunLog) -> RunSeries:
         du_hat=_held(t_ns, unc, ["dv_hat", "dqr_hat"]),
         du_true=_held(t_ns, unc, ["dv_true", "dqr_true"]),
         Gamma=_held(t_ns, unc, ["Gamma1", "Gamma2"]),
-        solve_ms=solve_ms,
+        solve_ms=solver_field("solve_ms"),
+        step_ms=solver_field("step_ms"),
         reference_path=ref_path,
     )
 
