@@ -83,7 +83,7 @@ def build(cfg: Mapping) -> Components:
     du_module = ArtificialUncertainty.from_config(cfg["uncertainty"])
     planner = make_planner(cfg["planner"], trajectory, robot.R, uncertainty=cfg["uncertainty"])
     controllers = make_bottom_controllers(robot, cfg["controller"])
-    control_dt = float(cfg["controller"]["dt_s"])
+    control_dt = controllers.dt_s  # validated by make_bottom_controllers
     ratio = planner.dt_s / control_dt
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ValueError(

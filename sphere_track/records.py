@@ -30,7 +30,6 @@ class Records:
     plan_t: list = field(default_factory=list)
     step_ms: list = field(default_factory=list)
     solver_failures: int = 0
-    fallbacks: int = 0
     clip_events: int = 0
 
     def sample(self, obs: Observation, ref: np.ndarray, tau: np.ndarray, out: PlannerOutput,
@@ -52,7 +51,6 @@ class Records:
         self.plan_t.append(t_s)
         self.step_ms.append(step_ms)
         self.solver_failures += int(not out.solver.success)
-        self.fallbacks += int(out.fallback)
         self.clip_events += int(out.clipped)
 
     def array(self, name: str) -> np.ndarray:

@@ -9,7 +9,7 @@ import numpy as np
 
 from sphere_track.control.hsmc import HSMC, HSMCGains
 from sphere_track.control.htsmc import HTSMC, HTSMCGains
-from sphere_track.model.dynamics import EulerLagrangeModel
+from sphere_track.model.dynamics import nominal_model
 from sphere_track.model.params import RobotParams
 
 
@@ -70,7 +70,7 @@ def make_bottom_controllers(params: RobotParams, cfg: Mapping, prefix: str = "co
     if ht["beta_margin"] >= params.beta_max:
         raise ValueError(f"{prefix}.htsmc.beta_margin must be < robot.beta_max = {params.beta_max} (got {ht['beta_margin']})")
 
-    model = EulerLagrangeModel(params)
+    model = nominal_model(params)
     _, B = model.affine(np.zeros(4), np.zeros(4))
     mu_max = B[3, 1] / B[2, 1] if B[2, 1] > 0 else math.inf
     if ht["mu"] >= mu_max:

@@ -25,7 +25,7 @@ import json
 import math
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Mapping
+from typing import IO, Any, Callable, Mapping
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -142,11 +142,13 @@ class RunLogWriter:
 
     # -- registration ------------------------------------------------------------------
 
-    def _channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
-        """Channel id for ``topic``, registering schema and channel on first use only."""
+    def _channel(self, topic: str, schema_name: str, schema: Callable[[], Mapping[str, Any]]) -> int:
+        """Channel id for ``topic``, registering schema and channel on first use only (the schema
+        is a factory, so the per-message path builds nothing)."""
         cid = self._channel_ids.get(topic)
         if cid is not None:
             return cid
+        schema = schema()
         sid = self._schema_ids.get(schema_name)
         if sid is None:
             sid = self._writer.register_schema(
@@ -200,7 +202,7 @@ class RunLogWriter:
 
     def transform(self, t_s: float, x: float, y: float, phi: float) -> None:
         """world -> robot transform on /tf, so Foxglove's 3D panel can follow the robot."""
-        cid = self._channel(TOPIC_TF, sc.FRAME_TRANSFORM, sc.frame_transform_schema())
+        cid = self._channel(TOPIC_TF, sc.FRAME_TRANSFORM, sc.frame_transform_schema)
         t_ns = _ns(t_s)
         self._write(
             cid,
@@ -233,7 +235,7 @@ class RunLogWriter:
         clean = {str(k): _scalar(v) for k, v in fields.items()}
         if topic not in self._channel_ids:
             name = schema_name or sc.scalar_schema_name(topic)
-            self._channel(topic, name, sc.scalar_schema(name, clean))
+            self._channel(topic, name, lambda: sc.scalar_schema(name, clean))
         cid = self._channel_ids[topic]
         t_ns = _ns(t_s)
         self._write(cid, t_ns, {"timestamp": _stamp(t_ns), **clean})
@@ -268,7 +270,7 @@ class RunLogWriter:
     # -- helpers -----------------------------------------------------------------------
 
     def _pose_in_frame(self, topic: str, t_s: float, x: float, y: float, phi: float) -> None:
-        cid = self._channel(topic, sc.POSE_IN_FRAME, sc.pose_in_frame_schema())
+        cid = self._channel(topic, sc.POSE_IN_FRAME, sc.pose_in_frame_schema)
         t_ns = _ns(t_s)
         self._write(
             cid,
@@ -277,7 +279,7 @@ class RunLogWriter:
         )
 
     def _poses_in_frame(self, topic: str, t_s: float, poses_xyphi: np.ndarray) -> None:
-        cid = self._channel(topic, sc.POSES_IN_FRAME, sc.poses_in_frame_schema())
+        cid = self._channel(topic, sc.POSES_IN_FRAME, sc.poses_in_frame_schema)
         t_ns = _ns(t_s)
         self._write(
             cid,

@@ -31,6 +31,8 @@ the other; the plant reads it as eq. 2 does (positive q_r turns left).
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import numpy as np
 
@@ -147,8 +149,6 @@ class EulerLagrangeModel:
         self.qddot_fn = ca.Function("qddot", [q, qdot, tau, extra], [qddot], ["q", "qdot", "tau", "extra"], ["qddot"], opts)
         self.affine_fn = ca.Function("affine", [q, qdot], [a, Minv_E], ["q", "qdot"], ["a", "B"], opts)
         self.energy_fn = ca.Function("energy", [q, qdot], [T + U], ["q", "qdot"], ["E"], opts)
-        self.kinetic_fn = ca.Function("kinetic", [q, qdot], [T], ["q", "qdot"], ["T"], opts)
-        self.potential_fn = ca.Function("potential", [q], [U], ["q"], ["U"], opts)
         # Symbols kept so the plant can compose one right-hand side from the same expressions.
         self._sym = {"q": q, "qdot": qdot, "tau": tau, "extra": extra, "qddot": qddot}
         # affine() is on the 50 Hz path, called by both bottom controllers with the same state:
@@ -187,6 +187,13 @@ class EulerLagrangeModel:
 
     def energy(self, q: np.ndarray, qdot: np.ndarray) -> float:
         return float(self.energy_fn(np.asarray(q, float), np.asarray(qdot, float)))
+
+
+@functools.lru_cache(maxsize=8)
+def nominal_model(params: RobotParams) -> EulerLagrangeModel:
+    """The EulerLagrangeModel of ``params``, differentiated once per process: the plant and the
+    bottom controllers of a run share it (RobotParams is frozen, so equal parameters are one key)."""
+    return EulerLagrangeModel(params)
 
 
 def _supports_cse() -> bool:

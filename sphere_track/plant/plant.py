@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import ode, solve_ivp
 
-from sphere_track.model.dynamics import EulerLagrangeModel
+from sphere_track.model.dynamics import EulerLagrangeModel, nominal_model
 from sphere_track.model.params import RobotParams
 
 if TYPE_CHECKING:
@@ -94,7 +94,7 @@ class SpherePlant:
         if not (np.isfinite(rtol) and rtol > 0 and np.isfinite(atol) and atol > 0):
             raise ValueError(f"rtol and atol must be finite and > 0 (got rtol={rtol!r}, atol={atol!r})")
         self.params = params
-        self.model = EulerLagrangeModel(params)
+        self.model = nominal_model(params)
         self.rtol, self.atol, self.method = float(rtol), float(atol), method
         self.generalized_force = generalized_force
         self.terrain = terrain

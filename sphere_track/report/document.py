@@ -82,6 +82,16 @@ def _figures(runs: list[Run], out: Path, progress: Progress | None) -> list[Figu
     return made
 
 
+def _one_run_per_cell(runs):
+    """The first run with a config of each condition × planner: whose configuration to show."""
+    seen = set()
+    for r in runs:
+        key = (r.condition, r.labels["planner"])
+        if key not in seen and r.config_yaml:
+            seen.add(key)
+            yield r
+
+
 def _provenance(runs: list[Run]) -> dict[str, list[str]]:
     """Each provenance key (git commit, versions) with the distinct values across the runs."""
     out: dict[str, set[str]] = {}
@@ -142,12 +152,7 @@ def _markdown(rep: Report, root: Path, when: str) -> str:
     for k, vs in _provenance(c.runs).items():
         lines.append(f"- **{k}**: {', '.join(vs)}")
     lines += ["", "Resolved configuration of one run per condition:", ""]
-    seen = set()
-    for r in c.runs:
-        key = (r.condition, r.labels["planner"])
-        if key in seen or not r.config_yaml:
-            continue
-        seen.add(key)
+    for r in _one_run_per_cell(c.runs):
         lines += [f"<details><summary>{r.labels['planner']} · {' · '.join(r.condition)}</summary>", "",
                   "```yaml", r.config_yaml.rstrip(), "```", "", "</details>", ""]
     return "\n".join(lines) + "\n"
@@ -211,12 +216,7 @@ def _html(rep: Report, root: Path, when: str) -> str:
     for k, vs in _provenance(c.runs).items():
         parts.append(f"<li><b>{html.escape(k)}</b>: {html.escape(', '.join(vs))}</li>")
     parts.append("</ul><p>Resolved configuration of one run per condition and planner:</p>")
-    seen = set()
-    for r in c.runs:
-        key = (r.condition, r.labels["planner"])
-        if key in seen or not r.config_yaml:
-            continue
-        seen.add(key)
+    for r in _one_run_per_cell(c.runs):
         parts.append(f"<details><summary>{html.escape(r.labels['planner'] + ' · ' + ' · '.join(r.condition))}"
                      f"</summary><pre>{html.escape(r.config_yaml)}</pre></details>")
     parts.append("</body></html>")
