@@ -22,20 +22,20 @@ err = Console(stderr=True)
 
 
 def _compose(overrides: list[str]) -> dict:
-    from cli.hydra_bridge import compose, to_plain
+    from sphere_track.cli.hydra_bridge import compose, to_plain
 
     return to_plain(compose(overrides))
 
 
 def _paper_wall() -> tuple[Optional[float], str]:
     """Wall seconds of `sphere-track paper --jobs 2` (runs and report) in a scratch dir."""
-    from cli.main import app
+    from sphere_track.cli.main import app
 
     names = {c.name or (c.callback.__name__ if c.callback else "") for c in app.registered_commands}
     if "paper" not in names:
         return None, "`sphere-track paper` does not exist in this checkout"
     with tempfile.TemporaryDirectory(prefix="sphere_track_bench_paper_") as tmp:
-        cmd = [sys.executable, "-m", "cli.main", "paper", "--jobs", "2", "--out", str(Path(tmp) / "paper")]
+        cmd = [sys.executable, "-m", "sphere_track.cli.main", "paper", "--jobs", "2", "--out", str(Path(tmp) / "paper")]
         env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -92,7 +92,7 @@ def bench(
     """Time every planner, the do-mpc peer and the closed loop; print a table and write bench.json."""
     from sphere_track.bench.runner import bench as run_bench
 
-    from cli.hydra_bridge import UserError
+    from sphere_track.cli.hydra_bridge import UserError
 
     try:  # before minutes of measuring: a bench.json that cannot be written loses them all
         out_path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,59 +1,174 @@
-"""Where the CLI meets Hydra: locating conf/, composing and validating a config before anything is
-written, expanding a multirun's sweep, and the Hydra task that runs one experiment."""
+"""Where the CLI meets Hydra: the packaged configs, Hydra's own flags, composing and validating a
+config before anything is written, and expanding a multirun's sweep.
+
+The configs ship inside the package (``conf/`` installs as ``sphere_track.conf``), so Hydra finds
+them as ``pkg://sphere_track.conf`` from any directory. A user adds config dirs of their own with
+``-cd DIR`` / ``--config-dir DIR`` or ``hydra.searchpath=[file://DIR]``; their options join the
+packaged groups (``planner=mympc`` from ``DIR/planner/mympc.yaml``).
+"""
 
 from __future__ import annotations
 
-import os
 import re
+from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
+
+CONF_PACKAGE = "sphere_track.conf"
+PRIMARY_CONFIG = "pkg://" + CONF_PACKAGE
 
 
 class UserError(Exception):
     """A mistake in what the user typed: reported as one line, exit code 2."""
 
 
-def conf_dir() -> Path:
-    """conf/ of this checkout (or $SPHERE_TRACK_CONF)."""
-    env = os.environ.get("SPHERE_TRACK_CONF")
-    path = Path(env) if env else Path(__file__).resolve().parents[1] / "conf"
-    if not (path / "config.yaml").is_file():
-        raise UserError(f"no config.yaml in {path} (set SPHERE_TRACK_CONF to the project's conf/ folder)")
-    return path
+# --- Hydra's own flags ----------------------------------------------------------------------
+
+# Flags hydra.main understands, with whether each takes a value (Hydra's own argparse set).
+_VALUE_FLAGS = {"--cfg": "-c", "--package": "-p", "--info": "-i", "--config-path": "-cp",
+                "--config-name": "-cn", "--config-dir": "-cd", "--experimental-rerun": None,
+                "--shell-completion": "-sc"}
+_BARE_FLAGS = {"--resolve", "--hydra-help", "--version"}
+_SHORT = {v: k for k, v in _VALUE_FLAGS.items() if v}
+_OPTIONAL_VALUE = {"--info", "--shell-completion"}  # a value may follow or not
+_CFG_CHOICES = ("job", "hydra", "all")
+_INFO_CHOICES = ("all", "config", "defaults", "defaults-tree", "plugins", "searchpath")
 
 
-def group_choices() -> dict[str, list[str]]:
-    """Each config group with its options, from the files in conf/ (subfolders holding shared
-    parts are not options, and empty groups are left out)."""
-    root = conf_dir()
-    out = {}
-    for group in sorted(p for p in root.iterdir() if p.is_dir() and p.name != "hydra"):
-        choices = sorted(f.stem for f in group.glob("*.yaml"))
-        if choices:
-            out[group.name] = choices
-    return out
+def _takes(flag: str, word: str) -> bool:
+    """Whether ``word`` after ``flag`` is its value (flags with an optional value take only words
+    that can be one, so `--info planner=mpc` keeps the override)."""
+    if flag == "--info":
+        return word in _INFO_CHOICES
+    if flag == "--shell-completion":
+        return word.split("=", 1)[0] in ("install", "uninstall", "query")
+    return True
+
+
+@dataclass
+class HydraArgs:
+    """Hydra flags split off a command line: what we need to compose like Hydra will, and the
+    flags as given, forwarded to hydra.main unchanged."""
+
+    config_dirs: list[str] = field(default_factory=list)
+    config_name: str = "config"
+    flags: list[str] = field(default_factory=list)
+    prints: bool = False  # --cfg/--info/--hydra-help: Hydra prints and runs nothing
+
+    def search_overrides(self) -> list[str]:
+        """``-cd DIR`` as the equivalent search-path override, for composing outside hydra.main."""
+        if not self.config_dirs:
+            return []
+        return ["hydra.searchpath=[" + ",".join(f"file://{Path(d).resolve()}" for d in self.config_dirs) + "]"]
+
+
+def split_hydra_flags(args: list[str]) -> tuple[list[str], HydraArgs]:
+    """(overrides, Hydra's flags) of a command line; a malformed flag is a UserError."""
+    out: list[str] = []
+    h = HydraArgs()
+    i = 0
+    while i < len(args):
+        a = args[i]
+        name, eq, inline = a.partition("=") if a.startswith("-") else (a, "", "")
+        name = _SHORT.get(name, name)
+        if name in _BARE_FLAGS:
+            h.flags.append(a)
+            h.prints = h.prints or name == "--hydra-help"
+            i += 1
+            continue
+        if name not in _VALUE_FLAGS:
+            if a.startswith("-") and not re.match(r"^-?\d", a):
+                raise UserError(f"unknown option {a} (see `sphere-track run --help`)")
+            out.append(a)
+            i += 1
+            continue
+        value = inline if eq else None
+        nxt = args[i + 1] if i + 1 < len(args) else None
+        if value is None and nxt is not None and not nxt.startswith("-") and _takes(name, nxt):
+            value = nxt
+            i += 1
+        i += 1
+        if value is None and name not in _OPTIONAL_VALUE:
+            raise UserError(f"{a} needs a value")
+        if name == "--cfg" and value not in _CFG_CHOICES:
+            raise UserError(f"--cfg takes one of {', '.join(_CFG_CHOICES)} (got {value})")
+        if name == "--info" and value is not None and value not in _INFO_CHOICES:
+            raise UserError(f"--info takes one of {', '.join(_INFO_CHOICES)} (got {value})")
+        if name == "--config-dir":
+            if not Path(value).is_dir():
+                raise UserError(f"--config-dir {value}: no such directory")
+            h.config_dirs.append(value)
+        if name == "--config-name":
+            h.config_name = value
+        if name == "--config-path":
+            raise UserError("--config-path replaces the packaged configs; add yours with -cd DIR instead")
+        h.prints = h.prints or name in ("--cfg", "--info", "--shell-completion")
+        h.flags += [name] + ([value] if value is not None else [])
+    return out, h
+
+
+# --- the packaged configs -------------------------------------------------------------------
+
+
+def conf_root():
+    """The packaged conf/ (an importlib.resources Traversable)."""
+    return resources.files(CONF_PACKAGE)
+
+
+def _dirs(extra_dirs: list[str] | None):
+    yield conf_root()
+    for d in extra_dirs or []:
+        yield Path(d)
+
+
+def group_choices(extra_dirs: list[str] | None = None) -> dict[str, list[str]]:
+    """Each config group with its options: the packaged ones and those of the user's config dirs
+    (subfolders holding shared parts are not options; empty groups are left out)."""
+    out: dict[str, set[str]] = {}
+    for root in _dirs(extra_dirs):
+        if not root.is_dir():
+            continue
+        for group in root.iterdir():
+            if group.is_dir() and group.name not in ("hydra", "__pycache__"):
+                names = {f.name[:-5] for f in group.iterdir() if f.name.endswith(".yaml")}
+                if names:
+                    out.setdefault(group.name, set()).update(names)
+    return {g: sorted(v) for g, v in sorted(out.items())}
 
 
 def group_defaults() -> dict[str, str]:
     """The option each group takes when not overridden (conf/config.yaml's defaults list)."""
-    defaults = OmegaConf.load(conf_dir() / "config.yaml").get("defaults", [])
+    defaults = OmegaConf.create((conf_root() / "config.yaml").read_text()).get("defaults", [])
     out = {}
     for entry in defaults:
-        if isinstance(entry, DictConfig) or isinstance(entry, dict):
+        if isinstance(entry, (DictConfig, dict)):
             for key, value in entry.items():
-                if not str(key).startswith("override") and value is not None:
-                    out[str(key)] = str(value)
+                key = str(key).removeprefix("optional ")
+                if not key.startswith("override") and value is not None:
+                    out[key] = str(value)
     return out
 
 
-def _one_line(exc: BaseException) -> str:
+def experiment_sweep(name: str) -> dict[str, str]:
+    """``hydra.sweeper.params`` of a packaged experiment file (the paper's sweeps)."""
+    path = conf_root() / "experiment" / f"{name}.yaml"
+    cfg = OmegaConf.create(path.read_text())
+    params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
+    return {str(k): str(v) for k, v in params.items()}
+
+
+# --- composing ------------------------------------------------------------------------------
+
+
+def one_line(exc: BaseException, extra_dirs: list[str] | None = None) -> str:
     """Hydra's and OmegaConf's messages span lines and carry full keys; keep the first useful line."""
     text = str(exc)
     missing = re.search(r"Could not find '([^/']+)/([^']+)'", text)
     if missing:
         group, name = missing.groups()
-        choices = group_choices().get(group, [])
+        choices = group_choices(extra_dirs).get(group, [])
         return f"unknown {group} '{name}' (choose from: {', '.join(choices)})"
     unknown = re.search(r"Could not override '([^']+)'", text)
     if unknown and "To append to your config" in text:
@@ -61,44 +176,63 @@ def _one_line(exc: BaseException) -> str:
         return f"unknown key '{key}' (see `sphere-track config` for the keys; +{key}=... adds a new one)"
     text = " ".join(line.strip() for line in text.splitlines() if line.strip())
     text = re.sub(r"\s*full_key: .*$", "", text)
+    text = re.sub(r"\s*See https?://\S+.*$", "", text)
     return text
 
 
-def compose(overrides: list[str]) -> DictConfig:
-    """The composed config for these overrides, or UserError naming what is wrong."""
+def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydra: bool = False) -> DictConfig:
+    """The composed config for these overrides (as hydra.main will compose it), or UserError
+    naming what is wrong. ``with_hydra`` keeps the ``hydra`` node (sweeper params, dirs)."""
     from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
+    from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    job_overrides = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
+    h = hydra_args or HydraArgs()
+    # Of the hydra.* overrides only the search path changes what composes; run/sweep dirs and
+    # launcher settings are Hydra's to check when it starts.
+    keep = [o for o in overrides if with_hydra or not o.lstrip("+~").startswith("hydra")
+            or o.startswith("hydra.searchpath=")]
+    GlobalHydra.instance().clear()
     try:
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            cfg = hydra_compose(config_name="config", overrides=job_overrides)
+        with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"):
+            return hydra_compose(config_name=h.config_name, overrides=h.search_overrides() + keep,
+                                 return_hydra_config=with_hydra)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
-        raise UserError(_one_line(exc)) from None
-    return cfg
+        raise UserError(one_line(exc, h.config_dirs)) from None
 
 
 def to_plain(cfg: DictConfig) -> dict:
     from omegaconf.errors import OmegaConfBaseException
 
+    if "hydra" in cfg:  # composed with_hydra: the job's config is the rest
+        from omegaconf import open_dict
+
+        cfg = cfg.copy()
+        with open_dict(cfg):
+            del cfg["hydra"]
     try:
         return OmegaConf.to_container(cfg, resolve=True)
     except OmegaConfBaseException as exc:
-        raise UserError(_one_line(exc)) from None
+        raise UserError(one_line(exc)) from None
 
 
-def validate(overrides: list[str]) -> dict:
-    """Compose and build every component once (no file written): UserError on any bad value."""
-    from sphere_track.experiment import build
+def validate(overrides: list[str], hydra_args: HydraArgs | None = None) -> dict:
+    """Compose and check against the typed schema (sphere_track.schema): UserError naming the
+    key on any bad value. Builds nothing."""
+    return validate_composed(compose(overrides, hydra_args))
 
-    plain = to_plain(compose(overrides))
+
+def validate_composed(cfg: DictConfig) -> dict:
+    """A composed config checked against the typed schema; its plain form."""
+    from sphere_track.schema import ConfigError, check
+
+    plain = to_plain(cfg)
     try:
-        build(plain)
-    except (ValueError, TypeError, KeyError) as exc:
-        text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
-        raise UserError(text.splitlines()[0]) from None
+        check(plain)
+    except ConfigError as exc:
+        raise UserError(str(exc)) from None
     return plain
 
 
@@ -112,5 +246,5 @@ def sweep_jobs(overrides: list[str]) -> list[list[str]]:
         parsed = OverridesParser.create().parse_overrides(overrides)
         batches = BasicSweeper.split_arguments(parsed, None)
     except HydraException as exc:
-        raise UserError(_one_line(exc)) from None
+        raise UserError(one_line(exc)) from None
     return [job for batch in batches for job in batch]

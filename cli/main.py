@@ -15,14 +15,16 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from cli.hydra_bridge import (
+from sphere_track.cli.hydra_bridge import (
+    PRIMARY_CONFIG,
+    HydraArgs,
     UserError,
     compose,
-    conf_dir,
     group_choices,
     group_defaults,
-    sweep_jobs,
+    split_hydra_flags,
     validate,
+    validate_composed,
 )
 
 app = typer.Typer(
@@ -30,15 +32,31 @@ app = typer.Typer(
     help="Trajectory tracking of pendulum-driven spherical robots on multiple terrains: "
     "MPC, AN-MPC and VAN-MPC planners over HSMC/HTSMC bottom controllers.",
     no_args_is_help=True,
-    add_completion=False,
     pretty_exceptions_enable=False,
 )
 err = Console(stderr=True)
 out = Console()
 
+EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_LINK_LOST = 3
 EXIT_INTERRUPTED = 130
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib import metadata
+
+        out.print(f"sphere-track {metadata.version('sphere-track')}", highlight=False)
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: bool = typer.Option(False, "--version", "-V", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    """Trajectory tracking of pendulum-driven spherical robots on multiple terrains."""
 
 
 def _fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
@@ -141,9 +159,16 @@ def _check_output_dirs(overrides: list[str]) -> None:
             raise UserError(f"{key}={value}: cannot create the directory ({exc.strerror or exc})") from None
 
 
+def _sweep_of(cfg) -> dict:
+    """The sweep an experiment file defines (``hydra.sweeper.params``), if any."""
+    from omegaconf import OmegaConf
+
+    return dict(OmegaConf.select(cfg, "hydra.sweeper.params") or {})
+
+
 @app.command(
     context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []},
-    help="Run an experiment; arguments are Hydra overrides (see `sphere-track run --help`).",
+    help="Run an experiment; arguments are Hydra overrides and flags (see `sphere-track run --help`).",
 )
 def run(
     ctx: typer.Context,
@@ -155,14 +180,22 @@ def run(
     if show_help:
         out.print(_run_help(), highlight=False, markup=False)
         raise typer.Exit(0)
-    overrides = list(ctx.args)
-    multirun = multirun or jobs > 1
-    if resume and not multirun:
-        _fail("--resume applies to sweeps (-m): give the same overrides and hydra.sweep.dir as the first time")
     plan = None
     try:
-        if multirun:
-            from cli.sweep import plan as sweep_plan
+        overrides, hydra_args = split_hydra_flags(list(ctx.args))
+        multirun = multirun or jobs > 1
+        if resume and not multirun:
+            raise UserError("--resume applies to sweeps (-m): give the same overrides and hydra.sweep.dir as the first time")
+        single = None
+        if not multirun and not hydra_args.prints:
+            single = compose(overrides, hydra_args, with_hydra=True)
+            sweep = _sweep_of(single)
+            if sweep:  # an experiment file's sweep (experiment=table1) is what the user asked for
+                err.print(f"note: this experiment sweeps {', '.join(sweep)}: running it as a sweep (-m)", highlight=False)
+                multirun, single = True, None
+        if multirun and not hydra_args.prints:
+            from sphere_track.cli.sweep import covering
+            from sphere_track.cli.sweep import plan as sweep_plan
 
             chosen = [o.split("=", 1)[1] for o in overrides if o.lstrip("+~").startswith("hydra/launcher=")]
             if jobs > 1:
@@ -170,26 +203,32 @@ def run(
                     raise UserError(f"--jobs runs the joblib launcher; with hydra/launcher={chosen[-1]} "
                                     "set its own parallelism (e.g. hydra.launcher.array_parallelism=N)")
                 overrides += [*([] if chosen else ["hydra/launcher=joblib"]), f"hydra.launcher.n_jobs={jobs}"]
-            plan = sweep_plan(overrides)
+            plan = sweep_plan(overrides, hydra_args)
             if not any(o.startswith("hydra.sweep.dir=") for o in overrides):
                 overrides.append(f"hydra.sweep.dir={plan.sweep_dir}")  # fixed now, so it can be watched
-            from cli.sweep import covering
-
             job_list = covering(plan.jobs)
         else:
-            job_list = [overrides]
+            job_list = [] if single is not None else [overrides]
+        if single is not None:
+            validate_composed(single)
         for job in job_list:
-            validate(job)
-        _check_output_dirs(overrides)
+            validate(job, hydra_args)
+        if not hydra_args.prints:
+            _check_output_dirs(overrides)
     except UserError as exc:
         _fail(str(exc))
+    _launch(overrides, hydra_args, multirun, plan, resume)
+
+
+def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, resume: bool) -> None:
+    """Hand the validated command line to hydra.main, as if it had been typed to a Hydra app."""
     import hydra
 
-    from cli.task import request_stop, run_task
+    from sphere_track.cli.task import LinkLostExit, request_stop, run_task
 
     result: dict = {}
 
-    @hydra.main(config_path=str(conf_dir()), config_name="config", version_base="1.3")
+    @hydra.main(config_path=PRIMARY_CONFIG, config_name="config", version_base="1.3")
     def _entry(cfg):
         from hydra.core.hydra_config import HydraConfig
 
@@ -199,11 +238,9 @@ def run(
     # Ctrl-C and SIGTERM stop a run at the next planner step: metrics complete=false, exit 130.
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
-    sys.argv = ["sphere-track", *(["--multirun"] if multirun else []), *overrides]
-    from cli.task import LinkLostExit
-
+    sys.argv = ["sphere-track", *hydra_args.flags, *(["--multirun"] if multirun else []), *overrides]
     if plan is not None:
-        from cli.sweep import run_sweep
+        from sphere_track.cli.sweep import run_sweep
 
         code = run_sweep(_entry, plan, overrides, resume, err)
         if code:
@@ -216,26 +253,32 @@ def run(
         raise typer.Exit(EXIT_INTERRUPTED)
     except LinkLostExit as exc:
         _fail(f"robot link lost: {exc} (metrics.json written with complete: false)", EXIT_LINK_LOST)
+    except SystemExit as exc:  # Hydra reports a failed job itself and exits 1
+        if exc.code:
+            raise typer.Exit(exc.code if isinstance(exc.code, int) else EXIT_FAILED)
     if result:
         _print_indicators(result, result.get("_run_dir"))
 
 
 @app.command(
     context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
-    help="Print the composed config as YAML for the given overrides, e.g. `sphere-track config planner=mpc`.",
+    help="Check and print the composed config as YAML for the given overrides, e.g. `sphere-track config planner=mpc` "
+    "(also -cd DIR for your own config dir).",
 )
 def config(ctx: typer.Context) -> None:
     from omegaconf import OmegaConf
 
     try:
-        cfg = compose(list(ctx.args))
+        overrides, hydra_args = split_hydra_flags(list(ctx.args))
+        cfg = compose(overrides, hydra_args)
+        validate_composed(cfg)
         out.print(OmegaConf.to_yaml(cfg, resolve=True), highlight=False, markup=False, end="")
     except UserError as exc:
         _fail(str(exc))
 
 
 # --- commands that live in modules of their own register here (one line each) ---
-from cli import bench_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
+from sphere_track.cli import bench_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
 
 report_cmd.register(app)  # report, paper
 robot_cmd.register(app)  # robot-emulator

@@ -5,7 +5,7 @@
 multirun with the joblib launcher in a child process: one process per job, no shared state, and a
 job that fails leaves the others running (Hydra raises only after the whole batch).  The sweeps
 are run one after the other because the paper's set is a union of three Cartesian products and
-Hydra's basic sweeper sweeps one product.  One display (``cli.sweep.SweepMonitor``) counts the
+Hydra's basic sweeper sweeps one product.  One display (``sphere_track.cli.sweep.SweepMonitor``) counts the
 jobs done, running and failed across the three, with the time left; with ``--seeds K`` the report
 adds mean ± 95 % t-intervals over seeds and the paired VAN-MPC comparison on d_m.
 """
@@ -118,19 +118,15 @@ def report(
 
 
 def _sweep_params(name: str) -> dict[str, str]:
-    from omegaconf import OmegaConf
+    from sphere_track.cli.hydra_bridge import experiment_sweep
 
-    from cli.hydra_bridge import conf_dir
-
-    cfg = OmegaConf.load(conf_dir() / "experiment" / f"{name}.yaml")
-    params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
-    return {str(k): str(v) for k, v in params.items()}
+    return experiment_sweep(name)
 
 
 def _plan(name: str, extra: list[str]) -> tuple[list[str], int, list[str]]:
     """Overrides for one sweep, its number of jobs, and the terrains left out because conf/terrain
     lacks them (another part of the project may not have written them yet)."""
-    from cli.hydra_bridge import group_choices, sweep_jobs
+    from sphere_track.cli.hydra_bridge import group_choices, sweep_jobs
 
     params = _sweep_params(name)
     have = set(group_choices().get("terrain", []))
@@ -163,7 +159,7 @@ def paper(
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
 
     Extra arguments are Hydra overrides applied to every run, e.g. `trajectory.t_end=10`."""
-    from cli.hydra_bridge import UserError, validate
+    from sphere_track.cli.hydra_bridge import UserError, validate
 
     extra = list(ctx.args)
     names = [n.strip() for n in only.split(",")] if only else list(PAPER_SWEEPS)
@@ -193,14 +189,14 @@ def paper(
     t0 = time.perf_counter()
     failed: list[str] = []
     env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
-    from cli.sweep import SweepMonitor
+    from sphere_track.cli.sweep import SweepMonitor
 
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     # One display for the whole set, fed by the run dirs every child's workers write into.
     with SweepMonitor([dest / name for name, _, _ in plans], total, resume, err, label="paper", enabled=show):
         for name, overrides, n in plans:
             sweep_dir = dest / name
-            cmd = [sys.executable, "-m", "cli.main", "run", "-m", *(["--resume"] if resume else []),
+            cmd = [sys.executable, "-m", "sphere_track.cli.main", "run", "-m", *(["--resume"] if resume else []),
                    f"experiment={name}", f"hydra.sweep.dir={sweep_dir}",
                    "hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}",
                    *overrides, *seed_override, *extra]

@@ -13,7 +13,7 @@ from typing import Optional
 import typer
 from rich.console import Console
 
-from cli.hydra_bridge import UserError, compose, to_plain
+from sphere_track.cli.hydra_bridge import UserError, compose, to_plain
 
 EXIT_BAD_INPUT = 2
 EXIT_CRASH_FAULT = 70  # the --crash-after fault: the process dies as a crashed bridge would

@@ -2,7 +2,7 @@
 
 Every launcher (basic, joblib, submitit) runs a job in a process of its own, so the parent cannot
 be told anything in memory; it reads the run dirs instead.  A job's state follows from the files
-``cli.task.run_task`` leaves there (``metrics.json`` with ``complete: true`` → done, ``failed.json``
+``sphere_track.cli.task.run_task`` leaves there (``metrics.json`` with ``complete: true`` → done, ``failed.json``
 → failed) and from their modification times relative to the sweep's start, so that run dirs left by
 an earlier invocation into the same sweep dir are told apart from this one's work (with
 ``--resume`` those are the skipped jobs).
@@ -271,19 +271,16 @@ class Plan:
     launcher: str             # the chosen hydra/launcher option (basic, joblib, submitit_local, ...)
 
 
-def plan(overrides: list[str]) -> Plan:
+def plan(overrides: list[str], hydra_args=None) -> Plan:
     """The jobs of `run -m OVERRIDES`: the config's ``hydra.sweeper.params`` (an experiment file's
     sweep) extended by the command line, a later key replacing an earlier one as in Hydra's basic
     sweeper; and the sweep dir with ``${now:...}`` resolved once, here."""
     import datetime as dt
 
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
     from omegaconf import OmegaConf
 
-    from cli.hydra_bridge import UserError, conf_dir, sweep_jobs
-
-    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from sphere_track.cli.hydra_bridge import compose, sweep_jobs
 
     # A sweep value (a,b / range()) cannot be composed; its first job's value composes the same
     # config tree, which is all that is read here (sweeper params, sweep dir, launcher).
@@ -291,14 +288,7 @@ def plan(overrides: list[str]) -> Plan:
     parsed = OverridesParser.create().parse_overrides(overrides)
     fixed = [o for o, p in zip(overrides, parsed) if not p.is_sweep_override()]
     fixed += [j for j in first if j not in fixed]
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            cfg = compose(config_name="config", overrides=fixed, return_hydra_config=True)
-    except Exception as exc:  # noqa: BLE001 - validate() has already named any user mistake
-        from cli.hydra_bridge import _one_line
-
-        raise UserError(_one_line(exc)) from None
+    cfg = compose(fixed, hydra_args, with_hydra=True)
     params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
     swept = [f"{k}={v}" for k, v in params.items()]
     jobs = sweep_jobs(swept + overrides)
@@ -340,7 +330,7 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
     error reporting), so a failing job is recorded here, not fatal to the others."""
     import os
 
-    from cli.task import RESUME_ENV
+    from sphere_track.cli.task import RESUME_ENV
 
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     os.environ["SPHERE_TRACK_NO_PROGRESS"] = "1"  # workers: one sweep display, not N run bars

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from cli.hydra_bridge import to_plain
+from sphere_track.cli.hydra_bridge import to_plain
 
 log = logging.getLogger("sphere_track")
 
@@ -58,7 +58,6 @@ class LinkLostExit(BaseException):
 
 
 RESUME_ENV = "SPHERE_TRACK_RESUME"
-FAULT_ENV = "SPHERE_TRACK_FAULT"
 
 
 def _complete_metrics(out_dir: Path) -> dict | None:
@@ -69,21 +68,6 @@ def _complete_metrics(out_dir: Path) -> dict | None:
     except (OSError, ValueError):
         return None
     return metrics if isinstance(metrics, dict) and metrics.get("complete") is True else None
-
-
-def _injected_fault(plain: dict) -> None:
-    """For tests of failure isolation only: SPHERE_TRACK_FAULT=KEY=VALUE (e.g. ``seed=1`` or
-    ``planner.name=mpc``) makes every job whose resolved config has that value raise here, inside
-    the run, after validation has passed.  Unset in normal use."""
-    spec = os.environ.get(FAULT_ENV, "")
-    if "=" not in spec:
-        return
-    key, want = spec.split("=", 1)
-    value: object = plain
-    for part in key.split("."):
-        value = value.get(part) if isinstance(value, dict) else None
-    if value is not None and str(value) == want:
-        raise RuntimeError(f"injected fault ({FAULT_ENV}={spec})")
 
 
 def _write_failed(out_dir: Path, exc: BaseException) -> None:
@@ -126,7 +110,6 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
     from sphere_track.interfaces import LinkLost
 
     plain = to_plain(cfg)
-    _injected_fault(plain)
     components = build(plain)
     writer = None
     if plain.get("log_mcap", True):

@@ -10,7 +10,7 @@ defaults:
   - backend: sim
   - metrics: paper
   - _self_
-  - optional experiment: null   # experiment=table1|table2|varied|paper: override sets for the paper's sweeps
+  - experiment: null   # experiment=table1|table2|varied|paper: the paper's sweeps (an unknown name is an error)
   - override hydra/job_logging: sphere_track
 
 seed: 0                 # seeds every stochastic element of a run (terrain disturbances); recorded in metrics.json

@@ -49,53 +49,31 @@ class Components:
     labels: dict = field(default_factory=dict)
 
 
-def _initial_pose(cfg: Mapping, trajectory: Trajectory) -> np.ndarray:
-    pose = cfg.get("initial_pose")
-    if pose is None:
-        start = trajectory.x_ref(0.0)
-        return np.array([start[0], start[1], 0.0])  # at the reference's start, heading 0 (paper figures)
-    arr = np.asarray(pose, dtype=float) if isinstance(pose, (list, tuple)) else None
-    if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"initial_pose must be null or a list [X, Y, phi] of 3 finite numbers (got {pose!r})")
-    return arr
-
-
-def _check_trajectory_cfg(cfg: Mapping) -> None:
-    t_end = cfg.get("t_end")
-    if isinstance(t_end, bool) or not isinstance(t_end, (int, float)) or not math.isfinite(t_end) or t_end <= 0:
-        raise ValueError(f"trajectory.t_end must be a positive number of seconds (got {t_end!r})")
-    for key, value in cfg.items():
-        if key == "name":
-            continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"trajectory.{key} must be a finite number (got {value!r})")
-
-
 def build(cfg: Mapping) -> Components:
-    """Every component of a run, built once, from the composed config. Raises ValueError with one
-    line naming the problem for any bad value."""
-    seed = cfg.get("seed")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer (got {seed!r})")
-    robot = RobotParams.from_config(cfg["robot"])
-    _check_trajectory_cfg(cfg["trajectory"])
-    trajectory = make_trajectory(cfg["trajectory"], robot.R)
-    du_module = ArtificialUncertainty.from_config(cfg["uncertainty"])
-    planner = make_planner(cfg["planner"], trajectory, robot.R, uncertainty=cfg["uncertainty"])
-    controllers = make_bottom_controllers(robot, cfg["controller"])
-    control_dt = controllers.dt_s  # validated by make_bottom_controllers
-    ratio = planner.dt_s / control_dt
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise ValueError(
-            f"planner.dt_s ({planner.dt_s}) must be a whole multiple of controller.dt_s ({control_dt})"
-        )
-    backend = make_backend(cfg["backend"], robot, terrain=cfg["terrain"], seed=seed)
+    """Every component of a run, built once, from the composed config (a plain mapping). The
+    config is checked against the typed schema first: a bad value raises
+    :class:`sphere_track.schema.ConfigError` (a ValueError) with one line naming the key."""
+    from sphere_track.schema import check
+
+    rc = check(cfg)
+    d = rc.model_dump()
+    robot = rc.robot.params()
+    trajectory = make_trajectory(d["trajectory"], robot.R)
+    du_module = ArtificialUncertainty(xi_v=rc.uncertainty.xi_v, dq_r=rc.uncertainty.dq_r)
+    planner = make_planner(d["planner"], trajectory, robot.R, uncertainty=d["uncertainty"])
+    controllers = make_bottom_controllers(robot, d["controller"])
+    backend = make_backend(d["backend"], robot, terrain=d["terrain"], seed=rc.seed)
+    if rc.initial_pose is None:
+        start = trajectory.x_ref(0.0)
+        initial_pose = np.array([start[0], start[1], 0.0])  # at the reference's start, heading 0 (paper figures)
+    else:
+        initial_pose = np.asarray(rc.initial_pose, dtype=float)
     labels = {
-        "planner": cfg["planner"]["name"],
-        "terrain": cfg["terrain"]["name"],
-        "trajectory": cfg["trajectory"]["name"],
-        "uncertainty": cfg["uncertainty"]["name"],
-        "seed": seed,
+        "planner": rc.planner.name,
+        "terrain": rc.terrain.name,
+        "trajectory": rc.trajectory.name,
+        "uncertainty": rc.uncertainty.name,
+        "seed": rc.seed,
     }
     return Components(
         robot=robot,
@@ -104,9 +82,9 @@ def build(cfg: Mapping) -> Components:
         controllers=controllers,
         du_module=du_module,
         backend=backend,
-        metric_params=metrics.MetricParams.from_config(cfg["metrics"]),
-        control_dt_s=control_dt,
-        initial_pose=_initial_pose(cfg, trajectory),
+        metric_params=metrics.MetricParams.from_config(d["metrics"]),
+        control_dt_s=rc.controller.dt_s,
+        initial_pose=initial_pose,
         labels=labels,
     )
 
@@ -162,12 +140,8 @@ def summarize(c: Components, rec: Records, wall_s: float, complete: bool) -> dic
     if rec.t:
         t = rec.array("t")
         pose, ref = rec.array("pose"), rec.array("ref")
-        adaptive = bool(np.any(rec.array("Gamma") != 0.0))
-        du_true = rec.array("du_true")
-        ind = metrics.indicators(
-            t, pose[:, :2], ref[:, :2],
-            du_hat=rec.array("du_hat") if adaptive else None,
-            du_true=du_true if np.any(du_true != 0.0) else None,
+        ind = metrics.run_indicators(
+            t, pose[:, :2], ref[:, :2], rec.array("du_hat"), rec.array("du_true"), rec.array("Gamma"),
             params=c.metric_params,
         ).as_dict()
         sim_time = float(t[-1] + c.control_dt_s)

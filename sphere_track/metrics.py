@@ -28,7 +28,6 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.signal import find_peaks
 
 INDICATORS = ("t_r", "d_m", "d_mr", "d_fp", "e_rmsv", "e_rmsq", "t_re", "e_rmser")
 
@@ -42,16 +41,8 @@ class MetricParams:
 
     @classmethod
     def from_config(cls, cfg) -> "MetricParams":
-        """From the metrics group; every value must be a positive finite number."""
-        values = {}
-        for key in cls.__dataclass_fields__:
-            if key not in cfg:
-                continue
-            v = cfg[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-                raise ValueError(f"metrics.{key} must be a positive number (got {v!r})")
-            values[key] = float(v)
-        return cls(**values)
+        """From the metrics group (checked by sphere_track.schema.metrics): its parameters, not its name."""
+        return cls(**{k: float(cfg[k]) for k in cls.__dataclass_fields__ if k in cfg})
 
 
 def distance(pos: np.ndarray, ref_pos: np.ndarray) -> np.ndarray:
@@ -84,6 +75,8 @@ def mean_distance_after_rise(t: np.ndarray, d: np.ndarray, t_r: float | None) ->
 
 def first_peak(d: np.ndarray, prominence: float = 0.05) -> float | None:
     """d_fp: value of the first local maximum of d with at least ``prominence``."""
+    from scipy.signal import find_peaks  # here, not at import: scipy.signal is slow to import and only the end of a run needs it
+
     peaks, _ = find_peaks(d, prominence=prominence)
     return float(d[peaks[0]]) if peaks.size else None
 
@@ -177,4 +170,34 @@ def indicators(
         e_rmsq=e_q,
         t_re=t_re,
         e_rmser=e_rmser,
+    )
+
+
+def has_estimate(Gamma: np.ndarray) -> bool:
+    """A planner has an estimate to score only if it adapts (its step size Γ is non-zero somewhere)."""
+    return bool(np.size(Gamma) and np.any(np.asarray(Gamma) != 0.0))
+
+
+def has_truth(du_true: np.ndarray) -> bool:
+    """A true Δu exists only where the artificial module injects one (Fig. 12), never on terrains."""
+    return bool(np.size(du_true) and np.any(np.asarray(du_true) != 0.0))
+
+
+def run_indicators(
+    t: np.ndarray,
+    pos: np.ndarray,
+    ref_pos: np.ndarray,
+    du_hat: np.ndarray,
+    du_true: np.ndarray,
+    Gamma: np.ndarray,
+    params: MetricParams = MetricParams(),
+) -> Indicators:
+    """The eight indicators of one run from its recorded 50 Hz series (Δû, Δu and Γ held between
+    planner steps): the one function both the loop's metrics.json and ``report`` call, so the two
+    cannot drift apart."""
+    return indicators(
+        t, pos, ref_pos,
+        du_hat=du_hat if has_estimate(Gamma) else None,
+        du_true=du_true if has_truth(du_true) else None,
+        params=params,
     )

@@ -7,7 +7,6 @@ The planner sends u = [v_d, q_rd]; the bottom controllers receive u − Δu with
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,14 +16,6 @@ import numpy as np
 class ArtificialUncertainty:
     xi_v: float = 0.0
     dq_r: float = 0.0
-
-    def __post_init__(self) -> None:
-        for key in ("xi_v", "dq_r"):
-            value = getattr(self, key)
-            if not math.isfinite(value):
-                raise ValueError(f"uncertainty.{key} must be a finite number (got {value})")
-        if not 0.0 <= self.xi_v < 1.0:
-            raise ValueError(f"uncertainty.xi_v must be in [0, 1) (got {self.xi_v})")
 
     @classmethod
     def from_config(cls, cfg) -> "ArtificialUncertainty":

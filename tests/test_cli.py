@@ -1,24 +1,15 @@
-"""The command line end to end, as a user types it: real processes, real run dirs."""
+"""The command line as a user types it: in-process through Typer's runner, and end to end in a
+real process where the process is the point (exit codes of the installed script, signals)."""
 
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
-
-EXE = str(Path(sys.executable).with_name("sphere-track"))
-ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
-
-
-def sphere_track(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
-    return subprocess.run([EXE, *args], capture_output=True, text=True, timeout=timeout, env=ENV)
-
+from conftest import ENV, EXE, sphere_track
 
 def test_help_lists_commands_and_groups():
     top = sphere_track("--help")
@@ -55,43 +46,16 @@ def test_short_run_writes_valid_metrics(tmp_path):
     assert "d_m" in res.stdout  # the indicator table
 
 
-BAD_INPUTS = [
-    (["planner=foo"], "unknown planner 'foo'"),
-    (["planner.no_such_key=1"], "no_such_key"),
-    (["planner.horizon=abc"], "horizon"),
-    (["planner.horizon=-3"], "horizon"),
-    (["trajectory.t_end=0"], "t_end"),
-    (["trajectory.t_end=-5"], "t_end"),
-    (["seed=abc"], "seed"),
-]
-
-
-@pytest.mark.parametrize("args,needle", BAD_INPUTS, ids=[a[0] for a, _ in BAD_INPUTS])
-def test_bad_input_exits_2_with_one_line(tmp_path, args, needle):
-    run_dir = tmp_path / "bad"
-    res = sphere_track("run", *args, f"hydra.run.dir={run_dir}", timeout=60)
-    assert res.returncode == 2, (res.stdout, res.stderr)
-    lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, res.stderr
-    assert needle in lines[0]
-    assert "Traceback" not in res.stderr
-    assert not run_dir.exists()
-
-
-def test_nan_gain_is_rejected(tmp_path, nan_gain_override):
-    run_dir = tmp_path / "bad"
-    res = sphere_track("run", nan_gain_override, f"hydra.run.dir={run_dir}", timeout=60)
-    assert res.returncode == 2, res.stderr
-    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
-    assert nan_gain_override.split("=")[0].split(".")[-1] in res.stderr
-    assert not run_dir.exists()
-
-
-def test_bad_sweep_value_is_caught_before_any_job(tmp_path):
-    res = sphere_track("run", "-m", "planner=mpc,foo", f"hydra.sweep.dir={tmp_path / 's'}", timeout=60)
-    assert res.returncode == 2
-    assert "unknown planner 'foo'" in res.stderr
+def test_bad_sweep_value_is_caught_before_any_job(cli, tmp_path):
+    code, _, err = cli("run", "-m", "planner=mpc,foo", f"hydra.sweep.dir={tmp_path / 's'}")
+    assert code == 2 and "unknown planner 'foo'" in err
     assert not (tmp_path / "s").exists()
+
+
+def test_bad_input_from_the_installed_script_exits_2():
+    res = sphere_track("run", "planner.horizon=abc", timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines() == ["error: planner.horizon: input should be a valid integer (got 'abc')"]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -122,8 +86,90 @@ def test_ctrl_c_stops_cleanly_with_incomplete_metrics(tmp_path, sig):
     assert log.complete_file and len(log.topics["/robot/pose"]) > 0
 
 
-def test_a_run_dir_that_cannot_be_created_is_a_user_error():
-    res = sphere_track("run", "trajectory.t_end=1", "hydra.run.dir=/proc/no/such/run", timeout=60)
-    assert res.returncode == 2, res.stderr
-    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
-    assert "hydra.run.dir" in res.stderr
+def test_a_run_dir_that_cannot_be_created_is_a_user_error(cli):
+    code, _, err = cli("run", "trajectory.t_end=1", "hydra.run.dir=/proc/no/such/run")
+    assert code == 2, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert "hydra.run.dir" in err
+
+
+# --- Hydra's and Typer's own flags --------------------------------------------------------------
+
+
+def test_version(cli):
+    from importlib import metadata
+
+    code, out, _ = cli("--version")
+    assert code == 0 and out.strip() == f"sphere-track {metadata.version('sphere-track')}"
+
+
+def test_cfg_job_prints_the_config_and_runs_nothing(cli, tmp_path):
+    code, out, err = cli("run", "--cfg", "job", "planner=mpc", f"hydra.run.dir={tmp_path / 'r'}")
+    assert code == 0, err
+    assert "kind: mpc" in out and "horizon: 15" in out and "hydra:" not in out
+    assert not (tmp_path / "r").exists()
+    code, out, _ = cli("run", "--cfg", "hydra", "planner=mpc")
+    assert code == 0 and "hydra:" in out and "sweeper:" in out
+
+
+def test_info_and_hydra_help(cli):
+    code, out, err = cli("run", "--info", "searchpath")
+    assert code == 0, err
+    assert "pkg://sphere_track.conf" in out
+    code, out, _ = cli("run", "--hydra-help")
+    assert code == 0 and "--config-dir" in out
+
+
+USER_PLANNER = """\
+defaults:
+  - shared/mpc@_here_
+  - _self_
+name: mympc
+kind: mpc
+horizon: 8
+"""
+
+
+@pytest.fixture
+def user_conf(tmp_path):
+    d = tmp_path / "myconf"
+    (d / "planner").mkdir(parents=True)
+    (d / "planner" / "mympc.yaml").write_text(USER_PLANNER)
+    return d
+
+
+def test_a_user_config_dir_adds_a_planner(cli, user_conf, tmp_path):
+    run_dir = tmp_path / "r"
+    code, out, err = cli("run", "-cd", str(user_conf), "planner=mympc", "terrain=flat", "trajectory.t_end=1",
+                         f"hydra.run.dir={run_dir}")
+    assert code == 0, err
+    m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["planner"] == "mympc" and m["complete"] is True
+    assert "horizon: 8" in (run_dir / ".hydra" / "config.yaml").read_text()
+
+
+def test_hydra_searchpath_adds_a_planner_too(cli, user_conf):
+    code, out, err = cli("config", f"hydra.searchpath=[file://{user_conf}]", "planner=mympc")
+    assert code == 0, err
+    assert "name: mympc" in out and "horizon: 8" in out
+    code, _, err = cli("config", "planner=mympc")  # without the dir it is unknown
+    assert code == 2 and "unknown planner 'mympc'" in err
+
+
+def test_a_user_config_is_checked_like_the_shipped_ones(cli, user_conf):
+    (user_conf / "planner" / "mympc.yaml").write_text(USER_PLANNER.replace("horizon: 8", "horizon: 0"))
+    code, _, err = cli("run", "-cd", str(user_conf), "planner=mympc")
+    assert code == 2 and err.strip() == "error: planner.horizon: input should be greater than 0 (got 0)"
+
+
+def test_a_sweep_experiment_without_m_runs_as_its_sweep(cli, user_conf, tmp_path):
+    (user_conf / "experiment").mkdir()
+    (user_conf / "experiment" / "two.yaml").write_text(
+        "# @package _global_\nprogress: false\ntrajectory:\n  t_end: 0.5\n"
+        "hydra:\n  sweeper:\n    params:\n      planner: mpc,vanmpc\n")
+    sweep = tmp_path / "s"
+    code, _, err = cli("run", "-cd", str(user_conf), "experiment=two", "terrain=flat", f"hydra.sweep.dir={sweep}")
+    assert code == 0, err
+    assert "running it as a sweep" in err
+    assert sorted(p.name for p in sweep.iterdir() if (p / "metrics.json").is_file()) == [
+        "0_mpc_flat_sine_none_s0", "1_vanmpc_flat_sine_none_s0"]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cli.hydra_bridge import compose, to_plain
+from sphere_track.cli.hydra_bridge import compose, to_plain
 from sphere_track.experiment import build, run
 
 

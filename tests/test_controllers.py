@@ -121,25 +121,26 @@ _DELETE = object()
 
 
 @pytest.mark.parametrize(
-    "path, value, message",
+    "path, value, key",
     [
-        ("hsmc.lambda_v", -1.0, "controller.hsmc.lambda_v must be > 0"),
-        ("hsmc.k", float("nan"), "controller.hsmc.k must be a finite number"),
+        ("hsmc.lambda_v", -1.0, "controller.hsmc.lambda_v"),
+        ("hsmc.k", float("nan"), "controller.hsmc.k"),
         ("hsmc.eta", _DELETE, "controller.hsmc.eta is missing"),
-        ("hsmc.kk", 1.0, "controller.hsmc.kk is not a hsmc gain"),
-        ("htsmc.rho", 1.5, "controller.htsmc.rho must be in (0, 1)"),
-        ("htsmc.c_beta", 0.5, "controller.htsmc.c_beta must be > htsmc.c_r"),
-        ("htsmc.mu", 50.0, "controller.htsmc.mu must be <"),
-        ("htsmc.beta_margin", -0.1, "controller.htsmc.beta_margin must be >= 0"),
-        ("dt_s", 0.0, "controller.dt_s must be > 0"),
-        ("gains", 1.0, "controller.gains is not a controller key"),
+        ("hsmc.kk", 1.0, "unknown key 'controller.hsmc.kk'"),
+        ("htsmc.rho", 1.5, "controller.htsmc.rho"),
+        ("htsmc.c_beta", 0.5, "controller.htsmc.c_beta must be > c_r"),
+        ("htsmc.mu", 50.0, "controller.htsmc.mu must be < b_beta/b_r"),
+        ("htsmc.beta_margin", -0.1, "controller.htsmc.beta_margin"),
+        ("dt_s", 0.0, "controller.dt_s"),
+        ("gains", 1.0, "unknown key 'controller.gains'"),
     ],
 )
-def test_bad_gains_name_the_key(params, path, value, message):
-    with pytest.raises(ValueError) as err:
-        make_bottom_controllers(params, _with(path, value))
-    assert message in str(err.value)
-    assert "\n" not in str(err.value)
+def test_bad_gains_name_the_key(path, value, key):
+    from conftest import plain_config, schema_error
+
+    plain = plain_config()
+    plain["controller"] = _with(path, value)
+    assert key in schema_error(plain)
 
 
 def test_unreachable_lean_keeps_beta_inside_the_joint_limit(params, controllers):

@@ -143,27 +143,26 @@ def test_reset_state_and_defaults():
     assert np.allclose(s.q, 0.0) and np.allclose(s.qdot, 0.0)
     s = plant.step(np.zeros(2), 0.02)
     assert plant.state.t_s == pytest.approx(0.02) and np.allclose(s.q, 0.0, atol=1e-12)
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        s.t_s = 1.0  # type: ignore[misc]
 
 
 @pytest.mark.parametrize(
     "key, value, message",
     [
-        ("shell_mass", -1.0, "robot.shell_mass must be > 0 (got -1.0)"),
-        ("R", 0.0, "robot.R must be > 0"),
-        ("pendulum_inertia_y", float("nan"), "robot.pendulum_inertia_y must be a finite number"),
-        ("tau_v_max", float("inf"), "robot.tau_v_max must be a finite number"),
-        ("rolling_damping", -0.1, "robot.rolling_damping must be >= 0"),
-        ("frame_mass", "heavy", "robot.frame_mass must be a number"),
-        ("shel_mass", 1.0, "robot.shel_mass is not a robot parameter"),
+        ("shell_mass", -1.0, "robot.shell_mass: input should be greater than 0 (got -1.0)"),
+        ("R", 0.0, "robot.R"),
+        ("pendulum_inertia_y", float("nan"), "robot.pendulum_inertia_y"),
+        ("tau_v_max", float("inf"), "robot.tau_v_max"),
+        ("rolling_damping", -0.1, "robot.rolling_damping"),
+        ("frame_mass", "heavy", "robot.frame_mass: input should be a valid number"),
+        ("shel_mass", 1.0, "unknown key 'robot.shel_mass'"),
     ],
 )
 def test_bad_parameters_name_the_key(key, value, message):
-    with pytest.raises(ValueError) as err:
-        RobotParams.from_config({"name": "rotunbot", key: value})
-    assert message in str(err.value)
-    assert "\n" not in str(err.value)
+    from conftest import plain_config, schema_error
+
+    plain = plain_config()
+    plain["robot"][key] = value
+    assert message in schema_error(plain)
 
 
 def test_zero_damping_is_accepted_and_config_round_trips():

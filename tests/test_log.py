@@ -297,7 +297,7 @@ ISSUE_TOPICS = {  # issue 5, part 1: every topic a run writes, with the schema F
 @pytest.fixture(scope="module")
 def real_run(tmp_path_factory) -> dict:
     """A 2 s VAN-MPC run with Δv = 0.2v, logged to MCAP, with its in-memory records."""
-    from cli.hydra_bridge import compose, to_plain
+    from sphere_track.cli.hydra_bridge import compose, to_plain
     from sphere_track.experiment import build, run as run_loop
 
     cfg = to_plain(compose(["planner=vanmpc", "uncertainty=dv02", "trajectory.t_end=2", "progress=false"]))

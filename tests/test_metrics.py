@@ -67,8 +67,6 @@ def test_artificial_uncertainty_module():
     m = ArtificialUncertainty(xi_v=0.2, dq_r=0.05)
     np.testing.assert_allclose(m.true_du(np.array([0.5, 0.1])), [0.1, 0.05])
     np.testing.assert_allclose(m.apply(np.array([0.5, 0.1])), [0.4, 0.05])
-    with pytest.raises(ValueError, match="xi_v"):
-        ArtificialUncertainty(xi_v=float("nan"))
 
 
 def test_fluctuation_of_a_series_shorter_than_the_window():

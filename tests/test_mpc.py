@@ -8,7 +8,6 @@ and a first-order lag (0.3 s on v, 0.2 s on q_r) mimicking the bottom controller
 from __future__ import annotations
 
 import math
-import tempfile
 from functools import lru_cache
 from pathlib import Path
 
@@ -20,29 +19,19 @@ from sphere_track.model.kinematics import f_hat
 from sphere_track.planners import make_planner
 from sphere_track.trajectories import sine
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
 R_SPHERE = 0.4
 PLANNERS = ("mpc", "anmpc_small", "anmpc_large", "vanmpc", "mpc_oracle")
 
 
-@lru_cache(maxsize=None)
-def _compose_dir() -> str:
-    """A config dir holding only the planner group and a two-line config.yaml, so the planner
-    configs compose while the rest of conf/ is still being written."""
-    d = Path(tempfile.mkdtemp(prefix="planner_conf_"))
-    (d / "planner").symlink_to(CONF / "planner", target_is_directory=True)
-    (d / "config.yaml").write_text("defaults:\n  - planner: mpc\n  - _self_\n")
-    return str(d)
-
-
 def planner_cfg(name: str, *overrides: str) -> dict:
-    """conf/planner/<name>.yaml composed by Hydra, as a plain dict."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
+    """conf/planner/<name>.yaml as composed by Hydra and checked by the schema, as a plain dict."""
+    from conftest import plain_config
 
-    with initialize_config_dir(config_dir=_compose_dir(), version_base=None):
-        cfg = compose(config_name="config", overrides=[f"planner={name}", *overrides])
-    return OmegaConf.to_container(cfg.planner, resolve=True)
+    from sphere_track.schema import check
+
+    plain = plain_config(f"planner={name}", *overrides)
+    check(plain)
+    return plain["planner"]
 
 
 @lru_cache(maxsize=None)
@@ -101,47 +90,34 @@ def test_planner_configs_compose_and_share_mpc_settings(name):
         assert cfg["adaptive"] == planner_cfg("vanmpc")["adaptive"]
 
 
-def test_planner_configs_compose_against_the_project_config():
-    from hydra import compose, initialize_config_dir
-    from hydra.errors import MissingConfigException
-    from omegaconf import OmegaConf
-
-    if not (CONF / "config.yaml").exists():
-        pytest.skip("conf/config.yaml not written yet")
-    try:
-        with initialize_config_dir(config_dir=str(CONF), version_base=None):
-            cfg = compose(config_name="config", overrides=["planner=vanmpc"])
-    except MissingConfigException as e:  # another group not written yet
-        pytest.skip(f"project config incomplete: {e}".splitlines()[0])
-    assert OmegaConf.to_container(cfg.planner)["kind"] == "vanmpc"
-
-
 @pytest.mark.parametrize(
     "key, value, message",
     [
-        ("horizon", -3, "planner.horizon must be a positive integer (got -3)"),
+        ("horizon", -3, "planner.horizon: input should be greater than 0 (got -3)"),
         ("horizon", 0, "planner.horizon"),
-        ("Q", [1.0, float("nan"), 1.0], "planner.Q"),
-        ("kind", "lqr", "planner.kind"),
-        ("solver", {"max_iter": 10, "tol": 1e-6, "bogus": 1}, "planner.solver.bogus"),
-        ("u_min", [2.0, -0.35], "planner.u_min"),
+        ("Q", [1.0, float("nan"), 1.0], "planner.Q[1]"),
+        ("kind", "lqr", "planner.kind: 'lqr' is not one of"),
+        ("solver", {"max_iter": 10, "tol": 1e-6, "bogus": 1}, "unknown key 'planner.solver.bogus'"),
+        ("u_min", [2.0, -0.35], "planner.u_min must be below u_max"),
     ],
 )
-def test_factory_rejects_bad_config(key, value, message):
-    cfg = planner_cfg("mpc")
-    cfg[key] = value
-    with pytest.raises(ValueError) as err:
-        make_planner(cfg, sine_ref(), R_SPHERE)
-    assert message in str(err.value) and "\n" not in str(err.value)
+def test_schema_rejects_bad_planner_config(key, value, message):
+    from conftest import plain_config, schema_error
+
+    plain = plain_config("planner=mpc")
+    plain["planner"][key] = value
+    assert message in schema_error(plain)
 
 
-def test_factory_rejects_bad_adaptive_config():
-    cfg = planner_cfg("vanmpc")
-    cfg["adaptive"]["gamma"] = 0.3
-    with pytest.raises(ValueError, match="planner.adaptive.gamma"):
-        make_planner(cfg, sine_ref(), R_SPHERE)
-    with pytest.raises(ValueError, match="oracle"):
-        make_planner(planner_cfg("mpc_oracle"), sine_ref(), R_SPHERE, None)
+def test_schema_rejects_bad_adaptive_config():
+    from conftest import plain_config, schema_error
+
+    plain = plain_config("planner=vanmpc")
+    plain["planner"]["adaptive"]["gamma"] = 0.3
+    assert "planner.adaptive.gamma" in schema_error(plain)
+    plain = plain_config("planner=vanmpc")
+    plain["planner"]["step_size"] = {"Gamma": [0.5, 0.1]}  # AN-MPC's step size on a VAN-MPC
+    assert "planner.step_size" in schema_error(plain)
 
 
 # --- plain MPC -----------------------------------------------------------------------------
@@ -171,7 +147,7 @@ def test_failed_solve_falls_back_to_finite_command():
     assert planner._rh.failures == 5
 
 
-def test_fallback_uses_shifted_previous_plan():
+def test_fallback_uses_shifted_previous_plan(monkeypatch):
     planner = make_planner(planner_cfg("mpc"), sine_ref(), R_SPHERE)
     obs = Observation(0.0, np.zeros(3), np.zeros(4), np.zeros(4), np.zeros(2))
     planner.reset(obs)
@@ -179,7 +155,7 @@ def test_fallback_uses_shifted_previous_plan():
     assert first.solver.success and not first.fallback
     assert first.prediction.shape == (planner._rh.N + 1, 3)
     # force failures from now on: the command walks along the stored plan
-    planner._rh.nlp._solver = _FailingSolver(planner._rh.nlp._solver)
+    monkeypatch.setattr(planner._rh.nlp, "solve", _failed_solve)
     out1 = planner.step(obs, 1)
     out2 = planner.step(obs, 2)
     assert out1.fallback and out2.fallback
@@ -188,18 +164,14 @@ def test_fallback_uses_shifted_previous_plan():
     np.testing.assert_allclose(out2.command, U_plan[2])
 
 
-class _FailingSolver:
-    """Wraps a CasADi nlpsol and reports failure with NaN primal values."""
+def _failed_solve(*args, **kwargs):
+    """What a solver that failed reports: no success and NaN primal values."""
+    from sphere_track.interfaces import SolverStats
+    from sphere_track.planners.mpc import NLPSolution
 
-    def __init__(self, solver):
-        self._solver = solver
-
-    def __call__(self, **kw):
-        sol = self._solver(**kw)
-        return {"x": np.full(np.asarray(sol["x"]).shape, np.nan)}
-
-    def stats(self):
-        return {"success": False, "return_status": "Forced_Failure", "iter_count": 0}
+    n = planner_cfg("mpc")["horizon"]
+    stats = SolverStats(status="Forced_Failure", success=False, iterations=0, solve_ms=0.0, clf_slack=0.0)
+    return NLPSolution(X=np.full((n + 1, 3), np.nan), U=np.full((n, 2), np.nan), slack=0.0, stats=stats)
 
 
 def test_oracle_matches_mpc_without_uncertainty_and_beats_it_with():

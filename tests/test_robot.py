@@ -431,7 +431,7 @@ def test_frozen_stream_trips_the_watchdog_and_the_emulator_gets_stop(tmp_path, e
 
 # --- the emulator in-process: HELLO, hold time, STOP latch -------------------------------------------
 def test_emulator_holds_then_zeroes_the_torque_and_latches_stop():
-    from cli.hydra_bridge import compose, to_plain
+    from sphere_track.cli.hydra_bridge import compose, to_plain
     from sphere_track.backends.emulator import BridgeEmulator
     from sphere_track.backends.sim import make_sim_backend
     from sphere_track.model.params import RobotParams

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from scipy import stats
 
-from cli.sweep import Counts, JobFiles, classify, covering, time_left_s
+from sphere_track.cli.sweep import Counts, JobFiles, classify, covering, time_left_s
 from sphere_track.report.seed_stats import Sample, group_stats, paired, t_interval
 
 EXE = str(Path(sys.executable).with_name("sphere-track"))
@@ -84,13 +84,10 @@ def test_covering_holds_every_value_once():
 
 
 def test_launcher_configs_compose():
-    from hydra import compose, initialize_config_dir
+    from sphere_track.cli.hydra_bridge import compose
 
-    from cli.hydra_bridge import conf_dir
-
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        slurm = compose(config_name="config", overrides=["hydra/launcher=slurm"], return_hydra_config=True)
-        local = compose(config_name="config", overrides=["hydra/launcher=local"], return_hydra_config=True)
+    slurm = compose(["hydra/launcher=slurm"], with_hydra=True)
+    local = compose(["hydra/launcher=local"], with_hydra=True)
     assert slurm.hydra.launcher._target_.endswith("SlurmLauncher")
     assert slurm.hydra.launcher.array_parallelism > 0 and slurm.hydra.launcher.cpus_per_task == 1
     assert local.hydra.launcher._target_.endswith("LocalLauncher")
@@ -149,9 +146,11 @@ def test_report_has_confidence_intervals(grid: Path, tmp_path: Path):
 
 @pytest.fixture(scope="module")
 def failed_sweep(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
-    """mpc, vanmpc with a fault injected into the mpc job (SPHERE_TRACK_FAULT, see cli/task.py)."""
+    """mpc, vanmpc with a fault injected into the mpc job (tests/plugins/fault/sitecustomize.py)."""
     out = tmp_path_factory.mktemp("fail") / "s"
-    env = {**ENV, "SPHERE_TRACK_FAULT": "planner.name=mpc"}
+    plugin = Path(__file__).resolve().parent / "plugins" / "fault"
+    env = {**ENV, "SPHERE_TRACK_TEST_FAULT_PLANNER": "mpc",
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(plugin), ENV.get("PYTHONPATH")]))}
     res = sphere_track("run", "--jobs", "2", "planner=mpc,vanmpc", SHORT, f"hydra.sweep.dir={out}", env=env)
     return out, res
 

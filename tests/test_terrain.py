@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -222,47 +219,50 @@ def test_flat_adds_nothing():
     assert backend._plant.terrain is None
 
 
-# ---- bad input ------------------------------------------------------------------------------
+# ---- bad input (the terrain schema, sphere_track.schema.terrain) ----------------------------
 BAD = [
-    ({"rolling_coulomb": -0.01}, "terrain.rolling_coulomb must be >= 0 (got -0.01)"),
-    ({"tile_size_m": 0.0}, "terrain.tile_size_m must be > 0 (got 0.0)"),
-    ({"slip_max": 1.5}, "terrain.slip_max must be in [0, 1)"),
-    ({"bogus": 1.0}, "terrain.bogus is not a surface parameter"),
+    ({"rolling_coulomb": -0.01}, "terrain.rolling_coulomb: input should be greater than or equal to 0 (got -0.01)"),
+    ({"tile_size_m": 0.0}, "terrain.tile_size_m: input should be greater than 0 (got 0.0)"),
+    ({"slip_max": 1.5}, "terrain.slip_max: input should be less than 1"),
+    ({"bogus": 1.0}, "unknown key 'terrain.bogus'"),
 ]
 
 
-@pytest.mark.parametrize("override,message", BAD, ids=[m.split(" ")[0] for _, m in BAD])
+@pytest.mark.parametrize("override,message", BAD, ids=[m.split(" ")[0].strip(":") for _, m in BAD])
 def test_bad_surface_values_are_one_line_errors(override, message):
-    with pytest.raises(ValueError) as err:
-        make_terrain({**terrain_cfg("hollow_tiles"), **override}, ROBOT, 0)
-    assert message in str(err.value) and "\n" not in str(err.value)
+    from conftest import plain_config, schema_error
+
+    plain = plain_config("terrain=hollow_tiles")
+    plain["terrain"].update(override)
+    assert message in schema_error(plain)
 
 
 def test_region_map_must_cover_the_plane():
-    cfg = terrain_cfg("varied")
-    cfg["regions"] = [{"surface": "rubber", "normal": [1.0, 0.0], "offset": 0.0},
-                      {"surface": "grass", "normal": [-1.0, 0.0], "offset": 1.0}]  # gap −1 < X < 0
-    with pytest.raises(ValueError, match=r"^terrain\.regions do not cover the plane"):
-        make_terrain(cfg, ROBOT, 0)
-    cfg["regions"][1]["offset"] = 0.0  # X ≥ 0 or X ≤ 0: covers
+    from conftest import plain_config, schema_error
+
+    from sphere_track.schema import check
+
+    plain = plain_config("terrain=varied")
+    plain["terrain"]["regions"] = [{"surface": "rubber", "normal": [1.0, 0.0], "offset": 0.0},
+                                   {"surface": "grass", "normal": [-1.0, 0.0], "offset": 1.0}]  # gap −1 < X < 0
+    assert schema_error(plain).startswith("terrain.regions do not cover the plane")
+    plain["terrain"]["regions"][1]["offset"] = 0.0  # X ≥ 0 or X ≤ 0: covers
+    cfg = check(plain).model_dump()["terrain"]
     assert make_terrain(cfg, ROBOT, 0).region(-0.5, 0) == "grass"
 
 
-EXE = str(Path(sys.executable).with_name("sphere-track"))
-ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
 CLI_BAD = [
-    (["terrain=rubber", "terrain.rolling_coulomb=-0.1"], "terrain.rolling_coulomb must be >= 0"),
-    (["terrain=hollow_tiles", "terrain.tile_size_m=0"], "terrain.tile_size_m must be > 0 (got 0.0)"),
+    (["terrain=rubber", "terrain.rolling_coulomb=-0.1"], "terrain.rolling_coulomb"),
+    (["terrain=hollow_tiles", "terrain.tile_size_m=0"], "terrain.tile_size_m"),
     (["terrain=varied", "terrain.regions=[{surface:rubber,normal:[1,0],offset:0}]"], "terrain.regions do not cover the plane"),
 ]
 
 
 @pytest.mark.parametrize("args,needle", CLI_BAD, ids=["negative", "zero_tile", "uncovered"])
-def test_cli_rejects_bad_terrain_with_exit_2(tmp_path, args, needle):
+def test_cli_rejects_bad_terrain_with_exit_2(cli, tmp_path, args, needle):
     run_dir = tmp_path / "bad"
-    res = subprocess.run([EXE, "run", *args, f"hydra.run.dir={run_dir}"], capture_output=True, text=True,
-                         timeout=90, env=ENV)
-    assert res.returncode == 2, (res.stdout, res.stderr)
-    lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and needle in lines[0], res.stderr
+    code, out, err = cli("run", *args, f"hydra.run.dir={run_dir}")
+    assert code == 2, (out, err)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0], err
     assert not run_dir.exists()

@@ -12,7 +12,6 @@ from sphere_track.model.params import RobotParams
 from sphere_track.plant.plant import PlantState, SpherePlant
 from sphere_track.terrain import Terrain, make_terrain
 
-_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 
 
 class SimBackend:
@@ -49,13 +48,7 @@ class SimBackend:
 
 def make_sim_backend(cfg: Mapping, robot: RobotParams, terrain: Mapping, seed: int) -> SimBackend:
     """The simulated backend for the ``sim`` backend group (terrain and seed reach the plant only)."""
-    method = cfg["method"]
-    if method not in _METHODS:
-        raise ValueError(f"backend.method must be one of {', '.join(_METHODS)} (got {method!r})")
-    for key in ("rtol", "atol"):
-        value = cfg[key]
-        if not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
-            raise ValueError(f"backend.{key} must be a positive number (got {value!r})")
+    method = cfg["method"]  # checked by sphere_track.schema.backend
     model_terrain = make_terrain(terrain, robot, seed)  # None: the nominal flat floor, nothing added
     plant = SpherePlant(robot, rtol=float(cfg["rtol"]), atol=float(cfg["atol"]), method=method, terrain=model_terrain)
     return SimBackend(plant, robot.R, model_terrain, floor=str(terrain["name"]))

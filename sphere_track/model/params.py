@@ -6,9 +6,8 @@ shipped value is repeated, with its source, in ``conf/robot/rotunbot.yaml``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
@@ -43,51 +42,15 @@ class RobotParams:
     roll_bearing_damping: float = 0.5  # on the frame-pendulum roll joint beta
     lean_damping: float = 1.0  # on the lean q_r (shell rolling sideways)
 
-    _DAMPING = (
-        "rolling_damping",
-        "drive_bearing_damping",
-        "roll_bearing_damping",
-        "lean_damping",
-    )
     # Keys the config may carry that are not physical parameters.
     _IGNORED = ("name", "_target_", "description")
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            _check(f.name, getattr(self, f.name), allow_zero=f.name in self._DAMPING)
 
     @property
     def radius(self) -> float:
         return self.R
 
     @classmethod
-    def from_config(cls, d: Mapping, prefix: str = "robot") -> RobotParams:
-        """Build from a plain mapping (``OmegaConf.to_container`` of the robot group).
-
-        Missing keys take the Rotunbot defaults; an unknown key or a bad value raises
-        ``ValueError`` with one line naming ``<prefix>.<key>``, so a typo cannot pass silently.
-        """
-        known = {f.name for f in fields(cls)}
-        values: dict[str, float] = {}
-        for key, value in d.items():
-            if key in cls._IGNORED:
-                continue
-            if key not in known:
-                raise ValueError(f"{prefix}.{key} is not a robot parameter (known: {', '.join(sorted(known))})")
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{prefix}.{key} must be a number (got {value!r})")
-            try:
-                _check(key, float(value), allow_zero=key in cls._DAMPING)
-            except ValueError as err:
-                raise ValueError(f"{prefix}.{err}") from None
-            values[key] = float(value)
-        return cls(**values)
-
-
-def _check(name: str, value: float, allow_zero: bool) -> None:
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number (got {value!r})")
-    if allow_zero and value < 0:
-        raise ValueError(f"{name} must be >= 0 (got {value!r})")
-    if not allow_zero and value <= 0:
-        raise ValueError(f"{name} must be > 0 (got {value!r})")
+    def from_config(cls, d: Mapping) -> RobotParams:
+        """From a robot-group mapping (checked by sphere_track.schema.robot); missing keys take
+        the Rotunbot defaults."""
+        return cls(**{k: float(v) for k, v in d.items() if k not in cls._IGNORED})

@@ -254,20 +254,13 @@ class TrackingNLP:
         np.clip(U_guess, u_lo, u_hi, out=self._w0_U)
         w0[-1] = 0.0
         t0 = time.perf_counter()
-        if self._solver is self._bound:
-            self._eval()  # reads the arrays above, writes self._out: no conversion, no dict
-            st = self._buf.stats()
-            sol = self._out
-        else:  # any callable with nlpsol's keyword interface (tests wrap the solver)
-            sol = self._solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg,
-                               lam_x0=self._lam_x0, lam_g0=self._lam_g0)
-            st = self._solver.stats()
+        self._eval()  # reads the arrays above, writes self._out: no conversion, no dict
+        st = self._buf.stats()
+        sol = self._out
         w = _flat(sol["x"]).copy()
         ok = bool(st.get("success", False)) and bool(np.isfinite(w).all())
         status = str(st.get("return_status", "unknown"))
-        if not ok and self._backup is not None and self._solver is self._bound:
-            # the backup belongs to the solver built here; a solver swapped in from outside
-            # (tests) is used as given
+        if not ok and self._backup is not None:
             sol = self._backup(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
             st = self._backup.stats()
             w = _flat(sol["x"]).copy()
@@ -299,7 +292,6 @@ class TrackingNLP:
             self._buf.set_arg(S.index_in(name), memoryview(arr))
         for name, arr in self._out.items():
             self._buf.set_res(S.index_out(name), memoryview(arr))
-        self._bound = S
 
     def _shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
         """Next solve's dual guess: stage i takes stage i+1's multipliers, the last stage keeps
@@ -321,7 +313,7 @@ class TrackingNLP:
 
 
 def _flat(v) -> np.ndarray:
-    """A solver output as a flat float array (DM from CasADi, numpy from wrappers)."""
+    """A solver output as a flat float array (DM from CasADi, numpy from our bound buffers)."""
     return v.full().ravel() if isinstance(v, ca.DM) else np.asarray(v, dtype=float).reshape(-1)
 
 

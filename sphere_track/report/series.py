@@ -41,13 +41,11 @@ class RunSeries:
 
     @property
     def adaptive(self) -> bool:
-        """The loop passes an estimate to the indicators only for planners that adapt (Γ ≠ 0)."""
-        return bool(np.any(self.Gamma != 0.0))
+        return metrics.has_estimate(self.Gamma)
 
     @property
     def truth_known(self) -> bool:
-        """A true Δu exists only where the artificial module injects one (Fig. 12)."""
-        return bool(np.any(self.du_true != 0.0))
+        return metrics.has_truth(self.du_true)
 
     @property
     def distance(self) -> np.ndarray:
@@ -108,14 +106,8 @@ def run_series(log: RunLog) -> RunSeries:
 
 
 def indicators_of(s: RunSeries, params: metrics.MetricParams) -> dict[str, float | None]:
-    """The eight indicators exactly as the loop's summarize() computes them (same gating of the
-    estimate and the truth), from the logged series."""
-    return metrics.indicators(
-        s.t, s.pos, s.ref,
-        du_hat=s.du_hat if s.adaptive else None,
-        du_true=s.du_true if s.truth_known else None,
-        params=params,
-    ).as_dict()
+    """The eight indicators from the logged series, by the loop's own function."""
+    return metrics.run_indicators(s.t, s.pos, s.ref, s.du_hat, s.du_true, s.Gamma, params).as_dict()
 
 
 def relative_error_series(s: RunSeries, params: metrics.MetricParams) -> tuple[np.ndarray, np.ndarray] | None:

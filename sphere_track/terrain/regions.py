@@ -13,7 +13,6 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 
@@ -32,18 +31,28 @@ class HalfPlane:
         """Smooth indicator in [0, 1]: ½(1 + tanh(signed distance / width))."""
         if self.normal is None:
             return 1.0
+        import casadi as ca  # here, not at import: the config schema checks maps without CasADi
+
         d = self.normal[0] * X + self.normal[1] * Y - self.offset  # normal is unit length
         return 0.5 * (1 + ca.tanh(d / width))
 
 
+def half_plane(surface: str, normal: Sequence[float] | None = None, offset: float | None = None) -> HalfPlane:
+    """The entry "n·(X, Y) ≥ offset → surface" with n scaled to unit length (the smooth membership
+    needs a true signed distance); no normal: everywhere."""
+    if normal is None:
+        return HalfPlane(str(surface))
+    n = math.hypot(float(normal[0]), float(normal[1]))
+    return HalfPlane(str(surface), (float(normal[0]) / n, float(normal[1]) / n), float(offset or 0.0) / n)
+
+
 class RegionMap:
-    def __init__(self, entries: Sequence[HalfPlane], blend_width_m: float, prefix: str = "terrain") -> None:
-        if not entries:
-            raise ValueError(f"{prefix}.regions must list at least one region")
+    """First match wins; the config schema (sphere_track.schema.terrain) checks that the entries
+    name known surfaces and cover the plane (:func:`covers_plane`)."""
+
+    def __init__(self, entries: Sequence[HalfPlane], blend_width_m: float) -> None:
         self.entries = tuple(entries)
         self.blend_width_m = float(blend_width_m)
-        if not _covers_plane(self.entries):
-            raise ValueError(f"{prefix}.regions do not cover the plane (add a last entry with only `surface:` for the rest)")
 
     @property
     def surfaces(self) -> tuple[str, ...]:
@@ -67,44 +76,11 @@ class RegionMap:
         return {k: v / total for k, v in out.items()}
 
     @classmethod
-    def from_config(cls, entries: Sequence[Mapping], blend_width_m, known: Sequence[str], prefix: str) -> RegionMap:
-        if isinstance(blend_width_m, bool) or not isinstance(blend_width_m, (int, float)) or not math.isfinite(blend_width_m) or blend_width_m <= 0:
-            raise ValueError(f"{prefix}.blend_width_m must be > 0 (got {blend_width_m!r})")
-        if not isinstance(entries, Sequence) or isinstance(entries, str):
-            raise ValueError(f"{prefix}.regions must be a list of {{surface, normal, offset}} (got {entries!r})")
-        out = []
-        for i, e in enumerate(entries):
-            where = f"{prefix}.regions[{i}]"
-            if not isinstance(e, Mapping) or "surface" not in e:
-                raise ValueError(f"{where} must be a mapping with a `surface` key (got {e!r})")
-            extra = set(e) - {"surface", "normal", "offset"}
-            if extra:
-                raise ValueError(f"{where}.{sorted(extra)[0]} is not a region key (known: surface, normal, offset)")
-            if e["surface"] not in known:
-                raise ValueError(f"{where}.surface {e['surface']!r} is not a surface of this terrain (known: {', '.join(known)})")
-            if "normal" not in e:
-                if "offset" in e:
-                    raise ValueError(f"{where}.offset needs a normal")
-                out.append(HalfPlane(str(e["surface"])))
-                continue
-            n = e["normal"]
-            if not isinstance(n, Sequence) or len(n) != 2 or not all(_finite(v) for v in n):
-                raise ValueError(f"{where}.normal must be [n_X, n_Y] of 2 finite numbers (got {n!r})")
-            norm = math.hypot(float(n[0]), float(n[1]))
-            if norm == 0:
-                raise ValueError(f"{where}.normal must be non-zero (got {list(n)!r})")
-            c = e.get("offset", 0.0)
-            if not _finite(c):
-                raise ValueError(f"{where}.offset must be a finite number (got {c!r})")
-            out.append(HalfPlane(str(e["surface"]), (float(n[0]) / norm, float(n[1]) / norm), float(c) / norm))
-        return cls(out, float(blend_width_m), prefix)
+    def from_config(cls, entries: Sequence[Mapping], blend_width_m: float) -> RegionMap:
+        return cls([half_plane(e["surface"], e.get("normal"), e.get("offset")) for e in entries], blend_width_m)
 
 
-def _finite(v) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
-
-
-def _covers_plane(entries: Sequence[HalfPlane]) -> bool:
+def covers_plane(entries: Sequence[HalfPlane]) -> bool:
     """The union of closed half-planes n_i·p ≥ c_i is the plane iff no point lies strictly
     outside all of them, i.e. the LP  max s  s.t.  n_i·p + s ≤ c_i,  s ≤ 1  has optimum s ≤ 0."""
     if any(e.normal is None for e in entries):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 
@@ -32,63 +31,12 @@ class Surface:
     edge_speed_loss: float = 0.0  # fraction of the rolling speed lost per edge crossed
     edge_width_m: float = 0.03  # width of the edge's loss window
 
-    # key -> rule: "nonneg" >= 0, "pos" > 0, "unit" in [0, 1)
-    _RULES = {
-        "rolling_coulomb": "nonneg",
-        "rolling_viscous": "nonneg",
-        "smoothing_speed_mps": "pos",
-        "slip_base": "unit",
-        "slip_per_traction": "nonneg",
-        "slip_max": "unit",
-        "lateral_creep": "nonneg",
-        "disturbance_std_nm": "nonneg",
-        "tile_size_m": "pos",
-        "depression_depth_m": "nonneg",
-        "edge_speed_loss": "unit",
-        "edge_width_m": "pos",
-    }
-    _REQUIRED = (
-        "rolling_coulomb", "rolling_viscous", "smoothing_speed_mps", "slip_base", "slip_per_traction",
-        "slip_max", "lateral_creep", "disturbance_std_nm",
-    )
-
     @property
     def tiled(self) -> bool:
         return self.tile_size_m is not None and (self.depression_depth_m > 0 or self.edge_speed_loss > 0)
 
     @classmethod
-    def from_config(cls, name: str, d: Mapping, prefix: str) -> Surface:
-        """Build from the mapping of one surface; a bad key or value is one ValueError naming
-        ``<prefix>.<key>`` (e.g. ``terrain.tile_size_m must be > 0 (got 0.0)``)."""
+    def from_config(cls, name: str, d: Mapping) -> Surface:
+        """From the mapping of one surface (checked by sphere_track.schema.terrain.Surface)."""
         known = {f.name for f in fields(cls)} - {"name"}
-        for key in d:
-            if key not in known:
-                raise ValueError(f"{prefix}.{key} is not a surface parameter (known: {', '.join(sorted(known))})")
-        for key in cls._REQUIRED:
-            if key not in d:
-                raise ValueError(f"{prefix}.{key} is missing (every surface parameter must be given)")
-        values: dict[str, float | None] = {}
-        for key, value in d.items():
-            if key == "tile_size_m" and value is None:
-                values[key] = None
-                continue
-            values[key] = _checked(value, cls._RULES[key], f"{prefix}.{key}")
-        s = cls(name=name, **values)
-        if s.slip_base > s.slip_max:
-            raise ValueError(f"{prefix}.slip_base must be <= slip_max = {s.slip_max} (got {s.slip_base})")
-        if s.tile_size_m is not None and 2 * s.edge_width_m >= s.tile_size_m:
-            raise ValueError(f"{prefix}.edge_width_m must be < tile_size_m / 2 = {s.tile_size_m / 2} (got {s.edge_width_m})")
-        return s
-
-
-def _checked(value, rule: str, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{where} must be a finite number (got {value!r})")
-    value = float(value)
-    if rule == "nonneg" and value < 0:
-        raise ValueError(f"{where} must be >= 0 (got {value!r})")
-    if rule == "pos" and value <= 0:
-        raise ValueError(f"{where} must be > 0 (got {value!r})")
-    if rule == "unit" and not 0 <= value < 1:
-        raise ValueError(f"{where} must be in [0, 1) (got {value!r})")
-    return value
+        return cls(name=name, **{k: (None if v is None else float(v)) for k, v in d.items() if k in known})

@@ -1,0 +1,32 @@
+"""The model at rest (q = 0, q̇ = 0): what the config's physics cross-checks need, without
+building the full Euler–Lagrange model (only T's Hessian at one point)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from sphere_track.model.params import RobotParams
+
+
+@functools.lru_cache(maxsize=8)
+def mass_matrix_at_rest(params: RobotParams) -> np.ndarray:
+    """M(0) = ∂²T/∂q̇² at q = 0 (eq. 3), from the same Lagrangian as the plant."""
+    import casadi as ca
+
+    from sphere_track.model.dynamics import lagrangian_terms
+
+    q, qdot = ca.SX.sym("q", 4), ca.SX.sym("qdot", 4)
+    T, _ = lagrangian_terms(params, q, qdot)
+    M = ca.hessian(T, qdot)[0]
+    return np.asarray(ca.Function("M0", [q], [M])(np.zeros(4)), dtype=float)
+
+
+def roll_gain_ratio(params: RobotParams) -> float:
+    """b_β/b_r of B = M(0)⁻¹E at rest: the HTSMC's second-layer weight μ must stay below it, or
+    its control gain b_S = b_β − μ b_r can vanish (the HTSMC docstring's condition)."""
+    from sphere_track.model.dynamics import E
+
+    B = np.linalg.solve(mass_matrix_at_rest(params), E)
+    return float(B[3, 1] / B[2, 1]) if B[2, 1] > 0 else float("inf")

@@ -1,0 +1,34 @@
+"""The backend group (conf/backend): the simulated sphere or the robot link, told apart by ``name``."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, Union
+
+from pydantic import Field
+
+from sphere_track.schema.types import Name, Positive, PositiveInt, Schema
+
+
+class Sim(Schema):
+    name: Literal["sim"]
+    method: Literal["RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA"] = "RK45"
+    rtol: Positive = 1e-6
+    atol: Positive = 1e-8
+
+
+class Robot(Schema):
+    """docs/robot-protocol.md: where this end listens, where the bridge is, the watchdog."""
+
+    name: Literal["robot"]
+    host: Name = "127.0.0.1"
+    port: Annotated[int, Field(ge=0, le=65535)] = 47210  # 0: any free port
+    bridge_host: Name = "127.0.0.1"
+    bridge_port: Annotated[int, Field(ge=1, le=65535)] = 47211
+    link_timeout_ms: Positive = 100.0
+    connect_timeout_ms: Positive = 3000.0
+    hello_interval_ms: Positive = 50.0
+    stop_repeat: PositiveInt = 10
+    stop_interval_ms: Positive = 10.0
+
+
+Backend = Annotated[Union[Sim, Robot], Field(discriminator="name")]

@@ -1,0 +1,58 @@
+"""The whole composed config of one run (conf/config.yaml and its groups), and the physics
+cross-checks that span groups — the only checks no field type can express."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+from pydantic import model_validator
+
+from sphere_track.schema.backend import Backend
+from sphere_track.schema.controller import Controller
+from sphere_track.schema.metrics import Metrics
+from sphere_track.schema.planner import Planner
+from sphere_track.schema.robot import Robot
+from sphere_track.schema.terrain import Terrain
+from sphere_track.schema.trajectory import Trajectory
+from sphere_track.schema.types import Finite, NonNegativeInt, Schema, vec
+from sphere_track.schema.uncertainty import Uncertainty
+
+
+class RunConfig(Schema):
+    planner: Planner
+    terrain: Terrain
+    trajectory: Trajectory
+    uncertainty: Uncertainty
+    robot: Robot
+    controller: Controller
+    backend: Backend
+    metrics: Metrics
+    seed: NonNegativeInt = 0
+    initial_pose: Optional[vec(Finite, 3)] = None  # [X, Y, phi]; None: the reference's start, heading 0
+    progress: bool = True
+    log_mcap: bool = True
+
+    @model_validator(mode="after")
+    def _planner_rate_is_a_multiple_of_the_control_rate(self):
+        ratio = self.planner.dt_s / self.controller.dt_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"planner.dt_s ({self.planner.dt_s}) must be a whole multiple of "
+                             f"controller.dt_s ({self.controller.dt_s})")
+        return self
+
+    @model_validator(mode="after")
+    def _beta_margin_inside_the_roll_joint(self):
+        if self.controller.htsmc.beta_margin >= self.robot.beta_max:
+            raise ValueError(f"controller.htsmc.beta_margin must be < robot.beta_max = {self.robot.beta_max} "
+                             f"(got {self.controller.htsmc.beta_margin})")
+        return self
+
+    @model_validator(mode="after")
+    def _roll_gain_cannot_vanish(self):
+        from sphere_track.model.rest import roll_gain_ratio
+
+        mu_max = roll_gain_ratio(self.robot.params())
+        if self.controller.htsmc.mu >= mu_max:
+            raise ValueError(f"controller.htsmc.mu must be < b_beta/b_r = {mu_max:.3g} so the roll gain "
+                             f"cannot vanish (got {self.controller.htsmc.mu})")
+        return self
