@@ -5,15 +5,14 @@ from __future__ import annotations
 
 import functools
 
-import numpy as np
-
 from sphere_track.model.params import RobotParams
 
 
 @functools.lru_cache(maxsize=8)
-def mass_matrix_at_rest(params: RobotParams) -> np.ndarray:
+def mass_matrix_at_rest(params: RobotParams):
     """M(0) = ∂²T/∂q̇² at q = 0 (eq. 3), from the same Lagrangian as the plant."""
     import casadi as ca
+    import numpy as np
 
     from sphere_track.model.dynamics import lagrangian_terms
 
@@ -23,10 +22,26 @@ def mass_matrix_at_rest(params: RobotParams) -> np.ndarray:
     return np.asarray(ca.Function("M0", [q], [M])(np.zeros(4)), dtype=float)
 
 
+@functools.lru_cache(maxsize=8)
 def roll_gain_ratio(params: RobotParams) -> float:
     """b_β/b_r of B = M(0)⁻¹E at rest: the HTSMC's second-layer weight μ must stay below it, or
-    its control gain b_S = b_β − μ b_r can vanish (the HTSMC docstring's condition)."""
-    from sphere_track.model.dynamics import E
+    its control gain b_S = b_β − μ b_r can vanish (the HTSMC docstring's condition).
 
-    B = np.linalg.solve(mass_matrix_at_rest(params), E)
-    return float(B[3, 1] / B[2, 1]) if B[2, 1] > 0 else float("inf")
+    Cached on disk, keyed by the parameters and the model's source, so that checking a config
+    does not import CasADi once the value is known."""
+    from dataclasses import asdict
+    from pathlib import Path
+
+    from sphere_track.cache import cached_json, key_of
+
+    source = (Path(__file__).with_name("dynamics.py")).read_bytes()
+
+    def compute() -> float:
+        import numpy as np
+
+        from sphere_track.model.dynamics import E
+
+        B = np.linalg.solve(mass_matrix_at_rest(params), E)
+        return float(B[3, 1] / B[2, 1]) if B[2, 1] > 0 else float("inf")
+
+    return float(cached_json("roll-gain-ratio", key_of(asdict(params), source), compute))
