@@ -123,12 +123,14 @@ def _sweep_params(name: str) -> dict[str, str]:
     return experiment_sweep(name)
 
 
-def _plan(name: str, extra: list[str]) -> tuple[list[str], int, list[str]]:
+def _plan(name: str, extra: list[str], add_planners: list[str] | None = None) -> tuple[list[str], int, list[str]]:
     """Overrides for one sweep, its number of jobs, and the terrains left out because conf/terrain
     lacks them (another part of the project may not have written them yet)."""
     from sphere_track.cli.hydra_bridge import group_choices, sweep_jobs
 
     params = _sweep_params(name)
+    if add_planners and "planner" in params:  # the user's planners beside the paper's
+        params["planner"] = ",".join([params["planner"], *add_planners])
     have = set(group_choices().get("terrain", []))
     missing: list[str] = []
     overrides: list[str] = []
@@ -155,13 +157,17 @@ def paper(
     seeds: int = typer.Option(1, "--seeds", "-s", min=1, help="Seeds per condition and planner (0..K-1)."),
     only: Optional[str] = typer.Option(None, "--only", help="Comma list of sweeps to run: table1,table2,varied (default all)."),
     resume: bool = typer.Option(False, "--resume", help="Into an existing --out: skip runs that are already complete."),
+    add_planner: list[str] = typer.Option([], "--add-planner", help="A planner of yours to run beside the paper's (repeatable; with -cd DIR for its config)."),
 ) -> None:
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
 
     Extra arguments are Hydra overrides applied to every run, e.g. `trajectory.t_end=10`."""
-    from sphere_track.cli.hydra_bridge import UserError, validate
+    from sphere_track.cli.hydra_bridge import UserError, split_hydra_flags, validate
 
-    extra = list(ctx.args)
+    try:
+        extra, hydra_args = split_hydra_flags(list(ctx.args))
+    except UserError as exc:
+        _bad(str(exc))
     names = [n.strip() for n in only.split(",")] if only else list(PAPER_SWEEPS)
     unknown = [n for n in names if n not in PAPER_SWEEPS]
     if unknown:
@@ -171,13 +177,16 @@ def paper(
     plans = []
     try:
         for name in names:
-            overrides, n, missing = _plan(name, extra + seed_override)
+            overrides, n, missing = _plan(name, extra + seed_override, add_planner)
             if missing:
                 err.print(f"[yellow]warning:[/] {name}: terrain {', '.join(missing)} not in conf/terrain, "
                           f"{'sweep skipped' if n == 0 else 'those rows left out'}")
             if n == 0:
                 continue
-            validate([f"experiment={name}", *[o for o in extra if "=" in o and "," not in o]])
+            fixed = [o for o in extra if "=" in o and "," not in o]
+            validate([f"experiment={name}", *fixed], hydra_args)
+            for p in add_planner:
+                validate([f"experiment={name}", *fixed, f"planner={p}"], hydra_args)
             plans.append((name, overrides, n))
     except UserError as exc:
         _bad(str(exc))
@@ -199,7 +208,7 @@ def paper(
             cmd = [sys.executable, "-m", "sphere_track.cli.main", "run", "-m", *(["--resume"] if resume else []),
                    f"experiment={name}", f"hydra.sweep.dir={sweep_dir}",
                    "hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}",
-                   *overrides, *seed_override, *extra]
+                   *hydra_args.flags, *overrides, *seed_override, *extra]
             with open(dest / f"{name}.log", "w") as log:
                 proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
                 try:

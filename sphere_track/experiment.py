@@ -53,16 +53,30 @@ def build(cfg: Mapping) -> Components:
     """Every component of a run, built once, from the composed config (a plain mapping). The
     config is checked against the typed schema first: a bad value raises
     :class:`sphere_track.schema.ConfigError` (a ValueError) with one line naming the key."""
-    from sphere_track.schema import check
+    from sphere_track.schema import ConfigError, check
+    from sphere_track.schema.run import planner_period_error
+    from sphere_track.targets import instantiate
 
     rc = check(cfg)
-    d = rc.model_dump()
+    d = rc.model_dump(by_alias=True)
+    user = {g for g in ("planner", "trajectory", "uncertainty", "backend") if "_target_" in d[g]}
     robot = rc.robot.params()
-    trajectory = make_trajectory(d["trajectory"], robot.R)
-    du_module = ArtificialUncertainty(xi_v=rc.uncertainty.xi_v, dq_r=rc.uncertainty.dq_r)
-    planner = make_planner(d["planner"], trajectory, robot.R, uncertainty=d["uncertainty"])
+    trajectory = (instantiate(d["trajectory"], "trajectory", robot=robot) if "trajectory" in user
+                  else make_trajectory(d["trajectory"], robot.R))
+    du_module = (instantiate(d["uncertainty"], "uncertainty") if "uncertainty" in user
+                 else ArtificialUncertainty(xi_v=d["uncertainty"]["xi_v"], dq_r=d["uncertainty"]["dq_r"]))
+    if "planner" in user:
+        planner = instantiate(d["planner"], "planner", trajectory=trajectory, robot=robot, uncertainty=d["uncertainty"])
+    else:
+        planner = make_planner(d["planner"], trajectory, robot.R, uncertainty=d["uncertainty"])
+    error = planner_period_error(float(planner.dt_s), rc.controller.dt_s)  # a user's planner says its dt_s now
+    if error:
+        raise ConfigError(error)
     controllers = make_bottom_controllers(robot, d["controller"])
-    backend = make_backend(d["backend"], robot, terrain=d["terrain"], seed=rc.seed)
+    if "backend" in user:
+        backend = instantiate(d["backend"], "backend", robot=robot, terrain=d["terrain"], seed=rc.seed)
+    else:
+        backend = make_backend(d["backend"], robot, terrain=d["terrain"], seed=rc.seed)
     if rc.initial_pose is None:
         start = trajectory.x_ref(0.0)
         initial_pose = np.array([start[0], start[1], 0.0])  # at the reference's start, heading 0 (paper figures)

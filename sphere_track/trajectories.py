@@ -69,7 +69,9 @@ class Trajectory:
         return np.stack([v, np.where(v > 1e-9, q, 0.0)], axis=-1)
 
 
-def _sampled(name: str, t_end: float, R: float, pos_fn) -> Trajectory:
+def sampled(name: str, t_end: float, R: float, pos_fn) -> Trajectory:
+    """A reference from ``pos_fn(t) -> (pos, vel, acc)``, each (n, 2), sampled once on a fine grid:
+    what a user's own trajectory (a ``_target_`` function) returns too."""
     t = np.arange(0.0, t_end + _GRID_DT_S / 2, _GRID_DT_S)
     pos, vel, acc = pos_fn(t)
     phi = np.unwrap(np.arctan2(vel[:, 1], vel[:, 0]))
@@ -86,7 +88,7 @@ def sine(speed: float, amplitude: float, omega: float, t_end: float, R: float) -
         acc = np.stack([np.zeros_like(t), -amplitude * omega**2 * s], -1)
         return pos, vel, acc
 
-    return _sampled("sine", t_end, R, pos_fn)
+    return sampled("sine", t_end, R, pos_fn)
 
 
 def gerono(scale: float, rate: float, t_end: float, R: float) -> Trajectory:
@@ -99,7 +101,7 @@ def gerono(scale: float, rate: float, t_end: float, R: float) -> Trajectory:
         acc = np.stack([-scale * rate**2 * np.sin(a), -2 * scale * rate**2 * np.sin(2 * a)], -1)
         return pos, vel, acc
 
-    return _sampled("gerono", t_end, R, pos_fn)
+    return sampled("gerono", t_end, R, pos_fn)
 
 
 def make_trajectory(cfg, R: float) -> Trajectory:

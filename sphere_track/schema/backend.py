@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import Field
+from pydantic import Discriminator, Field, Tag
+
+from sphere_track.schema.component import UserBackend
 
 from sphere_track.schema.types import Name, Positive, PositiveInt, Schema
 
@@ -31,4 +33,13 @@ class Robot(Schema):
     stop_interval_ms: Positive = 10.0
 
 
-Backend = Annotated[Union[Sim, Robot], Field(discriminator="name")]
+def _which(v) -> str | None:
+    if isinstance(v, dict):
+        return "user" if "_target_" in v else v.get("name")
+    return "user" if isinstance(v, UserBackend) else v.name
+
+
+Backend = Annotated[
+    Union[Annotated[Sim, Tag("sim")], Annotated[Robot, Tag("robot")], Annotated[UserBackend, Tag("user")]],
+    Discriminator(_which),
+]

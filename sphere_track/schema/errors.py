@@ -12,10 +12,13 @@ class ConfigError(ValueError):
 
 
 # Union members appear in pydantic's error locations under their tag; the user's key has none.
-_TAGS = {"planner": {"mpc", "oracle", "anmpc", "vanmpc"},
-         "terrain": {"nominal", "surface", "surfaces"},
-         "trajectory": {"sine", "gerono"},
-         "backend": {"sim", "robot"}}
+_TAGS = {"planner": {"mpc", "oracle", "anmpc", "vanmpc", "user"},
+         "terrain": {"nominal", "surface", "surfaces", "user"},
+         "trajectory": {"sine", "gerono", "user"},
+         "uncertainty": {"artificial", "user"},
+         "backend": {"sim", "robot", "user"}}
+# The key a group's built-in members are told apart by (a `_target_` makes it the user's own).
+_TAG_KEYS = {"planner": "kind", "trajectory": "name", "backend": "name"}
 
 
 def _key(loc: tuple) -> str:
@@ -46,10 +49,11 @@ def one_line(exc: ValidationError) -> str:
         return f"{key} is missing"
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         ctx = e.get("ctx") or {}
-        field = str(ctx.get("discriminator", "")).strip("'")
-        where = f"{key}.{field}" if field and not field.startswith("<") else key
-        got = f"{ctx['tag']!r}" if "tag" in ctx else "nothing"
-        return f"{where}: {got} is not one of {ctx.get('expected_tags', '?')}"
+        field = _TAG_KEYS.get(key)
+        where = f"{key}.{field}" if field else key
+        got = f"{ctx['tag']!r}" if ctx.get("tag") not in (None, "None") else "nothing"
+        tags = ", ".join(t for t in str(ctx.get("expected_tags", "")).replace("'", "").split(", ") if t != "user")
+        return f"{where}: {got} is not one of {tags} (or give a _target_ of your own)"
     if kind == "value_error":
         # A model's own validator (a cross-check): its message starts with the key it is about,
         # relative to the model, and says what it got.

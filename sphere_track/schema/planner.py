@@ -5,7 +5,9 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import Field, model_validator
+from pydantic import Discriminator, Field, Tag, model_validator
+
+from sphere_track.schema.component import UserPlanner
 
 from sphere_track.schema.types import Bound, NonNegative, OpenUnit, Positive, PositiveInt, Schema, vec
 
@@ -101,5 +103,19 @@ class VANMPCPlanner(_MPC):
     step_size: VariableStep
 
 
-Planner = Annotated[Union[MPCPlanner, OraclePlanner, ANMPCPlanner, VANMPCPlanner], Field(discriminator="kind")]
 KINDS = ("mpc", "oracle", "anmpc", "vanmpc")
+
+
+def _kind(v) -> str | None:
+    """A built-in planner by its ``kind``; a ``_target_`` makes it the user's own."""
+    if isinstance(v, dict):
+        return "user" if "_target_" in v else v.get("kind")
+    return "user" if isinstance(v, UserPlanner) else v.kind
+
+
+Planner = Annotated[
+    Union[Annotated[MPCPlanner, Tag("mpc")], Annotated[OraclePlanner, Tag("oracle")],
+          Annotated[ANMPCPlanner, Tag("anmpc")], Annotated[VANMPCPlanner, Tag("vanmpc")],
+          Annotated[UserPlanner, Tag("user")]],
+    Discriminator(_kind),
+]

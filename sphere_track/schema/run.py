@@ -18,6 +18,14 @@ from sphere_track.schema.types import Finite, NonNegativeInt, Schema, vec
 from sphere_track.schema.uncertainty import Uncertainty
 
 
+def planner_period_error(planner_dt_s: float, control_dt_s: float) -> str | None:
+    """The loop runs a whole number of bottom-controller steps per planner step."""
+    ratio = planner_dt_s / control_dt_s
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        return f"planner.dt_s ({planner_dt_s}) must be a whole multiple of controller.dt_s ({control_dt_s})"
+    return None
+
+
 class RunConfig(Schema):
     planner: Planner
     terrain: Terrain
@@ -34,10 +42,11 @@ class RunConfig(Schema):
 
     @model_validator(mode="after")
     def _planner_rate_is_a_multiple_of_the_control_rate(self):
-        ratio = self.planner.dt_s / self.controller.dt_s
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(f"planner.dt_s ({self.planner.dt_s}) must be a whole multiple of "
-                             f"controller.dt_s ({self.controller.dt_s})")
+        if not hasattr(self.planner, "dt_s"):
+            return self  # a user's planner: its dt_s is known once it is built (experiment.build checks it)
+        error = planner_period_error(self.planner.dt_s, self.controller.dt_s)
+        if error:
+            raise ValueError(error)
         return self
 
     @model_validator(mode="after")

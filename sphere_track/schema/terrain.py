@@ -15,6 +15,7 @@ from typing import Annotated, Literal, Optional, Union
 
 from pydantic import Discriminator, Field, Tag, model_validator
 
+from sphere_track.schema.component import UserTerrain
 from sphere_track.schema.types import Finite, Fraction, Name, NonNegative, Positive, Schema, vec
 
 
@@ -101,13 +102,18 @@ class MultiSurface(_Ground):
 
 def _shape(v) -> str:
     if isinstance(v, dict):
+        if "_target_" in v:
+            return "user"
         if v.get("nominal") is True:
             return "nominal"
         return "surfaces" if "surfaces" in v else "surface"
+    if isinstance(v, UserTerrain):
+        return "user"
     return "nominal" if isinstance(v, Nominal) else ("surfaces" if isinstance(v, MultiSurface) else "surface")
 
 
 Terrain = Annotated[
-    Union[Annotated[Nominal, Tag("nominal")], Annotated[OneSurface, Tag("surface")], Annotated[MultiSurface, Tag("surfaces")]],
+    Union[Annotated[Nominal, Tag("nominal")], Annotated[OneSurface, Tag("surface")],
+          Annotated[MultiSurface, Tag("surfaces")], Annotated[UserTerrain, Tag("user")]],
     Discriminator(_shape),
 ]

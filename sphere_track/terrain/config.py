@@ -26,6 +26,10 @@ _NOT_SURFACE = ("name", "description", "_target_", "nominal", "grade_x", "grade_
 
 def make_terrain(cfg: Mapping, robot: RobotParams, seed: int) -> Terrain | None:
     name = str(cfg["name"])
+    if "_target_" in cfg:  # the user's own terrain (sphere_track.targets)
+        from sphere_track.targets import instantiate
+
+        return instantiate(cfg, "terrain", robot=robot, seed=seed)
     if cfg.get("nominal", False):
         return None
     grade = (float(cfg["grade_x"]), float(cfg["grade_y"]))

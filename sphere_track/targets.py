@@ -1,0 +1,101 @@
+"""Components built from a ``_target_``: a class or function in the user's own module, named in
+their own YAML file, standing in for a built-in planner, terrain, trajectory, uncertainty or
+backend (the lightning-hydra-template way, with the checks of this project's schema).
+
+A target is called with the config's keys as keyword arguments (all but ``_target_``, ``name`` and
+``description``) plus, by name, whichever of its group's context objects its signature asks for:
+
+=============  ==========================================================================
+group          context arguments a target may declare
+=============  ==========================================================================
+planner        ``trajectory`` (Trajectory), ``robot`` (RobotParams), ``uncertainty`` (mapping)
+trajectory     ``robot``
+terrain        ``robot``, ``seed``
+uncertainty    (none)
+backend        ``robot``, ``terrain`` (the terrain group, a mapping), ``seed``
+=============  ==========================================================================
+
+What each must return is the group's interface in :mod:`sphere_track.interfaces` (a planner: a
+``Planner`` with ``dt_s``, ``reset`` and ``step``), a ``sphere_track.trajectories.Trajectory``, a
+``sphere_track.terrain.Terrain``, an object with ``true_du``/``apply`` like
+``sphere_track.uncertainty.ArtificialUncertainty``, or a ``Backend``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import typing
+from collections.abc import Callable, Mapping
+
+CONTEXT: dict[str, tuple[str, ...]] = {
+    "planner": ("trajectory", "robot", "uncertainty"),
+    "trajectory": ("robot",),
+    "terrain": ("robot", "seed"),
+    "uncertainty": (),
+    "backend": ("robot", "terrain", "seed"),
+}
+NOT_ARGUMENTS = ("_target_", "name", "description")
+
+
+def resolve(path: str) -> Callable:
+    """The callable ``package.module.Name`` names; ValueError (one line) if it cannot be had."""
+    module, _, attr = str(path).rpartition(".")
+    if not module:
+        raise ValueError(f"_target_ {path!r} must be a dotted path, e.g. my_module.MyPlanner")
+    try:
+        obj = getattr(importlib.import_module(module), attr)
+    except ImportError as exc:
+        raise ValueError(f"_target_ {path!r}: cannot import {module!r} ({exc}); is its folder on PYTHONPATH?") from None
+    except AttributeError:
+        raise ValueError(f"_target_ {path!r}: {module!r} has no {attr!r}") from None
+    if not callable(obj):
+        raise ValueError(f"_target_ {path!r} is not a class or function")
+    return obj
+
+
+def arguments(cfg: Mapping) -> dict:
+    """The config's keys that are the target's arguments."""
+    return {k: v for k, v in cfg.items() if k not in NOT_ARGUMENTS}
+
+
+def check_arguments(target: Callable, given: Mapping, group: str) -> None:
+    """The config's keys against the target's signature: ValueError starting with the key for an
+    argument it does not take, one it needs and is not given, or a value of the wrong type."""
+    from pydantic import TypeAdapter, ValidationError
+
+    name = getattr(target, "__qualname__", repr(target))
+    sig = inspect.signature(target)
+    params = {p.name: p for p in sig.parameters.values()
+              if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and p.name != "self"}
+    open_kwargs = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
+    context = set(CONTEXT[group])
+    takes = sorted(set(params) - context)
+    for key in given:
+        if key in context:
+            raise ValueError(f"{key} is given by the loop to a {group} (a context argument), not set in the config")
+        if key not in params and not open_kwargs:
+            raise ValueError(f"{key} is not an argument of {name} (it takes: {', '.join(takes) or 'none'})")
+    for p in params.values():
+        if p.name not in given and p.name not in context and p.default is p.empty:
+            raise ValueError(f"{p.name} is missing (an argument of {name})")
+    try:
+        hints = typing.get_type_hints(target.__init__ if inspect.isclass(target) else target)
+    except Exception:  # noqa: BLE001 - unresolvable annotations: the names were checked, types are the target's business
+        hints = {}
+    for key, value in given.items():
+        if key in hints:
+            try:
+                TypeAdapter(hints[key]).validate_python(value)
+            except ValidationError as exc:
+                e = exc.errors(include_url=False)[0]
+                raise ValueError(f"{key}: {e['msg'][:1].lower()}{e['msg'][1:]} for {name} (got {value!r})") from None
+
+
+def instantiate(cfg: Mapping, group: str, **context):
+    """Call the config's target with its arguments and the context objects it declares."""
+    target = resolve(cfg["_target_"])
+    sig = inspect.signature(target)
+    wanted = {k: v for k, v in context.items()
+              if k in sig.parameters or any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())}
+    return target(**arguments(cfg), **{k: wanted[k] for k in CONTEXT[group] if k in wanted})

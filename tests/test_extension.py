@@ -1,0 +1,110 @@
+"""Bring your own component: `_target_` configs checked against the target's signature, built by
+the loop, and the tutorial's files run from outside the repository."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import REPO, plain_config, schema_error
+
+TUTORIAL = REPO / "docs" / "tutorial-own-planner.md"
+
+
+def tutorial_parts() -> tuple[dict[str, str], list[str]]:
+    """The tutorial's files (a ``File: NAME`` line, then a fenced block) and its Run: commands."""
+    text = TUTORIAL.read_text()
+    files = dict(re.findall(r"^File: (\S+)\n```[a-z]*\n(.*?)^```", text, flags=re.M | re.S))
+    run = re.search(r"^Run:\n```[a-z]*\n(.*?)^```", text, flags=re.M | re.S)
+    return files, [line for line in run.group(1).splitlines() if line.strip()]
+
+
+def test_tutorial_code_is_the_shipped_baseline_and_short():
+    files, _ = tutorial_parts()
+    assert files["pursuit.py"] == (REPO / "sphere_track" / "baselines" / "pure_pursuit.py").read_text()
+    assert sum(len(body.splitlines()) for body in files.values()) <= 60
+
+
+def test_tutorial_runs_outside_the_repo(tmp_path):
+    files, commands = tutorial_parts()
+    for name, body in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(body)
+    env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
+    for cmd in commands:
+        res = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=400)
+        assert res.returncode == 0, (cmd, res.stderr[-3000:])
+    table = (tmp_path / "report" / "tables" / "table2.md").read_text()
+    rows = [line for line in table.splitlines() if line.startswith("| Grass |")]
+    assert any("| my_pursuit |" in r for r in rows) and any("| MPC |" in r for r in rows), table
+    assert not any("**" in r for r in rows if "my_pursuit" in r), "a user's row is never bolded as the paper's best"
+
+
+@pytest.fixture
+def user_module(tmp_path, monkeypatch):
+    """A module of the user's, outside the repository, on sys.path."""
+    (tmp_path / "mine.py").write_text('''
+import numpy as np
+from sphere_track.trajectories import sampled
+from sphere_track.uncertainty import ArtificialUncertainty
+
+
+def straight(robot, speed: float, t_end: float):
+    """X = speed t, Y = 0."""
+    def pos_fn(t):
+        z = np.zeros_like(t)
+        return np.stack([speed * t, z], -1), np.stack([np.full_like(t, speed), z], -1), np.stack([z, z], -1)
+    return sampled("straight", t_end, robot.R, pos_fn)
+
+
+def slowdown(fraction: float):
+    return ArtificialUncertainty(xi_v=fraction, dq_r=0.0)
+''')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return tmp_path
+
+
+def test_user_trajectory_and_uncertainty_are_built_and_run(user_module):
+    from sphere_track.experiment import build, run
+
+    plain = plain_config("planner=pure_pursuit", "terrain=flat", "log_mcap=false")
+    plain["trajectory"] = {"_target_": "mine.straight", "name": "straight", "speed": 0.4, "t_end": 2.0}
+    plain["uncertainty"] = {"_target_": "mine.slowdown", "name": "slow", "fraction": 0.1}
+    c = build(plain)
+    assert c.trajectory.name == "straight" and c.du_module.xi_v == 0.1
+    result = run(c)
+    assert result.metrics["trajectory"] == "straight" and result.metrics["uncertainty"] == "slow"
+    assert result.metrics["complete"] and result.metrics["d_m"] < 0.3
+
+
+@pytest.mark.parametrize("change,message", [
+    ({"speedd": 1.0}, "trajectory.speedd is not an argument of straight (it takes: speed, t_end)"),
+    ({"speed": "fast"}, "trajectory.speed: input should be a valid number"),
+    ({"_target_": "mine.nothere"}, "trajectory._target_ 'mine.nothere': 'mine' has no 'nothere'"),
+    ({"_target_": "nomodule.f"}, "cannot import 'nomodule'"),
+    ({"robot": 1}, "trajectory.robot is given by the loop"),
+])
+def test_user_config_is_checked_against_the_signature(user_module, change, message):
+    plain = plain_config()
+    plain["trajectory"] = {"_target_": "mine.straight", "name": "s", "speed": 0.4, "t_end": 2.0, **change}
+    assert message in schema_error(plain)
+
+
+def test_missing_argument_is_named(user_module):
+    plain = plain_config()
+    plain["trajectory"] = {"_target_": "mine.straight", "name": "s", "speed": 0.4}
+    assert schema_error(plain) == "trajectory.t_end is missing (an argument of straight)"
+
+
+def test_user_planner_unknown_argument_exits_2_in_one_line(cli, tmp_path):
+    conf = tmp_path / "c" / "planner"
+    conf.mkdir(parents=True)
+    (conf / "pp.yaml").write_text("_target_: sphere_track.baselines.pure_pursuit.PurePursuit\nname: pp\nlookahead: 2\n")
+    code, _, err = cli("run", "-cd", str(tmp_path / "c"), "planner=pp", f"hydra.run.dir={tmp_path / 'r'}")
+    assert code == 2 and err.count("\n") == 1
+    assert err.startswith("error: planner.lookahead is not an argument of PurePursuit")
+    assert not (tmp_path / "r").exists()
