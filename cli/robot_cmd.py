@@ -1,6 +1,9 @@
 """`sphere-track robot-emulator`: the robot's bridge played by the simulated plant (for trying and
 testing `backend=robot` without the robot). Trailing arguments are Hydra overrides choosing the
-robot, terrain, seed and the simulator's integration settings (`backend.*` of `backend=sim`)."""
+robot, terrain, seed and the simulator's integration settings (`backend.*` of `backend=sim`).
+
+`sphere-track robot-keygen --out FILE`: a fresh pre-shared key for the authenticated link
+(protocol v2), written owner-only (0600)."""
 
 from __future__ import annotations
 
@@ -39,12 +42,22 @@ def robot_emulator(
     crash_after: Optional[float] = typer.Option(None, help="Fault: die S s into a session (exit 70)."),
     hold_ms: float = typer.Option(100.0, help="Hold the last torque at most this long, then zero it (ms)."),
     duration: Optional[float] = typer.Option(None, help="Serve this many seconds, then exit (default: until Ctrl-C)."),
+    key_file: Optional[str] = typer.Option(None, help="Pre-shared key (owner-only file from robot-keygen): speak the authenticated protocol v2."),
+    insecure: bool = typer.Option(False, help="Allow the unauthenticated protocol v1 off loopback."),
 ) -> None:
     from sphere_track.backends.emulator import BridgeEmulator, Faults
+    from sphere_track.backends.keyfile import load_key
+    from sphere_track.backends.robot import is_loopback
     from sphere_track.backends.sim import make_sim_backend
     from sphere_track.model.params import RobotParams
 
     try:
+        off = [f"--{name}={value}" for name, value in (("host", host), ("bridge-host", bridge_host))
+               if not is_loopback(value)]
+        if off and key_file is None and not insecure:
+            raise ValueError(f"{' and '.join(off)} leaves loopback, and an unauthenticated bridge obeys anyone "
+                             "on that network: give --key-file FILE (sphere-track robot-keygen) or, knowingly, --insecure")
+        psk = load_key(key_file) if key_file is not None else None
         plain = to_plain(compose(list(ctx.args)))
         if plain["backend"]["name"] != "sim":
             raise UserError("the emulator is played by the simulator: its backend.* overrides are those "
@@ -61,7 +74,7 @@ def robot_emulator(
                 raise ValueError(f"{name} must be a UDP port in [{low}, 65535] (got {value})")
         emu = BridgeEmulator(
             plant, bind=(bridge_host, bridge_port), peer=(host, port), hold_s=hold_ms / 1000.0,
-            tau_max=(robot.tau_v_max, robot.tau_r_max), faults=faults, seed=seed, say=_say,
+            tau_max=(robot.tau_v_max, robot.tau_r_max), faults=faults, seed=seed, say=_say, psk=psk,
         )
     except (UserError, ValueError, TypeError, KeyError, OSError, OverflowError) as exc:
         _err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
@@ -74,7 +87,8 @@ def robot_emulator(
     signal.signal(signal.SIGINT, _stop)
     bound = emu.address
     _say(f"bridge on {bound[0]}:{bound[1]}, state frames to {emu.peer[0]}:{emu.peer[1]} at 50 Hz "
-         f"(terrain {plain['terrain']['name']}, seed {seed})")
+         f"(terrain {plain['terrain']['name']}, seed {seed}, protocol v{2 if psk else 1}"
+         f"{', authenticated' if psk else ''})")
     why = emu.serve(duration)
     if why == "crash":
         sys.stdout.flush()
@@ -83,7 +97,25 @@ def robot_emulator(
     _say(f"exit ({why}); counters {json.dumps(emu.counters.as_dict())}")
 
 
+def robot_keygen(
+    out: str = typer.Option(..., "--out", help="Where to write the key (created with mode 0600)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing file."),
+) -> None:
+    """Write a fresh 256-bit pre-shared key; give the same file to both ends (backend.key_file, the
+    bridge's --key-file). The key itself is never printed."""
+    from sphere_track.backends.keyfile import KEY_BYTES, KeyFileError, write_key
+
+    try:
+        path = write_key(out, force=force)
+    except KeyFileError as exc:
+        _err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    print(f"wrote a {KEY_BYTES * 8}-bit robot link key to {path} (mode 0600); use it on both ends: "
+          f"backend.key_file={path} and robot-emulator / bridge --key-file {path}")
+
+
 def register(app: typer.Typer) -> None:
+    app.command("robot-keygen", help="Write a pre-shared key for the authenticated robot link (mode 0600).")(robot_keygen)
     app.command(
         "robot-emulator",
         context_settings={"allow_extra_args": True, "ignore_unknown_options": True},

@@ -12,3 +12,5 @@ connect_timeout_ms: 3000 # reset(): how long to repeat HELLO before giving up on
 hello_interval_ms: 50    # reset(): HELLO repeat period (a lost HELLO costs one period)
 stop_repeat: 10          # STOP frames sent on watchdog, end of run, Ctrl-C: one lost datagram must not leave the robot driving
 stop_interval_ms: 10     # spacing of those STOP frames: 10 x 10 ms covers a 100 ms loss burst
+key_file: null           # pre-shared key file (sphere-track robot-keygen; mode 0600): protocol v2, every frame authenticated; only this path is stored in configs and logs
+insecure: false          # true allows the unauthenticated protocol v1 off loopback (anyone on that LAN could drive the robot)

@@ -8,12 +8,19 @@ round trip, and a watchdog that stops the robot and aborts the run when the brid
 Single-threaded on purpose: datagrams wait in the socket buffer while the planner solves, and every
 ``apply`` drains the buffer before judging the link, so a slow planner step is not mistaken for a
 silent bridge.
+
+With a pre-shared key (``backend.key_file``) the link speaks protocol version 2: every frame is
+authenticated, each run opens a session of its own (HELLO, CHALLENGE, START), and replays are
+rejected (``auth.py``, docs/robot-protocol.md). Without one it speaks version 1, which only loopback
+may use unless ``backend.insecure=true`` says otherwise.
 """
 
 from __future__ import annotations
 
 import logging
+import ipaddress
 import math
+import secrets
 import select
 import socket
 import time
@@ -23,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sphere_track.backends import auth
 from sphere_track.backends import protocol as p
 from sphere_track.interfaces import LinkLost, Observation
 
@@ -44,6 +52,8 @@ class LinkConfig:
     hello_interval_ms: float = 50.0
     stop_repeat: int = 10
     stop_interval_ms: float = 10.0
+    key_file: str | None = None  # pre-shared key (protocol v2); only the path is ever kept in a config
+    insecure: bool = False  # allow protocol v1 (no authentication) off loopback
 
     @classmethod
     def from_config(cls, cfg: Mapping) -> LinkConfig:
@@ -67,7 +77,31 @@ class LinkConfig:
         v = values.get("stop_repeat", cls.stop_repeat)
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"backend.stop_repeat must be an integer >= 1 (got {v!r})")
-        return cls(**values)
+        key_file = values.get("key_file")
+        if key_file is not None and (not isinstance(key_file, str) or not key_file):
+            raise ValueError(f"backend.key_file must be the path of a key file or null (got a {type(key_file).__name__})")
+        if not isinstance(values.get("insecure", False), bool):
+            raise ValueError(f"backend.insecure must be true or false (got {values['insecure']!r})")
+        link = cls(**values)
+        off = [f"backend.{k}={getattr(link, k)}" for k in ("host", "bridge_host") if not is_loopback(getattr(link, k))]
+        if off and link.key_file is None and not link.insecure:
+            raise ValueError(
+                f"{' and '.join(off)} leaves loopback, and an unauthenticated link lets anyone on that network "
+                "drive the robot: set backend.key_file (sphere-track robot-keygen --out FILE) or, knowingly, "
+                "backend.insecure=true"
+            )
+        return link
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and ``localhost``. Any other name counts as off loopback: deciding
+    by a DNS lookup at validation would trust whatever the resolver says today."""
+    if host.lower() in ("localhost", "localhost.localdomain"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 class LinkStats:
@@ -77,7 +111,9 @@ class LinkStats:
     def __init__(self) -> None:
         self.received = 0  # valid, newer state frames
         self.lost = 0  # gaps in the bridge's sequence numbers
-        self.stale = 0  # duplicates and out-of-order frames
+        self.stale = 0  # valid but not newer than the state already used (v1: also duplicates)
+        # v2 adds bad_tag, replay, stale (authentic but older than the replay window) and uses
+        # no_session for frames of a session this run did not open
         self.rejected: dict[str, int] = {r: 0 for r in p.REJECT_REASONS}
         self.rejected.update(source=0, no_session=0, type=0)
         self.commands_sent = 0
@@ -87,6 +123,7 @@ class LinkStats:
         self._rtt: list[float] = []
         self._net_rtt: list[float] = []
         self.frame_age_s = math.nan
+        self.version = p.PROTOCOL_VERSION
 
     def rtt(self, total_s: float, net_s: float) -> None:
         self._rtt.append(total_s)
@@ -111,6 +148,7 @@ class LinkStats:
             # the same minus the bridge's hold time: the network and the two ends' processing
             "net_rtt_ms_mean": float(net.mean()) if net.size else math.nan,
             "frame_age_ms": self.frame_age_s * 1000.0,
+            "protocol_version": float(self.version),
         }
         return out
 
@@ -118,8 +156,14 @@ class LinkStats:
 class RobotBackend:
     """``Backend`` over UDP. No socket exists until ``reset`` (``build`` also runs at validation)."""
 
-    def __init__(self, link: LinkConfig, R: float, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, link: LinkConfig, R: float, clock: Callable[[], float] = time.monotonic,
+                 psk: auth.PreSharedKey | None = None) -> None:
         self.link = link
+        self._psk = psk  # None: protocol v1
+        self._keys: auth.SessionKeys | None = None  # v2: this run's session, once the bridge answered
+        self._nonce_c: bytes | None = None  # v2: the nonce of the HELLO being answered
+        self._rx_window = auth.ReplayWindow()
+        self._challenge_keys: auth.SessionKeys | None = None
         self._R = float(R)
         self._clock = clock
         self._sock: socket.socket | None = None
@@ -139,35 +183,67 @@ class RobotBackend:
         self._warned: set[str] = set()
 
     # --- Backend -------------------------------------------------------------------------------
+    @property
+    def version(self) -> int:
+        return p.PROTOCOL_V2 if self._psk is not None else p.PROTOCOL_VERSION
+
     def reset(self, pose: np.ndarray) -> Observation:
-        """Open the socket and a session: HELLO with ``pose`` until the bridge acknowledges it."""
+        """Open the socket and a session at ``pose``; returns the bridge's first state of it.
+
+        v1: HELLO(pose) until the bridge echoes it. v2: HELLO(nonce_c) until a CHALLENGE that echoes
+        nonce_c and verifies under the session keys it implies (so the bridge holds the key too),
+        then START(pose) under those keys until a STATE of the session echoes a START."""
         self._open()
         pose = np.asarray(pose, dtype=float).reshape(3)
         self._stats = LinkStats()
+        self._stats.version = self.version
         self._last_seq, self._newest = None, None
+        self._keys, self._rx_window, self._seq = None, auth.ReplayWindow(), 0
         start = self._clock()
         give_up = start + self.link.connect_timeout_ms / 1000.0
-        # one HELLO, retransmitted unchanged: the same seq lets the bridge tell a repeat from a
-        # new session, so a lost acknowledgement never resets the robot's pose twice
-        hello_seq = self._next_seq()
-        hello = p.encode_hello(hello_seq, start, pose)
-        next_hello = start
+        # v1: one HELLO, retransmitted unchanged: the same seq lets the bridge tell a repeat from a
+        # new session, so a lost acknowledgement never resets the robot's pose twice. v2: the same
+        # nonce plays that part for HELLO; each START is a new frame (a new seq, or the replay window
+        # would take the repeat for a replay), and the bridge resets the pose for the first only.
+        if self._psk is None:
+            hello_seq = self._next_seq()
+            hello = p.encode_hello(hello_seq, start, pose)
+            acks = {hello_seq}
+        else:
+            self._nonce_c = secrets.token_bytes(auth.NONCE_SIZE)
+            hello_seq = 1  # HELLO has no session to number it in; the nonce is what makes it unique
+            hello = p.encode_v2(0, hello_seq, start, p.HelloNonce(self._nonce_c), auth.hello_key(self._psk))
+            acks = set()
+        next_send = start
         while True:
             now = self._clock()
-            if now >= next_hello:
-                self._send(hello, track=hello_seq)
-                next_hello = now + self.link.hello_interval_ms / 1000.0
-            self._wait_readable(min(next_hello, give_up) - now)
+            if now >= next_send:
+                if self._psk is None or self._keys is None:
+                    self._send(hello, track=hello_seq if self._psk is None else None)
+                else:
+                    seq = self._next_seq()
+                    self._send(p.encode_v2(self._keys.session_id, seq, now, p.Start(tuple(pose)), self._keys.c2b),
+                               track=seq)
+                    acks.add(seq % (1 << 32))
+                next_send = now + self.link.hello_interval_ms / 1000.0
+            had_session = self._keys is not None
+            self._wait_readable(min(next_send, give_up) - now)
             self._drain(self._clock(), need_session=False)
+            if self._keys is not None and not had_session:
+                next_send = self._clock()  # the CHALLENGE came: START at once
             s = self._newest
-            if s is not None and s.flags & p.FLAG_SESSION and s.echo_seq == hello_seq:
+            if s is not None and s.flags & p.FLAG_SESSION and s.echo_seq in acks:
                 break
             if self._clock() >= give_up:
                 self._close_socket()
+                stage = "" if self._psk is None else (
+                    " to its HELLO (wrong key on either end? see rejected_bad_tag on the bridge)"
+                    if self._keys is None else " to START after its CHALLENGE")
                 raise LinkLost(
-                    f"no answer from the robot bridge at {self._bridge_name()} within "
+                    f"no answer from the robot bridge at {self._bridge_name()}{stage} within "
                     f"{self.link.connect_timeout_ms:.0f} ms (is it running? backend.bridge_host/bridge_port)"
                 )
+        self._nonce_c = None
         self._stopped = False
         self._t0 = self._deadline = self._last_valid = self._clock()
         self._ticks, self._t_s = 0, 0.0
@@ -186,7 +262,7 @@ class RobotBackend:
             self._stop_burst(p.StopReason.SHUTDOWN)
             raise FloatingPointError(f"non-finite torque {tau.tolist()} at t = {self._t_s:.3f} s")
         seq = self._next_seq()
-        self._send(p.encode_command(seq, now, tau[0], tau[1]), track=seq)
+        self._send(self._encode(seq, now, p.Command(float(tau[0]), float(tau[1]))), track=seq)
         self._stats.commands_sent += 1
         # Fixed deadlines (no re-anchoring) keep t_s equal to the wall time since reset, so the
         # reference is sampled when the robot is really there; a late call just returns at once.
@@ -254,13 +330,33 @@ class RobotBackend:
         return f"{host}:{port}"
 
     def _next_seq(self) -> int:
-        self._seq = (self._seq + 1) % (1 << 32)
+        # v1 wraps at 2^32 (serial arithmetic); v2 counts per session from 1 and never wraps (64 bits)
+        self._seq = (self._seq + 1) % (1 << 32) if self._psk is None else self._seq + 1
         return self._seq
+
+    def _encode(self, seq: int, t_s: float, msg: p.Command | p.Stop) -> bytes:
+        if self._psk is None:
+            if isinstance(msg, p.Command):
+                return p.encode_command(seq, t_s, msg.tau_v, msg.tau_r)
+            return p.encode_stop(seq, t_s, msg.reason)
+        return p.encode_v2(self._keys.session_id, seq, t_s, msg, self._keys.c2b)
+
+    def _key_for(self, kind: p.MsgType, session_id: int, body: bytes) -> bytes | None:
+        """v2: the key a frame from the bridge must verify under (see protocol.KeyLookup)."""
+        if self._keys is not None and session_id == self._keys.session_id:
+            return self._keys.b2c
+        if kind is p.MsgType.CHALLENGE and self._keys is None and self._nonce_c is not None \
+                and body[: auth.NONCE_SIZE] == self._nonce_c:
+            keys = auth.derive_session(self._psk, self._nonce_c, body[auth.NONCE_SIZE :])
+            if keys.session_id == session_id:
+                self._challenge_keys = keys  # adopted only once the tag has verified under them
+                return keys.b2c
+        return None
 
     def _send(self, frame: bytes, track: int | None = None) -> None:
         """Send one frame; ``track`` = its seq when its echo should yield a round-trip time."""
         if track is not None:
-            self._sent[track] = self._clock()
+            self._sent[track % (1 << 32)] = self._clock()  # STATE echoes the low 32 bits of a seq
             while len(self._sent) > _RTT_WINDOW:
                 self._sent.popitem(last=False)
         try:
@@ -291,10 +387,12 @@ class RobotBackend:
             self._warn("source", f"ignoring datagrams from {addr[0]}:{addr[1]} (the bridge is {self._bridge_name()})")
             return
         try:
-            frame = p.decode(data)
+            frame = p.decode(data) if self._psk is None else self._open_v2(data)
         except p.FrameError as exc:
             st.rejected[exc.reason] += 1
             self._warn(exc.reason, f"rejected a frame from the robot bridge: {exc}")
+            return
+        if frame is None:
             return
         if frame.type is not p.MsgType.STATE:
             st.rejected["type"] += 1
@@ -306,10 +404,11 @@ class RobotBackend:
             self._warn("no_session", "the robot bridge reports no session (did it restart?)")
             return
         if self._last_seq is not None:
-            if not p.seq_newer(frame.seq, self._last_seq):
+            newer = p.seq_newer(frame.seq, self._last_seq) if self._psk is None else frame.seq > self._last_seq
+            if not newer:
                 st.stale += 1
                 return
-            st.lost += p.seq_gap(frame.seq, self._last_seq)
+            st.lost += p.seq_gap(frame.seq, self._last_seq) if self._psk is None else frame.seq - self._last_seq - 1
         self._last_seq = frame.seq
         self._newest = state
         self._last_valid = now
@@ -320,6 +419,19 @@ class RobotBackend:
         if sent is not None and state.echo_seq != self._echo_seen:
             self._echo_seen = state.echo_seq
             st.rtt(now - sent, max(now - sent - state.echo_age_s, 0.0))
+
+    def _open_v2(self, data: bytes) -> p.Frame | None:
+        """Decode, authenticate and admit a v2 frame; a verified CHALLENGE for our HELLO opens the
+        session (and returns None: it is not a state)."""
+        self._challenge_keys = None
+        frame = p.decode_v2(data, self._key_for)
+        if self._challenge_keys is not None:
+            self._keys, self._rx_window = self._challenge_keys, auth.ReplayWindow()
+            self._challenge_keys = None
+        p.admit(self._rx_window, frame)
+        if frame.type is p.MsgType.CHALLENGE:
+            return None  # the session's first frame, or a retransmission of it: nothing to observe
+        return frame
 
     def _watchdog(self, now: float) -> None:
         silent = now - self._last_valid
@@ -336,8 +448,10 @@ class RobotBackend:
     def _stop_burst(self, reason: p.StopReason) -> int:
         """STOP, repeated: UDP may lose any one datagram, and a lost STOP is the costly kind."""
         self._stopped = True
+        if self._psk is not None and self._keys is None:
+            return 0  # no session was opened, so the bridge drives nothing of ours
         for i in range(self.link.stop_repeat):
-            self._send(p.encode_stop(self._next_seq(), self._clock(), reason))
+            self._send(self._encode(self._next_seq(), self._clock(), p.Stop(reason)))
             self._stats.stops_sent += 1
             if i + 1 < self.link.stop_repeat:
                 time.sleep(self.link.stop_interval_ms / 1000.0)
@@ -362,4 +476,11 @@ class RobotBackend:
 
 
 def make_robot_backend(cfg: Mapping, R: float) -> RobotBackend:
-    return RobotBackend(LinkConfig.from_config(cfg), R)
+    """The backend; reads the key file now, so a bad one fails validation (exit 2), not the run."""
+    from sphere_track.backends.keyfile import load_key
+
+    link = LinkConfig.from_config(cfg)
+    psk = load_key(link.key_file) if link.key_file is not None else None
+    if psk is None and link.insecure and not (is_loopback(link.host) and is_loopback(link.bridge_host)):
+        log.warning("backend.insecure=true: the robot link is unauthenticated (protocol v1) off loopback")
+    return RobotBackend(link, R, psk=psk)
