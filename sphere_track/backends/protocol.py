@@ -389,15 +389,17 @@ def decode_v2(data: bytes, key_for: KeyLookup) -> Frame:
     """
     data = bytes(data)
     n = len(data)
-    if n < HEADER_V2_SIZE + TAG_SIZE:
-        raise FrameTooShort(f"{n} bytes is shorter than a v2 header and tag ({HEADER_V2_SIZE + TAG_SIZE})")
     if n > MAX_FRAME:
         raise FrameTooLong(f"{n} bytes is longer than any frame ({MAX_FRAME})")
-    magic, version, msg_type, length, session_id, seq, t_s = _HEADER_V2.unpack_from(data, 0)
-    if magic != MAGIC:
-        raise BadMagic(f"magic {magic!r} is not {MAGIC!r}")
-    if version != PROTOCOL_V2:
-        raise WrongVersion(f"protocol version {version} (this end speaks {PROTOCOL_V2})")
+    # magic and version first (5 bytes, the same in every version): a v1 peer, whose frames can be
+    # shorter than any v2 frame, is then told "wrong version", not "too short"
+    if n >= 5 and data[:4] != MAGIC:
+        raise BadMagic(f"magic {data[:4]!r} is not {MAGIC!r}")
+    if n >= 5 and data[4] != PROTOCOL_V2:
+        raise WrongVersion(f"protocol version {data[4]} (this end speaks {PROTOCOL_V2})")
+    if n < HEADER_V2_SIZE + TAG_SIZE:
+        raise FrameTooShort(f"{n} bytes is shorter than a v2 header and tag ({HEADER_V2_SIZE + TAG_SIZE})")
+    _, _, msg_type, length, session_id, seq, t_s = _HEADER_V2.unpack_from(data, 0)
     kind = _kind(msg_type, _PAYLOAD_V2)
     body = data[HEADER_V2_SIZE : n - TAG_SIZE]
     _check_length(kind, length, body, _PAYLOAD_V2)
