@@ -68,8 +68,10 @@ def write_key(path: str | os.PathLike, *, force: bool = False) -> Path:
         raise KeyFileError(f"{path} exists; not overwriting a key (--force replaces it)")
     if path.is_dir():
         raise KeyFileError(f"{path} is a directory")
-    if not path.parent.is_dir():
-        raise KeyFileError(f"directory {path.parent} does not exist")
+    try:
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)  # e.g. ~/.config/sphere-track
+    except OSError as exc:
+        raise KeyFileError(f"cannot create directory {path.parent}: {exc.strerror or exc}") from None
     line = secrets.token_bytes(KEY_BYTES).hex().encode("ascii") + b"\n"
     target = path if not force else path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)

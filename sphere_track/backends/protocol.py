@@ -240,12 +240,15 @@ def _floats(values, n: int, name: str) -> tuple[float, ...]:
     return out
 
 
-def encode_state(seq: int, t_s: float, state: State, *, version: int = PROTOCOL_VERSION) -> bytes:
-    body = _STATE.pack(
+def _state_body(state: State) -> bytes:
+    return _STATE.pack(
         state.echo_seq % _U32, state.flags % _U32, float(state.echo_age_s),
         *_floats(state.pose, 3, "pose"), *_floats(state.q, 4, "q"), *_floats(state.qdot, 4, "qdot"),
     )
-    return _pack(MsgType.STATE, seq, t_s, body, version)
+
+
+def encode_state(seq: int, t_s: float, state: State, *, version: int = PROTOCOL_VERSION) -> bytes:
+    return _pack(MsgType.STATE, seq, t_s, _state_body(state), version)
 
 
 def encode_command(seq: int, t_s: float, tau_v: float, tau_r: float) -> bytes:
@@ -340,10 +343,7 @@ _U64 = 1 << 64
 
 def _body_v2(payload: Payload) -> tuple[MsgType, bytes]:
     if isinstance(payload, State):
-        s = payload
-        return MsgType.STATE, _STATE.pack(
-            s.echo_seq % _U32, s.flags % _U32, float(s.echo_age_s),
-            *_floats(s.pose, 3, "pose"), *_floats(s.q, 4, "q"), *_floats(s.qdot, 4, "qdot"))
+        return MsgType.STATE, _state_body(payload)
     if isinstance(payload, Command):
         return MsgType.COMMAND, _COMMAND.pack(float(payload.tau_v), float(payload.tau_r))
     if isinstance(payload, Stop):
