@@ -451,7 +451,7 @@ def test_wrong_key_gets_no_session_and_no_torque(keyed_bridge):
     emu, plant, port = keyed_bridge
     be = RobotBackend(_link(port, emu, connect_timeout_ms=300.0), R=0.4, psk=OTHER)
     t0 = time.monotonic()
-    with pytest.raises(LinkLost, match="no answer from the robot bridge .* to its HELLO"):
+    with pytest.raises(LinkLost, match="no answer from the robot bridge .* to HELLO within 300 ms .*same key"):
         be.reset(np.zeros(3))
     waited = time.monotonic() - t0
     be.close()
@@ -459,6 +459,30 @@ def test_wrong_key_gets_no_session_and_no_torque(keyed_bridge):
     assert waited < 0.6
     assert _rejected(emu, "bad_tag") >= 5 and emu.counters.challenges == 0
     assert plant.taus == [] and len(plant.resets) == 1  # no session: the plant never even stepped
+
+
+def test_the_handshake_and_a_run_survive_30_percent_loss(sim_plant):
+    port = _free_port()
+    plant = RecordingPlant(sim_plant())
+    from sphere_track.backends.emulator import Faults
+
+    emu = BridgeEmulator(plant, bind=("127.0.0.1", 0), peer=("127.0.0.1", port), psk=KEY,
+                         faults=Faults(loss=0.3), seed=3)
+    server = threading.Thread(target=emu.serve, args=(20.0,), daemon=True)
+    server.start()
+    be = RobotBackend(_link(port, emu), R=0.4, psk=KEY)
+    try:
+        be.reset(np.zeros(3))
+        _drive(be, 50)
+        stats = be.stats()
+    finally:
+        be.close()
+        emu.stop_serving()
+        server.join(timeout=2.0)
+        emu.close()
+    assert emu.counters.datagrams_dropped_in > 0 and emu.counters.frames_dropped_out > 0
+    assert len(plant.resets) == 2  # lost CHALLENGEs and STARTs retried, the pose reset once
+    assert stats["frames_lost"] > 0 and stats["frames_rejected"] == 0  # loss is not an attack
 
 
 def test_a_run_completes_under_a_flood_of_forgeries_and_the_watchdog_trips_once_valid_frames_stop(keyed_bridge):

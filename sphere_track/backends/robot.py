@@ -17,8 +17,8 @@ may use unless ``backend.insecure=true`` says otherwise.
 
 from __future__ import annotations
 
-import logging
 import ipaddress
+import logging
 import math
 import secrets
 import select
@@ -197,8 +197,10 @@ class RobotBackend:
         pose = np.asarray(pose, dtype=float).reshape(3)
         self._stats = LinkStats()
         self._stats.version = self.version
-        self._last_seq, self._newest = None, None
-        self._keys, self._rx_window, self._seq = None, auth.ReplayWindow(), 0
+        self._last_seq, self._newest, self._echo_seen = None, None, -1
+        self._keys, self._rx_window = None, auth.ReplayWindow()
+        if self._psk is not None:
+            self._seq = 0  # v2 numbers each session from 1 (v1 must not: its bridge tells HELLOs apart by seq)
         start = self._clock()
         give_up = start + self.link.connect_timeout_ms / 1000.0
         # v1: one HELLO, retransmitted unchanged: the same seq lets the bridge tell a repeat from a
@@ -236,13 +238,15 @@ class RobotBackend:
                 break
             if self._clock() >= give_up:
                 self._close_socket()
-                stage = "" if self._psk is None else (
-                    " to its HELLO (wrong key on either end? see rejected_bad_tag on the bridge)"
-                    if self._keys is None else " to START after its CHALLENGE")
-                raise LinkLost(
-                    f"no answer from the robot bridge at {self._bridge_name()}{stage} within "
-                    f"{self.link.connect_timeout_ms:.0f} ms (is it running? backend.bridge_host/bridge_port)"
-                )
+                if self._psk is None:
+                    what, hint = "", "is it running? backend.bridge_host/bridge_port"
+                elif self._keys is None:  # a bridge cannot answer a HELLO whose tag it cannot verify
+                    what, hint = " to HELLO", ("is it running, with the same key? backend.bridge_host/bridge_port/"
+                                               "key_file; a wrong key is counted as bad_tag on the bridge")
+                else:
+                    what, hint = " to START after its CHALLENGE", "a lossy link? backend.connect_timeout_ms"
+                raise LinkLost(f"no answer from the robot bridge at {self._bridge_name()}{what} within "
+                               f"{self.link.connect_timeout_ms:.0f} ms ({hint})")
         self._nonce_c = None
         self._stopped = False
         self._t0 = self._deadline = self._last_valid = self._clock()
