@@ -361,6 +361,21 @@ def _rejected(emu: BridgeEmulator, reason: str) -> int:
     return emu.counters.rejected.get(reason, 0)
 
 
+def _drive_until(be: RobotBackend, done, max_ticks: int = 100) -> None:
+    """Keep the run going (at least 5 ticks) until the emulator thread has caught up with what was
+    injected, bounded: on a loaded machine it may lag the backend by more than a tick or two."""
+    for k in range(max_ticks):
+        be.apply(np.array(GOOD_TAU), 0.02)
+        if k >= 4 and done():
+            return
+
+
+def _wait_for(done, timeout_s: float = 2.0) -> None:
+    end = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < end:
+        time.sleep(0.01)
+
+
 def test_forged_flipped_replayed_spoofed_and_cross_run_commands_never_reach_the_plant(keyed_bridge):
     emu, plant, port = keyed_bridge
     be = TappedBackend(_link(port, emu), R=0.4, psk=KEY)
@@ -375,6 +390,8 @@ def test_forged_flipped_replayed_spoofed_and_cross_run_commands_never_reach_the_
         wrong_key = _session(OTHER).c2b
         forged = [p.encode_v2(sid, be._seq + 100 + i, 0.0, p.Command(ATTACK_TAU, ATTACK_TAU), wrong_key)
                   for i in range(5)]
+        forged += [p.encode_v2(sid, be._seq + 200 + i, 0.0, p.Stop(p.StopReason.SHUTDOWN), wrong_key)
+                   for i in range(3)]  # nobody else may stop the robot either
         flipped = []
         for i, pos in enumerate((33, 40, 47, 50, 63)):  # torque bytes and tag bytes of a fresh command
             f = bytearray(commands[-1 - i])
@@ -382,9 +399,10 @@ def test_forged_flipped_replayed_spoofed_and_cross_run_commands_never_reach_the_
             flipped.append(bytes(f))
         for frame in forged + flipped + commands[-5:] + commands[:5]:
             spoof.sendto(frame, bridge)
-        for frame in commands[-3:] + forged[:2]:
+        for frame in commands[-3:] + forged[:2]:  # 5 frames from the wrong address
             intruder.sendto(frame, bridge)
-        _drive(be, 5)
+        _drive_until(be, lambda: _rejected(emu, "source") >= 5 and _rejected(emu, "stale") >= 5)
+        assert not emu._stopped and emu.counters.stops == 0
         assert _rejected(emu, "bad_tag") == len(forged) + len(flipped)
         assert _rejected(emu, "replay") == 5 and _rejected(emu, "stale") == 5
         assert _rejected(emu, "source") == 5
@@ -396,9 +414,9 @@ def test_forged_flipped_replayed_spoofed_and_cross_run_commands_never_reach_the_
         be2.reset(np.array([1.0, 0.0, 0.0]))
         for frame in run1:
             be2._sock.sendto(frame, bridge)
-        _drive(be2, 10)
-        assert not emu._stopped, "a replayed STOP of the first run stopped the second"
         n_hello = sum(_kind(f) is p.MsgType.HELLO for f in run1)
+        _drive_until(be2, lambda: _rejected(emu, "no_session") >= len(run1) - n_hello)
+        assert not emu._stopped, "a replayed STOP of the first run stopped the second"
         assert _rejected(emu, "no_session") == len(run1) - n_hello
         assert _rejected(emu, "replay") == 5 + n_hello  # the old HELLO's nonce is known: replay
         stats2 = be2.stats()
@@ -407,7 +425,7 @@ def test_forged_flipped_replayed_spoofed_and_cross_run_commands_never_reach_the_
     finally:
         intruder.close()
         be.close()
-    time.sleep(0.05)
+    _wait_for(lambda: emu.counters.stops >= 2 * LinkConfig().stop_repeat)
     assert emu.counters.commands == sent  # every genuine command, and nothing else
     assert emu.counters.stops == 2 * LinkConfig().stop_repeat  # only the two genuine bursts
     assert plant.torques_seen() <= {GOOD_TAU, (0.0, 0.0)}, plant.torques_seen()

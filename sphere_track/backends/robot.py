@@ -239,7 +239,8 @@ class RobotBackend:
             if self._clock() >= give_up:
                 self._close_socket()
                 if self._psk is None:
-                    what, hint = "", "is it running? backend.bridge_host/bridge_port"
+                    what, hint = "", ("is it running? backend.bridge_host/bridge_port; "
+                                      "a bridge with a key file needs backend.key_file")
                 elif self._keys is None:  # a bridge cannot answer a HELLO whose tag it cannot verify
                     what, hint = " to HELLO", ("is it running, with the same key? backend.bridge_host/bridge_port/"
                                                "key_file; a wrong key is counted as bad_tag on the bridge")
