@@ -238,7 +238,7 @@ def config(ctx: typer.Context) -> None:
 from cli import bench_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
 
 report_cmd.register(app)  # report, paper
-robot_cmd.register(app)  # robot-emulator
+robot_cmd.register(app)  # robot-emulator, robot-keygen
 bench_cmd.register(app)  # bench
 
 

@@ -108,7 +108,7 @@ def test_every_v2_message_round_trips_and_nothing_else_verifies(msg):
     frame = p.encode_v2(s.session_id, 42, 1.25, msg, s.c2b)
     f = p.decode_v2(frame, _lookup(s))
     assert (f.seq, f.t_s, f.payload, f.session_id) == (42, 1.25, msg, s.session_id)
-    assert len(frame) == p.HEADER_V2_SIZE + len(frame) - p.HEADER_V2_SIZE - p.TAG_SIZE + p.TAG_SIZE
+    assert len(frame) == 32 + {p.State: 104, p.Command: 16, p.Stop: 1, p.Start: 24, p.Challenge: 32}[type(msg)] + 16
     with pytest.raises(p.BadTag):  # the other direction's key: no reflection
         p.decode_v2(frame, _lookup(s, "b2c"))
     with pytest.raises(p.BadTag):  # another PSK, same session id
