@@ -261,10 +261,14 @@ def test_reset_gives_up_when_no_bridge_answers():
 
 
 def test_bad_backend_config_is_one_line():
-    with pytest.raises(ValueError, match="backend.link_timeout_ms"):
-        LinkConfig.from_config({"name": "robot", "link_timeout_ms": -1})
-    with pytest.raises(ValueError, match="unknown backend key"):
-        LinkConfig.from_config({"name": "robot", "prot": 1})
+    from conftest import plain_config, schema_error
+
+    plain = plain_config("backend=robot")
+    plain["backend"]["link_timeout_ms"] = -1
+    assert "backend.link_timeout_ms" in schema_error(plain)
+    plain = plain_config("backend=robot")
+    plain["backend"]["prot"] = 1
+    assert "unknown key 'backend.prot'" in schema_error(plain)
 
 
 # --- whole runs against the emulator (CLI) ------------------------------------------------------------

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import Discriminator, Field, Tag
+from typing import Optional
+
+from pydantic import Discriminator, Field, Tag, model_validator
 
 from sphere_track.schema.component import UserBackend
 
@@ -31,6 +33,31 @@ class Robot(Schema):
     hello_interval_ms: Positive = 50.0
     stop_repeat: PositiveInt = 10
     stop_interval_ms: Positive = 10.0
+    key_file: Optional[Name] = None  # pre-shared key (protocol v2); only the path is ever kept
+    insecure: bool = False  # allow protocol v1 (unauthenticated) off loopback
+
+    @model_validator(mode="after")
+    def _authenticated_off_loopback(self):
+        from sphere_track.backends.loopback import is_loopback
+
+        off = [f"{k}={getattr(self, k)}" for k in ("host", "bridge_host") if not is_loopback(getattr(self, k))]
+        if off and self.key_file is None and not self.insecure:
+            raise ValueError(
+                f"{' and backend.'.join(off)} leaves loopback, and an unauthenticated link lets anyone on that "
+                "network drive the robot: set backend.key_file (sphere-track robot-keygen --out FILE) or, "
+                "knowingly, backend.insecure=true")
+        return self
+
+    @model_validator(mode="after")
+    def _key_file_usable(self):
+        if self.key_file is not None:
+            from sphere_track.backends.keyfile import KeyFileError, load_key
+
+            try:
+                load_key(self.key_file)  # owner-only, a key of the right size; its content is never shown
+            except KeyFileError as exc:
+                raise ValueError(f"key_file: {exc}") from None
+        return self
 
 
 def _which(v) -> str | None:
