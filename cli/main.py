@@ -70,10 +70,13 @@ def _run_help() -> str:
         "  hydra.run.dir=DIR        run dir (default runs/<date>/<time>_<planner>_<terrain>_<trajectory>_<uncertainty>)",
         "  hydra.sweep.dir=DIR      sweep dir for -m",
         "  progress=false           no progress bar;  log_mcap=false  no run.mcap",
+        "  live=true (--live)       serve the run to Foxglove on ws://127.0.0.1:8765 (live_port=PORT)",
+        "  realtime=true            pace a simulation to the wall clock (to watch it live)",
         "",
         "Options:",
         "  -m, --multirun           sweep: comma lists and range(a,b) expand to one job each",
         "  -j, --jobs N             N local processes (joblib launcher); implies -m",
+        "  --live                   Foxglove live view while the run goes on (live=true)",
         "  --resume                 sweep again, skipping jobs already complete",
         "  -h, --help               show this message",
         "",
@@ -151,11 +154,12 @@ def run(
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Parallel local processes (joblib launcher); N > 1 implies -m."),
     resume: bool = typer.Option(False, "--resume", help="Sweep: skip jobs whose run dir already holds a complete run."),
     show_help: bool = typer.Option(False, "-h", "--help", help="Groups, keys and examples."),
+    live: bool = typer.Option(False, "--live", help="Serve the run to Foxglove live (live=true)."),
 ) -> None:
     if show_help:
         out.print(_run_help(), highlight=False, markup=False)
         raise typer.Exit(0)
-    overrides = list(ctx.args)
+    overrides = list(ctx.args) + (["live=true"] if live else [])
     multirun = multirun or jobs > 1
     if resume and not multirun:
         _fail("--resume applies to sweeps (-m): give the same overrides and hydra.sweep.dir as the first time")

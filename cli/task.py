@@ -128,11 +128,15 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
     plain = to_plain(cfg)
     _injected_fault(plain)
     components = build(plain)
-    writer = None
-    if plain.get("log_mcap", True):
-        from sphere_track.log import RunLogWriter
+    from sphere_track.experiment import open_log
 
-        writer = RunLogWriter(out_dir / "run.mcap")
+    writer = open_log(plain, out_dir / "run.mcap" if plain.get("log_mcap", True) else None)
+    if writer is not None and writer.live_urls:
+        import sys
+
+        print(f"live: Foxglove WebSocket at {', '.join(writer.live_urls)} (Open connection → Foxglove WebSocket)",
+              file=sys.stderr, flush=True)
+    if writer is not None:
         writer.metadata("run", {
             "config": OmegaConf.to_yaml(cfg, resolve=True),
             "git_commit": _git_commit(),

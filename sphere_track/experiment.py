@@ -47,6 +47,8 @@ class Components:
     control_dt_s: float
     initial_pose: np.ndarray
     labels: dict = field(default_factory=dict)
+    terrain_cfg: Mapping = field(default_factory=dict)  # drawn on the ground of the 3D view
+    realtime: bool = False  # pace a simulation to the wall clock (a robot is paced by its link)
 
 
 def _initial_pose(cfg: Mapping, trajectory: Trajectory) -> np.ndarray:
@@ -71,12 +73,23 @@ def _check_trajectory_cfg(cfg: Mapping) -> None:
             raise ValueError(f"trajectory.{key} must be a finite number (got {value!r})")
 
 
+def _check_view_cfg(cfg: Mapping) -> None:
+    """The top-level keys of the live view and pacing (conf/config.yaml)."""
+    for key in ("live", "realtime", "log_mcap"):
+        if key in cfg and not isinstance(cfg[key], bool):
+            raise ValueError(f"{key} must be true or false (got {cfg[key]!r})")
+    port = cfg.get("live_port", 8765)
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"live_port must be a port number 0..65535, 0 = any free port (got {port!r})")
+
+
 def build(cfg: Mapping) -> Components:
     """Every component of a run, built once, from the composed config. Raises ValueError with one
     line naming the problem for any bad value."""
     seed = cfg.get("seed")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer (got {seed!r})")
+    _check_view_cfg(cfg)
     robot = RobotParams.from_config(cfg["robot"])
     _check_trajectory_cfg(cfg["trajectory"])
     trajectory = make_trajectory(cfg["trajectory"], robot.R)
@@ -108,7 +121,25 @@ def build(cfg: Mapping) -> Components:
         control_dt_s=control_dt,
         initial_pose=_initial_pose(cfg, trajectory),
         labels=labels,
+        terrain_cfg=cfg["terrain"],
+        realtime=bool(cfg.get("realtime", False)),
     )
+
+
+def open_log(cfg: Mapping, path: Path | None, epoch_ns: int | None = None):
+    """The run's log: run.mcap at ``path`` (None: no file) and, with ``live: true``, the live
+    Foxglove WebSocket sink on loopback port ``live_port``, both fed by the one writer. None when
+    neither is wanted. Raises ``sphere_track.log.live.LiveError`` if the port cannot be served."""
+    from sphere_track.log import RunLogWriter
+
+    sinks = []
+    if cfg.get("live", False):
+        from sphere_track.log.live import LiveSink
+
+        sinks.append(LiveSink(port=int(cfg.get("live_port", 8765))))
+    if path is None and not sinks:
+        return None
+    return RunLogWriter(path, epoch_ns=epoch_ns, sinks=sinks)
 
 
 class _NullLog:
@@ -118,10 +149,37 @@ class _NullLog:
         return lambda *args, **kwargs: None
 
 
-def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_region: str | None) -> None:
+SCENE_PERIOD_STEPS = 10  # planner steps between re-sends of the shapes (1 s): a late live viewer gets them
+
+
+class _Scene:
+    """The robot's shapes (frame-locked to the joint frames) and the ground's regions and tiles,
+    built once per run and re-stamped at each re-send."""
+
+    def __init__(self, c: Components, path_xy: np.ndarray) -> None:
+        from sphere_track.log import scene
+
+        zero = {"sec": 0, "nsec": 0}
+        self.robot = scene.robot_entities(zero, c.robot.R, c.robot.pendulum_com_offset)
+        extent = scene.ground_extent(path_xy[:, 0], path_xy[:, 1])
+        self.ground = scene.terrain_entities(zero, c.terrain_cfg, extent)
+
+    @staticmethod
+    def _stamped(update: dict, stamp: dict) -> dict:
+        return {**update, "entities": [{**e, "timestamp": stamp} for e in update["entities"]]}
+
+    def log(self, log, t: float) -> None:
+        log.scene("/robot/scene", t, lambda stamp: self._stamped(self.robot, stamp))
+        log.scene("/terrain/scene", t, lambda stamp: self._stamped(self.ground, stamp))
+
+
+def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_region: str | None,
+                R: float) -> None:
     t = obs.t_s
     if obs.region != last_region:  # region changes matter (varied terrain); log only the changes
         log.scalars("/terrain/region", t, {"region": obs.region})
+    log.transform(t, *obs.x)  # /tf at the pose rate, so the 3D view moves as smoothly as the pose
+    log.joints(t, R, obs.q)   # shell rolling, lean and pendulum for the robot's shapes
     log.robot_pose(t, *obs.x)
     log.reference_pose(t, *ref)
     log.scalars("/tracking/distance", t, {"distance": float(np.hypot(*(obs.x[:2] - ref[:2])))})
@@ -134,7 +192,6 @@ def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_re
 
 def _log_plan(log, obs: Observation, out: PlannerOutput, du_true: np.ndarray, step_ms: float) -> None:
     t = obs.t_s
-    log.transform(t, *obs.x)  # /tf at the planner rate: enough for Foxglove's 3D view to follow
     log.scalars("/planner/command", t, {"v_d": float(out.command[0]), "q_rd": float(out.command[1])})
     log.scalars("/planner/uncertainty", t, {
         "dv_hat": float(out.du_hat[0]), "dqr_hat": float(out.du_hat[1]),
@@ -149,6 +206,14 @@ def _log_plan(log, obs: Observation, out: PlannerOutput, du_true: np.ndarray, st
         "fallback": int(out.fallback),
     })
     log.prediction(t, out.prediction)
+
+
+def _pace(wall0: float, t_s: float) -> None:
+    """Sleep until the wall clock has caught up with simulated time (``realtime: true``); a loop
+    that is behind does not sleep (it never runs faster than real time, and never waits twice)."""
+    ahead = t_s - (time.perf_counter() - wall0)
+    if ahead > 0:
+        time.sleep(ahead)
 
 
 @dataclass
@@ -208,7 +273,9 @@ def run(
     planner_dt = c.planner.dt_s
     n_sub = int(round(planner_dt / c.control_dt_s))
     n_plan = int(math.ceil(c.trajectory.t_end / planner_dt - 1e-9))
-    log.reference_path(0.0, c.trajectory.x_ref(np.arange(0.0, c.trajectory.t_end, 0.1)))
+    path = c.trajectory.x_ref(np.arange(0.0, c.trajectory.t_end, 0.1))
+    log.reference_path(0.0, path)
+    shapes = None if isinstance(log, _NullLog) else _Scene(c, path)
     try:
         obs = c.backend.reset(c.initial_pose)
         c.planner.reset(obs)
@@ -221,13 +288,17 @@ def run(
             du_true = c.du_module.true_du(out.command)          # Fig. 12: what the planner never sees
             command = c.du_module.apply(out.command)            # u − Δu reaches the bottom controllers
             rec.plan(obs.t_s, out, step_ms)
+            if k % SCENE_PERIOD_STEPS == 0 and shapes is not None:
+                shapes.log(log, obs.t_s)
             _log_plan(log, obs, out, du_true, step_ms)
             for _ in range(n_sub):                              # HSMC + HTSMC, 50 Hz
                 tau = c.controllers.torque(obs.q, obs.qdot, command)
                 ref = c.trajectory.x_ref(obs.t_s)
-                _log_sample(log, obs, ref, tau, rec.region[-1] if rec.region else None)
+                _log_sample(log, obs, ref, tau, rec.region[-1] if rec.region else None, c.robot.R)
                 rec.sample(obs, ref, tau, out, du_true)
                 obs = c.backend.apply(tau, c.control_dt_s)      # plant (or robot) over 20 ms
+                if c.realtime:
+                    _pace(wall0, obs.t_s)
             link = c.backend.stats()
             if link:
                 log.scalars("/link/stats", obs.t_s, link)

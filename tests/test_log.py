@@ -145,15 +145,19 @@ def _reject_constant(token: str) -> None:
     raise AssertionError(f"invalid JSON constant {token}")
 
 
+EPOCH_NS = 1_797_000_000_123_000_000  # a wall-clock start, 2026-12
+
+
 def test_pose_message_layout(tmp_path: Path) -> None:
     p = tmp_path / "one.mcap"
-    with RunLogWriter(p) as w:
+    with RunLogWriter(p, epoch_ns=EPOCH_NS) as w:
         w.robot_pose(1.5, 1.0, 2.0, math.pi / 2)
         w.transform(1.5, 1.0, 2.0, math.pi / 2)
     with open(p, "rb") as f:
         msgs = {c.topic: json.loads(m.data) for _, c, m in make_reader(f).iter_messages()}
     pose = msgs["/robot/pose"]
-    assert pose["timestamp"] == {"sec": 1, "nsec": 500_000_000}
+    # the run's wall-clock start is the epoch; the simulated 1.5 s is added to it
+    assert pose["timestamp"] == {"sec": 1_797_000_001, "nsec": 623_000_000}
     assert pose["frame_id"] == "world"
     assert pose["pose"]["position"] == {"x": 1.0, "y": 2.0, "z": 0.0}
     q = pose["pose"]["orientation"]
@@ -342,3 +346,49 @@ def test_real_run_round_trip_equals_in_memory_series(real_run: dict) -> None:
     assert np.allclose(solver["step_ms"], rec.step_ms)
     d = log.topics["/tracking/distance"]["distance"].to_numpy()
     assert np.allclose(d, np.hypot(*(rec.array("pose")[:, :2] - rec.array("ref")[:, :2]).T))
+
+
+def test_wall_clock_epoch_with_sim_time_beside_it(tmp_path: Path) -> None:
+    p = tmp_path / "clock.mcap"
+    with RunLogWriter(p, epoch_ns=EPOCH_NS) as w:
+        w.scalars("/tracking/distance", 0.0, {"distance": 1.0})
+        w.scalars("/tracking/distance", 2.5, {"distance": 0.5})
+        w.joints(2.5, 0.4, [0.1, 0.2, 0.3, 0.4])
+    with open(p, "rb") as f:
+        reader = make_reader(f)
+        raw = [(m.log_time, json.loads(m.data)) for _, c, m in reader.iter_messages(topics=["/tracking/distance"])]
+        clock = {m.name: dict(m.metadata) for m in reader.iter_metadata()}["clock"]
+    assert int(clock["epoch_ns"]) == EPOCH_NS and clock["epoch_utc"].startswith("2026-12-")
+    assert [t for t, _ in raw] == [EPOCH_NS, EPOCH_NS + 2_500_000_000]
+    assert [m["sim_time_s"] for _, m in raw] == [0.0, 2.5]  # simulated time beside the stamp
+    log = read_run(p)
+    assert log.epoch_ns == EPOCH_NS and "clock" not in log.metadata
+    d = log.topics["/tracking/distance"]
+    assert d["t_s"].tolist() == [0.0, 2.5] and "sim_time_s" not in d
+    assert log.topics["/robot/joints"]["transforms"].tolist() == [3]
+
+
+def test_logs_written_before_the_clock_record_still_read(tmp_path: Path) -> None:
+    """Today's older logs: no clock record, log time = simulated time since 1970."""
+    from mcap.writer import Writer
+
+    p = tmp_path / "old.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="sphere-track/0.1.0")
+        sid = w.register_schema(name=sc.POSE_IN_FRAME, encoding="jsonschema",
+                                data=sc.encode_schema(sc.pose_in_frame_schema()))
+        cid = w.register_channel(topic="/robot/pose", message_encoding="json", schema_id=sid)
+        for i in range(3):
+            t_ns = i * 20_000_000
+            msg = {"timestamp": {"sec": 0, "nsec": t_ns}, "frame_id": "world",
+                   "pose": {"position": {"x": 0.1 * i, "y": 0.0, "z": 0.0},
+                            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+            w.add_message(channel_id=cid, log_time=t_ns, publish_time=t_ns, data=json.dumps(msg).encode())
+        w.add_metadata("run", {"config": "planner: {name: mpc}\n"})
+        w.finish()
+    log = read_run(p)
+    assert log.epoch_ns == 0
+    assert np.allclose(log.topics["/robot/pose"]["t_s"], [0.0, 0.02, 0.04])
+    assert np.allclose(log.topics["/robot/pose"]["x"], [0.0, 0.1, 0.2])
+    assert log.metadata == {"run": {"config": "planner: {name: mpc}\n"}}

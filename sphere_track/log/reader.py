@@ -2,12 +2,16 @@
 
 Layout of the frames (all sorted by ``t_s``, stable, index 0..n-1):
 
-* every topic: ``t_s`` (float seconds, from the message log time);
+* every topic: ``t_s`` (float seconds of simulated time: the message log time less the run's
+  wall-clock epoch from the ``clock`` metadata record; logs without that record have epoch 0);
 * ``foxglove.PoseInFrame`` and ``foxglove.FrameTransform``: ``x``, ``y``, ``phi``; ``phi``
   is the yaw recovered from the quaternion, wrapped to [-pi, pi];
 * ``foxglove.PosesInFrame``: ``poses``, one ``(n, 3)`` float array ``[x, y, phi]`` per
   message (use ``explode_poses`` for a long-format frame);
-* anything else (the scalar series): one column per field except ``timestamp``.  ``null``
+* ``foxglove.SceneUpdate``: ``entities`` (how many); ``foxglove.FrameTransforms``:
+  ``transforms`` (how many) — the 3D view's material, not data a report reads;
+* anything else (the scalar series): one column per field except ``timestamp`` and
+  ``sim_time_s`` (which ``t_s`` already is).  ``null``
   becomes NaN in numeric columns (the writer stores NaN/inf as null).
 
 Files cut short (process killed before ``close``) have no summary or footer.  The seeking
@@ -33,12 +37,18 @@ from mcap.stream_reader import StreamReader
 from sphere_track.log import schemas as sc
 
 
+CLOCK_METADATA = "clock"
+SIM_TIME_FIELD = "sim_time_s"
+
+
 @dataclass
 class RunLog:
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # every record but "clock"
     topics: dict[str, pd.DataFrame] = field(default_factory=dict)
     # False when the file had no valid summary/footer (run killed) and was recovered.
     complete_file: bool = True
+    # Wall-clock start of the run (ns since the Unix epoch); 0 for logs older than the clock record.
+    epoch_ns: int = 0
 
 
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
@@ -71,7 +81,11 @@ def _row(schema_name: str, msg: dict[str, Any]) -> dict[str, Any]:
             _xyphi(p.get("position", {}), p.get("orientation", {})) for p in msg.get("poses", [])
         ]
         return {"poses": np.array(rows, dtype=float).reshape(len(rows), 3)}
-    return {k: v for k, v in msg.items() if k != "timestamp"}
+    if schema_name == sc.SCENE_UPDATE:
+        return {"entities": len(msg.get("entities", []))}
+    if schema_name == sc.FRAME_TRANSFORMS:
+        return {"transforms": len(msg.get("transforms", []))}
+    return {k: v for k, v in msg.items() if k not in ("timestamp", SIM_TIME_FIELD)}
 
 
 def _numeric_where_possible(df: pd.DataFrame) -> pd.DataFrame:
@@ -106,21 +120,34 @@ class _Collector:
     def __init__(self) -> None:
         self.rows: dict[str, list[dict[str, Any]]] = {}
         self.metadata: dict[str, dict[str, str]] = {}
+        self.epoch_ns = 0
         self.n_messages = 0
 
     def message(self, schema: Schema | None, channel: Channel, message: Message) -> None:
         if channel.message_encoding != sc.MESSAGE_ENCODING:
             return  # not ours; skip rather than fail the whole run
-        row = {"t_s": message.log_time * 1e-9}
+        row: dict[str, Any] = {"t_ns": message.log_time}  # made relative once the clock is known
         row.update(_row(schema.name if schema else "", _decode(message)))
         self.rows.setdefault(channel.topic, []).append(row)
         self.n_messages += 1
 
     def meta(self, record: Metadata) -> None:
+        if record.name == CLOCK_METADATA:
+            try:
+                self.epoch_ns = int(record.metadata.get("epoch_ns", "0"))
+            except ValueError:
+                self.epoch_ns = 0
+            return
         self.metadata[record.name] = dict(record.metadata)
 
     def result(self, complete: bool) -> RunLog:
-        return RunLog(metadata=self.metadata, topics=_frames(self.rows), complete_file=complete)
+        for recs in self.rows.values():
+            for i, row in enumerate(recs):
+                # integer ns first, one float conversion after: no precision lost to the epoch
+                t_s = (row.pop("t_ns") - self.epoch_ns) * 1e-9
+                recs[i] = {"t_s": t_s, **row}
+        return RunLog(metadata=self.metadata, topics=_frames(self.rows), complete_file=complete,
+                      epoch_ns=self.epoch_ns)
 
 
 def _read_indexed(path: Path) -> RunLog:

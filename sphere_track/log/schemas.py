@@ -24,8 +24,10 @@ MESSAGE_ENCODING = "json"
 POSE_IN_FRAME = "foxglove.PoseInFrame"
 POSES_IN_FRAME = "foxglove.PosesInFrame"
 FRAME_TRANSFORM = "foxglove.FrameTransform"
+FRAME_TRANSFORMS = "foxglove.FrameTransforms"
+SCENE_UPDATE = "foxglove.SceneUpdate"
 
-FOXGLOVE_SCHEMA_NAMES = (POSE_IN_FRAME, POSES_IN_FRAME, FRAME_TRANSFORM)
+FOXGLOVE_SCHEMA_NAMES = (POSE_IN_FRAME, POSES_IN_FRAME, FRAME_TRANSFORM, FRAME_TRANSFORMS, SCENE_UPDATE)
 
 # Custom schema names for the scalar topics the toolkit writes.  Unlisted topics get a
 # name derived from the topic (see ``scalar_schema_name``).
@@ -46,7 +48,8 @@ def _time() -> dict[str, Any]:
     return {
         "type": "object",
         "title": "time",
-        "description": "Simulation time of the sample (seconds and nanoseconds)",
+        "description": "Time of the sample: the run's wall-clock start (Unix epoch) plus its "
+        "simulated time (seconds and nanoseconds)",
         "properties": {
             "sec": {"type": "integer", "minimum": 0},
             "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
@@ -125,6 +128,46 @@ def frame_transform_schema() -> dict[str, Any]:
             "child_frame_id": {"type": "string", "description": "Child frame name"},
             "translation": _vector3("Child origin expressed in the parent frame (m)"),
             "rotation": _quaternion("Rotation from parent to child"),
+        },
+    }
+
+
+def frame_transforms_schema() -> dict[str, Any]:
+    one = frame_transform_schema()
+    one.pop("title")
+    return {
+        "title": FRAME_TRANSFORMS,
+        "description": "Several transforms between frames at one time",
+        "type": "object",
+        "properties": {"transforms": {"type": "array", "items": one}},
+    }
+
+
+def scene_update_schema() -> dict[str, Any]:
+    """Top level of Foxglove's SceneUpdate; the primitives inside the entities (spheres,
+    cylinders, lines, triangles, texts) follow Foxglove's field names (sphere_track.log.scene)."""
+    entity = {
+        "type": "object",
+        "title": "foxglove.SceneEntity",
+        "properties": {
+            "timestamp": _time(),
+            "frame_id": {"type": "string"},
+            "id": {"type": "string"},
+            "lifetime": {"type": "object", "properties": {"sec": {"type": "integer"},
+                                                          "nsec": {"type": "integer"}}},
+            "frame_locked": {"type": "boolean"},
+            "metadata": {"type": "array", "items": {"type": "object"}},
+            **{k: {"type": "array", "items": {"type": "object"}}
+               for k in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")},
+        },
+    }
+    return {
+        "title": SCENE_UPDATE,
+        "description": "Entities to add or replace in the 3D scene, and deletions",
+        "type": "object",
+        "properties": {
+            "deletions": {"type": "array", "items": {"type": "object"}},
+            "entities": {"type": "array", "items": entity},
         },
     }
 

@@ -1,0 +1,62 @@
+"""The live sink: the run's topics served over Foxglove's WebSocket protocol on loopback.
+
+Built on the official ``foxglove-sdk`` (its WebSocket server speaks the ``foxglove.sdk.v1``
+subprotocol to Foxglove's "Open connection" dialog).  ``RunLogWriter`` hands every message it
+writes to the file to this sink as well, already encoded, so the live view and the file hold the
+same messages with the same timestamps.  The server has a context of its own, so two runs in one
+process (tests, sweeps) never mix their channels.
+
+Messages are sent only to clients subscribed to a channel at that moment; the robot's and the
+ground's shapes are therefore re-sent now and then by the loop (see ``experiment.py``), so a
+viewer that connects mid-run still draws them.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+LOOPBACK = "127.0.0.1"
+
+
+class LiveError(RuntimeError):
+    """The live server could not start (the port is taken, or foxglove-sdk is missing)."""
+
+
+class LiveSink:
+    """A Foxglove WebSocket server for one run; ``port=0`` takes any free port (see ``.port``)."""
+
+    def __init__(self, port: int = 8765, host: str = LOOPBACK, name: str = "sphere-track") -> None:
+        try:
+            import foxglove
+        except ImportError as exc:  # a dependency; only a broken install lacks it
+            raise LiveError(f"live view needs the foxglove-sdk package ({exc})") from None
+        self._fx = foxglove
+        self._ctx = foxglove.Context()
+        try:
+            self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self._ctx)
+        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types for bind failures
+            raise LiveError(f"cannot serve the live view on {host}:{port} ({exc})") from None
+        self.host = host
+        self.port = int(self._server.port)
+        self._channels: list[Any] = []
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def add_channel(self, topic: str, schema_name: str, schema_data: bytes) -> Any:
+        schema = self._fx.Schema(name=schema_name, encoding="jsonschema", data=schema_data)
+        channel = self._fx.Channel(topic, schema=schema, message_encoding="json", context=self._ctx)
+        self._channels.append(channel)
+        return channel
+
+    def log(self, channel: Any, data: bytes, log_time_ns: int) -> None:
+        channel.log(data, log_time=log_time_ns)
+
+    def close(self) -> None:
+        for ch in self._channels:
+            ch.close()
+        self._channels.clear()
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
