@@ -239,11 +239,12 @@ def config(ctx: typer.Context) -> None:
 
 
 # --- commands that live in modules of their own register here (one line each) ---
-from cli import bench_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
+from cli import bench_cmd, layout_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
 
 report_cmd.register(app)  # report, paper
 robot_cmd.register(app)  # robot-emulator
 bench_cmd.register(app)  # bench
+layout_cmd.register(app)  # layout
 
 
 def main(argv: Optional[list[str]] = None) -> None:
