@@ -47,7 +47,7 @@ def _progress() -> Progress:
                     disable=os.environ.get("SPHERE_TRACK_NO_PROGRESS") == "1" or not err.is_terminal)
 
 
-def build(root: Path, dest: Path) -> "object":
+def build(root: Path, dest: Path, style: str = "screen") -> "object":
     """The report of root into dest, with a progress bar and one warning line per bad log."""
     from sphere_track.report.document import build_report
 
@@ -59,7 +59,7 @@ def build(root: Path, dest: Path) -> "object":
                 tasks[phase] = bar.add_task(phase, total=total)
             bar.update(tasks[phase], completed=done, total=total)
 
-        rep = build_report(root, dest, progress=step)
+        rep = build_report(root, dest, progress=step, style=style)
     for f in rep.collection.failed:  # first: a failed job is a hole in the tables
         err.print(f"[bold red]failed job:[/] {f.path}: {f.type}: {f.error}")
     for path, why in rep.collection.skipped:
@@ -89,8 +89,13 @@ def _print_paired(rep) -> None:
 def report(
     directory: Path = typer.Argument(..., help="A run dir or a sweep dir (searched recursively for run.mcap)."),
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default DIR/report)."),
+    style: str = typer.Option("screen", "--style", help="Figures: paper (IEEE column widths, TrueType fonts, for print) or screen."),
 ) -> None:
     """Rebuild the paper's tables and figures from the runs' MCAP logs: tables/, figures/, report.md, report.html."""
+    from sphere_track.report.style import STYLES
+
+    if style not in STYLES:
+        _bad(f"unknown --style {style!r} (choose: {', '.join(STYLES)})")
     from sphere_track.report.collect import find_failures, find_logs
     from sphere_track.report.document import NoRuns
 
@@ -102,7 +107,7 @@ def report(
         _bad(f"no runs (run.mcap) under {directory}")
     dest = out_dir or directory / "report"
     try:
-        rep = build(directory, dest)
+        rep = build(directory, dest, style)
     except NoRuns as exc:
         _bad(str(exc))
     except OSError as exc:

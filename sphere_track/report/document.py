@@ -18,13 +18,17 @@ from pathlib import Path
 from sphere_track.report import figures as F
 from sphere_track.report import seed_tables as S
 from sphere_track.report.collect import Collection, Run, collect
+from sphere_track.report.style import SCREEN, FigureStyle
+from sphere_track.report.style import style as figure_style
 from sphere_track.report.tables import (
     MISSING,
     TABLES,
     Table,
     build_table,
     header,
+    footnote,
     legend,
+    natural_key,
     other_runs,
     to_csv,
     to_latex,
@@ -42,6 +46,16 @@ class Figure:
     stem: str
     caption: str
     png: Path
+    width_in: float = 6.4  # printed width, to show it in report.html at a size that keeps text legible
+
+
+def _png_width_px(png: Path) -> int:
+    """Width from a PNG's IHDR chunk (bytes 16-20, big-endian)."""
+    import struct
+
+    with open(png, "rb") as f:
+        head = f.read(24)
+    return struct.unpack(">I", head[16:20])[0]
 
 
 @dataclass
@@ -56,7 +70,27 @@ class Report:
 Progress = Callable[[str, int, int], None]  # (phase, done, total)
 
 
-def _figures(runs: list[Run], out: Path, progress: Progress | None) -> list[Figure]:
+def _captions(c: tuple, title: str) -> dict[str, str]:
+    """What each figure of a condition shows, for report.md and report.html (the images carry no
+    titles, so a paper can use its own captions)."""
+    fig = F.PAPER_FIGURE.get(c)
+    rel = F.PAPER_FIGURE_RELERR.get(c)
+    cond = title.split("  (")[0]
+    paper = f" Paper: {fig}." if fig else ""
+    return {
+        "path": (f"Real path of each planner against the reference (black, dashed) — {cond}. The green arrow "
+                 "is the start pose and heading; where the planners' paths overlap at this scale, the right "
+                 f"panel zooms on the boxed stretch where they differ most.{paper}"),
+        "distance": (f"Distance to the reference over time — {cond}; dashed: the 0.2 m threshold that defines "
+                     f"the rise time t_r.{paper}"),
+        "relerr": (f"Relative error (Δv̂ − Δv)/|Δv| of the adaptive planners' estimate — {cond}; it first "
+                   "reaches zero at t_re." + (f" Paper: {rel}." if rel else "")),
+        "gamma": (f"VAN-MPC's variable step size over time, Γ_v (velocity channel, top) and Γ_qr (roll "
+                  f"channel, bottom), eq. 30 — {cond}."),
+    }
+
+
+def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureStyle = SCREEN) -> list[Figure]:
     conditions: dict[tuple, list[Run]] = {}
     for r in runs:
         conditions.setdefault(r.condition, []).append(r)
@@ -64,19 +98,21 @@ def _figures(runs: list[Run], out: Path, progress: Progress | None) -> list[Figu
     order = sorted(conditions, key=lambda c: (known.index(c) if c in known else len(known), c))
     jobs: list[tuple[str, str, Callable]] = []
     for c in order:
-        rs, s, title = conditions[c], F.slug(c), F.condition_title(c)
+        rs, s = conditions[c], F.slug(c)
+        cap = _captions(c, F.condition_title(c))
         jobs += [
-            (f"path_{s}", f"Real path vs reference (dashed): {title}", lambda c=c, rs=rs: F.path_figure(c, rs)),
-            (f"distance_{s}", f"Tracking distance of every planner: {title}", lambda c=c, rs=rs: F.distance_figure(c, rs)),
-            (f"relerr_{s}", f"Relative error of the estimated Δv: {title}", lambda c=c, rs=rs: F.relative_error_figure(c, rs)),
-            (f"gamma_{s}", f"VAN-MPC step size Γ over time: {title}", lambda c=c, rs=rs: F.gamma_figure(c, rs)),
+            (f"path_{s}", cap["path"], lambda st, c=c, rs=rs: F.path_figure(c, rs, st=st)),
+            (f"distance_{s}", cap["distance"], lambda st, c=c, rs=rs: F.distance_figure(c, rs, st=st)),
+            (f"relerr_{s}", cap["relerr"], lambda st, c=c, rs=rs: F.relative_error_figure(c, rs, st=st)),
+            (f"gamma_{s}", cap["gamma"], lambda st, c=c, rs=rs: F.gamma_figure(c, rs, st=st)),
         ]
-    jobs.append(("solve_time", "Planner solve time per step, all runs", lambda: F.solve_time_figure(runs)))
+    jobs.append(("solve_time", "Planner solve time per step of every run, one histogram per planner; dashed: "
+                 "the 100 ms budget of the 10 Hz planner.", lambda st: F.solve_time_figure(runs, st=st)))
     made = []
     for i, (stem, caption, draw) in enumerate(jobs):
-        fig = draw()
-        if fig is not None:
-            made.append(Figure(stem, caption, F.save(fig, out / "figures", stem)))
+        png = F.render(draw, out / "figures", stem, st)
+        if png is not None:
+            made.append(Figure(stem, caption, png, _png_width_px(png) / st.png_dpi))
         if progress:
             progress("figures", i + 1, len(jobs))
     return made
@@ -103,7 +139,7 @@ def _provenance(runs: list[Run]) -> dict[str, list[str]]:
 
 def _runs_table_rows(runs: list[Run]) -> list[list[str]]:
     rows = []
-    for r in sorted(runs, key=lambda r: str(r.path)):
+    for r in sorted(runs, key=lambda r: natural_key(str(r.path))):  # 2_… before 10_…
         status = "complete" if r.complete else f"incomplete: {r.why_incomplete}"
         rows.append([str(r.path), r.labels["planner"], r.labels["terrain"], r.labels["trajectory"],
                      r.labels["uncertainty"], str(r.labels["seed"]), f"{r.sim_time_s:.2f}", status])
@@ -111,6 +147,11 @@ def _runs_table_rows(runs: list[Run]) -> list[list[str]]:
 
 
 RUN_COLUMNS = ["run dir", "planner", "terrain", "trajectory", "uncertainty", "seed", "logged to (s)", "status"]
+
+
+def _has_seed_statistics(rep: Report) -> bool:
+    """Intervals over seeds need two seeds of some cell; with one seed there is nothing to add."""
+    return rep.seeds is not None and bool(rep.seeds.groups) and rep.seeds.max_seeds >= 2
 
 
 def _markdown(rep: Report, root: Path, when: str) -> str:
@@ -141,7 +182,7 @@ def _markdown(rep: Report, root: Path, when: str) -> str:
             vals = [_text(k, r.indicators[k]) for k in INDICATORS]
             lines.append("| " + " | ".join([f"`{r.path.name}`", r.labels["planner"], *r.condition, *vals]) + " |")
         lines.append("")
-    if rep.seeds is not None and rep.seeds.groups:
+    if _has_seed_statistics(rep):
         lines += [S.to_markdown(rep.seeds), ""]
     lines += ["## Figures", ""]
     for f in rep.figures:
@@ -159,28 +200,40 @@ def _markdown(rep: Report, root: Path, when: str) -> str:
 
 
 _CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
-table{border-collapse:collapse;font-size:12px;margin:.5em 0}th,td{border:1px solid #ccc;padding:2px 6px;text-align:right}
-th{background:#f3f3f3}td.l{text-align:left}td.paper{color:#777}figure{margin:1.5em 0}img{max-width:100%}
-pre{background:#f7f7f7;padding:.5em;overflow:auto;font-size:12px}.note{font-size:12px;color:#555}
+body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;max-width:1320px;margin:2em auto;padding:0 1em;color:#222}
+table{border-collapse:collapse;font-size:12px;margin:.5em 0}th,td{border:1px solid #ccc;padding:2px 5px;text-align:right}
+th{background:#f3f3f3;font-weight:600}td{white-space:nowrap}td.l{text-align:left;white-space:normal}
+td.path{word-break:break-all;white-space:normal;max-width:28em}
+span.paper{display:block;color:#777;font-size:11px}tr.warn td{background:#fff6dc;text-align:left;white-space:normal}
+table.seeds td{white-space:normal}figure{margin:1.5em 0}img{max-width:100%;height:auto}
+pre{background:#f7f7f7;padding:.5em;overflow:auto;font-size:12px}.note{font-size:12px;color:#555;max-width:70em}
 """
 
 
 def _html_table(t: Table) -> str:
-    from sphere_track.report.tables import _text
+    """Ours and the paper's value in one cell (the paper's below, grey), so the eight indicators fit
+    a page width; numbers never wrap (an exponent's minus is no break point)."""
+    from sphere_track.metrics import INDICATORS as KEYS
+    from sphere_track.report.tables import PAPER_UNITS, UNITS, _text
 
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header())
+    n_cols = 3 + len(KEYS)
+    head = "".join(f"<th>{h}</th>" for h in ("Condition", "Planner", "runs"))
+    head += "".join(f"<th>{html.escape(k)} ({html.escape(UNITS[k])})<span class='paper'>paper"
+                    f"{'¹' if PAPER_UNITS[k] != UNITS[k] else ''}</span></th>" for k in KEYS)
     body = []
-    for row in t.rows:
+    for row, warning in t.rows_with_warnings():
+        if row is None:
+            body.append(f'<tr class="warn"><td colspan="{n_cols}">⚠ {html.escape(warning)}</td></tr>')
+            continue
         cells = [f'<td class="l">{html.escape(row.condition_label)}</td>',
                  f'<td class="l">{html.escape(row.planner_label)}</td>', f"<td>{row.n_runs}</td>"]
-        for k in INDICATORS:
+        for k in KEYS:
             v = html.escape(_text(k, row.values[k]))
-            cells.append(f"<td><b>{v}</b></td>" if k in row.bold else f"<td>{v}</td>")
-            cells.append(f'<td class="paper">{html.escape(_text(k, row.paper[k]))}</td>')
+            v = f"<b>{v}</b>" if k in row.bold else v
+            cells.append(f"<td>{v}<span class='paper'>{html.escape(_text(k, row.paper[k]))}</span></td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
     return (f"<h3>{html.escape(t.spec.title)}</h3><table><tr>{head}</tr>{''.join(body)}</table>"
-            f'<p class="note">{html.escape(legend(t))}</p>')
+            f'<p class="note">{html.escape(legend(t))}</p><p class="note">{html.escape(footnote())}</p>')
 
 
 def _html(rep: Report, root: Path, when: str) -> str:
@@ -202,16 +255,18 @@ def _html(rep: Report, root: Path, when: str) -> str:
     parts.append("<h2>Tables</h2>")
     for t in rep.tables:
         parts.append(_html_table(t) if t.has_data else f"<h3>{html.escape(t.spec.title)}</h3><p>No runs for this table.</p>")
-    if rep.seeds is not None and rep.seeds.groups:
-        parts.append(S.to_html(rep.seeds))
+    if _has_seed_statistics(rep):
+        parts.append(S.to_html(rep.seeds).replace("<table>", '<table class="seeds">'))
     parts.append("<h2>Figures</h2>")
     for f in rep.figures:
         data = base64.b64encode(f.png.read_bytes()).decode("ascii")  # embedded: the file stands alone
-        parts.append(f"<figure><img alt='{html.escape(f.caption)}' src='data:image/png;base64,{data}'>"
-                     f"<figcaption>{html.escape(f.caption)}</figcaption></figure>")
+        width = round(f.width_in * 144)  # 1.5x print size: a paper figure's 8 pt text stays legible
+        parts.append(f"<figure><img alt='{html.escape(f.caption)}' style='width:{width}px' "
+                     f"src='data:image/png;base64,{data}'><figcaption>{html.escape(f.caption)}</figcaption></figure>")
     parts.append("<h2>Runs</h2><table><tr>" + "".join(f"<th>{h}</th>" for h in RUN_COLUMNS) + "</tr>")
     for row in _runs_table_rows(c.runs):
-        parts.append("<tr>" + "".join(f'<td class="l">{html.escape(x)}</td>' for x in row) + "</tr>")
+        parts.append("<tr>" + f'<td class="path">{html.escape(row[0])}</td>'
+                     + "".join(f'<td class="l">{html.escape(x)}</td>' for x in row[1:]) + "</tr>")
     parts.append("</table><h2>Provenance</h2><ul>")
     for k, vs in _provenance(c.runs).items():
         parts.append(f"<li><b>{html.escape(k)}</b>: {html.escape(', '.join(vs))}</li>")
@@ -223,8 +278,10 @@ def _html(rep: Report, root: Path, when: str) -> str:
     return "\n".join(parts)
 
 
-def build_report(root: Path, out: Path, progress: Progress | None = None) -> Report:
-    """Read every run under root and write the whole report into out."""
+def build_report(root: Path, out: Path, progress: Progress | None = None, style: str = "screen") -> Report:
+    """Read every run under root and write the whole report into out; ``style`` is the figures'
+    style (``paper``: IEEE column widths for print; ``screen``: larger, for report.html)."""
+    st = figure_style(style)
     collection = collect(root, on_progress=(lambda i, n: progress("reading runs", i, n)) if progress else None)
     if not collection.runs:
         raise NoRuns(f"no readable runs (run.mcap) under {root}")
@@ -239,7 +296,7 @@ def build_report(root: Path, out: Path, progress: Progress | None = None) -> Rep
     (tdir / "seed_stats.md").write_text(S.to_markdown(rep.seeds))
     (tdir / "seed_stats.csv").write_text(S.groups_csv(rep.seeds))
     (tdir / "paired_d_m.csv").write_text(S.pairs_csv(rep.seeds))
-    rep.figures = _figures(collection.runs, out, progress)
+    rep.figures = _figures(collection.runs, out, progress, st)
     when = dt.datetime.now().strftime("%Y-%m-%d %H:%M")
     (out / "report.md").write_text(_markdown(rep, root, when))
     (out / "report.html").write_text(_html(rep, root, when))

@@ -1,12 +1,16 @@
 """The paper's figures from the runs of a report: path and distance per condition (Fig. 13-15,
 17-20), relative error of the estimate (Fig. 16), VAN-MPC's step size Γ, solve-time histogram.
 
-Each function draws one figure from runs and returns it; ``save`` writes PNG and PDF.  One seed
-per planner is drawn (the lowest), so a curve is a real run, not an average of runs.
+Each function draws one figure from runs in a ``FigureStyle`` (``report.style``: paper or
+screen) and returns it; ``render`` draws and saves PNG and PDF inside the style's rcParams (the
+PDF's font type is read when it is saved).  One seed per planner is drawn (the lowest), so a
+curve is a real run, not an average of runs.  No figure has a title (the caption is in the
+report), and every legend sits above the axes, off the data.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -14,14 +18,17 @@ import matplotlib
 matplotlib.use("Agg")  # files only, no display; safe in worker processes and CI
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 
 from sphere_track.report.collect import Run  # noqa: E402
 from sphere_track.report.series import relative_error_series  # noqa: E402
+from sphere_track.report.style import SCREEN, FigureStyle  # noqa: E402
 from sphere_track.report.tables import PAPER_PLANNERS, PLANNER_LABELS  # noqa: E402
 
 # One colour per planner across every figure of a report; the reference is always black dashed.
 COLORS = {"mpc": "#d62728", "anmpc_small": "#ff7f0e", "anmpc_large": "#9467bd", "vanmpc": "#1f77b4",
           "mpc_oracle": "#7f7f7f"}
+START_COLOR = "#2ca02c"
 # Paper figure numbers of each condition (path + distance), Fig. 16 for the relative error.
 PAPER_FIGURE = {
     ("flat", "sine", "none"): "Fig. 13", ("flat", "sine", "dv02"): "Fig. 14",
@@ -30,10 +37,8 @@ PAPER_FIGURE = {
     ("varied", "gerono", "none"): "Fig. 20",
 }
 PAPER_FIGURE_RELERR = {("flat", "sine", "dv02"): "Fig. 16a", ("flat", "sine", "dv04"): "Fig. 16b"}
-
-plt.rcParams.update({"figure.dpi": 110, "savefig.dpi": 130, "axes.grid": True, "grid.alpha": 0.3,
-                     "axes.spines.top": False, "axes.spines.right": False, "legend.fontsize": 8,
-                     "axes.titlesize": 10})
+# Curves whose spread stays below this share of the path's extent look like one line at full scale.
+OVERLAP_SHARE = 0.05
 
 
 def slug(condition: tuple[str, str, str]) -> str:
@@ -66,80 +71,123 @@ def _label(r: Run) -> str:
 
 
 def _style(r: Run) -> dict:
-    return {"color": COLORS.get(r.labels["planner"]), "lw": 1.4,
+    return {"color": COLORS.get(r.labels["planner"]),
             "ls": ":" if r.labels["planner"] == "mpc_oracle" else "-"}
 
 
-def path_figure(condition, runs: list[Run]) -> plt.Figure:
-    """Real path vs reference (paper's "Real Path" panels); green arrow = start pose and heading."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+def _legend_above(fig: plt.Figure, handles: list, labels: list[str]) -> None:
+    """One legend for the figure, above the axes (constrained layout makes room for it)."""
+    ncol = min(len(labels), 3 if fig.get_figwidth() < 5 else 6)
+    fig.legend(handles, labels, loc="outside upper center", ncol=ncol)
+
+
+def _handles(ax: plt.Axes) -> tuple[list, list[str]]:
+    return ax.get_legend_handles_labels()
+
+
+def zoom_window(paths: list[np.ndarray], span: float) -> tuple[float, float, float, float] | None:
+    """Where the planners' paths overlap at full scale but differ: the sample at which their
+    spread (largest distance of one path from the paths' mean) is greatest while still under
+    ``OVERLAP_SHARE`` of the span; a square (x0, x1, y0, y1) around it showing that spread.
+    None with fewer than two paths, or where they never overlap (no inset needed)."""
+    if len(paths) < 2 or span <= 0:
+        return None
+    n = min(len(p) for p in paths)
+    if n < 2:
+        return None
+    stack = np.stack([p[:n] for p in paths])            # (planners, n, 2)
+    mean = stack.mean(axis=0)
+    spread = np.max(np.linalg.norm(stack - mean, axis=2), axis=0)
+    ok = np.isfinite(spread) & (spread < OVERLAP_SHARE * span) & (spread > 1e-6)
+    if not np.any(ok):
+        return None
+    i = int(np.argmax(np.where(ok, spread, -1.0)))
+    half = max(3.0 * float(spread[i]), 0.01 * span)
+    cx, cy = mean[i]
+    return (cx - half, cx + half, cy - half, cy + half)
+
+
+def path_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Figure:
+    """Real path vs reference (the paper's "Real Path" panels); the green arrow is the start pose
+    and heading. Beside it, where the planners' paths overlap at full scale, a zoom on the stretch
+    where they differ most (the box on the full path marks it)."""
     runs = one_per_planner(runs)
     first = runs[0].series
     ref = first.reference_path if first.reference_path.size else first.ref
-    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.2, label="reference")
-    for r in runs:
-        ax.plot(r.series.pos[:, 0], r.series.pos[:, 1], label=_label(r), **_style(r))
+    span = float(max(np.ptp(ref[:, 0]), np.ptp(ref[:, 1]))) if ref.size else 1.0
+    window = zoom_window([r.series.pos for r in runs], span)
+    w, _ = st.size(wide=True)
+    h = w * (0.34 if window is not None else 0.42)
+    if window is not None:
+        fig, (ax, axz) = plt.subplots(1, 2, figsize=(w, h), gridspec_kw={"width_ratios": [2.7, 1.0]})
+    else:
+        fig, ax = plt.subplots(figsize=(w, h))
+        axz = None
+    for a in (ax, axz) if axz is not None else (ax,):
+        a.plot(ref[:, 0], ref[:, 1], "k--", lw=0.9 * plt.rcParams["lines.linewidth"], label="reference")
+        for r in runs:
+            a.plot(r.series.pos[:, 0], r.series.pos[:, 1], label=_label(r), **_style(r))
+        a.set_aspect("equal", adjustable="datalim")
+        a.set(xlabel="X (m)")
+    ax.set_ylabel("Y (m)")
     x0, y0 = first.pos[0]
     phi0 = first.heading[0]
-    span = float(np.ptp(ref[:, 0])) if ref.size else 1.0
-    ax.annotate("", xy=(x0 + 0.06 * span * np.cos(phi0), y0 + 0.06 * span * np.sin(phi0)), xytext=(x0, y0),
-                arrowprops={"arrowstyle": "-|>", "color": "green", "lw": 2})
-    ax.set(xlabel="X (m)", ylabel="Y (m)", title=f"Real path — {condition_title(condition)}")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(loc="best")
-    fig.tight_layout()
+    L = 0.06 * span
+    ax.annotate("", xy=(x0 + L * np.cos(phi0), y0 + L * np.sin(phi0)), xytext=(x0, y0),
+                arrowprops={"arrowstyle": "-|>", "color": START_COLOR, "lw": 1.6, "mutation_scale": 10})
+    handles, labels = _handles(ax)
+    handles.append(Line2D([], [], color=START_COLOR, lw=1.6, marker=">", markersize=5, markevery=[1]))
+    labels.append("start pose and heading")
+    if axz is not None:
+        axz.set_xlim(window[0], window[1])
+        axz.set_ylim(window[2], window[3])
+        axz.set_aspect("equal", adjustable="box")
+        ax.indicate_inset_zoom(axz, edgecolor="0.3", lw=0.8)
+    _legend_above(fig, handles, labels)
     return fig
 
 
-def distance_figure(condition, runs: list[Run], threshold_m: float = 0.2) -> plt.Figure:
+def distance_figure(condition, runs: list[Run], threshold_m: float = 0.2, st: FigureStyle = SCREEN) -> plt.Figure:
     """Tracking distance d(t) of every planner (the paper's "Tracking distance" panels)."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    fig, ax = plt.subplots(figsize=st.size())
     for r in one_per_planner(runs):
         ax.plot(r.series.t, r.series.distance, label=_label(r), **_style(r))
-    ax.axhline(threshold_m, color="k", ls="--", lw=0.8, label=f"{threshold_m:g} m (rise threshold)")
-    ax.set(xlabel="time (s)", ylabel="distance to reference (m)", ylim=(0, None),
-           title=f"Tracking distance — {condition_title(condition)}")
-    ax.legend(loc="upper right")
-    fig.tight_layout()
+    ax.axhline(threshold_m, color="k", ls="--", lw=0.7, label=f"{threshold_m:g} m (rise threshold)")
+    ax.set(xlabel="time (s)", ylabel="distance to reference (m)", ylim=(0, None))
+    _legend_above(fig, *_handles(ax))
     return fig
 
 
-def relative_error_figure(condition, runs: list[Run]) -> plt.Figure | None:
+def relative_error_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Figure | None:
     """ε(t) = (Δv̂ − Δv)/|Δv| of the adaptive planners (Fig. 16); None without truth or estimate."""
     curves = [(r, relative_error_series(r.series, r.params)) for r in one_per_planner(runs)]
     curves = [(r, c) for r, c in curves if c is not None]
     if not curves:
         return None
-    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    fig, ax = plt.subplots(figsize=st.size())
     for r, (t, eps) in curves:
         ax.plot(t, eps, label=_label(r), **_style(r))
-    ax.axhline(0.0, color="k", ls="--", lw=0.8, label="zero (estimate = truth)")
-    ax.legend(loc="best")
-    fig_no = PAPER_FIGURE_RELERR.get(condition)
-    ax.set(xlabel="time (s)", ylabel="relative error of Δv̂ (–)",
-           title="Relative error of Δv̂ — " + condition_title(condition).split("  (")[0]
-           + (f"  (paper {fig_no})" if fig_no else ""))
-    fig.tight_layout()
+    ax.axhline(0.0, color="k", ls="--", lw=0.7, label="zero (estimate = truth)")
+    ax.set(xlabel="time (s)", ylabel=r"relative error of $\widehat{\Delta v}$ (–)")
+    _legend_above(fig, *_handles(ax))
     return fig
 
 
-def gamma_figure(condition, runs: list[Run]) -> plt.Figure | None:
+def gamma_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Figure | None:
     """VAN-MPC's variable step size Γ = (Γ_v, Γ_qr) over time (eq. 30); None without a VAN-MPC run."""
     van = [r for r in one_per_planner(runs) if r.labels["planner"] == "vanmpc"]
     if not van:
         return None
     r = van[0]
-    fig, axes = plt.subplots(2, 1, figsize=(6.4, 4.0), sharex=True)
-    for ax, ch, name in zip(axes, (0, 1), ("Γ_v (velocity)", "Γ_qr (roll)")):
-        ax.step(r.series.t, r.series.Gamma[:, ch], where="post", color=COLORS["vanmpc"], lw=1.4)
+    fig, axes = plt.subplots(2, 1, figsize=st.size(aspect=st.aspect * 1.15), sharex=True)
+    for ax, ch, name in zip(axes, (0, 1), (r"$\Gamma_v$", r"$\Gamma_{q_r}$")):
+        ax.step(r.series.t, r.series.Gamma[:, ch], where="post", color=COLORS["vanmpc"])
         ax.set_ylabel(f"{name} (–)")
-    axes[0].set_title(f"VAN-MPC step size — {condition_title(condition).split('  (')[0]}")
     axes[1].set_xlabel("time (s)")
-    fig.tight_layout()
     return fig
 
 
-def solve_time_figure(runs: list[Run], budget_ms: float = 100.0) -> plt.Figure | None:
+def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle = SCREEN) -> plt.Figure | None:
     """Histogram of planner solve times per planner, over every run; the 10 Hz budget marked."""
     by_planner: dict[str, list[np.ndarray]] = {}
     for r in runs:
@@ -147,28 +195,36 @@ def solve_time_figure(runs: list[Run], budget_ms: float = 100.0) -> plt.Figure |
             by_planner.setdefault(r.labels["planner"], []).append(r.series.solve_ms)
     if not by_planner:
         return None
-    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    fig, ax = plt.subplots(figsize=st.size())
     every = np.concatenate([np.concatenate(v) for v in by_planner.values()])
     top = max(float(np.percentile(every, 99.5)) * 1.1, 1.0)
     bins = np.linspace(0.0, top, 50)
     for planner in sorted(by_planner, key=_order):
         ms = np.concatenate(by_planner[planner])
-        ax.hist(np.clip(ms, 0, top), bins=bins, histtype="step", lw=1.4, color=COLORS.get(planner),
+        ax.hist(np.clip(ms, 0, top), bins=bins, histtype="step", color=COLORS.get(planner),
                 label=f"{PLANNER_LABELS.get(planner, planner)} (median {np.median(ms):.1f} ms)")
     if budget_ms <= top:
-        ax.axvline(budget_ms, color="k", ls="--", lw=0.8, label=f"{budget_ms:g} ms budget (10 Hz)")
-    ax.set(xlabel="planner solve time per step (ms)", ylabel="planner steps",
-           title="Planner solve time, all runs")
-    ax.legend(loc="upper right")
-    fig.tight_layout()
+        ax.axvline(budget_ms, color="k", ls="--", lw=0.7, label=f"{budget_ms:g} ms budget (10 Hz)")
+    ax.set(xlabel="planner solve time per step (ms)", ylabel="planner steps")
+    _legend_above(fig, *_handles(ax))
     return fig
 
 
-def save(fig: plt.Figure, out_dir: Path, stem: str) -> Path:
+def save(fig: plt.Figure, out_dir: Path, stem: str, st: FigureStyle = SCREEN) -> Path:
     """PNG and PDF of one figure; returns the PNG's path."""
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"
-    fig.savefig(png)
+    fig.savefig(png, dpi=st.png_dpi)
     fig.savefig(out_dir / f"{stem}.pdf")
     plt.close(fig)
     return png
+
+
+def render(draw: Callable[[FigureStyle], plt.Figure | None], out_dir: Path, stem: str,
+           st: FigureStyle = SCREEN) -> Path | None:
+    """Draw and save one figure in a style; None when there is nothing to draw."""
+    with plt.rc_context(st.rc):
+        fig = draw(st)
+        if fig is None:
+            return None
+        return save(fig, out_dir, stem, st)

@@ -4,8 +4,13 @@ Rows are condition × planner, columns the eight indicators, each followed by th
 published value.  A cell is one of: a number, ``None`` (the quantity does not exist for the run,
 as the paper writes it), or MISSING (no such run under the report's directory, never invented).
 The best value per condition and indicator is bold as in the paper: smaller is better for all
-eight, and only the paper's four planners compete (our oracle is a lower bound, not a rival).
-Several seeds of one cell are averaged; the row says how many.
+eight, and only the paper's planners compete (our oracle is a lower bound, not a rival) — those
+present in the condition, which the legend names.  Several seeds of one cell are averaged; the
+row says how many.  A condition whose runs were made with other settings than the paper's
+(shorter trajectories, several seeds against the paper's one experiment) gets a warning row.
+
+Units are those of the quantities: e_rmsv is a velocity (m/s), e_rmsq an angle (rad), e_rmser a
+ratio (dimensionless).  The paper's tables label all three "(m)"; a footnote says so.
 """
 
 from __future__ import annotations
@@ -13,7 +18,10 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 from dataclasses import dataclass, field
+
+import yaml
 
 from sphere_track.metrics import INDICATORS
 from sphere_track.report.collect import Run
@@ -27,8 +35,15 @@ PLANNER_LABELS = {
     "mpc": "MPC", "anmpc_small": "AN-MPC (Small)", "anmpc_large": "AN-MPC (Large)",
     "vanmpc": "VAN-MPC", "mpc_oracle": "MPC oracle (ours)",
 }
-UNITS = {"t_r": "s", "d_m": "m", "d_mr": "m", "d_fp": "m", "e_rmsv": "m", "e_rmsq": "m", "t_re": "s",
-         "e_rmser": "m"}  # the paper's own units row, e_rms* included
+UNITS = {"t_r": "s", "d_m": "m", "d_mr": "m", "d_fp": "m", "e_rmsv": "m/s", "e_rmsq": "rad", "t_re": "s",
+         "e_rmser": "–"}  # as the console prints them: the units of the quantities
+PAPER_UNITS = {**UNITS, "e_rmsv": "m", "e_rmsq": "m", "e_rmser": "m"}  # the paper's own units row
+UNITS_NOTE = ("Units: e_rmsv in m/s (a velocity), e_rmsq in rad (an angle), e_rmser dimensionless (a ratio); "
+              "the paper's tables label all three (m).")
+# The paper's run lengths: t ∈ [0, 12π] for the sine wave (Section IV.A), 32π for the
+# lemniscate of Gerono (Section IV.C).  One experiment per cell.
+PAPER_DURATION_S = {"sine": 12 * math.pi, "gerono": 32 * math.pi}
+PAPER_RUNS_PER_CELL = 1
 
 
 @dataclass(frozen=True)
@@ -82,10 +97,62 @@ class Row:
 class Table:
     spec: TableSpec
     rows: list[Row]
+    warnings: dict[Condition, list[str]] = field(default_factory=dict)  # settings that differ from the paper's
 
     @property
     def has_data(self) -> bool:
         return any(r.n_runs for r in self.rows)
+
+    @property
+    def planners_present(self) -> list[str]:
+        """The paper's planners with at least one run in this table, in the paper's order."""
+        have = {r.planner for r in self.rows if r.n_runs}
+        return [p for p in PAPER_PLANNERS if p in have]
+
+    def rows_with_warnings(self) -> list[tuple[Row | None, str]]:
+        """The rows in order, each condition's warnings (row None) after its last row."""
+        out: list[tuple[Row | None, str]] = []
+        for i, row in enumerate(self.rows):
+            out.append((row, ""))
+            last = i + 1 == len(self.rows) or self.rows[i + 1].condition != row.condition
+            if last:
+                out += [(None, w) for w in self.warnings.get(row.condition, [])]
+        return out
+
+
+def _t_end(r: Run) -> float | None:
+    """The run's configured trajectory length, from the resolved config in its log."""
+    try:
+        cfg = yaml.safe_load(r.config_yaml) or {}
+        t_end = cfg["trajectory"]["t_end"]
+        return float(t_end) if isinstance(t_end, (int, float)) and not isinstance(t_end, bool) else None
+    except (yaml.YAMLError, KeyError, TypeError):
+        return None
+
+
+def _s(x: float) -> str:
+    return f"{x:.1f}".rstrip("0").rstrip(".")
+
+
+def settings_warnings(condition: Condition, here: list[Run], rows: list[Row], has_paper: bool) -> list[str]:
+    """Where the runs of a condition were made otherwise than the paper's experiment: their
+    duration, and how many seeds a row averages (the paper reports one experiment per cell)."""
+    out = []
+    paper_t = PAPER_DURATION_S.get(condition[1])
+    if paper_t is not None:
+        lengths = sorted({round(t, 3) for t in (_t_end(r) for r in here) if t is not None})
+        short = [t for t in lengths if abs(t - paper_t) > 1e-3]
+        if short:
+            out.append(f"Runs of {', '.join(_s(t) for t in short)} s against the paper's {_s(paper_t)} s: "
+                       "the indicators cover a different run length and are not comparable with the paper's values.")
+    counts = {r.planner: r.n_runs for r in rows if r.n_runs}
+    if counts and has_paper and max(counts.values()) > PAPER_RUNS_PER_CELL:
+        out.append(f"Means over seeds ({', '.join(f'{PLANNER_LABELS.get(p, p)} {n}' for p, n in counts.items())}); "
+                   "the paper's values are one experiment each.")
+    elif len(set(counts.values())) > 1:
+        out.append("Seed counts differ between planners (" +
+                   ", ".join(f"{PLANNER_LABELS.get(p, p)} {n}" for p, n in counts.items()) + ").")
+    return out
 
 
 def _mean(values: list[float | None]) -> Cell:
@@ -97,6 +164,7 @@ def _mean(values: list[float | None]) -> Cell:
 
 def build_table(spec: TableSpec, runs: list[Run]) -> Table:
     rows: list[Row] = []
+    warnings: dict[Condition, list[str]] = {}
     for condition, label in spec.conditions:
         here = [r for r in runs if r.condition == condition]
         extras = [p for p in EXTRA_PLANNERS if any(r.labels["planner"] == p for r in here)]
@@ -119,7 +187,10 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
                     if r.planner in PAPER_PLANNERS and r.values[k] == best:
                         r.bold.add(k)
         rows.extend(block)
-    return Table(spec, rows)
+        found = settings_warnings(condition, here, block, spec.source != "none")
+        if found:
+            warnings[condition] = found
+    return Table(spec, rows, warnings)
 
 
 def fmt(value: Cell) -> str:
@@ -148,7 +219,7 @@ def _text(key: str, value: Cell) -> str:
 def header() -> list[str]:
     cols = ["Condition", "Planner", "runs"]
     for k in INDICATORS:
-        cols += [f"{k} ({UNITS[k]})", "paper"]
+        cols += [f"{k} ({UNITS[k]})", "paper" + ("¹" if PAPER_UNITS[k] != UNITS[k] else "")]
     return cols
 
 
@@ -160,27 +231,46 @@ def _cells(row: Row, bold: str) -> list[str]:
     return out
 
 
+def best_of(table: Table) -> str:
+    """Which planners the bold compares: the paper's planners present, named."""
+    present = table.planners_present
+    if len(present) == len(PAPER_PLANNERS):
+        return "the paper's four planners"
+    names = ", ".join(PLANNER_LABELS[p] for p in present) or "none"
+    return f"the paper's planners present ({names})"
+
+
 def legend(table: Table) -> str:
     src = (f"'paper' columns: the published values (Liu et al., {table.spec.source})."
            if table.spec.source != "none" else "The paper publishes no numbers for this experiment.")
-    return (f"{src} Bold: best (smallest) of the paper's four planners in the condition (where two or more have a value). "
+    return (f"{src} Bold: best (smallest) of {best_of(table)} in the condition, where two or more have a value. "
             "None: the quantity does not exist for the run (as in the paper). —: no such run in the "
             "directory (or not reported by the paper). 'incomplete': the run stopped before the "
-            "trajectory's end; its indicators cover what was logged. Several runs: mean over seeds.")
+            "trajectory's end; its indicators cover what was logged. Several runs: mean over seeds. "
+            "⚠ rows: the runs' settings differ from the paper's experiment.")
+
+
+def footnote() -> str:
+    return f"¹ {UNITS_NOTE}"
 
 
 def to_markdown(table: Table) -> str:
     head = header()
+    n = len(head)
     lines = [f"### {table.spec.title}", "", "| " + " | ".join(head) + " |",
-             "|" + "|".join([":--", ":--", "--:"] + ["--:"] * (len(head) - 3)) + "|"]
-    for row in table.rows:
+             "|" + "|".join([":--", ":--", "--:"] + ["--:"] * (n - 3)) + "|"]
+    for row, warning in table.rows_with_warnings():
+        if row is None:
+            lines.append("| ⚠ | " + warning.replace("|", "\\|") + " |" + " |" * (n - 2))
+            continue
         lines.append("| " + " | ".join(c.replace("|", "\\|") for c in _cells(row, "**{}**")) + " |")
-    lines += ["", legend(table), ""]
+    lines += ["", legend(table), "", footnote(), ""]
     return "\n".join(lines)
 
 
 _TEX_ESCAPE = {"&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}",
-               "Δ": r"$\Delta$", "—": "--"}
+               "Δ": r"$\Delta$", "—": "--", "–": "--", "¹": r"\textsuperscript{1}", "⚠": r"\textbf{!}",
+               "π": r"$\pi$"}
 
 
 def _tex(text: str) -> str:
@@ -191,16 +281,22 @@ def to_latex(table: Table) -> str:
     head = ["Condition", "Planner", "runs"]
     for k in INDICATORS:
         sym = k.replace("_", "_{", 1) + "}"
-        head += [f"${sym}$ ({UNITS[k]})", "paper"]
+        unit = {"–": "--"}.get(UNITS[k], UNITS[k])
+        head += [f"${sym}$ ({unit})", "paper" + (r"\textsuperscript{1}" if PAPER_UNITS[k] != UNITS[k] else "")]
+    n_cols = 3 + 2 * len(INDICATORS)
     lines = [
         "% Generated by sphere-track report; paper values from Liu et al., " + table.spec.source + ".",
+        r"% Needs \usepackage{booktabs} (\toprule, \midrule, \bottomrule) and \usepackage{graphicx} (\resizebox).",
         r"\begin{table*}[t]", r"\centering", rf"\caption{{{_tex(table.spec.title)}}}",
         rf"\label{{tab:{table.spec.name}}}", r"\resizebox{\textwidth}{!}{%",
         r"\begin{tabular}{ll r" + " rr" * len(INDICATORS) + "}", r"\toprule",
         " & ".join(head) + r" \\", r"\midrule",
     ]
     previous = None
-    for row in table.rows:
+    for row, warning in table.rows_with_warnings():
+        if row is None:
+            lines.append(rf"\multicolumn{{{n_cols}}}{{l}}{{\footnotesize {_tex('⚠ ' + warning)}}} \\")
+            continue
         if previous is not None and row.condition != previous:
             lines.append(r"\midrule")
         cells = [_tex(c) for c in _cells(row, "\x00{}\x01")]
@@ -209,7 +305,8 @@ def to_latex(table: Table) -> str:
             cells[0] = ""
         lines.append(" & ".join(cells) + r" \\")
         previous = row.condition
-    lines += [r"\bottomrule", r"\end{tabular}}", rf"\par\footnotesize {_tex(legend(table))}", r"\end{table*}", ""]
+    lines += [r"\bottomrule", r"\end{tabular}}", rf"\par\footnotesize {_tex(legend(table))}",
+              rf"\par\footnotesize {_tex(footnote())}", r"\end{table*}", ""]
     return "\n".join(lines)
 
 
@@ -227,12 +324,12 @@ def to_csv(table: Table) -> str:
     cols = ["terrain", "trajectory", "uncertainty", "planner", "runs", "incomplete"]
     for k in INDICATORS:
         cols += [k, f"{k}_paper"]
-    w.writerow(cols)
+    w.writerow(cols + ["settings_warning"])
     for row in table.rows:
         out = [*row.condition, row.planner, row.n_runs, row.n_incomplete]
         for k in INDICATORS:
             out += [_csv_value(row.values[k]), _csv_value(row.paper[k])]
-        w.writerow(out)
+        w.writerow(out + [" ".join(table.warnings.get(row.condition, []))])
     return buf.getvalue()
 
 
@@ -240,3 +337,8 @@ def other_runs(runs: list[Run]) -> list[Run]:
     """Runs whose condition is in none of the three tables (reported in a list, not a table)."""
     known = {c for spec in TABLES for c, _ in spec.conditions}
     return [r for r in runs if r.condition not in known]
+
+
+def natural_key(text: str) -> list:
+    """Sort key that orders digit runs by value: 2_mpc before 10_mpc."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", text)]
