@@ -175,3 +175,108 @@ def test_published_values_are_the_papers() -> None:
     assert published(("grass", "sine", "none"), "vanmpc")["e_rmsq"] == 0.0013
     assert "t_re" not in published(("rubber", "sine", "none"), "vanmpc")  # Table II does not report it
     assert published(("varied", "gerono", "none"), "vanmpc") == {}
+
+
+# --- figures and tables for a paper -----------------------------------------------------------------
+
+import re  # noqa: E402
+
+
+def pdf_font_subtypes(pdf: Path) -> list[str]:
+    """The /Subtype of every font dictionary of a PDF, read from the file itself (matplotlib writes
+    its font dictionaries as plain objects, outside compressed streams)."""
+    data = pdf.read_bytes()
+    out = []
+    for body in re.findall(rb"\d+ 0 obj\s*(<<.*?>>)\s*endobj", data, flags=re.S):
+        if re.search(rb"/Type\s*/Font\b", body):
+            m = re.search(rb"/Subtype\s*/(\w+)", body)
+            out.append(m.group(1).decode() if m else "?")
+    return out
+
+
+@pytest.fixture(scope="module")
+def paper_report(sweep: Path, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("paper") / "rep"
+    res = sphere_track("report", str(sweep), "--out", str(out), "--style", "paper")
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+def test_paper_style_pdfs_embed_only_truetype_fonts(paper_report: Path) -> None:
+    pdfs = sorted((paper_report / "figures").glob("*.pdf"))
+    assert len(pdfs) >= 7
+    for pdf in pdfs:  # Γ_v, Δv̂ and the en-dash are mathtext/unicode: none may fall back to Type 3
+        subtypes = pdf_font_subtypes(pdf)
+        assert subtypes and not ({"Type3", "Type1"} & set(subtypes)), (pdf.name, subtypes)
+        assert set(subtypes) <= {"Type0", "CIDFontType2", "TrueType"}, (pdf.name, subtypes)
+    pdffonts = shutil.which("pdffonts")
+    if pdffonts is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("pdffonts (poppler-utils) is not installed; .ci/run installs it")
+        return
+    for pdf in pdfs:
+        rows = subprocess.run([pdffonts, str(pdf)], capture_output=True, text=True, timeout=30).stdout.splitlines()[2:]
+        kinds = {" ".join(r.split()[1:3]) for r in rows}
+        assert rows and kinds <= {"CID TrueType", "TrueType"}, (pdf.name, rows)
+
+
+def test_paper_style_sizes_are_ieee_column_widths(paper_report: Path) -> None:
+    from sphere_track.report.style import PAPER
+
+    def width_in(png: Path) -> float:
+        import struct
+
+        return struct.unpack(">I", png.read_bytes()[16:20])[0] / PAPER.png_dpi
+
+    figs = paper_report / "figures"
+    assert width_in(figs / "distance_flat_sine_dv02.png") == pytest.approx(3.5, abs=0.01)
+    assert width_in(figs / "path_flat_sine_dv02.png") == pytest.approx(7.16, abs=0.01)
+    # no baked titles: the captions are in the documents
+    md = (paper_report / "report.md").read_text()
+    assert "*Real path of each planner against the reference" in md and "start pose and heading" in md
+    assert "<figcaption>Distance to the reference over time" in (paper_report / "report.html").read_text()
+
+
+def test_bad_style_is_one_line(sweep: Path) -> None:
+    res = sphere_track("report", str(sweep), "--style", "poster")
+    assert res.returncode == 2 and "unknown --style 'poster'" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_tables_units_footnote_warnings_and_booktabs(paper_report: Path) -> None:
+    md = (paper_report / "tables" / "table1.md").read_text()
+    assert "e_rmsv (m/s)" in md and "e_rmsq (rad)" in md and "e_rmser (–)" in md
+    assert "¹ Units:" in md and "the paper's tables label all three (m)" in md
+    # three of the paper's four planners ran: the bold is "best of the planners present"
+    assert "the paper's planners present (MPC, AN-MPC (Small), VAN-MPC)" in md and "paper's four" not in md
+    assert "Runs of 3 s against the paper's 37.7 s" in md  # shortened runs are flagged
+    assert "## Seed statistics" not in (paper_report / "report.md").read_text()  # one seed: no section
+    tex = (paper_report / "tables" / "table1.tex").read_text()
+    assert r"\usepackage{booktabs}" in tex.splitlines()[1] and r"\multicolumn{19}{l}" in tex
+
+
+def test_runs_table_is_in_natural_order() -> None:
+    from sphere_track.report.tables import natural_key
+
+    names = ["10_vanmpc", "2_mpc", "1_mpc", "11_a"]
+    assert sorted(names, key=natural_key) == ["1_mpc", "2_mpc", "10_vanmpc", "11_a"]
+
+
+def test_settings_warnings_name_duration_and_seed_counts() -> None:
+    from sphere_track.report.tables import Row, settings_warnings
+
+    class R:  # the one thing settings_warnings reads of a run
+        def __init__(self, t_end: float) -> None:
+            self.config_yaml = f"trajectory: {{name: sine, t_end: {t_end}}}\n"
+
+    def row(planner: str, n: int) -> Row:
+        return Row(("flat", "sine", "none"), "x", planner, {}, {}, n, 0)
+
+    full = 12 * 3.141592653589793
+    assert settings_warnings(("flat", "sine", "none"), [R(full)], [row("mpc", 1), row("vanmpc", 1)], True) == []
+    (w,) = settings_warnings(("flat", "sine", "none"), [R(10.0)], [row("mpc", 1)], True)
+    assert w.startswith("Runs of 10 s against the paper's 37.7 s")
+    (w,) = settings_warnings(("flat", "sine", "none"), [R(full)], [row("mpc", 3), row("vanmpc", 3)], True)
+    assert "Means over seeds (MPC 3, VAN-MPC 3)" in w
+    (w,) = settings_warnings(("varied", "gerono", "none"), [R(32 * 3.141592653589793)],
+                             [row("mpc", 2), row("vanmpc", 1)], False)
+    assert w == "Seed counts differ between planners (MPC 2, VAN-MPC 1)."

@@ -202,7 +202,7 @@ def _markdown(rep: Report, root: Path, when: str) -> str:
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;max-width:1320px;margin:2em auto;padding:0 1em;color:#222}
 table{border-collapse:collapse;font-size:12px;margin:.5em 0}th,td{border:1px solid #ccc;padding:2px 5px;text-align:right}
-th{background:#f3f3f3;font-weight:600}td{white-space:nowrap}td.l{text-align:left;white-space:normal}
+th{background:#f3f3f3;font-weight:600}th.l{text-align:left}td{white-space:nowrap}td.l{text-align:left;white-space:normal}
 td.path{word-break:break-all;white-space:normal;max-width:28em}
 span.paper{display:block;color:#777;font-size:11px}tr.warn td{background:#fff6dc;text-align:left;white-space:normal}
 table.seeds td{white-space:normal}figure{margin:1.5em 0}img{max-width:100%;height:auto}
@@ -217,7 +217,7 @@ def _html_table(t: Table) -> str:
     from sphere_track.report.tables import PAPER_UNITS, UNITS, _text
 
     n_cols = 3 + len(KEYS)
-    head = "".join(f"<th>{h}</th>" for h in ("Condition", "Planner", "runs"))
+    head = "".join(f'<th class="l">{h}</th>' for h in ("Condition", "Planner")) + "<th>runs</th>"
     head += "".join(f"<th>{html.escape(k)} ({html.escape(UNITS[k])})<span class='paper'>paper"
                     f"{'¹' if PAPER_UNITS[k] != UNITS[k] else ''}</span></th>" for k in KEYS)
     body = []
