@@ -361,7 +361,57 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
                   f"in {s.wall_s:.0f} s ({p.launcher}); summary: {path}", highlight=False, soft_wrap=True)
     for f in s.failed:
         console.print(f"[bold red]failed:[/] {f['job']}: {f['type']}: {f['error']}", highlight=False, soft_wrap=True)
+    print_results(p.sweep_dir, console)
     if code == EXIT_INTERRUPTED:
         return code
     return EXIT_FAILED if (s.failed or code) else 0
 
+
+
+# --- the results, one row per job, and what to run next ---------------------------------------
+
+RESULT_COLUMNS = (("t_r", "t_r (s)", ".2f"), ("d_m", "d_m (m)", ".4f"), ("d_mr", "d_mr (m)", ".4f"),
+                  ("d_fp", "d_fp (m)", ".4f"), ("planner_ms_p50", "step p50 (ms)", ".1f"))
+
+
+def _natural(text: str) -> list:
+    import re
+
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text)]
+
+
+def _cell(value, spec: str) -> str:
+    if value is None:
+        return "None"  # the indicator does not exist for the run (e.g. t_r never reached)
+    return format(value, spec) if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
+
+
+def print_results(sweep_dir: Path, console: Console) -> None:
+    """A table of every job's labels and headline indicators (from its metrics.json), then the
+    command that builds the report of the sweep."""
+    from rich.table import Table
+
+    table = Table(title=f"results: {sweep_dir}", title_justify="left")
+    for col in ("job", "planner", "terrain", "trajectory", "Δu", "seed"):
+        table.add_column(col, no_wrap=True)
+    for _, head, _ in RESULT_COLUMNS:
+        table.add_column(head, justify="right")
+    table.add_column("status")
+    rows = 0
+    for d in sorted(run_dirs(sweep_dir), key=lambda d: _natural(d.name)):
+        try:
+            m = json.loads((d / METRICS_FILE).read_text())
+        except (OSError, ValueError):
+            m = None
+        if not isinstance(m, dict):
+            status = "failed" if (d / FAILED_FILE).is_file() else "no result"
+            table.add_row(d.name.split("_", 1)[0], *[""] * (5 + len(RESULT_COLUMNS)), status)
+            rows += 1
+            continue
+        labels = [str(m.get(k, "")) for k in ("planner", "terrain", "trajectory", "uncertainty", "seed")]
+        cells = [_cell(m.get(k), f) for k, _, f in RESULT_COLUMNS]
+        table.add_row(d.name.split("_", 1)[0], *labels, *cells, "complete" if m.get("complete") else "incomplete")
+        rows += 1
+    if rows:
+        console.print(table)
+    console.print(f"next: sphere-track report {sweep_dir}", highlight=False, soft_wrap=True)

@@ -38,6 +38,8 @@ def sweep(tmp_path_factory) -> Path:
                        "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     assert res.returncode == 0, res.stderr[-2000:]
     assert len(list(out.glob("*/run.mcap"))) == 6
+    # the multirun ends with its results, one row per job, and the next command
+    assert f"results: {out}" in res.stderr and f"next: sphere-track report {out}" in res.stderr
     return out
 
 
@@ -280,3 +282,34 @@ def test_settings_warnings_name_duration_and_seed_counts() -> None:
     (w,) = settings_warnings(("varied", "gerono", "none"), [R(32 * 3.141592653589793)],
                              [row("mpc", 2), row("vanmpc", 1)], False)
     assert w == "Seed counts differ between planners (MPC 2, VAN-MPC 1)."
+
+
+def test_multirun_results_table_has_a_row_per_job(tmp_path: Path) -> None:
+    from rich.console import Console
+
+    from cli.sweep import print_results
+
+    for name, metrics in (("10_vanmpc_flat_sine_none_s0", {"planner": "vanmpc", "terrain": "flat", "trajectory": "sine",
+                                                            "uncertainty": "none", "seed": 0, "t_r": 4.91, "d_m": 0.1154,
+                                                            "d_mr": 0.064, "d_fp": 0.6699, "planner_ms_p50": 17.25,
+                                                            "complete": True}),
+                          ("2_mpc_flat_sine_none_s0", {"planner": "mpc", "terrain": "flat", "trajectory": "sine",
+                                                       "uncertainty": "none", "seed": 0, "t_r": None, "d_m": 0.8425,
+                                                       "d_mr": None, "d_fp": 1.113, "planner_ms_p50": 12.0,
+                                                       "complete": False}),
+                          ("3_mpc_grass_sine_none_s0", None)):
+        d = tmp_path / name
+        (d / ".hydra").mkdir(parents=True)
+        if metrics is None:
+            (d / "failed.json").write_text('{"error": "boom", "type": "RuntimeError"}')
+        else:
+            (d / "metrics.json").write_text(json.dumps(metrics))
+    console = Console(width=200, record=True)
+    print_results(tmp_path, console)
+    text = console.export_text()
+    lines = [ln for ln in text.splitlines() if ln.startswith("│")]
+    assert [ln.split("│")[1].strip() for ln in lines] == ["2", "3", "10"]  # natural order
+    assert "0.8425" in lines[0] and "None" in lines[0] and "incomplete" in lines[0]
+    assert "failed" in lines[1]
+    assert "4.91" in lines[2] and "0.1154" in lines[2] and "complete" in lines[2]
+    assert text.rstrip().endswith(f"next: sphere-track report {tmp_path}")
