@@ -393,10 +393,10 @@ def print_results(sweep_dir: Path, console: Console) -> None:
 
     table = Table(title=f"results: {sweep_dir}", title_justify="left")
     for col in ("job", "planner", "terrain", "trajectory", "Δu", "seed"):
-        table.add_column(col, no_wrap=True)
-    for _, head, _ in RESULT_COLUMNS:
-        table.add_column(head, justify="right")
-    table.add_column("status")
+        table.add_column(col, overflow="fold")
+    for _, head, spec in RESULT_COLUMNS:  # numbers never squeezed to "…": labels fold first
+        table.add_column(head, justify="right", no_wrap=True, min_width=6)
+    table.add_column("status", overflow="fold")
     rows = 0
     for d in sorted(run_dirs(sweep_dir), key=lambda d: _natural(d.name)):
         try:
@@ -413,5 +413,8 @@ def print_results(sweep_dir: Path, console: Console) -> None:
         table.add_row(d.name.split("_", 1)[0], *labels, *cells, "complete" if m.get("complete") else "incomplete")
         rows += 1
     if rows:
-        console.print(table)
+        # a log file has no width: do not squeeze the table to the 80 columns of a non-terminal
+        wide = console if console.is_terminal else Console(file=console.file, width=max(console.width, 140),
+                                                           highlight=False)
+        wide.print(table)
     console.print(f"next: sphere-track report {sweep_dir}", highlight=False, soft_wrap=True)

@@ -81,6 +81,24 @@ def _check_view_cfg(cfg: Mapping) -> None:
     port = cfg.get("live_port", 8765)
     if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
         raise ValueError(f"live_port must be a port number 0..65535, 0 = any free port (got {port!r})")
+    if cfg.get("live", False) and port:
+        _check_port_free(port)
+
+
+def _check_port_free(port: int) -> None:
+    """A taken live port is the user's to fix: say so before the run, in one line. (Bound with
+    SO_REUSEADDR as the server binds, so a port a past run left in TIME_WAIT is not refused.)"""
+    import socket
+
+    from sphere_track.log.live import LOOPBACK
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((LOOPBACK, port))
+        except OSError as exc:
+            raise ValueError(f"live_port={port}: {LOOPBACK}:{port} is taken ({exc.strerror}); "
+                             "choose another port, or live_port=0 for any free one") from None
 
 
 def build(cfg: Mapping) -> Components:
@@ -169,8 +187,10 @@ class _Scene:
         return {**update, "entities": [{**e, "timestamp": stamp} for e in update["entities"]]}
 
     def log(self, log, t: float) -> None:
-        log.scene("/robot/scene", t, lambda stamp: self._stamped(self.robot, stamp))
-        log.scene("/terrain/scene", t, lambda stamp: self._stamped(self.ground, stamp))
+        from sphere_track.log import TOPIC_ROBOT_SCENE, TOPIC_TERRAIN_SCENE
+
+        log.scene(TOPIC_ROBOT_SCENE, t, lambda stamp: self._stamped(self.robot, stamp))
+        log.scene(TOPIC_TERRAIN_SCENE, t, lambda stamp: self._stamped(self.ground, stamp))
 
 
 def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_region: str | None,

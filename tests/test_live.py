@@ -233,3 +233,16 @@ def test_realtime_simulation_is_paced_and_watched_live(tmp_path):
     assert len(client.of("/robot/pose")) >= 50
     assert client.of("/terrain/scene")  # the ground is re-sent, so a viewer that joins late has it
     assert not (tmp_path / "run.mcap").exists()  # live only: log_mcap=false writes no file
+
+
+def test_taken_live_port_is_bad_input_before_the_run(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        res = subprocess.run([EXE, "run", "planner=mpc", "trajectory.t_end=1", "progress=false", "--live",
+                              f"live_port={port}", f"hydra.run.dir={tmp_path}"],
+                             capture_output=True, text=True, env=ENV, timeout=120)
+    assert res.returncode == 2, res.stderr
+    assert f"live_port={port}" in res.stderr and "is taken" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "run.mcap").exists()

@@ -304,9 +304,11 @@ def test_multirun_results_table_has_a_row_per_job(tmp_path: Path) -> None:
             (d / "failed.json").write_text('{"error": "boom", "type": "RuntimeError"}')
         else:
             (d / "metrics.json").write_text(json.dumps(metrics))
-    console = Console(width=200, record=True)
+    import io
+
+    console = Console(file=io.StringIO(), width=80)  # as in a log file: not a terminal
     print_results(tmp_path, console)
-    text = console.export_text()
+    text = console.file.getvalue()
     lines = [ln for ln in text.splitlines() if ln.startswith("│")]
     assert [ln.split("│")[1].strip() for ln in lines] == ["2", "3", "10"]  # natural order
     assert "0.8425" in lines[0] and "None" in lines[0] and "incomplete" in lines[0]

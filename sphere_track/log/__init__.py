@@ -1,15 +1,20 @@
 """Run logging: every run is one MCAP file that Foxglove opens with no setup.
 
-``RunLogWriter`` writes it, ``read_run`` reads it back into pandas DataFrames (one per
-topic).  Reports are built from these files, not from in-memory state.
+``RunLogWriter`` writes it (and, given sinks, feeds a live viewer the same messages:
+``log.live.LiveSink``), ``read_run`` reads it back into pandas DataFrames (one per topic).
+``log.scene`` builds the 3D view's shapes, ``log.layout`` holds the shipped Foxglove layout.
+Reports are built from these files, not from in-memory state.
 """
 
 from sphere_track.log.reader import RunLog, explode_poses, read_run, yaw_from_quaternion
 from sphere_track.log.writer import (
+    TOPIC_JOINTS,
     TOPIC_PREDICTION,
     TOPIC_REFERENCE_PATH,
     TOPIC_REFERENCE_POSE,
     TOPIC_ROBOT_POSE,
+    TOPIC_ROBOT_SCENE,
+    TOPIC_TERRAIN_SCENE,
     TOPIC_TF,
     RunLogWriter,
 )
@@ -17,10 +22,13 @@ from sphere_track.log.writer import (
 __all__ = [
     "RunLog",
     "RunLogWriter",
+    "TOPIC_JOINTS",
     "TOPIC_PREDICTION",
     "TOPIC_REFERENCE_PATH",
     "TOPIC_REFERENCE_POSE",
     "TOPIC_ROBOT_POSE",
+    "TOPIC_ROBOT_SCENE",
+    "TOPIC_TERRAIN_SCENE",
     "TOPIC_TF",
     "explode_poses",
     "read_run",

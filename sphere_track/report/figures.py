@@ -142,7 +142,11 @@ def path_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Fig
         axz.set_xlim(window[0], window[1])
         axz.set_ylim(window[2], window[3])
         axz.set_aspect("equal", adjustable="box")
-        ax.indicate_inset_zoom(axz, edgecolor="0.3", lw=0.8)
+        box = ax.indicate_inset_zoom(axz, edgecolor="0.3", lw=0.8)
+        # the box alone: connector lines would run across the data of the full path
+        connectors = getattr(box, "connectors", None) or (box[1] if isinstance(box, tuple) else ())
+        for line in connectors or ():
+            line.set_visible(False)
     _legend_above(fig, handles, labels)
     return fig
 
