@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import datetime as dt
 import html
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -236,6 +237,17 @@ def _html_table(t: Table) -> str:
             f'<p class="note">{html.escape(legend(t))}</p><p class="note">{html.escape(footnote())}</p>')
 
 
+_SYMBOL = re.compile(r"(?<![\w/.])(Γ|t|d|e)_(qr|re|rmsv|rmsq|rmser|mr|fp|[vrm])\b")
+
+
+def _subscripts(text: str) -> str:
+    """The paper's symbols in HTML: Γ_v → Γ<sub>v</sub>, Γ_qr → Γ<sub>q<sub>r</sub></sub>, t_r → t<sub>r</sub>."""
+    def sub(m: re.Match) -> str:
+        idx = "q<sub>r</sub>" if m.group(2) == "qr" else m.group(2)
+        return f"{m.group(1)}<sub>{idx}</sub>"
+    return _SYMBOL.sub(sub, text)
+
+
 def _html(rep: Report, root: Path, when: str) -> str:
     c = rep.collection
     n_inc = sum(not r.complete for r in c.runs)
@@ -262,7 +274,7 @@ def _html(rep: Report, root: Path, when: str) -> str:
         data = base64.b64encode(f.png.read_bytes()).decode("ascii")  # embedded: the file stands alone
         width = round(f.width_in * 144)  # 1.5x print size: a paper figure's 8 pt text stays legible
         parts.append(f"<figure><img alt='{html.escape(f.caption)}' style='width:{width}px' "
-                     f"src='data:image/png;base64,{data}'><figcaption>{html.escape(f.caption)}</figcaption></figure>")
+                     f"src='data:image/png;base64,{data}'><figcaption>{_subscripts(html.escape(f.caption))}</figcaption></figure>")
     parts.append("<h2>Runs</h2><table><tr>" + "".join(f"<th>{h}</th>" for h in RUN_COLUMNS) + "</tr>")
     for row in _runs_table_rows(c.runs):
         parts.append("<tr>" + f'<td class="path">{html.escape(row[0])}</td>'
