@@ -80,3 +80,52 @@ def test_robot_shapes_are_frame_locked_to_their_frames():
     ring = by_id["shell"]["lines"][0]["points"]
     assert max(math.hypot(p["x"], p["z"]) for p in ring) == pytest.approx(0.4)
     assert by_id["pendulum"]["spheres"][0]["pose"]["position"]["z"] == pytest.approx(-0.27)
+
+
+# Foxglove's own typed messages (foxglove-sdk) as the referee of our JSON field names: each dict is
+# rebuilt as the SDK's message class, whose constructor rejects any field Foxglove does not have.
+def _sdk_classes():
+    import foxglove.messages as fm
+
+    return fm, {
+        "pose": fm.Pose, "position": fm.Vector3, "orientation": fm.Quaternion, "size": fm.Vector3,
+        "color": fm.Color, "colors": fm.Color, "points": fm.Point3, "timestamp": fm.Timestamp,
+        "lifetime": fm.Duration, "metadata": fm.KeyValuePair, "spheres": fm.SpherePrimitive,
+        "cylinders": fm.CylinderPrimitive, "lines": fm.LinePrimitive, "triangles": fm.TriangleListPrimitive,
+        "texts": fm.TextPrimitive, "entities": fm.SceneEntity, "transforms": fm.FrameTransform,
+        "translation": fm.Vector3, "rotation": fm.Quaternion, "arrows": fm.ArrowPrimitive, "cubes": fm.CubePrimitive,
+        "models": fm.ModelPrimitive, "deletions": fm.SceneEntityDeletion,
+    }
+
+
+def _as_sdk(key, value, fm, classes):
+    if isinstance(value, list):
+        return [_as_sdk(key, v, fm, classes) for v in value]
+    if isinstance(value, dict):
+        kw = {k: _as_sdk(k, v, fm, classes) for k, v in value.items()}
+        if key == "lines":
+            t = fm.LinePrimitiveLineType
+            kw["type"] = (t.LineStrip, t.LineLoop, t.LineList)[kw["type"]]
+        return classes[key](**kw)
+    return value
+
+
+@pytest.mark.parametrize("which", ["robot", "hollow_tiles", "varied"])
+def test_scene_updates_have_foxglove_field_names(which):
+    fm, classes = _sdk_classes()
+    if which == "robot":
+        upd = scene.robot_entities(STAMP, 0.4, 0.27)
+    else:
+        cfg = ({"name": "hollow_tiles", "tile_size_m": 0.5} if which == "hollow_tiles" else
+               {"name": "varied", "regions": [{"surface": "rubber", "normal": [1.0, 0.0], "offset": 0.0},
+                                              {"surface": "grass"}],
+                "surfaces": {"rubber": {"tile_size_m": None}, "grass": {"tile_size_m": None}}})
+        upd = scene.terrain_entities(STAMP, cfg, (-3.0, -2.0, 3.0, 2.0))
+    msg = fm.SceneUpdate(**{k: _as_sdk(k, v, fm, classes) for k, v in upd.items()})
+    assert len(msg.encode()) > 100
+
+
+def test_joint_transforms_have_foxglove_field_names():
+    fm, classes = _sdk_classes()
+    tf = {"transforms": scene.joint_transforms(STAMP, 0.4, 0.1, 0.2, 0.3, 0.4)}
+    assert len(fm.FrameTransforms(**{k: _as_sdk(k, v, fm, classes) for k, v in tf.items()}).encode()) > 50
