@@ -163,6 +163,8 @@ def run(
     multirun = multirun or jobs > 1
     if resume and not multirun:
         _fail("--resume applies to sweeps (-m): give the same overrides and hydra.sweep.dir as the first time")
+    if multirun and "live=true" in (o.lower() for o in overrides) and "live_port=0" not in overrides:
+        _fail("live=true in a sweep: its jobs cannot share one port; add live_port=0 (each job takes a free one)")
     plan = None
     try:
         if multirun:

@@ -164,12 +164,17 @@ def paper(
     seeds: int = typer.Option(1, "--seeds", "-s", min=1, help="Seeds per condition and planner (0..K-1)."),
     only: Optional[str] = typer.Option(None, "--only", help="Comma list of sweeps to run: table1,table2,varied (default all)."),
     resume: bool = typer.Option(False, "--resume", help="Into an existing --out: skip runs that are already complete."),
+    style: str = typer.Option("screen", "--style", help="Report figures: paper (IEEE column widths, for print) or screen."),
 ) -> None:
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
 
     Extra arguments are Hydra overrides applied to every run, e.g. `trajectory.t_end=10`."""
     from cli.hydra_bridge import UserError, validate
 
+    from sphere_track.report.style import STYLES
+
+    if style not in STYLES:
+        _bad(f"unknown --style {style!r} (choose: {', '.join(STYLES)})")
     extra = list(ctx.args)
     names = [n.strip() for n in only.split(",")] if only else list(PAPER_SWEEPS)
     unknown = [n for n in names if n not in PAPER_SWEEPS]
@@ -223,7 +228,7 @@ def paper(
                 err.print(f"[yellow]warning:[/] {name}: a job failed (exit {proc.returncode}), see "
                           f"{sweep_dir / 'sweep.json'} and {dest / (name + '.log')}; the other runs are reported")
     run_s = time.perf_counter() - t0
-    rep = build(dest, dest / "report") if any(dest.rglob("run.mcap")) else None
+    rep = build(dest, dest / "report", style) if any(dest.rglob("run.mcap")) else None
     total_s = time.perf_counter() - t0
     summary = {"runs_planned": total, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
                "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),

@@ -246,3 +246,10 @@ def test_taken_live_port_is_bad_input_before_the_run(tmp_path):
     assert res.returncode == 2, res.stderr
     assert f"live_port={port}" in res.stderr and "is taken" in res.stderr and "Traceback" not in res.stderr
     assert not (tmp_path / "run.mcap").exists()
+
+
+def test_live_sweep_on_one_port_is_refused(tmp_path):
+    res = subprocess.run([EXE, "run", "-m", "--live", "planner=mpc,vanmpc", "trajectory.t_end=1",
+                          f"hydra.sweep.dir={tmp_path / 's'}"], capture_output=True, text=True, env=ENV, timeout=120)
+    assert res.returncode == 2 and "live_port=0" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "s").exists()
