@@ -88,10 +88,13 @@ def _run_help() -> str:
         "  hydra.run.dir=DIR        run dir (default runs/<date>/<time>_<planner>_<terrain>_<trajectory>_<uncertainty>)",
         "  hydra.sweep.dir=DIR      sweep dir for -m",
         "  progress=false           no progress bar;  log_mcap=false  no run.mcap",
+        "  live=true (--live)       serve the run to Foxglove on ws://127.0.0.1:8765 (live_port=PORT)",
+        "  realtime=true            pace a simulation to the wall clock (to watch it live)",
         "",
         "Options:",
         "  -m, --multirun           sweep: comma lists and range(a,b) expand to one job each",
         "  -j, --jobs N             N local processes (joblib launcher); implies -m",
+        "  --live                   Foxglove live view while the run goes on (live=true)",
         "  --resume                 sweep again, skipping jobs already complete",
         "  -h, --help               show this message",
         "",
@@ -185,6 +188,7 @@ def run(
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Parallel local processes (joblib launcher); N > 1 implies -m."),
     resume: bool = typer.Option(False, "--resume", help="Sweep: skip jobs whose run dir already holds a complete run."),
     show_help: bool = typer.Option(False, "-h", "--help", help="Groups, keys and examples."),
+    live: bool = typer.Option(False, "--live", help="Serve the run to Foxglove live (live=true)."),
 ) -> None:
     if show_help:
         out.print(_run_help(), highlight=False, markup=False)
@@ -192,9 +196,12 @@ def run(
     plan = None
     try:
         overrides, hydra_args = split_hydra_flags(list(ctx.args))
+        overrides += ["live=true"] if live else []
         multirun = multirun or jobs > 1
         if resume and not multirun:
             raise UserError("--resume applies to sweeps (-m): give the same overrides and hydra.sweep.dir as the first time")
+        if multirun and "live=true" in (o.lower() for o in overrides) and "live_port=0" not in overrides:
+            raise UserError("live=true in a sweep: its jobs cannot share one port; add live_port=0 (each job takes a free one)")
         single = None
         if not multirun and not hydra_args.prints:
             single = compose(overrides, hydra_args, with_hydra=True)
@@ -287,11 +294,12 @@ def config(ctx: typer.Context) -> None:
 
 
 # --- commands that live in modules of their own register here (one line each) ---
-from sphere_track.cli import bench_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
+from sphere_track.cli import bench_cmd, layout_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
 
 report_cmd.register(app)  # report, paper
 robot_cmd.register(app)  # robot-emulator, robot-keygen
 bench_cmd.register(app)  # bench
+layout_cmd.register(app)  # layout
 
 
 def main(argv: Optional[list[str]] = None) -> None:

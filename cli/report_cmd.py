@@ -47,7 +47,7 @@ def _progress() -> Progress:
                     disable=os.environ.get("SPHERE_TRACK_NO_PROGRESS") == "1" or not err.is_terminal)
 
 
-def build(root: Path, dest: Path) -> "object":
+def build(root: Path, dest: Path, style: str = "screen") -> "object":
     """The report of root into dest, with a progress bar and one warning line per bad log."""
     from sphere_track.report.document import build_report
 
@@ -59,7 +59,7 @@ def build(root: Path, dest: Path) -> "object":
                 tasks[phase] = bar.add_task(phase, total=total)
             bar.update(tasks[phase], completed=done, total=total)
 
-        rep = build_report(root, dest, progress=step)
+        rep = build_report(root, dest, progress=step, style=style)
     for f in rep.collection.failed:  # first: a failed job is a hole in the tables
         err.print(f"[bold red]failed job:[/] {f.path}: {f.type}: {f.error}")
     for path, why in rep.collection.skipped:
@@ -89,8 +89,13 @@ def _print_paired(rep) -> None:
 def report(
     directory: Path = typer.Argument(..., help="A run dir or a sweep dir (searched recursively for run.mcap)."),
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default DIR/report)."),
+    style: str = typer.Option("screen", "--style", help="Figures: paper (IEEE column widths, TrueType fonts, for print) or screen."),
 ) -> None:
     """Rebuild the paper's tables and figures from the runs' MCAP logs: tables/, figures/, report.md, report.html."""
+    from sphere_track.report.style import STYLES
+
+    if style not in STYLES:
+        _bad(f"unknown --style {style!r} (choose: {', '.join(STYLES)})")
     from sphere_track.report.collect import find_failures, find_logs
     from sphere_track.report.document import NoRuns
 
@@ -102,7 +107,7 @@ def report(
         _bad(f"no runs (run.mcap) under {directory}")
     dest = out_dir or directory / "report"
     try:
-        rep = build(directory, dest)
+        rep = build(directory, dest, style)
     except NoRuns as exc:
         _bad(str(exc))
     except OSError as exc:
@@ -158,12 +163,17 @@ def paper(
     only: Optional[str] = typer.Option(None, "--only", help="Comma list of sweeps to run: table1,table2,varied (default all)."),
     resume: bool = typer.Option(False, "--resume", help="Into an existing --out: skip runs that are already complete."),
     add_planner: list[str] = typer.Option([], "--add-planner", help="A planner of yours to run beside the paper's (repeatable; with -cd DIR for its config)."),
+    style: str = typer.Option("screen", "--style", help="Report figures: paper (IEEE column widths, for print) or screen."),
 ) -> None:
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
 
     Extra arguments are Hydra overrides applied to every run, e.g. `trajectory.t_end=10`."""
     from sphere_track.cli.hydra_bridge import UserError, split_hydra_flags, validate
 
+    from sphere_track.report.style import STYLES
+
+    if style not in STYLES:
+        _bad(f"unknown --style {style!r} (choose: {', '.join(STYLES)})")
     try:
         extra, hydra_args = split_hydra_flags(list(ctx.args))
     except UserError as exc:
@@ -223,7 +233,7 @@ def paper(
                 err.print(f"[yellow]warning:[/] {name}: a job failed (exit {proc.returncode}), see "
                           f"{sweep_dir / 'sweep.json'} and {dest / (name + '.log')}; the other runs are reported")
     run_s = time.perf_counter() - t0
-    rep = build(dest, dest / "report") if any(dest.rglob("run.mcap")) else None
+    rep = build(dest, dest / "report", style) if any(dest.rglob("run.mcap")) else None
     total_s = time.perf_counter() - t0
     summary = {"runs_planned": total, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
                "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),

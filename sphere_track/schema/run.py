@@ -3,9 +3,9 @@ cross-checks that span groups — the only checks no field type can express."""
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Annotated, Optional
 
-from pydantic import model_validator
+from pydantic import Field, model_validator
 
 from sphere_track.schema.backend import Backend
 from sphere_track.schema.controller import Controller
@@ -39,6 +39,9 @@ class RunConfig(Schema):
     initial_pose: Optional[vec(Finite, 3)] = None  # [X, Y, phi]; None: the reference's start, heading 0
     progress: bool = True
     log_mcap: bool = True
+    live: bool = False  # serve the run to Foxglove over WebSocket on loopback
+    live_port: Annotated[int, Field(ge=0, le=65535)] = 8765  # 0: any free port
+    realtime: bool = False  # pace a simulation to the wall clock
 
     @model_validator(mode="after")
     def _planner_rate_is_a_multiple_of_the_control_rate(self):
@@ -64,4 +67,15 @@ class RunConfig(Schema):
         if self.controller.htsmc.mu >= mu_max:
             raise ValueError(f"controller.htsmc.mu must be < b_beta/b_r = {mu_max:.3g} so the roll gain "
                              f"cannot vanish (got {self.controller.htsmc.mu})")
+        return self
+
+    @model_validator(mode="after")
+    def _live_port_free(self):
+        """A taken live port is the user's to fix: say so before the run, in one line."""
+        if self.live and self.live_port:
+            from sphere_track.log.live import port_taken
+
+            why = port_taken(self.live_port)
+            if why:
+                raise ValueError(f"live_port={self.live_port}: {why}; choose another port, or live_port=0 for any free one")
         return self
