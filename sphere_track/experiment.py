@@ -165,6 +165,60 @@ def summarize(c: Components, rec: Records, wall_s: float, complete: bool) -> dic
     return {k: out[k] for k in METRIC_KEYS}
 
 
+class ClosedLoop:
+    """Fig. 6's loop one planner period at a time: :meth:`reset` puts the robot at the initial
+    pose, :meth:`step` applies one planner output for a planner period of bottom-controller
+    substeps (50 Hz) and returns the observation at the next planner tick. Records and the log
+    grow exactly as in :func:`run`, which is this object driven by the config's planner; the
+    Gymnasium environment (``sphere_track.gym``) drives it with a policy's command instead.
+    The caller owns the backend's lifetime (``c.backend.close()``)."""
+
+    def __init__(self, c: Components, log=None) -> None:
+        self.c = c
+        self.log = log if log is not None else _NullLog()
+        self.n_sub = int(round(c.planner.dt_s / c.control_dt_s))
+        self.n_plan = int(math.ceil(c.trajectory.t_end / c.planner.dt_s - 1e-9))
+        self.records = Records()
+        self.k = 0  # planner steps taken
+        self.obs: Observation | None = None
+
+    @property
+    def done(self) -> bool:
+        """The trajectory's end is reached (n_plan planner periods applied)."""
+        return self.k >= self.n_plan
+
+    def reset(self) -> Observation:
+        """Fresh records, the reference path logged, the backend at the initial pose."""
+        self.records = Records()
+        self.k = 0
+        self.log.reference_path(0.0, self.c.trajectory.x_ref(np.arange(0.0, self.c.trajectory.t_end, 0.1)))
+        self.obs = self.c.backend.reset(self.c.initial_pose)
+        return self.obs
+
+    def step(self, out: PlannerOutput, step_ms: float = 0.0) -> Observation:
+        """Apply the planner output ``out`` (computed from :attr:`obs` in ``step_ms``) through the
+        Δu module and the bottom controllers for one planner period; the next observation."""
+        c, log, rec, obs = self.c, self.log, self.records, self.obs
+        if obs is None:
+            raise RuntimeError("ClosedLoop.step before reset")
+        du_true = c.du_module.true_du(out.command)          # Fig. 12: what the planner never sees
+        command = c.du_module.apply(out.command)            # u − Δu reaches the bottom controllers
+        rec.plan(obs.t_s, out, step_ms)
+        _log_plan(log, obs, out, du_true, step_ms)
+        for _ in range(self.n_sub):                         # HSMC + HTSMC, 50 Hz
+            tau = c.controllers.torque(obs.q, obs.qdot, command)
+            ref = c.trajectory.x_ref(obs.t_s)
+            _log_sample(log, obs, ref, tau, rec.region[-1] if rec.region else None)
+            rec.sample(obs, ref, tau, out, du_true)
+            obs = c.backend.apply(tau, c.control_dt_s)      # plant (or robot) over 20 ms
+        link = c.backend.stats()
+        if link:
+            log.scalars("/link/stats", obs.t_s, link)
+        self.obs = obs
+        self.k += 1
+        return obs
+
+
 def run(
     c: Components,
     log=None,
@@ -176,43 +230,26 @@ def run(
     re-raised, so the caller writes what there is and exits with its code. ``should_stop`` is
     polled once per planner step: a stop request (Ctrl-C, SIGTERM) is honoured between steps,
     because a signal that lands inside IPOPT is swallowed by CasADi as a failed solve."""
-    log = log if log is not None else _NullLog()
-    rec = Records()
+    loop = ClosedLoop(c, log)
     wall0 = time.perf_counter()
-    planner_dt = c.planner.dt_s
-    n_sub = int(round(planner_dt / c.control_dt_s))
-    n_plan = int(math.ceil(c.trajectory.t_end / planner_dt - 1e-9))
-    log.reference_path(0.0, c.trajectory.x_ref(np.arange(0.0, c.trajectory.t_end, 0.1)))
     try:
-        obs = c.backend.reset(c.initial_pose)
+        obs = loop.reset()
         c.planner.reset(obs)
-        for k in range(n_plan):
+        while not loop.done:
             if should_stop is not None and should_stop():
                 raise KeyboardInterrupt
             t0 = time.perf_counter()
-            out = c.planner.step(obs, k)                       # instruction planner, 10 Hz
+            out = c.planner.step(obs, loop.k)                  # instruction planner, 10 Hz
             step_ms = (time.perf_counter() - t0) * 1000.0
-            du_true = c.du_module.true_du(out.command)          # Fig. 12: what the planner never sees
-            command = c.du_module.apply(out.command)            # u − Δu reaches the bottom controllers
-            rec.plan(obs.t_s, out, step_ms)
-            _log_plan(log, obs, out, du_true, step_ms)
-            for _ in range(n_sub):                              # HSMC + HTSMC, 50 Hz
-                tau = c.controllers.torque(obs.q, obs.qdot, command)
-                ref = c.trajectory.x_ref(obs.t_s)
-                _log_sample(log, obs, ref, tau, rec.region[-1] if rec.region else None)
-                rec.sample(obs, ref, tau, out, du_true)
-                obs = c.backend.apply(tau, c.control_dt_s)      # plant (or robot) over 20 ms
-            link = c.backend.stats()
-            if link:
-                log.scalars("/link/stats", obs.t_s, link)
+            obs = loop.step(out, step_ms)
             if progress is not None:
                 progress(obs.t_s)
     except (KeyboardInterrupt, LinkLost) as exc:
-        exc.result = RunResult(summarize(c, rec, time.perf_counter() - wall0, False), rec)
+        exc.result = RunResult(summarize(c, loop.records, time.perf_counter() - wall0, False), loop.records)
         raise
     finally:
         c.backend.close()
-    return RunResult(summarize(c, rec, time.perf_counter() - wall0, True), rec)
+    return RunResult(summarize(c, loop.records, time.perf_counter() - wall0, True), loop.records)
 
 
 def write_metrics(path: Path, result_metrics: dict) -> None:
