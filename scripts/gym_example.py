@@ -1,0 +1,62 @@
+"""Drive SphereTrack-v0 with a random policy, then with the config's MPC planner as the policy.
+
+    python scripts/gym_example.py                       # flat floor, sine, 10 s
+    python scripts/gym_example.py terrain=grass seed=3  # any `sphere-track run` override
+    python scripts/gym_example.py --log-dir runs/gym    # one Foxglove-ready run dir per episode
+
+The MPC episode gives the same d_m as `sphere-track run planner=mpc` with the same overrides.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium
+
+import sphere_track.gym  # noqa: F401  (registers SphereTrack-v0)
+from sphere_track.gym import PlannerPolicy
+from sphere_track.schema import ConfigError
+
+
+def episode(env: gymnasium.Env, policy, seed: int) -> tuple[float, int, dict]:
+    """Undiscounted return, steps, and the episode's metrics (info["metrics"] of the last step)."""
+    obs, info = env.reset(seed=seed)
+    if hasattr(policy, "reset"):
+        policy.reset(obs, info)
+    total, steps = 0.0, 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        total, steps = total + reward, steps + 1
+        if terminated or truncated:
+            return total, steps, info["metrics"]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("overrides", nargs="*", help="Hydra overrides, as for `sphere-track run`")
+    ap.add_argument("--seed", type=int, default=0, help="the episodes' seed (the terrain disturbance)")
+    ap.add_argument("--log-dir", default=None, help="write each episode's run.mcap and metrics.json here")
+    args = ap.parse_args()
+    overrides = ["terrain=flat", "trajectory.t_end=10", *args.overrides, "planner=mpc"]
+    try:
+        env = gymnasium.make("SphereTrack-v0", overrides=overrides, log_dir=args.log_dir,
+                             policy_name="random")
+    except ConfigError as exc:
+        print(f"error: {exc}")
+        return 2
+    try:
+        space = env.action_space
+        space.seed(args.seed)
+        ret, n, m = episode(env, lambda obs, info: space.sample(), args.seed)
+        print(f"random policy: return {ret:9.3f}   d_m {m['d_m']:.4f} m   (-return / steps = {-ret / n:.4f})")
+
+        env.unwrapped.policy_name = "mpc-policy"  # labels the next episode's log
+        ret, n, m = episode(env, PlannerPolicy(env.unwrapped.planner), args.seed)
+        print(f"MPC policy:    return {ret:9.3f}   d_m {m['d_m']:.4f} m   (-return / steps = {-ret / n:.4f})")
+    finally:
+        env.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
