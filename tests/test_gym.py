@@ -60,6 +60,8 @@ def test_check_env_passes_and_spaces_are_as_documented():
     np.testing.assert_allclose(obs[layout.ref_poses].reshape(16, 3), traj.x_ref(0.1 * np.arange(16)))
     np.testing.assert_allclose(obs[layout.ref_inputs].reshape(16, 2), traj.u_ref(0.1 * np.arange(16)))
     assert info["k"] == 0 and info["t_s"] == 0.0
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.0]))
     env.close()
 
 
@@ -83,8 +85,12 @@ def test_a_seeded_reset_reproduces_the_episode_and_the_seed_is_the_terrains():
     env.close()
 
 
-def test_the_mpc_planner_as_policy_gives_the_d_m_of_sphere_track_run(cli, tmp_path):
-    overrides = ["planner=mpc", "trajectory.t_end=3", "terrain=grass"]
+@pytest.mark.parametrize("planner, terrain, uncertainty", [
+    ("mpc", "grass", "none"),      # the check
+    ("vanmpc", "flat", "dv02"),    # learns from the measured inputs; commands leave the box by Δû
+])
+def test_the_mpc_planner_as_policy_gives_the_d_m_of_sphere_track_run(cli, tmp_path, planner, terrain, uncertainty):
+    overrides = [f"planner={planner}", "trajectory.t_end=3", f"terrain={terrain}", f"uncertainty={uncertainty}"]
     code, _, err = cli("run", *overrides, "seed=1", "log_mcap=false", f"hydra.run.dir={tmp_path / 'run'}")
     assert code == 0, err
     run_metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())

@@ -3,10 +3,15 @@ the agent.
 
 **Action** ``[v_d, q_rd]`` (m/s, rad), float64, once per planner period (0.1 s, 10 Hz): the
 planner's command. The Box is the planner config's input box ``[u_min, u_max]`` (16d, shared by
-every planner: ``[0, -0.35]`` to ``[1.0, 0.35]`` by default); an action outside it is clipped to
-it. The artificial Δu of the ``uncertainty`` config (Fig. 12) is applied to it, then HSMC and
-HTSMC turn it into torques at 50 Hz for ``n_sub = 5`` plant intervals of 20 ms, exactly as in
-``sphere-track run`` (the same :class:`sphere_track.experiment.ClosedLoop`).
+every planner: ``[0, -0.35]`` to ``[1.0, 0.35]`` by default), the range a policy should command.
+The environment does not clip: AN-MPC and VAN-MPC bound the *effective* input u − Δû, so their
+commands leave the box by their estimate, and ``sphere-track run`` passes them on as they are;
+the bottom controllers' torque limits and HTSMC's reachable lean bound what the plant gets.
+Wrap the environment in ``gymnasium.wrappers.ClipAction`` to clip a learner's actions; a
+non-finite action is a ValueError. The artificial Δu of the ``uncertainty`` config (Fig. 12) is
+applied to the action, then HSMC and HTSMC turn it into torques at 50 Hz for ``n_sub = 5`` plant
+intervals of 20 ms, exactly as in ``sphere-track run`` (the same
+:class:`sphere_track.experiment.ClosedLoop`).
 
 **Observation**, float64, ``13 + 5·W`` values (``W = reference_window``, default 16 — the
 MPC's N + 1 = 16 reference poses over its 1.5 s horizon), at the planner tick t_k = 0.1 k:
@@ -199,8 +204,9 @@ class SphereTrackEnv(gymnasium.Env):
             raise RuntimeError("SphereTrack-v0: call reset() before step()")
         if loop.done:
             raise RuntimeError("SphereTrack-v0: the episode is over (truncated); call reset()")
-        command = np.clip(np.asarray(action, dtype=np.float64).reshape(2), self.action_space.low,
-                          self.action_space.high)
+        command = np.array(action, dtype=np.float64).reshape(2)  # a copy: the caller keeps its array
+        if not np.all(np.isfinite(command)):
+            raise ValueError(f"SphereTrack-v0: the action must be finite (got {command.tolist()})")
         obs = loop.step(self._external(command, loop.obs))
         rec = loop.records
         pose = np.asarray(rec.pose[-loop.n_sub:])[:, :2]
