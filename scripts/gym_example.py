@@ -10,6 +10,7 @@ The MPC episode gives the same d_m as `sphere-track run planner=mpc` with the sa
 from __future__ import annotations
 
 import argparse
+import sys
 
 import gymnasium
 
@@ -42,7 +43,7 @@ def main() -> int:
         env = gymnasium.make("SphereTrack-v0", overrides=overrides, log_dir=args.log_dir,
                              policy_name="random")
     except ConfigError as exc:
-        print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
         space = env.action_space

@@ -4,11 +4,14 @@ a policy reproducing `sphere-track run`, one-line config errors, and MCAP logs a
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import warnings
 
 import gymnasium
 import numpy as np
 import pytest
+from conftest import ENV, REPO
 from gymnasium.utils.env_checker import check_env
 
 import sphere_track.gym  # noqa: F401  (registers SphereTrack-v0)
@@ -122,6 +125,8 @@ def test_episodes_log_run_dirs_that_read_back(tmp_path):
     env.reset()  # a second episode, left after two steps
     env.step(env.action_space.sample())
     env.step(env.action_space.sample())
+    so_far = env.unwrapped.metrics()
+    assert so_far["complete"] is False and so_far["sim_time_s"] == pytest.approx(0.2)
     env.close()
     done, cut = tmp_path / "episode-0000", tmp_path / "episode-0001"
     m = json.loads((done / "metrics.json").read_text())
@@ -138,3 +143,17 @@ def test_episodes_log_run_dirs_that_read_back(tmp_path):
     m_cut = json.loads((cut / "metrics.json").read_text())
     assert m_cut["complete"] is False
     assert len(read_run(cut / "run.mcap").topics["/robot/pose"]) == 10
+
+
+def test_the_example_script_drives_both_policies(tmp_path):
+    script = REPO / "scripts" / "gym_example.py"
+    res = subprocess.run([sys.executable, str(script), "trajectory.t_end=1", "--log-dir", str(tmp_path)],
+                         capture_output=True, text=True, timeout=240, env=ENV)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    assert [ln.split(":")[0] for ln in lines] == ["random policy", "MPC policy"], res.stdout
+    labels = [json.loads((tmp_path / f"episode-000{i}" / "metrics.json").read_text())["planner"] for i in (0, 1)]
+    assert labels == ["random", "mpc-policy"]
+    bad = subprocess.run([sys.executable, str(script), "terrain=nope"], capture_output=True, text=True,
+                         timeout=120, env=ENV)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "unknown terrain 'nope'" in bad.stderr
