@@ -119,6 +119,18 @@ def test_a_bad_override_is_one_line_before_anything_is_built(override, message, 
     assert message in str(exc.value) and "\n" not in str(exc.value)
 
 
+def test_a_users_config_dir_joins_the_packaged_groups(tmp_path):
+    (tmp_path / "planner").mkdir()
+    (tmp_path / "planner" / "mympc.yaml").write_text(
+        "defaults:\n  - shared/mpc@_here_\n  - _self_\nname: mympc\nkind: mpc\nhorizon: 12\n")
+    env = make("planner=mympc", "trajectory.t_end=1", config_dirs=tmp_path)
+    assert env.unwrapped.config["planner"]["horizon"] == 12
+    assert env.unwrapped.planner._rh.N == 12
+    env.close()
+    with pytest.raises(ConfigError, match="no such directory"):
+        make(config_dirs=[tmp_path / "missing"])
+
+
 def test_episodes_log_run_dirs_that_read_back(tmp_path):
     env = make(*SHORT, log_dir=tmp_path, policy_name="random")
     _, rewards, info = rollout(env, random_policy(env, 0), seed=2)

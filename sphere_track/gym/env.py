@@ -116,7 +116,7 @@ def compose_config(overrides: Sequence[str] = (), config_dirs: Sequence[str | Pa
 
     if isinstance(overrides, str):
         raise ConfigError(f"overrides must be a list of strings such as ['terrain=grass'] (got {overrides!r})")
-    dirs = [str(d) for d in config_dirs]
+    dirs = [str(config_dirs)] if isinstance(config_dirs, (str, Path)) else [str(d) for d in config_dirs]
     for d in dirs:
         if not Path(d).is_dir():
             raise ConfigError(f"config dir {d}: no such directory")
