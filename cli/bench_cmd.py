@@ -22,7 +22,7 @@ err = Console(stderr=True)
 
 
 def _compose(overrides: list[str]) -> dict:
-    from sphere_track.cli.hydra_bridge import compose, to_plain
+    from sphere_track.compose import compose, to_plain
 
     return to_plain(compose(overrides))
 
@@ -92,7 +92,7 @@ def bench(
     """Time every planner, the do-mpc peer and the closed loop; print a table and write bench.json."""
     from sphere_track.bench.runner import bench as run_bench
 
-    from sphere_track.cli.hydra_bridge import UserError
+    from sphere_track.compose import UserError
 
     try:  # before minutes of measuring: a bench.json that cannot be written loses them all
         out_path.parent.mkdir(parents=True, exist_ok=True)

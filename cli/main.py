@@ -15,7 +15,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from sphere_track.cli.hydra_bridge import (
+from sphere_track.compose import (
     PRIMARY_CONFIG,
     HydraArgs,
     UserError,

@@ -123,7 +123,7 @@ def report(
 
 
 def _sweep_params(name: str) -> dict[str, str]:
-    from sphere_track.cli.hydra_bridge import experiment_sweep
+    from sphere_track.compose import experiment_sweep
 
     return experiment_sweep(name)
 
@@ -131,7 +131,7 @@ def _sweep_params(name: str) -> dict[str, str]:
 def _plan(name: str, extra: list[str], add_planners: list[str] | None = None) -> tuple[list[str], int, list[str]]:
     """Overrides for one sweep, its number of jobs, and the terrains left out because conf/terrain
     lacks them (another part of the project may not have written them yet)."""
-    from sphere_track.cli.hydra_bridge import group_choices, sweep_jobs
+    from sphere_track.compose import group_choices, sweep_jobs
 
     params = _sweep_params(name)
     if add_planners and "planner" in params:  # the user's planners beside the paper's
@@ -168,7 +168,7 @@ def paper(
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
 
     Extra arguments are Hydra overrides applied to every run, e.g. `trajectory.t_end=10`."""
-    from sphere_track.cli.hydra_bridge import UserError, split_hydra_flags, validate
+    from sphere_track.compose import UserError, split_hydra_flags, validate
 
     from sphere_track.report.style import STYLES
 

@@ -280,7 +280,7 @@ def plan(overrides: list[str], hydra_args=None) -> Plan:
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from omegaconf import OmegaConf
 
-    from sphere_track.cli.hydra_bridge import compose, sweep_jobs
+    from sphere_track.compose import compose, sweep_jobs
 
     # A sweep value (a,b / range()) cannot be composed; its first job's value composes the same
     # config tree, which is all that is read here (sweeper params, sweep dir, launcher).

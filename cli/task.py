@@ -14,7 +14,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from sphere_track.cli.hydra_bridge import to_plain
+from sphere_track.compose import to_plain
 
 log = logging.getLogger("sphere_track")
 

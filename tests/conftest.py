@@ -58,7 +58,7 @@ def nothing_heavy(monkeypatch):
 
 def plain_config(*overrides: str) -> dict:
     """The composed config of these overrides as plain data (what sphere_track.schema checks)."""
-    from sphere_track.cli.hydra_bridge import compose, to_plain
+    from sphere_track.compose import compose, to_plain
 
     return to_plain(compose(list(overrides)))
 

@@ -42,7 +42,7 @@ def _chromium() -> str:
 @pytest.fixture(scope="module")
 def report(tmp_path_factory) -> Path:
     """A report of two real 3 s runs (MPC and VAN-MPC, Δv = 0.2v), built in-process."""
-    from sphere_track.cli.hydra_bridge import compose, to_plain
+    from sphere_track.compose import compose, to_plain
     from sphere_track.experiment import build, run, write_metrics
     from sphere_track.log import RunLogWriter
     from sphere_track.report.document import build_report

@@ -78,7 +78,7 @@ def test_config_command_checks_too(cli, nothing_heavy):
 
 
 def _plain(*overrides: str) -> dict:
-    from sphere_track.cli.hydra_bridge import compose, to_plain
+    from sphere_track.compose import compose, to_plain
 
     return to_plain(compose(list(overrides)))
 

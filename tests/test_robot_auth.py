@@ -326,7 +326,7 @@ class TappedEmulator(BridgeEmulator):
 
 @pytest.fixture(scope="module")
 def sim_plant():
-    from sphere_track.cli.hydra_bridge import compose, to_plain
+    from sphere_track.compose import compose, to_plain
     from sphere_track.backends.sim import make_sim_backend
     from sphere_track.model.params import RobotParams
 

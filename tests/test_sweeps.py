@@ -84,7 +84,7 @@ def test_covering_holds_every_value_once():
 
 
 def test_launcher_configs_compose():
-    from sphere_track.cli.hydra_bridge import compose
+    from sphere_track.compose import compose
 
     slurm = compose(["hydra/launcher=slurm"], with_hydra=True)
     local = compose(["hydra/launcher=local"], with_hydra=True)

@@ -1,5 +1,6 @@
-"""Where the CLI meets Hydra: the packaged configs, Hydra's own flags, composing and validating a
-config before anything is written, and expanding a multirun's sweep.
+"""Composing a run's config with Hydra, for the CLI and the Gymnasium environment alike: the
+packaged configs, Hydra's own flags, composing and checking a config before anything is written,
+and expanding a multirun's sweep. App-level code (it imports Hydra); the loop below it does not.
 
 The configs ship inside the package (``conf/`` installs as ``sphere_track.conf``), so Hydra finds
 them as ``pkg://sphere_track.conf`` from any directory. A user adds config dirs of their own with
