@@ -2,10 +2,11 @@
 (the paper's whole experiment set, then its report).
 
 `paper` runs each of the paper's sweeps (conf/experiment/table1, table2, varied) as its own Hydra
-multirun with the joblib launcher in a child process: one process per job, no shared state, and a
-job that fails leaves the others running (Hydra raises only after the whole batch).  The sweeps
-are run one after the other because the paper's set is a union of three Cartesian products and
-Hydra's basic sweeper sweeps one product.  One display (``cli.sweep.SweepMonitor``) counts the
+multirun in a child process, with the joblib launcher (or, with ``--launcher slurm``, as one
+SLURM array job per sweep): one process per job, no shared state, and a job that fails leaves the
+others running (Hydra raises only after the whole batch).  The sweeps are run one after the other
+because the paper's set is a union of three Cartesian products and Hydra's basic sweeper sweeps
+one product.  One display (``cli.sweep.SweepMonitor``) counts the
 jobs done, running and failed across the three, with the time left; with ``--seeds K`` the report
 adds mean ± 95 % t-intervals over seeds and the paired VAN-MPC comparison on d_m.
 """
@@ -34,6 +35,7 @@ EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 
 PAPER_SWEEPS = ("table1", "table2", "varied")
+PAPER_LAUNCHERS = ("joblib", "slurm", "local")  # hydra/launcher options: local processes, a SLURM cluster, submitit's local mode
 
 
 def _bad(message: str) -> None:
@@ -159,6 +161,9 @@ def paper(
     seeds: int = typer.Option(1, "--seeds", "-s", min=1, help="Seeds per condition and planner (0..K-1)."),
     only: Optional[str] = typer.Option(None, "--only", help="Comma list of sweeps to run: table1,table2,varied (default all)."),
     resume: bool = typer.Option(False, "--resume", help="Into an existing --out: skip runs that are already complete."),
+    launcher: str = typer.Option("joblib", "--launcher", help="joblib: --jobs local processes; slurm: one SLURM array "
+                                 "job per sweep (conf/hydra/launcher/slurm.yaml; its keys as extra arguments, e.g. "
+                                 "hydra.launcher.partition=cpu); local: submitit's local mode."),
 ) -> None:
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
 
@@ -170,6 +175,8 @@ def paper(
     unknown = [n for n in names if n not in PAPER_SWEEPS]
     if unknown:
         _bad(f"unknown sweep '{unknown[0]}' (choose from: {', '.join(PAPER_SWEEPS)})")
+    if launcher not in PAPER_LAUNCHERS:
+        _bad(f"unknown launcher '{launcher}' (choose from: {', '.join(PAPER_LAUNCHERS)})")
     dest = out_dir or Path("runs") / f"paper-{dt.datetime.now():%Y-%m-%d_%H-%M-%S}"
     seed_override = [f"seed=range(0,{seeds})"] if seeds > 1 else ["seed=0"]
     plans = []
@@ -189,7 +196,8 @@ def paper(
         _bad("nothing to run (no sweep has its terrains in conf/terrain)")
     dest.mkdir(parents=True, exist_ok=True)
     total = sum(n for _, _, n in plans)
-    out.print(f"paper: {total} runs on {jobs} processes into {dest}")
+    where = f"{jobs} processes" if launcher == "joblib" else f"the {launcher} launcher"
+    out.print(f"paper: {total} runs on {where} into {dest}")
     t0 = time.perf_counter()
     failed: list[str] = []
     env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
@@ -197,12 +205,16 @@ def paper(
 
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     # One display for the whole set, fed by the run dirs every child's workers write into.
-    with SweepMonitor([dest / name for name, _, _ in plans], total, resume, err, label="paper", enabled=show):
+    # On SLURM the counts of pending/running/done come from the cluster (the sweeps' submitit folders).
+    roots = [dest / name / ".submitit" for name, _, _ in plans] if launcher == "slurm" else None
+    launch = ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}"] if launcher == "joblib" else [f"hydra/launcher={launcher}"]
+    with SweepMonitor([dest / name for name, _, _ in plans], total, resume, err, label="paper", enabled=show,
+                      cluster_roots=roots):
         for name, overrides, n in plans:
             sweep_dir = dest / name
             cmd = [sys.executable, "-m", "cli.main", "run", "-m", *(["--resume"] if resume else []),
                    f"experiment={name}", f"hydra.sweep.dir={sweep_dir}",
-                   "hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}",
+                   *launch,
                    *overrides, *seed_override, *extra]
             with open(dest / f"{name}.log", "w") as log:
                 proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
@@ -220,7 +232,7 @@ def paper(
     run_s = time.perf_counter() - t0
     rep = build(dest, dest / "report") if any(dest.rglob("run.mcap")) else None
     total_s = time.perf_counter() - t0
-    summary = {"runs_planned": total, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
+    summary = {"runs_planned": total, "launcher": launcher, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
                "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),
                "total_wall_s": round(total_s, 1),
                "runs_reported": len(rep.collection.runs) if rep else 0}

@@ -7,15 +7,25 @@ be told anything in memory; it reads the run dirs instead.  A job's state follow
 an earlier invocation into the same sweep dir are told apart from this one's work (with
 ``--resume`` those are the skipped jobs).
 
-The pure part (``classify``, ``time_left_s``, ``Counts``) is separate from the file scanning and
-from the Rich display, so the estimate can be tested without a sweep.
+On a SLURM cluster (``hydra/launcher=slurm``) the files alone cannot tell a job waiting in the
+queue from one not yet submitted, nor see a job the cluster cancelled or killed: there the counts of
+pending, running and finished jobs come from the cluster itself (``squeue`` and ``sacct`` over the
+array jobs submitit recorded under the sweep's ``.submitit/``), and the files add which finished
+jobs failed or were skipped.
+
+The pure parts (``classify``, ``time_left_s``, ``Counts``, ``expand_task_ids``, ``parse_states``,
+``tally``, ``merge``) are separate from the file scanning, the cluster commands and the Rich
+display, so they can be tested without a sweep or a cluster.
 """
 
 from __future__ import annotations
 
 import json
+import re
+import subprocess
 import threading
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -48,6 +58,7 @@ class Counts:
     skipped: int = 0
     failed: int = 0
     running: int = 0
+    queued: int | None = None   # pending as the cluster counts them (queued or not yet submitted); None = not known
 
     @property
     def finished(self) -> int:
@@ -55,6 +66,8 @@ class Counts:
 
     @property
     def pending(self) -> int:
+        if self.queued is not None:
+            return self.queued
         return max(self.total - self.finished - self.running, 0)
 
 
@@ -91,6 +104,140 @@ def time_left_s(c: Counts, elapsed_s: float) -> float | None:
     if worked == 0:
         return None
     return elapsed_s / worked * (c.total - c.finished)
+
+
+# --- the cluster's view: SLURM array jobs --------------------------------------------------
+
+# Job states as squeue/sacct print them (sbatch(1), "JOB STATE CODES"), by what they mean for a sweep.
+PENDING_STATES = frozenset({"PENDING", "CONFIGURING", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED",
+                            "RESV_DEL_HOLD", "RESIZING", "SPECIAL_EXIT"})
+RUNNING_STATES = frozenset({"RUNNING", "COMPLETING", "SIGNALING", "STAGE_OUT", "SUSPENDED", "STOPPED"})
+# Every other state is final; all but COMPLETED mean the cluster ended the job before it returned
+# (CANCELLED, TIMEOUT, FAILED, OUT_OF_MEMORY, NODE_FAIL, PREEMPTED, BOOT_FAIL, DEADLINE, ...).
+
+_TASK_RANGE = re.compile(r"^(\d+)_\[([^\]]+)\]$")
+
+
+def expand_task_ids(job_id: str) -> list[str]:
+    """One id per array task: ``"12_[0-2,5%2]"`` (sacct's way of printing tasks still pending,
+    ``%2`` the array's throttle) → ``["12_0", "12_1", "12_2", "12_5"]``; other ids as they are."""
+    m = _TASK_RANGE.match(job_id.strip())
+    if not m:
+        return [job_id.strip()]
+    base, spec = m.group(1), m.group(2).split("%", 1)[0]
+    out = []
+    for part in spec.split(","):
+        lo, _, hi = part.partition("-")
+        out += [f"{base}_{i}" for i in range(int(lo), int(hi or lo) + 1)]
+    return out
+
+
+def parse_states(text: str) -> dict[str, str]:
+    """``ID|STATE`` lines (``sacct -P -o JobID,State``, ``squeue -o %i|%T``) → task id → state.
+    sacct writes a cancel as ``CANCELLED by 0``: the first word is the state."""
+    out: dict[str, str] = {}
+    for line in text.splitlines():
+        job_id, sep, state = line.partition("|")
+        if not sep or not state.strip():
+            continue
+        for task in expand_task_ids(job_id):
+            out[task] = state.split()[0].rstrip("+").upper()
+    return out
+
+
+@dataclass(frozen=True)
+class ClusterCounts:
+    pending: int = 0
+    running: int = 0
+    completed: int = 0
+    ended: int = 0                 # final, but not COMPLETED: the cluster stopped the job
+    states: tuple = ()             # (state, n) pairs, for the summary
+
+    @property
+    def known(self) -> int:
+        return self.pending + self.running + self.completed + self.ended
+
+
+def tally(states: dict[str, str]) -> ClusterCounts:
+    """The array tasks' states summed up (array parents without a task index are left out when
+    their tasks are listed: sacct may print both)."""
+    arrays = {k.split("_", 1)[0] for k in states if "_" in k}
+    tasks = {k: v for k, v in states.items() if "_" in k or k not in arrays}
+    by_state = Counter(tasks.values())
+    pending = sum(n for s, n in by_state.items() if s in PENDING_STATES)
+    running = sum(n for s, n in by_state.items() if s in RUNNING_STATES)
+    completed = by_state.get("COMPLETED", 0)
+    ended = sum(by_state.values()) - pending - running - completed
+    return ClusterCounts(pending, running, completed, ended, tuple(sorted(by_state.items())))
+
+
+def merge(files: Counts, cluster: ClusterCounts, total: int) -> Counts:
+    """The progress counts with the cluster's word on pending, running and finished.
+
+    A job that raised is COMPLETED for SLURM (Hydra catches the error in the job and submitit
+    returns it), so the files tell which finished jobs failed (failed.json) or were skipped
+    (``--resume``: already complete); a job the cluster ended (cancelled, timed out, killed) is
+    failed.  Jobs not yet submitted count as pending."""
+    finished = cluster.completed + cluster.ended
+    failed = min(files.failed + cluster.ended, finished)
+    skipped = min(files.skipped, finished - failed)
+    done = finished - failed - skipped
+    queued = cluster.pending + max(total - cluster.known, 0)
+    return Counts(total=total, done=done, skipped=skipped, failed=failed, running=cluster.running,
+                  queued=queued)
+
+
+_JOB_DIR = re.compile(r"^(\d+)(?:_\d+)?$")
+
+
+def submitted_jobs(roots: list[Path], since: float) -> list[str]:
+    """The SLURM job ids submitit recorded in these folders (its ``%j`` subdirs: ``12`` for an
+    array, ``12_3`` for its task 3) that were made at or after `since`: this invocation's jobs,
+    not an earlier one's that ``--resume`` follows."""
+    ids: set[str] = set()
+    for root in roots:
+        try:
+            entries = list(root.iterdir())
+        except OSError:
+            continue
+        for e in entries:
+            m = _JOB_DIR.match(e.name)
+            t = _mtime(e)
+            if m and e.is_dir() and t is not None and t >= since:
+                ids.add(m.group(1))
+    return sorted(ids, key=int)
+
+
+def _query(cmd: list[str]) -> str | None:
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return res.stdout if res.returncode == 0 else None
+
+
+def cluster_states(job_ids: list[str]) -> dict[str, str] | None:
+    """Task id → state for these jobs: sacct for every task the controller has recorded, then
+    squeue (fresher for queued and running tasks) on top; None if neither command answers (no
+    SLURM client here, or the controller is down)."""
+    if not job_ids:
+        return {}
+    ids = ",".join(job_ids)
+    acct = _query(["sacct", "-n", "-X", "-P", "-j", ids, "-o", "JobID,State"])
+    queue = _query(["squeue", "-h", "-r", "-j", ids, "-o", "%i|%T"])
+    if acct is None and queue is None:
+        return None
+    states = parse_states(acct or "")
+    states.update(parse_states(queue or ""))
+    return states
+
+
+def cluster_tally(roots: list[Path], since: float) -> tuple[list[str], ClusterCounts] | None:
+    """This invocation's SLURM jobs under `roots` and their tasks' states; None when the cluster
+    does not answer."""
+    ids = submitted_jobs(roots, since)
+    states = cluster_states(ids)
+    return None if states is None else (ids, tally(states))
 
 
 # --- reading run dirs -----------------------------------------------------------------------
@@ -150,19 +297,34 @@ class Summary:
     wall_s: float = 0.0
     launcher: str = ""
     overrides: list[str] = field(default_factory=list)
+    cluster: dict | None = None   # SLURM: {"jobs": [array job ids], "states": {state: n tasks}}
 
     @property
     def ok(self) -> bool:
         return not self.failed and len(self.done) + len(self.skipped) >= self.total
 
 
+def _ended_note(cluster: ClusterCounts | None) -> str:
+    """What the cluster says about jobs it ended, e.g. " (cluster: 2 CANCELLED)"."""
+    if cluster is None:
+        return ""
+    ended = [f"{n} {state}" for state, n in cluster.states
+             if state not in PENDING_STATES | RUNNING_STATES and state != "COMPLETED"]
+    return f" (cluster: {', '.join(ended)})" if ended else ""
+
+
 def summarize(sweep_dir: Path, total: int, since: float, resume: bool, wall_s: float,
-              launcher: str = "", overrides: list[str] | None = None) -> Summary:
+              launcher: str = "", overrides: list[str] | None = None,
+              cluster: tuple[list[str], ClusterCounts] | None = None) -> Summary:
     """The sweep's outcome once the launcher has returned.  A job that started but left neither
     metrics.json nor failed.json died without a word (killed, out of memory, a cluster time
-    limit): it counts as failed.  So do jobs that never started at all."""
+    limit): it counts as failed.  So do jobs that never started at all.  `cluster` (SLURM: the
+    array jobs and their tasks' states) is recorded, and names what the cluster did to such jobs."""
+    ids, cl = cluster if cluster is not None else ([], None)
     s = Summary(str(sweep_dir), total, wall_s=round(wall_s, 1), launcher=launcher,
-                overrides=list(overrides or []))
+                overrides=list(overrides or []),
+                cluster=None if cl is None else {"jobs": ids, "states": dict(cl.states)})
+    note = _ended_note(cl)
     for j in scan(sweep_dir):
         state = classify(j, since, resume)
         if state == "done":
@@ -173,11 +335,11 @@ def summarize(sweep_dir: Path, total: int, since: float, resume: bool, wall_s: f
             s.failed.append({"job": j.name, "error": j.error or "stopped before the trajectory's end",
                              "type": j.error_type or "Incomplete"})
         elif state == "running":
-            s.failed.append({"job": j.name, "error": "no metrics.json: the process died or timed out",
+            s.failed.append({"job": j.name, "error": "no metrics.json: the process died or timed out" + note,
                              "type": "Lost"})
     accounted = len(s.done) + len(s.skipped) + len(s.failed)
     if accounted < total:
-        s.failed.append({"job": f"{total - accounted} job(s)", "error": "never started (launcher error?)",
+        s.failed.append({"job": f"{total - accounted} job(s)", "error": "never started" + (note or " (launcher error?)"),
                          "type": "NotStarted"})
     return s
 
@@ -204,29 +366,58 @@ def _duration(s: float | None) -> str:
 
 
 def status_line(c: Counts, elapsed_s: float, label: str = "sweep") -> str:
+    """One line of counts; with the cluster's view (``c.queued`` known) it names the pending jobs."""
     parts = [f"{label}: {c.done + c.skipped}/{c.total} done"]
     if c.skipped:
         parts.append(f"{c.skipped} skipped")
-    parts += [f"{c.running} running", f"{c.failed} failed",
+    parts.append(f"{c.running} running")
+    if c.queued is not None:
+        parts.append(f"{c.queued} pending")
+    parts += [f"{c.failed} failed",
               f"{_duration(elapsed_s)} elapsed", f"~{_duration(time_left_s(c, elapsed_s))} left"]
     return ", ".join(parts)
 
 
 class SweepMonitor:
     """A background thread that re-reads the sweep dirs every `period_s` and shows the counts: a
-    Rich live line on a terminal, else one plain line whenever a count changes (for logs)."""
+    Rich live line on a terminal, else one plain line whenever a count changes (for logs).
+
+    With `cluster_roots` (the submitit folders of a SLURM sweep) the counts of pending, running
+    and finished jobs are the cluster's (``merge``), polled once a second as submitit itself does."""
 
     def __init__(self, sweep_dirs: list[Path], total: int, resume: bool, console: Console,
-                 label: str = "sweep", period_s: float = 0.5, enabled: bool = True) -> None:
+                 label: str = "sweep", period_s: float = 0.5, enabled: bool = True,
+                 cluster_roots: list[Path] | None = None) -> None:
         self.sweep_dirs, self.total, self.resume = sweep_dirs, total, resume
-        self.console, self.label, self.period_s, self.enabled = console, label, period_s, enabled
+        self.console, self.label, self.enabled = console, label, enabled
+        self.cluster_roots = cluster_roots
+        self.period_s = max(period_s, 1.0) if cluster_roots else period_s
         self.since = time.time()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
+    def cluster(self) -> tuple[list[str], ClusterCounts] | None:
+        """This sweep's SLURM jobs and their tasks' states (None: not a cluster sweep, or the
+        cluster does not answer)."""
+        if not self.cluster_roots:
+            return None
+        return cluster_tally(self.cluster_roots, self.since)
+
     def counts(self) -> Counts:
         jobs = [j for d in self.sweep_dirs for j in scan(d)]
-        return count(jobs, self.total, self.since, self.resume)
+        files = count(jobs, self.total, self.since, self.resume)
+        cl = self.cluster()
+        return files if cl is None else merge(files, cl[1], self.total)
+
+    def wait_for_cluster(self, poll_s: float = 1.0) -> None:
+        """Until none of this sweep's tasks is pending or running.  Hydra's submitit launcher
+        collects results in order and raises at the first job the cluster ended (a cancel, a
+        time limit), leaving the later ones unwatched: they still finish, and are counted."""
+        while True:
+            cl = self.cluster()
+            if cl is None or cl[1].pending + cl[1].running == 0:
+                return
+            time.sleep(poll_s)
 
     def _loop(self) -> None:
         last = ""
@@ -239,9 +430,9 @@ class SweepMonitor:
                 line = status_line(c, time.time() - self.since, self.label)
                 if live is not None:
                     live.update(Text(line))
-                elif (c.done, c.skipped, c.failed, c.running) != last:
+                elif (c.done, c.skipped, c.failed, c.running, c.queued) != last:
                     self.console.print(line, highlight=False, soft_wrap=True)
-                    last = (c.done, c.skipped, c.failed, c.running)
+                    last = (c.done, c.skipped, c.failed, c.running, c.queued)
         finally:
             if live is not None:
                 live.stop()
@@ -269,6 +460,7 @@ class Plan:
     jobs: list[list[str]]     # each job's overrides (config sweeps and command line, as Hydra merges them)
     sweep_dir: Path           # resolved now, so the parent can watch it while the jobs write into it
     launcher: str             # the chosen hydra/launcher option (basic, joblib, submitit_local, ...)
+    cluster_root: Path | None = None  # SLURM launchers: the folder submitit makes a subdir per job id in
 
 
 def plan(overrides: list[str]) -> Plan:
@@ -307,7 +499,27 @@ def plan(overrides: list[str]) -> Plan:
     except Exception:  # noqa: BLE001 - an interpolation only the job can resolve: use the default's shape
         sweep_dir = Path("runs") / f"{dt.datetime.now():%Y-%m-%d/%H-%M-%S}_sweep"
     launcher = str(OmegaConf.select(cfg, "hydra.runtime.choices")["hydra/launcher"])
-    return Plan(jobs, sweep_dir, launcher)
+    target = str(OmegaConf.select(cfg, "hydra.launcher._target_", default="") or "")
+    root = _submitit_root(cfg, sweep_dir) if target.endswith("SlurmLauncher") else None
+    return Plan(jobs, sweep_dir, launcher, root)
+
+
+def _submitit_root(cfg, sweep_dir: Path) -> Path | None:
+    """The folder submitit makes one ``<job id>`` subdir per job in (``submitit_folder`` is
+    ``.../%j``), with the sweep dir as resolved by `plan`; None for another shape of folder,
+    which leaves the progress to the run dirs alone."""
+    from omegaconf import OmegaConf
+
+    node = cfg.hydra.launcher._get_node("submitit_folder")
+    raw = str(node._value()) if node is not None else ""
+    raw = raw.replace("${hydra.sweep.dir}", str(sweep_dir))
+    if "${" in raw:
+        try:
+            raw = str(OmegaConf.select(cfg, "hydra.launcher.submitit_folder"))
+        except Exception:  # noqa: BLE001 - an interpolation only the job can resolve
+            return None
+    folder = Path(raw)
+    return folder.parent if folder.name == "%j" else None
 
 
 def covering(jobs: list[list[str]]) -> list[list[str]]:
@@ -348,15 +560,30 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
         os.environ[RESUME_ENV] = "1"  # inherited by the launchers' worker processes
     t0 = time.time()
     code = 0
-    with SweepMonitor([p.sweep_dir], len(p.jobs), resume, console, enabled=show) as monitor:
+    roots = [p.cluster_root] if p.cluster_root is not None else None
+    with SweepMonitor([p.sweep_dir], len(p.jobs), resume, console, enabled=show, cluster_roots=roots) as monitor:
         try:
             entry()
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else EXIT_FAILED
         except KeyboardInterrupt:
             code = EXIT_INTERRUPTED
-    s = summarize(p.sweep_dir, len(p.jobs), monitor.since, resume, time.time() - t0, p.launcher, overrides)
+        if code != EXIT_INTERRUPTED and roots:
+            # Also after success: a task whose result is in is still RUNNING for SLURM until its
+            # process has exited, and the summary records the cluster's final word.
+            try:
+                monitor.wait_for_cluster()
+            except KeyboardInterrupt:
+                code = EXIT_INTERRUPTED
+    cluster = monitor.cluster()
+    s = summarize(p.sweep_dir, len(p.jobs), monitor.since, resume, time.time() - t0, p.launcher, overrides,
+                  cluster=cluster)
     path = write_summary(p.sweep_dir, s)
+    if code == EXIT_INTERRUPTED and cluster is not None and cluster[1].pending + cluster[1].running:
+        # Submitit's jobs outlive this process: say so, and how to stop them or pick them up.
+        console.print(f"interrupted: {cluster[1].pending + cluster[1].running} job(s) still queued or running "
+                      f"on the cluster (scancel {' '.join(cluster[0])} stops them; --resume picks up the finished)",
+                      highlight=False, soft_wrap=True)
     console.print(f"sweep: {len(s.done)} done, {len(s.skipped)} skipped, {len(s.failed)} failed of {s.total} "
                   f"in {s.wall_s:.0f} s ({p.launcher}); summary: {path}", highlight=False, soft_wrap=True)
     for f in s.failed:

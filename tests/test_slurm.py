@@ -1,0 +1,294 @@
+"""Sweeps on a real SLURM cluster (``hydra/launcher=slurm``, submitit): a 4-job sweep with the
+cluster's progress counts, resume after ``scancel`` of half the array, a failing job, and the same
+indicators as the local launcher.
+
+The cluster is the single-node one of ``scripts/slurm-local up`` (or any cluster whose default
+partition takes 1-CPU jobs).  Without one these tests skip, with the reason; under CI (CI=true)
+they fail instead, since CI brings the cluster up first (.ci/run).  The pure parts of the
+cluster's view (array ids, states, counts) are tested without a cluster.  Runs are 3 s long."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from cli.sweep import ClusterCounts, Counts, expand_task_ids, merge, parse_states, status_line, tally
+from sphere_track.metrics import INDICATORS
+
+EXE = str(Path(sys.executable).with_name("sphere-track"))
+ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
+SHORT = "trajectory.t_end=3"
+SLURM = ["hydra/launcher=slurm", "hydra.launcher.timeout_min=5"]  # a stuck job ends in minutes, not 20
+GRID = ["planner=mpc,vanmpc", "seed=0,1", SHORT]
+NAMES = ["0_mpc_grass_sine_none_s0", "1_mpc_grass_sine_none_s1",
+         "2_vanmpc_grass_sine_none_s0", "3_vanmpc_grass_sine_none_s1"]
+RUN_FILES = {".hydra", "run.log", "metrics.json", "run.mcap"}
+TOL = 1e-9
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def sphere_track(*args: str, env: dict | None = None, cwd: Path | None = None,
+                 timeout: float = 240.0) -> subprocess.CompletedProcess:
+    return subprocess.run([EXE, *args], capture_output=True, text=True, timeout=timeout,
+                          env=env or ENV, cwd=cwd)
+
+
+def _out(cmd: list[str]) -> str:
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=30, check=True).stdout
+
+
+def cluster_problem() -> str | None:
+    """Why no job can be run on a SLURM cluster from here, or None when one answers: a node that
+    takes jobs, and accounting (without sacct submitit cannot tell a job's end)."""
+    missing = [c for c in ("sbatch", "squeue", "sacct", "sinfo", "scancel") if shutil.which(c) is None]
+    if missing:
+        return f"no SLURM client commands ({', '.join(missing)} not on PATH)"
+    try:
+        nodes = subprocess.run(["sinfo", "-h", "-o", "%t"], capture_output=True, text=True, timeout=20)
+        acct = subprocess.run(["sacct", "-n", "-X", "-S", "now"], capture_output=True, text=True, timeout=20)
+    except subprocess.SubprocessError as exc:
+        return f"the SLURM controller does not answer ({exc})"
+    if nodes.returncode != 0:
+        return f"sinfo failed: {(nodes.stderr or nodes.stdout).strip().splitlines()[:1]}"
+    if not any(s.strip().rstrip("*~#") in ("idle", "mix", "alloc") for s in nodes.stdout.split()):
+        return f"no node takes jobs (sinfo: {nodes.stdout.split()})"
+    if acct.returncode != 0:
+        return f"sacct failed (no slurmdbd?): {acct.stderr.strip()[:200]}"
+    return None
+
+
+@pytest.fixture(scope="module")
+def cluster() -> None:
+    why = cluster_problem()
+    if why is None:
+        return
+    if in_ci():
+        pytest.fail(f"CI needs the SLURM cluster (scripts/slurm-local up): {why}", pytrace=False)
+    pytest.skip(f"no SLURM cluster here: {why}; `sudo scripts/slurm-local up` starts one")
+
+
+def _complete(run_dir: Path) -> bool:
+    p = run_dir / "metrics.json"
+    return p.is_file() and json.loads(p.read_text()).get("complete") is True
+
+
+def _sweep_json(d: Path) -> dict:
+    return json.loads((d / "sweep.json").read_text())
+
+
+def _task_states(job_id: str) -> dict[str, tuple[str, str]]:
+    """sacct's word on an array's tasks: task id → (job name, state)."""
+    out = {}
+    for line in _out(["sacct", "-n", "-X", "-P", "-j", job_id, "-o", "JobID,JobName,State"]).splitlines():
+        task, name, state = line.split("|")
+        out[task] = (name, state.split()[0])
+    return out
+
+
+def _progress(stderr: str) -> list[tuple[int, int, int]]:
+    """(done, running, pending) of each progress line a sweep printed."""
+    pat = re.compile(r"^sweep: (\d+)/\d+ done, (?:\d+ skipped, )?(\d+) running, (\d+) pending", re.M)
+    return [tuple(int(x) for x in m.groups()) for m in pat.finditer(stderr)]
+
+
+# --- the cluster's view, pure -----------------------------------------------------------------
+
+
+def test_array_ids_expand_to_tasks():
+    assert expand_task_ids("12_[0-2,5%2]") == ["12_0", "12_1", "12_2", "12_5"]
+    assert expand_task_ids("12_[7]") == ["12_7"]
+    assert expand_task_ids("12_3") == ["12_3"] and expand_task_ids("99") == ["99"]
+
+
+def test_states_from_sacct_and_squeue():
+    acct = "12_0|COMPLETED\n12_1|CANCELLED by 0\n12_[2-3%2]|PENDING\n12|PENDING\n\n"
+    states = parse_states(acct)
+    assert states == {"12_0": "COMPLETED", "12_1": "CANCELLED", "12_2": "PENDING", "12_3": "PENDING",
+                      "12": "PENDING"}
+    c = tally(states)  # the array's parent line is not a task of its own
+    assert (c.pending, c.running, c.completed, c.ended, c.known) == (2, 0, 1, 1, 4)
+    assert tally({"7": "RUNNING"}).running == 1  # a plain (non-array) job counts
+
+
+def test_merge_takes_pending_running_done_from_the_cluster():
+    # 6 jobs: 1 not yet submitted, 2 queued, 1 running, 2 completed of which the files say one
+    # raised (failed.json): SLURM sees a job that raised as COMPLETED.
+    files = Counts(total=6, done=1, failed=1, running=3)
+    c = merge(files, ClusterCounts(pending=2, running=1, completed=2), total=6)
+    assert (c.done, c.failed, c.skipped, c.running, c.pending) == (1, 1, 0, 1, 3)
+    # --resume: two complete runs are skipped as soon as the files are read, but finished only
+    # once the cluster has run their tasks; a cancelled task is failed
+    files = Counts(total=4, skipped=2)
+    c = merge(files, ClusterCounts(pending=1, running=1, completed=1, ended=1), total=4)
+    assert (c.done, c.skipped, c.failed, c.running, c.pending) == (0, 1, 1, 1, 1)
+    line = status_line(c, 10.0)
+    assert "1/4 done" in line and "1 running" in line and "1 pending" in line
+    assert "pending" not in status_line(Counts(total=4), 1.0)  # without the cluster: not known
+
+
+def test_paper_rejects_an_unknown_launcher(tmp_path: Path):
+    res = sphere_track("paper", "--launcher", "pbs", "--out", str(tmp_path / "p"), timeout=60)
+    assert res.returncode == 2 and "unknown launcher 'pbs'" in res.stderr
+    assert not (tmp_path / "p").exists()
+
+
+# --- a 4-job sweep on the cluster ----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def slurm_grid(cluster, tmp_path_factory) -> tuple[Path, Path, subprocess.CompletedProcess]:
+    """planner mpc, vanmpc × seed 0, 1 through hydra/launcher=slurm, from a working dir of its
+    own with a relative sweep dir (as on a cluster's shared filesystem), progress shown."""
+    work = tmp_path_factory.mktemp("slurm_grid")
+    env = {k: v for k, v in ENV.items() if k != "SPHERE_TRACK_NO_PROGRESS"}
+    res = sphere_track("run", "-m", *SLURM, *GRID, "hydra.sweep.dir=sweep", env=env, cwd=work)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return work, work / "sweep", res
+
+
+def test_four_job_sweep_runs_as_one_array_on_the_cluster(slurm_grid):
+    work, sweep, res = slurm_grid
+    assert "sweep: 4 done, 0 skipped, 0 failed of 4" in res.stderr
+    s = _sweep_json(sweep)
+    assert s["launcher"] == "slurm" and s["done"] == NAMES
+    [job] = s["cluster"]["jobs"]
+    assert s["cluster"]["states"] == {"COMPLETED": 4}
+    tasks = _task_states(job)
+    assert tasks == {f"{job}_{i}": ("sphere-track", "COMPLETED") for i in range(4)}
+    # the jobs wrote into their own run dirs and nowhere else
+    assert sorted(p.name for p in work.iterdir()) == ["sweep"]
+    assert {p.name for p in sweep.iterdir()} == {*NAMES, ".submitit", "multirun.yaml", "sweep.json"}
+    for name in NAMES:
+        assert _complete(sweep / name)
+        assert {p.name for p in (sweep / name).iterdir()} == RUN_FILES
+
+
+def test_progress_line_counts_pending_and_running_from_the_cluster(slurm_grid):
+    _, _, res = slurm_grid
+    counts = _progress(res.stderr)
+    assert counts, res.stderr[-2000:]
+    assert all(d + r + p <= 4 for d, r, p in counts)
+    assert counts[0][2] > 0                        # before anything ran, the jobs were pending
+    assert any(r > 0 for _, r, _ in counts)        # then some ran ...
+    cpus = sum(int(c.split("/")[3]) for c in _out(["sinfo", "-h", "-o", "%C"]).split())
+    assert max(r for _, r, _ in counts) <= min(cpus, 4)  # ... one CPU each, no more at once than there are
+    assert [d for d, _, _ in counts] == sorted(d for d, _, _ in counts)  # done never goes back
+
+
+def test_same_indicators_as_the_local_launcher(slurm_grid, tmp_path: Path):
+    _, sweep, _ = slurm_grid
+    local = tmp_path / "local"
+    res = sphere_track("run", "--jobs", "2", *GRID, f"hydra.sweep.dir={local}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    for name in NAMES:
+        a = json.loads((sweep / name / "metrics.json").read_text())
+        b = json.loads((local / name / "metrics.json").read_text())
+        assert a["planner"] == b["planner"] and a["seed"] == b["seed"]
+        for k in INDICATORS:
+            if a[k] is None or b[k] is None:
+                assert a[k] is None and b[k] is None, (name, k, a[k], b[k])
+            else:
+                assert math.isfinite(a[k]) and abs(a[k] - b[k]) <= TOL, (name, k, a[k], b[k])
+
+
+# --- scancel of half the array, then --resume ---------------------------------------------------
+
+
+def _array_id(submitit: Path, timeout_s: float = 60.0) -> str:
+    """The array job id submitit recorded under .submitit/ once it has submitted the sweep."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        ids = [p.name for p in submitit.iterdir() if p.name.isdigit()] if submitit.is_dir() else []
+        if ids:
+            return ids[0]
+        time.sleep(0.1)
+    raise AssertionError(f"no job submitted under {submitit} in {timeout_s} s")
+
+
+def test_resume_after_scancel_of_half_the_array_skips_the_finished(cluster, tmp_path: Path):
+    sweep = tmp_path / "s"
+    args = ["run", "-m", *SLURM, "hydra.launcher.array_parallelism=2", *GRID, f"hydra.sweep.dir={sweep}"]
+    proc = subprocess.Popen([EXE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        job = _array_id(sweep / ".submitit")
+        # Tasks 2 and 3 wait behind the array's throttle of 2 while 0 and 1 run: cancel them.
+        subprocess.run(["scancel", f"{job}_2", f"{job}_3"], check=True, timeout=30)
+        _, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            subprocess.run(["scancel", job], timeout=30)
+    assert proc.returncode == 1, stderr[-3000:]
+    tasks = _task_states(job)
+    assert [tasks[f"{job}_{i}"][1] for i in range(4)] == ["COMPLETED", "COMPLETED", "CANCELLED", "CANCELLED"]
+    first = _sweep_json(sweep)
+    assert first["done"] == NAMES[:2] and first["cluster"]["states"] == {"CANCELLED": 2, "COMPLETED": 2}
+    assert any("CANCELLED" in f["error"] for f in first["failed"]), first["failed"]
+    assert "2 CANCELLED" in stderr
+    files = [sweep / n / f for n in NAMES[:2] for f in ("metrics.json", "run.mcap", "run.log")]
+    before = {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files}
+
+    res = sphere_track("run", "-m", "--resume", *SLURM, *GRID, f"hydra.sweep.dir={sweep}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files} == before
+    assert all(_complete(sweep / n) for n in NAMES)
+    s = _sweep_json(sweep)
+    assert s["skipped"] == NAMES[:2] and s["done"] == NAMES[2:] and s["failed"] == []
+    [again] = s["cluster"]["jobs"]
+    assert again != job and s["cluster"]["states"] == {"COMPLETED": 4}  # a new array; the old one is history
+
+
+# --- a failing job --------------------------------------------------------------------------------
+
+
+def test_failing_job_leaves_failed_json_and_the_others_finish(cluster, tmp_path: Path):
+    # A disturbance torque of 1e300 N m passes validation (a finite, positive number) and makes
+    # the plant's integration fail at t = 0 inside the job: a real numerical failure, in job 1 only.
+    sweep = tmp_path / "s"
+    res = sphere_track("run", "-m", *SLURM, "planner=mpc", "terrain.disturbance_std_nm=2.0,1e300,3.0", SHORT,
+                       f"hydra.sweep.dir={sweep}")
+    names = ["0_mpc_grass_sine_none_s0", "1_mpc_grass_sine_none_s0", "2_mpc_grass_sine_none_s0"]
+    assert res.returncode == 1, res.stderr[-3000:]
+    assert f"failed: {names[1]}: FloatingPointError: plant integration failed" in res.stderr
+    info = json.loads((sweep / names[1] / "failed.json").read_text())
+    assert info["type"] == "FloatingPointError" and "plant integration failed" in info["error"]
+    assert _complete(sweep / names[0]) and _complete(sweep / names[2])
+    assert not (sweep / names[0] / "failed.json").exists() and not (sweep / names[2] / "failed.json").exists()
+    s = _sweep_json(sweep)
+    assert s["done"] == [names[0], names[2]] and [f["job"] for f in s["failed"]] == [names[1]]
+    # For SLURM the job that raised ended normally: Hydra caught the error inside it.
+    assert s["cluster"]["states"] == {"COMPLETED": 3}
+    rep = sphere_track("report", str(sweep), "--out", str(tmp_path / "rep"))
+    assert rep.returncode == 0, rep.stderr
+    assert "failed job:" in rep.stderr and names[1] in rep.stderr
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "Failed jobs (1)" in md and md.index("Failed jobs (1)") < md.index("## Tables")
+
+
+# --- the paper's set through the cluster -----------------------------------------------------------
+
+
+def test_paper_runs_on_the_cluster(cluster, tmp_path: Path):
+    out = tmp_path / "p"
+    res = sphere_track("paper", "--launcher", "slurm", "--only", "table1", "--out", str(out),
+                       "planner=mpc", "trajectory.t_end=2", "hydra.launcher.timeout_min=5")
+    assert res.returncode == 0, res.stderr[-3000:]
+    summary = json.loads((out / "paper.json").read_text())
+    assert summary["launcher"] == "slurm" and summary["runs_reported"] == 3 and summary["failed_sweeps"] == []
+    s = _sweep_json(out / "table1")
+    assert s["launcher"] == "slurm" and s["cluster"]["states"] == {"COMPLETED": 3}
+    assert (out / "report" / "report.md").is_file()
