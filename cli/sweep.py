@@ -187,14 +187,15 @@ def merge(files: Counts, cluster: ClusterCounts, total: int) -> Counts:
                   queued=queued)
 
 
-_JOB_DIR = re.compile(r"^(\d+)(?:_\d+)?$")
+_JOB_DIR = re.compile(r"^(\d+)(?:_(\d+))?$")
 
 
-def submitted_jobs(roots: list[Path], since: float) -> list[str]:
-    """The SLURM job ids submitit recorded in these folders (its ``%j`` subdirs: ``12`` for an
-    array, ``12_3`` for its task 3) that were made at or after `since`: this invocation's jobs,
-    not an earlier one's that ``--resume`` follows."""
+def submitted_jobs(roots: list[Path], since: float) -> tuple[list[str], list[str]]:
+    """The SLURM jobs submitit recorded in these folders (its ``%j`` subdirs: ``12`` for an
+    array, ``12_3`` for its task 3) that were made at or after `since` — this invocation's, not
+    an earlier one's that ``--resume`` follows: (job ids, task ids)."""
     ids: set[str] = set()
+    tasks: set[str] = set()
     for root in roots:
         try:
             entries = list(root.iterdir())
@@ -205,7 +206,28 @@ def submitted_jobs(roots: list[Path], since: float) -> list[str]:
             t = _mtime(e)
             if m and e.is_dir() and t is not None and t >= since:
                 ids.add(m.group(1))
-    return sorted(ids, key=int)
+                if m.group(2) is not None:
+                    tasks.add(e.name)
+    return sorted(ids, key=int), sorted(tasks, key=lambda k: tuple(int(x) for x in k.split("_")))
+
+
+def fill_vanished(states: dict[str, str], tasks: list[str] | set[str]) -> dict[str, str]:
+    """States for the array tasks that neither ``squeue -t all`` nor sacct lists.
+
+    SLURM (22.05) keeps an array's pending tasks in one record until each starts.  A task
+    cancelled before it started leaves no trace of its own: while other tasks of the array still
+    run, it is in neither the controller's job list nor the accounting database (once the rest of
+    the array is cancelled too, the array's own record says CANCELLED for them).  A submitted task
+    that neither lists is therefore one the cluster dropped before it ran: CANCELLED, or the
+    state of its array's own record when that is final.  Call this only with a ``squeue -t all``
+    answer in `states`: without it, a task the controller still holds would look dropped."""
+    out = dict(states)
+    for task in tasks:
+        if task in out:
+            continue
+        parent = out.get(task.split("_", 1)[0], "")
+        out[task] = parent if parent and parent not in PENDING_STATES | RUNNING_STATES else "CANCELLED"
+    return out
 
 
 def _query(cmd: list[str]) -> str | None:
@@ -216,28 +238,63 @@ def _query(cmd: list[str]) -> str | None:
     return res.stdout if res.returncode == 0 else None
 
 
-def cluster_states(job_ids: list[str]) -> dict[str, str] | None:
-    """Task id → state for these jobs: sacct for every task the controller has recorded, then
-    squeue (fresher for queued and running tasks) on top; None if neither command answers (no
-    SLURM client here, or the controller is down)."""
+def queue_states(job_ids: list[str] | set[str]) -> dict[str, str] | None:
+    """Task id → state from the controller (``squeue -t all``: queued, running, and finished
+    within the last MinJobAge, 300 s by default); None if it does not answer."""
+    out = _query(["squeue", "-h", "-r", "-t", "all", "-j", ",".join(sorted(job_ids)), "-o", "%i|%T"])
+    return None if out is None else parse_states(out)
+
+
+def cluster_states(job_ids: list[str], tasks: list[str] = ()) -> dict[str, str] | None:
+    """Task id → state for these jobs: sacct for every task the accounting has recorded, then the
+    controller's view on top (fresher), then `tasks` neither lists (``fill_vanished``); None if
+    neither command answers (no SLURM client here, or the controller is down)."""
     if not job_ids:
         return {}
-    ids = ",".join(job_ids)
-    acct = _query(["sacct", "-n", "-X", "-P", "-j", ids, "-o", "JobID,State"])
-    queue = _query(["squeue", "-h", "-r", "-j", ids, "-o", "%i|%T"])
+    acct = _query(["sacct", "-n", "-X", "-P", "-j", ",".join(job_ids), "-o", "JobID,State"])
+    queue = queue_states(job_ids)
     if acct is None and queue is None:
         return None
     states = parse_states(acct or "")
-    states.update(parse_states(queue or ""))
-    return states
+    states.update(queue or {})
+    return fill_vanished(states, tasks) if queue is not None else states
 
 
 def cluster_tally(roots: list[Path], since: float) -> tuple[list[str], ClusterCounts] | None:
     """This invocation's SLURM jobs under `roots` and their tasks' states; None when the cluster
     does not answer."""
-    ids = submitted_jobs(roots, since)
-    states = cluster_states(ids)
+    ids, tasks = submitted_jobs(roots, since)
+    states = cluster_states(ids, tasks)
     return None if states is None else (ids, tally(states))
+
+
+def install_array_aware_watcher() -> None:
+    """Make submitit see the array tasks SLURM dropped before they ran (``fill_vanished``).
+
+    submitit learns a job's end from sacct alone; for such a task sacct has no line, so submitit
+    calls it UNKNOWN and waits for it forever (a sweep with a task cancelled while queued would
+    never return).  Its SLURM jobs share one watcher object (``SlurmJob.watcher``): this swaps in
+    a subclass that, after submitit's own reading of sacct, asks ``squeue -t all`` about the
+    tasks sacct did not list.  A task it marks done that did produce a result still returns that
+    result: submitit reads the result file before it believes a state."""
+    from submitit.slurm import slurm
+
+    class ArrayAwareWatcher(slurm.SlurmInfoWatcher):
+        def read_info(self, string):  # noqa: ANN001 - submitit's signature
+            info = super().read_info(string)
+            missing = {j for j in self._registered - self._finished if "_" in j and j not in info}
+            queue = queue_states({j.split("_", 1)[0] for j in missing}) if missing else None
+            if queue is None:
+                return info
+            states = {k: v["State"].split()[0] for k, v in info.items() if v.get("State")}
+            states.update(queue)
+            filled = fill_vanished(states, missing)
+            for j in missing:
+                info[j] = {"JobID": j, "State": filled[j], "NodeList": ""}
+            return info
+
+    if type(slurm.SlurmJob.watcher).__name__ != ArrayAwareWatcher.__name__:
+        slurm.SlurmJob.watcher = ArrayAwareWatcher(delay_s=slurm.SlurmJob.watcher._delay_s)
 
 
 # --- reading run dirs -----------------------------------------------------------------------
@@ -561,6 +618,8 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
     t0 = time.time()
     code = 0
     roots = [p.cluster_root] if p.cluster_root is not None else None
+    if roots:
+        install_array_aware_watcher()
     with SweepMonitor([p.sweep_dir], len(p.jobs), resume, console, enabled=show, cluster_roots=roots) as monitor:
         try:
             entry()

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import pytest
 
-from cli.sweep import ClusterCounts, Counts, expand_task_ids, merge, parse_states, status_line, tally
+from cli.sweep import (ClusterCounts, Counts, expand_task_ids, fill_vanished, merge, parse_states,
+                       status_line, tally)
 from sphere_track.metrics import INDICATORS
 
 EXE = str(Path(sys.executable).with_name("sphere-track"))
@@ -122,6 +123,17 @@ def test_states_from_sacct_and_squeue():
     c = tally(states)  # the array's parent line is not a task of its own
     assert (c.pending, c.running, c.completed, c.ended, c.known) == (2, 0, 1, 1, 4)
     assert tally({"7": "RUNNING"}).running == 1  # a plain (non-array) job counts
+
+
+def test_tasks_cancelled_while_queued_are_named():
+    # SLURM drops a queued array task that is cancelled while others of its array run: it is in
+    # neither squeue -t all nor sacct.  Once the whole rest is cancelled, the array's own record
+    # carries the state.
+    seen = {"12_0": "COMPLETED", "12_1": "RUNNING"}
+    assert fill_vanished(seen, ["12_0", "12_1", "12_2"]) == {**seen, "12_2": "CANCELLED"}
+    seen = {"12_0": "RUNNING", "12": "TIMEOUT"}
+    assert fill_vanished(seen, ["12_0", "12_3"])["12_3"] == "TIMEOUT"
+    assert fill_vanished({"12": "PENDING"}, ["12_3"])["12_3"] == "CANCELLED"
 
 
 def test_merge_takes_pending_running_done_from_the_cluster():
@@ -234,7 +246,10 @@ def test_resume_after_scancel_of_half_the_array_skips_the_finished(cluster, tmp_
             subprocess.run(["scancel", job], timeout=30)
     assert proc.returncode == 1, stderr[-3000:]
     tasks = _task_states(job)
-    assert [tasks[f"{job}_{i}"][1] for i in range(4)] == ["COMPLETED", "COMPLETED", "CANCELLED", "CANCELLED"]
+    assert [tasks[f"{job}_{i}"][1] for i in range(2)] == ["COMPLETED", "COMPLETED"]
+    # A task cancelled while queued has no accounting line of its own (see fill_vanished)
+    assert all(tasks.get(f"{job}_{i}", ("", "CANCELLED"))[1] == "CANCELLED" for i in (2, 3)), tasks
+    assert _out(["squeue", "-h", "-r", "-j", job]).strip() == ""
     first = _sweep_json(sweep)
     assert first["done"] == NAMES[:2] and first["cluster"]["states"] == {"CANCELLED": 2, "COMPLETED": 2}
     assert any("CANCELLED" in f["error"] for f in first["failed"]), first["failed"]
