@@ -601,6 +601,11 @@ EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
 
 
+def _first_line(exc: BaseException) -> str:
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[0] if lines else ""
+
+
 def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Console) -> int:
     """Call Hydra's multirun `entry` with a live count of its jobs, then write sweep.json and one
     line per failed job; returns the exit code (0, 1 if any job failed, 130 if interrupted).
@@ -618,8 +623,14 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
     t0 = time.time()
     code = 0
     roots = [p.cluster_root] if p.cluster_root is not None else None
+    launcher_error = ""
+    user_full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     if roots:
         install_array_aware_watcher()
+        # submitit's errors (a job the cluster ended, sbatch refusing the sweep) come from no user
+        # frame, so Hydra would print its whole stack; let them reach this function instead, which
+        # names them in one line.
+        os.environ["HYDRA_FULL_ERROR"] = "1"
     with SweepMonitor([p.sweep_dir], len(p.jobs), resume, console, enabled=show, cluster_roots=roots) as monitor:
         try:
             entry()
@@ -627,6 +638,14 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
             code = exc.code if isinstance(exc.code, int) else EXIT_FAILED
         except KeyboardInterrupt:
             code = EXIT_INTERRUPTED
+        except Exception as exc:  # noqa: BLE001 - only with roots (HYDRA_FULL_ERROR set above)
+            if not roots or user_full_error:
+                raise
+            code = EXIT_FAILED
+            launcher_error = f"{type(exc).__name__}: {_first_line(exc)}"
+        finally:
+            if roots and not user_full_error:
+                os.environ.pop("HYDRA_FULL_ERROR", None)
         if code != EXIT_INTERRUPTED and roots:
             # Also after success: a task whose result is in is still RUNNING for SLURM until its
             # process has exited, and the summary records the cluster's final word.
@@ -647,6 +666,11 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
                   f"in {s.wall_s:.0f} s ({p.launcher}); summary: {path}", highlight=False, soft_wrap=True)
     for f in s.failed:
         console.print(f"[bold red]failed:[/] {f['job']}: {f['type']}: {f['error']}", highlight=False, soft_wrap=True)
+    known = {f"{f['type']}: {f['error']}" for f in s.failed}
+    if launcher_error and launcher_error not in known and "UncompletedJobError" not in launcher_error:
+        # not one job's error (those are listed above) nor submitit's "no output" for a job the
+        # cluster ended (named above with the cluster's state): the launcher itself failed
+        console.print(f"[bold red]launcher:[/] {launcher_error}", highlight=False, soft_wrap=True)
     if code == EXIT_INTERRUPTED:
         return code
     return EXIT_FAILED if (s.failed or code) else 0

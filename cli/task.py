@@ -95,6 +95,18 @@ def _write_failed(out_dir: Path, exc: BaseException) -> None:
     tmp.replace(out_dir / "failed.json")
 
 
+def _stop_on_sigterm_in_cluster_jobs() -> None:
+    """In a submitit job (SLURM, or its local mode) SIGTERM is how the cluster says stop: scancel,
+    the time limit.  submitit's own handler only logs it, and the job is killed KillWait seconds
+    later with run.mcap half-written.  Stop at the next planner step instead, as a run does on a
+    terminal: metrics.json with complete: false and a closed log.  (submitit sets SUBMITIT_FOLDER
+    in the job; other launchers keep their own signal handling.)"""
+    import signal
+
+    if os.environ.get("SUBMITIT_FOLDER") and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, request_stop)
+
+
 def run_task(cfg: DictConfig) -> dict:
     """Build, run, and write metrics.json (and run.mcap) into Hydra's output dir.
 
@@ -104,6 +116,7 @@ def run_task(cfg: DictConfig) -> dict:
     from hydra.core.hydra_config import HydraConfig
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
+    _stop_on_sigterm_in_cluster_jobs()
     if os.environ.get(RESUME_ENV) == "1":
         done = _complete_metrics(out_dir)
         if done is not None:

@@ -231,38 +231,64 @@ def _array_id(submitit: Path, timeout_s: float = 60.0) -> str:
     raise AssertionError(f"no job submitted under {submitit} in {timeout_s} s")
 
 
+def _wait_for(path: Path, timeout_s: float = 120.0) -> None:
+    t0 = time.monotonic()
+    while not path.exists():
+        assert time.monotonic() - t0 < timeout_s, f"{path} did not appear in {timeout_s} s"
+        time.sleep(0.05)
+
+
+def _closed_mcap(path: Path) -> bool:
+    """The file ends with MCAP's summary and footer: its writer was closed, not killed."""
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        return make_reader(f).get_summary() is not None
+
+
 def test_resume_after_scancel_of_half_the_array_skips_the_finished(cluster, tmp_path: Path):
+    # Half the array cancelled in both ways a user meets: task 1 while it runs, task 3 while it
+    # waits behind the array's throttle of 2.  Task 2 starts after the cancel and must finish.
     sweep = tmp_path / "s"
-    args = ["run", "-m", *SLURM, "hydra.launcher.array_parallelism=2", *GRID, f"hydra.sweep.dir={sweep}"]
+    grid = ["planner=mpc,vanmpc", "seed=0,1", "trajectory.t_end=6"]  # long enough to cancel task 1 mid-run
+    args = ["run", "-m", *SLURM, "hydra.launcher.array_parallelism=2", *grid, f"hydra.sweep.dir={sweep}"]
     proc = subprocess.Popen([EXE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    job = ""
     try:
         job = _array_id(sweep / ".submitit")
-        # Tasks 2 and 3 wait behind the array's throttle of 2 while 0 and 1 run: cancel them.
-        subprocess.run(["scancel", f"{job}_2", f"{job}_3"], check=True, timeout=30)
+        _wait_for(sweep / NAMES[1] / "run.mcap")  # task 1's loop has started
+        subprocess.run(["scancel", f"{job}_1", f"{job}_3"], check=True, timeout=30)
         _, stderr = proc.communicate(timeout=240)
     finally:
         if proc.poll() is None:
             proc.kill()
-            subprocess.run(["scancel", job], timeout=30)
+            if job:
+                subprocess.run(["scancel", job], timeout=30)
     assert proc.returncode == 1, stderr[-3000:]
     tasks = _task_states(job)
-    assert [tasks[f"{job}_{i}"][1] for i in range(2)] == ["COMPLETED", "COMPLETED"]
-    # A task cancelled while queued has no accounting line of its own (see fill_vanished)
-    assert all(tasks.get(f"{job}_{i}", ("", "CANCELLED"))[1] == "CANCELLED" for i in (2, 3)), tasks
+    assert [tasks[f"{job}_{i}"][1] for i in range(3)] == ["COMPLETED", "CANCELLED", "COMPLETED"]
+    # task 3, cancelled while queued, has no accounting line of its own (see fill_vanished)
+    assert tasks.get(f"{job}_3", ("", "CANCELLED"))[1] == "CANCELLED", tasks
     assert _out(["squeue", "-h", "-r", "-j", job]).strip() == ""
+    # the cancelled run stopped at a planner step: partial metrics, a closed log
+    stopped = json.loads((sweep / NAMES[1] / "metrics.json").read_text())
+    assert stopped["complete"] is False and 0.0 <= stopped["sim_time_s"] < 6.0
+    assert _closed_mcap(sweep / NAMES[1] / "run.mcap")
     first = _sweep_json(sweep)
-    assert first["done"] == NAMES[:2] and first["cluster"]["states"] == {"CANCELLED": 2, "COMPLETED": 2}
-    assert any("CANCELLED" in f["error"] for f in first["failed"]), first["failed"]
-    assert "2 CANCELLED" in stderr
-    files = [sweep / n / f for n in NAMES[:2] for f in ("metrics.json", "run.mcap", "run.log")]
+    assert first["done"] == [NAMES[0], NAMES[2]]
+    assert first["cluster"]["states"] == {"CANCELLED": 2, "COMPLETED": 2}
+    assert [f["job"] for f in first["failed"]] == [NAMES[1], "1 job(s)"]
+    assert "never started (cluster: 2 CANCELLED)" in first["failed"][1]["error"]
+    assert "Traceback" not in stderr and "failed: 1 job(s): NotStarted" in stderr
+    files = [sweep / n / f for n in (NAMES[0], NAMES[2]) for f in ("metrics.json", "run.mcap", "run.log")]
     before = {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files}
 
-    res = sphere_track("run", "-m", "--resume", *SLURM, *GRID, f"hydra.sweep.dir={sweep}")
+    res = sphere_track("run", "-m", "--resume", *SLURM, *grid, f"hydra.sweep.dir={sweep}")
     assert res.returncode == 0, res.stderr[-3000:]
     assert {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files} == before
     assert all(_complete(sweep / n) for n in NAMES)
     s = _sweep_json(sweep)
-    assert s["skipped"] == NAMES[:2] and s["done"] == NAMES[2:] and s["failed"] == []
+    assert s["skipped"] == [NAMES[0], NAMES[2]] and s["done"] == [NAMES[1], NAMES[3]] and s["failed"] == []
     [again] = s["cluster"]["jobs"]
     assert again != job and s["cluster"]["states"] == {"COMPLETED": 4}  # a new array; the old one is history
 
