@@ -14,7 +14,7 @@ array jobs submitit recorded under the sweep's ``.submitit/``), and the files ad
 jobs failed or were skipped.
 
 The pure parts (``classify``, ``time_left_s``, ``Counts``, ``expand_task_ids``, ``parse_states``,
-``tally``, ``merge``) are separate from the file scanning, the cluster commands and the Rich
+``fill_vanished``, ``tally``, ``merge``) are separate from the file scanning, the cluster commands and the Rich
 display, so they can be tested without a sweep or a cluster.
 """
 
@@ -49,6 +49,7 @@ class JobFiles:
     failed_at: float | None       # failed.json
     error: str = ""
     error_type: str = ""
+    job_id: str = ""              # hydra.job.id: on SLURM the array task ("12_3") that ran this dir
 
 
 @dataclass
@@ -171,20 +172,33 @@ def tally(states: dict[str, str]) -> ClusterCounts:
     return ClusterCounts(pending, running, completed, ended, tuple(sorted(by_state.items())))
 
 
-def merge(files: Counts, cluster: ClusterCounts, total: int) -> Counts:
+def merge(states: dict[str, str], files: dict[str, str], total: int) -> Counts:
     """The progress counts with the cluster's word on pending, running and finished.
 
-    A job that raised is COMPLETED for SLURM (Hydra catches the error in the job and submitit
-    returns it), so the files tell which finished jobs failed (failed.json) or were skipped
-    (``--resume``: already complete); a job the cluster ended (cancelled, timed out, killed) is
-    failed.  Jobs not yet submitted count as pending."""
-    finished = cluster.completed + cluster.ended
-    failed = min(files.failed + cluster.ended, finished)
-    skipped = min(files.skipped, finished - failed)
-    done = finished - failed - skipped
-    queued = cluster.pending + max(total - cluster.known, 0)
-    return Counts(total=total, done=done, skipped=skipped, failed=failed, running=cluster.running,
-                  queued=queued)
+    `states`: task id → the cluster's state; `files`: task id → what its run dir says
+    (``classify``).  A job that raised is COMPLETED for SLURM (Hydra catches the error inside the
+    job), so for a completed task the run dir tells done, skipped (``--resume``: complete before)
+    or failed (failed.json, or stopped early); a task the cluster ended (cancelled, timed out,
+    killed) is failed whatever it left.  Jobs not yet submitted count as pending."""
+    c = Counts(total=total, queued=0)
+    arrays = {k.split("_", 1)[0] for k in states if "_" in k}
+    known = 0
+    for task, state in states.items():
+        if "_" not in task and task in arrays:
+            continue  # an array's own record, its tasks listed
+        known += 1
+        if state in PENDING_STATES:
+            c.queued += 1
+        elif state in RUNNING_STATES:
+            c.running += 1
+        elif state != "COMPLETED" or files.get(task) == "failed":
+            c.failed += 1
+        elif files.get(task) == "skipped":
+            c.skipped += 1
+        else:
+            c.done += 1  # done, or its files not yet visible here (a shared filesystem's lag)
+    c.queued += max(total - known, 0)
+    return c
 
 
 _JOB_DIR = re.compile(r"^(\d+)(?:_(\d+))?$")
@@ -260,12 +274,12 @@ def cluster_states(job_ids: list[str], tasks: list[str] = ()) -> dict[str, str] 
     return fill_vanished(states, tasks) if queue is not None else states
 
 
-def cluster_tally(roots: list[Path], since: float) -> tuple[list[str], ClusterCounts] | None:
+def cluster_view(roots: list[Path], since: float) -> tuple[list[str], dict[str, str]] | None:
     """This invocation's SLURM jobs under `roots` and their tasks' states; None when the cluster
     does not answer."""
     ids, tasks = submitted_jobs(roots, since)
     states = cluster_states(ids, tasks)
-    return None if states is None else (ids, tally(states))
+    return None if states is None else (ids, states)
 
 
 def install_array_aware_watcher() -> None:
@@ -327,7 +341,27 @@ def read_job(run_dir: Path) -> JobFiles:
         except (OSError, ValueError):
             error = "unreadable failed.json"
     return JobFiles(run_dir.name, _mtime(run_dir / ".hydra" / "config.yaml"), complete_at,
-                    incomplete_at, failed_at, error, error_type)
+                    incomplete_at, failed_at, error, error_type, _job_id(run_dir / ".hydra" / "hydra.yaml"))
+
+
+_HYDRA_JOB_ID = re.compile(r"^  job:\n(?:    .*\n)*?    id: '?([^'\n]*)'?$", re.M)
+_job_ids: dict[tuple[Path, int], str] = {}
+
+
+def _job_id(hydra_yaml: Path) -> str:
+    """hydra.job.id from a run dir's .hydra/hydra.yaml (searched, not parsed: the monitor reads
+    every run dir once a second), cached while the file is unchanged."""
+    try:
+        key = (hydra_yaml, hydra_yaml.stat().st_mtime_ns)
+    except OSError:
+        return ""
+    if key not in _job_ids:
+        try:
+            m = _HYDRA_JOB_ID.search(hydra_yaml.read_text())
+        except OSError:
+            return ""
+        _job_ids[key] = m.group(1) if m else ""
+    return _job_ids[key]
 
 
 def run_dirs(sweep_dir: Path) -> list[Path]:
@@ -454,17 +488,18 @@ class SweepMonitor:
         self._thread: threading.Thread | None = None
 
     def cluster(self) -> tuple[list[str], ClusterCounts] | None:
-        """This sweep's SLURM jobs and their tasks' states (None: not a cluster sweep, or the
-        cluster does not answer)."""
-        if not self.cluster_roots:
-            return None
-        return cluster_tally(self.cluster_roots, self.since)
+        """This sweep's SLURM jobs and their tasks' states summed up (None: not a cluster sweep,
+        or the cluster does not answer)."""
+        view = cluster_view(self.cluster_roots, self.since) if self.cluster_roots else None
+        return None if view is None else (view[0], tally(view[1]))
 
     def counts(self) -> Counts:
         jobs = [j for d in self.sweep_dirs for j in scan(d)]
-        files = count(jobs, self.total, self.since, self.resume)
-        cl = self.cluster()
-        return files if cl is None else merge(files, cl[1], self.total)
+        view = cluster_view(self.cluster_roots, self.since) if self.cluster_roots else None
+        if view is None:
+            return count(jobs, self.total, self.since, self.resume)
+        files = {j.job_id: classify(j, self.since, self.resume) for j in jobs if j.job_id}
+        return merge(view[1], files, self.total)
 
     def wait_for_cluster(self, poll_s: float = 1.0) -> None:
         """Until none of this sweep's tasks is pending or running.  Hydra's submitit launcher

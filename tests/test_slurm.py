@@ -21,8 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from cli.sweep import (ClusterCounts, Counts, expand_task_ids, fill_vanished, merge, parse_states,
-                       status_line, tally)
+from cli.sweep import Counts, expand_task_ids, fill_vanished, merge, parse_states, status_line, tally
 from sphere_track.metrics import INDICATORS
 
 EXE = str(Path(sys.executable).with_name("sphere-track"))
@@ -137,18 +136,21 @@ def test_tasks_cancelled_while_queued_are_named():
 
 
 def test_merge_takes_pending_running_done_from_the_cluster():
-    # 6 jobs: 1 not yet submitted, 2 queued, 1 running, 2 completed of which the files say one
-    # raised (failed.json): SLURM sees a job that raised as COMPLETED.
-    files = Counts(total=6, done=1, failed=1, running=3)
-    c = merge(files, ClusterCounts(pending=2, running=1, completed=2), total=6)
-    assert (c.done, c.failed, c.skipped, c.running, c.pending) == (1, 1, 0, 1, 3)
-    # --resume: two complete runs are skipped as soon as the files are read, but finished only
-    # once the cluster has run their tasks; a cancelled task is failed
-    files = Counts(total=4, skipped=2)
-    c = merge(files, ClusterCounts(pending=1, running=1, completed=1, ended=1), total=4)
-    assert (c.done, c.skipped, c.failed, c.running, c.pending) == (0, 1, 1, 1, 1)
-    line = status_line(c, 10.0)
-    assert "1/4 done" in line and "1 running" in line and "1 pending" in line
+    # 7 jobs: 1 not yet submitted, 2 queued, 1 running, 3 completed for SLURM, of which the run
+    # dirs say one raised (failed.json) and one has not shown up yet (a shared filesystem's lag)
+    states = {"5_0": "COMPLETED", "5_1": "COMPLETED", "5_2": "RUNNING", "5_3": "PENDING",
+              "5_4": "PENDING", "5_5": "COMPLETED", "5": "PENDING"}
+    files = {"5_0": "done", "5_1": "failed", "5_2": "running"}
+    c = merge(states, files, total=7)
+    assert (c.done, c.failed, c.skipped, c.running, c.pending) == (2, 1, 0, 1, 3)
+    # --resume: a complete run dir is skipped once the cluster has run its task; a task the
+    # cluster ended is failed whatever its run dir holds (here: stopped early, complete: false)
+    states = {"9_0": "COMPLETED", "9_1": "RUNNING", "9_2": "CANCELLED", "9_3": "CANCELLED"}
+    files = {"9_0": "skipped", "9_1": "skipped", "9_2": "failed"}
+    c = merge(states, files, total=4)
+    assert (c.done, c.skipped, c.failed, c.running, c.pending) == (0, 1, 2, 1, 0)
+    line = status_line(merge({"9_0": "COMPLETED", "9_1": "RUNNING"}, {}, total=4), 10.0)
+    assert "1/4 done" in line and "1 running" in line and "2 pending" in line
     assert "pending" not in status_line(Counts(total=4), 1.0)  # without the cluster: not known
 
 
