@@ -63,7 +63,7 @@ def cluster_problem() -> str | None:
     except subprocess.SubprocessError as exc:
         return f"the SLURM controller does not answer ({exc})"
     if nodes.returncode != 0:
-        return f"sinfo failed: {(nodes.stderr or nodes.stdout).strip().splitlines()[:1]}"
+        return f"sinfo failed: {((nodes.stderr or nodes.stdout).strip().splitlines() or ['no output'])[0]}"
     if not any(s.strip().rstrip("*~#") in ("idle", "mix", "alloc") for s in nodes.stdout.split()):
         return f"no node takes jobs (sinfo: {nodes.stdout.split()})"
     if acct.returncode != 0:
