@@ -1,0 +1,150 @@
+"""`sphere-track calibrate`: identify the simulated world from the paper's MPC rows (issue #11).
+
+Stages (sphere_track/calibration/spec.py) run one after the other; the robot stage's values carry
+into the terrain stages. Each stage's cells run over the seeds on a joblib process pool, with a
+progress bar of objective evaluations. Writes calibration.json (provenance), calibration.md and
+calibration.png into --out; with --apply also writes the calibrated values into conf/ (comments
+kept, lines marked) and the report into docs/calibration/.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+err = Console(stderr=True, soft_wrap=True, highlight=False)
+out = Console(soft_wrap=True, highlight=False)
+
+EXIT_BAD_INPUT = 2
+
+
+def _bad(message: str) -> None:
+    err.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(EXIT_BAD_INPUT)
+
+
+def calibrate(
+    ctx: typer.Context,
+    stages: Optional[str] = typer.Option(None, "--stages", help="Comma list of stages: robot,rubber,hollow_tiles,grass (default all)."),
+    seeds: int = typer.Option(3, "--seeds", "-s", min=1, help="Seeds 0..K-1 per stochastic cell (common random numbers)."),
+    budget: int = typer.Option(14, "--budget", "-b", min=1, help="Objective evaluations per stage (the start point included)."),
+    jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Worker processes of the pool."),
+    out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default runs/calibration-<date-time>)."),
+    apply: bool = typer.Option(False, "--apply", help="Write the calibrated values into conf/ and the report into docs/calibration/."),
+    from_record: Optional[Path] = typer.Option(None, "--from", help="No fitting: take a recorded calibration.json (with --apply: write it into conf/)."),
+) -> None:
+    """Fit the world's free parameters (speed bound, terrain coefficients) to the paper's MPC rows only.
+
+    Extra arguments are Hydra overrides applied to every run (e.g. trajectory.t_end=5 for a smoke test)."""
+    from cli.hydra_bridge import UserError, compose, conf_dir, to_plain
+    from sphere_track.calibration import provenance as P
+    from sphere_track.calibration import report as Rep
+    from sphere_track.calibration.driver import calibrate_stage, set_path
+    from sphere_track.calibration.spec import BASE_OVERRIDES, STAGE_NAMES, stage
+
+    if from_record is not None:
+        _from_record(from_record, apply)
+        return
+    names = [n.strip() for n in stages.split(",")] if stages else list(STAGE_NAMES)
+    bad = [n for n in names if n not in STAGE_NAMES]
+    if bad:
+        _bad(f"unknown stage '{bad[0]}' (choose from: {', '.join(STAGE_NAMES)})")
+    names = [n for n in STAGE_NAMES if n in names]  # the fixed order: robot first
+    extra = list(ctx.args)
+    if any("," in o for o in extra):
+        _bad("calibrate takes single-valued overrides (no sweeps)")
+    specs = [stage(n) for n in names]
+    from sphere_track import experiment
+
+    base: dict[str, dict] = {}
+    try:
+        for s in specs:
+            for c in s.cells:
+                cfg = to_plain(compose([*BASE_OVERRIDES, *c.overrides, *extra]))
+                try:
+                    experiment.build(cfg)
+                except (ValueError, TypeError, KeyError) as exc:
+                    raise UserError(str(exc).splitlines()[0]) from None
+                base[c.label] = cfg
+    except UserError as exc:
+        _bad(str(exc))
+    dest = out_dir or Path("runs") / f"calibration-{dt.datetime.now():%Y-%m-%d_%H-%M-%S}"
+    try:
+        dest.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _bad(f"cannot create {dest}: {exc.strerror or exc}")
+    seed_list = list(range(seeds))
+    out.print(f"calibrate: stages {', '.join(names)}; seeds {seed_list}; budget {budget} per stage; {jobs} processes")
+    results = []
+    show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1" and err.is_terminal
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("best {task.fields[best]}"), TimeElapsedColumn(), console=err,
+                  disable=not show) as bar:
+        for s in specs:
+            task = bar.add_task(s.name, total=budget, best="—")
+
+            def progress(done: int, total: int, best: float, task=task) -> None:
+                bar.update(task, completed=min(done, total), best=f"{best:.4f}")
+
+            r = calibrate_stage(s, base, seed_list, jobs, budget, progress)
+            results.append(r)
+            out.print(f"  {s.name}: objective {r.history[0].objective:.4f} → {r.best.objective:.4f} "
+                      f"({len(r.history)} evaluations) " +
+                      ", ".join(f"{k}={v:.4g}" for k, v in r.best.values.items()))
+            if s.name == "robot":  # the robot's limits hold on every terrain: carry them on
+                for cfg in base.values():
+                    for k, v in r.best.values.items():
+                        set_path(cfg, k, v)
+    repo = conf_dir().parent
+    prov = P.provenance(results, seed_list, budget, jobs, repo)
+    prov["overrides"] = extra
+    (dest / "calibration.json").write_text(json.dumps(prov, indent=2) + "\n")
+    Rep.figure(prov, dest / "calibration.png")
+    (dest / "calibration.md").write_text(Rep.to_markdown(prov))
+    for s in prov["stages"]:
+        for c in s["cells"]:
+            out.print(f"  {c['cell']:<24} d_m {c['ours']['d_m']:.3f} (paper {c['paper']['d_m']:.3f}, "
+                      f"ratio {c['d_m_ratio']:.2f}), d_fp {c['ours']['d_fp']:.3f} (paper {c['paper']['d_fp']:.3f}), "
+                      f"t_r share {c['ours']['t_r_share']:.2f} (paper {'yes' if c['paper']['t_r'] is not None else 'None'})")
+    if apply:
+        _apply(prov, dest)
+    out.print(f"calibration: {dest / 'calibration.md'}")
+
+
+def _apply(prov: dict, src: Path) -> None:
+    from cli.hydra_bridge import conf_dir
+    from sphere_track.calibration import provenance as P
+
+    files = P.apply(prov, conf_dir())
+    docs = conf_dir().parent / "docs" / "calibration"
+    docs.mkdir(parents=True, exist_ok=True)
+    for name in ("calibration.json", "calibration.md", "calibration.png"):
+        if (src / name).resolve() != (docs / name).resolve():
+            shutil.copyfile(src / name, docs / name)
+    out.print(f"applied to conf/: {', '.join(files)}; report in {docs}")
+
+
+def _from_record(path: Path, apply: bool) -> None:
+    try:
+        prov = json.loads(path.read_text())
+        stages = prov["stages"]
+        _ = [(p["best"], p["targets"]) for s in stages for p in s["parameters"]]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        _bad(f"{path}: not a calibration record ({exc.__class__.__name__}: {exc})")
+    for s in stages:
+        out.print(f"  {s['stage']}: objective {s['objective']:.4f}; " +
+                  ", ".join(f"{p['name']}={p['best']:.4g}" for p in s["parameters"]))
+    if apply:
+        _apply(prov, path.parent)
+
+
+def register(app: typer.Typer) -> None:
+    app.command(help=calibrate.__doc__, context_settings={"allow_extra_args": True, "ignore_unknown_options": True})(calibrate)
