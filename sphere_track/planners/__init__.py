@@ -22,7 +22,8 @@ from sphere_track.trajectories import Trajectory
 
 KINDS = ("mpc", "anmpc", "vanmpc", "oracle")
 _MPC_KEYS = {"name", "kind", "dt_s", "horizon", "Q", "R", "x_min", "x_max", "u_min", "u_max", "substeps", "solver"}
-_ADAPTIVE_KEYS = {"m", "o0", "o1", "b", "gamma", "K", "norm_floor", "W_clip", "buffer_length", "clf", "clf_slack_weight"}
+_ADAPTIVE_KEYS = {"m", "o0", "o1", "b", "gamma", "K", "norm_floor", "W_clip", "buffer_length", "clf", "clf_slack_weight", "robust"}
+_ROBUST_KEYS = {"enabled", "project_du", "clip_command", "normaliser_window_s", "physical_u_min", "physical_u_max"}
 
 __all__ = ["KINDS", "make_planner", "MPCPlanner", "AdaptivePlanner"]
 
@@ -155,6 +156,28 @@ def _check_adaptive(ad: dict) -> None:
     if not isinstance(ad.get("clf"), bool):
         raise ValueError(f"{w}.clf must be true or false (got {ad.get('clf')!r})")
     _num(ad, "clf_slack_weight", w, lo=0.0)
+    if "robust" in ad:
+        _check_robust(ad["robust"])
+
+
+def _check_robust(rb: Any) -> None:
+    w = "planner.adaptive.robust"
+    if not isinstance(rb, dict):
+        raise ValueError(f"{w} must be a mapping (got {rb!r})")
+    unknown = sorted(set(rb) - _ROBUST_KEYS)
+    if unknown:
+        raise ValueError(f"{w}.{unknown[0]} is not a robust setting ({', '.join(sorted(_ROBUST_KEYS))})")
+    missing = sorted(_ROBUST_KEYS - set(rb))
+    if missing:
+        raise ValueError(f"{w}.{missing[0]} is missing")
+    for key in ("enabled", "project_du", "clip_command"):
+        if not isinstance(rb[key], bool):
+            raise ValueError(f"{w}.{key} must be true or false (got {rb[key]!r})")
+    _num(rb, "normaliser_window_s", w, lo=0.0, strict=False)
+    _vec(rb, "physical_u_min", w, 2)
+    _vec(rb, "physical_u_max", w, 2)
+    if any(a >= b for a, b in zip(rb["physical_u_min"], rb["physical_u_max"])):
+        raise ValueError(f"{w}.physical_u_min must be below physical_u_max (got {rb['physical_u_min']} vs {rb['physical_u_max']})")
 
 
 def _step_size(cfg: dict, kind: str) -> ConstantStepSize | VariableStepSize:

@@ -8,7 +8,7 @@ The planner classes wire them around the shared tracking NLP of ``mpc.py``.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Mapping
 
 import casadi as ca
@@ -69,6 +69,38 @@ def clf_value(f0, E_e, E_r, xdot_prev, xdot_ref, gamma: float, K: np.ndarray):
     return -dot(E_c, f0) + gamma * dot(E_e, xdot_prev) + (1.0 - gamma) * dot(E_r, xdot_ref) - 0.5 * quad
 
 
+def du_bounds(u_min: np.ndarray, u_max: np.ndarray, phys_min: np.ndarray, phys_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plausible set of Δû (robust option): the command u = u_eff + Δû must stay within the
+    robot's physical limits for every effective input u_eff of 16d's box [u_min, u_max], so
+    Δû ∈ [phys_min − u_min, phys_max − u_max] (componentwise; empty boxes collapse to a point)."""
+    lo = np.asarray(phys_min, dtype=float) - np.asarray(u_min, dtype=float)
+    hi = np.asarray(phys_max, dtype=float) - np.asarray(u_max, dtype=float)
+    return lo, np.maximum(hi, lo)
+
+
+def project_with_anti_windup(
+    W_old: np.ndarray, W_new: np.ndarray, h: np.ndarray, Gamma: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Δû of eq. 18 projected onto [lo, hi], with conditional integration of Ŵ (robust option).
+
+    A weight update (eq. 26) that moves a channel's Δû further outside its bound is rejected for
+    that channel's sub-network (its column of Ŵ keeps the old value): the estimate then cannot
+    wind up while the bound holds it, and starts back the moment the error turns. Δû itself is
+    clipped to the set (Γ of VAN-MPC changes Δû without a weight update). Returns (Ŵ, Δû, the
+    number of channels held)."""
+    W = np.array(W_new, dtype=float, copy=True)
+    du_old = rbfnn.du_hat(h, W_old, Gamma)
+    du_new = rbfnn.du_hat(h, W, Gamma)
+    held = 0
+    for i in range(2):
+        outward = (du_new[i] > hi[i] and du_new[i] > du_old[i]) or (du_new[i] < lo[i] and du_new[i] < du_old[i])
+        if outward:
+            W[:, i] = W_old[:, i]
+            held += 1
+    du = np.clip(rbfnn.du_hat(h, W, Gamma), lo, hi)
+    return W, du, held
+
+
 def variable_step_size(zeta_bar: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Eq. 30: Γ_i = min(a_i ζ̄_i² + b_i, c_i)."""
     return np.minimum(np.asarray(a) * np.asarray(zeta_bar) ** 2 + np.asarray(b), np.asarray(c))
@@ -94,6 +126,34 @@ class ZetaBuffer:
 
 
 @dataclass(frozen=True)
+class RobustSettings:
+    """conf/planner/shared/adaptive.yaml, ``adaptive.robust``: departures from the paper where it
+    is open or misbehaves (docs/model-and-choices.md). ``enabled: false`` turns every one off:
+    the paper-exact AN-MPC / VAN-MPC (``planner=vanmpc_paper``)."""
+
+    enabled: bool = False
+    project_du: bool = False
+    clip_command: bool = False
+    normaliser_window_s: float = 0.0  # 0: MaxAbs over the whole run (the paper's reading)
+    physical_u_min: np.ndarray = field(default_factory=lambda: np.array([0.0, -0.45]))
+    physical_u_max: np.ndarray = field(default_factory=lambda: np.array([1.2, 0.45]))
+
+    @staticmethod
+    def from_cfg(cfg: Mapping | None) -> "RobustSettings":
+        if not cfg:
+            return RobustSettings()
+        on = bool(cfg["enabled"])
+        return RobustSettings(
+            enabled=on,
+            project_du=on and bool(cfg["project_du"]),
+            clip_command=on and bool(cfg["clip_command"]),
+            normaliser_window_s=float(cfg["normaliser_window_s"]) if on else 0.0,
+            physical_u_min=np.asarray(cfg["physical_u_min"], dtype=float),
+            physical_u_max=np.asarray(cfg["physical_u_max"], dtype=float),
+        )
+
+
+@dataclass(frozen=True)
 class AdaptiveSettings:
     """conf/planner/shared/adaptive.yaml."""
 
@@ -108,6 +168,7 @@ class AdaptiveSettings:
     buffer_length: int
     clf: bool
     clf_slack_weight: float
+    robust: RobustSettings = field(default_factory=RobustSettings)
 
     @staticmethod
     def from_cfg(cfg: Mapping) -> "AdaptiveSettings":
@@ -125,6 +186,7 @@ class AdaptiveSettings:
             buffer_length=int(cfg["buffer_length"]),
             clf=bool(cfg["clf"]),
             clf_slack_weight=float(cfg["clf_slack_weight"]),
+            robust=RobustSettings.from_cfg(cfg.get("robust")),
         )
 
 
@@ -170,16 +232,24 @@ class AdaptivePlanner:
         self.R = R
         self.trajectory = trajectory
         g, K = adaptive.gamma, adaptive.K
+        rb = adaptive.robust
+        self._phys = (rb.physical_u_min, rb.physical_u_max) if rb.clip_command else None
+        self._du_box = du_bounds(settings.u_min, settings.u_max, rb.physical_u_min, rb.physical_u_max)
         nlp = TrackingNLP(
             settings,
             R,
             clf=lambda f0, Ee, Er, xp, xr: clf_value(f0, Ee, Er, xp, xr, g, K),
             clf_slack_weight=adaptive.clf_slack_weight,
+            command_box=self._phys,
         )
         self._rh = RecedingHorizon(nlp, trajectory)
         self.C = rbfnn.centres(adaptive.m)
         self.O = rbfnn.metric_diagonals(adaptive.o0, adaptive.o1)
-        self.normaliser = rbfnn.MaxAbsNormaliser(adaptive.norm_floor)
+        if rb.normaliser_window_s > 0:
+            window = max(1, int(round(rb.normaliser_window_s / settings.dt_s)))
+            self.normaliser = rbfnn.WindowedMaxAbsNormaliser(adaptive.norm_floor, window=window)
+        else:
+            self.normaliser = rbfnn.MaxAbsNormaliser(adaptive.norm_floor)
         self.buffer = ZetaBuffer(adaptive.buffer_length)
         self.reset(None)
 
@@ -224,10 +294,15 @@ class AdaptivePlanner:
             E_c = composite_error(E_e, E_r, self.a.gamma)
             F_u = f_hat_u(x_i, u_i, self.R)
             W_dot = weight_rate(E_c, F_u, h, self.Gamma)
+            W_old = self.W_hat
             self.W_hat, n = integrate_weights(self.W_hat, W_dot, self.dt_s, self.a.W_clip)
             clipped += n
-            # 3. estimate, derivatives for the CLF
-            du = rbfnn.du_hat(h, self.W_hat, self.Gamma)
+            # 3. estimate (projected onto its plausible set, robust option), derivatives for the CLF
+            if self.a.robust.project_du:
+                self.W_hat, du, held = project_with_anti_windup(W_old, self.W_hat, h, self.Gamma, *self._du_box)
+                clipped += held
+            else:
+                du = rbfnn.du_hat(h, self.W_hat, self.Gamma)
             if np.all(np.isfinite(du)):
                 self.du_hat = du
             else:
@@ -240,8 +315,11 @@ class AdaptivePlanner:
         if clf_terms is None or not self.a.clf:
             stats.clf_slack = 0.0
         self._prev = (x_i.copy(), X, U)
+        command = U[0].copy()
+        if self._phys is not None:  # a fallback plan may predate the current box
+            command = np.clip(command, *self._phys)
         return PlannerOutput(
-            command=U[0].copy(),
+            command=command,
             prediction=X.copy(),
             du_hat=self.du_hat.copy(),
             Gamma=np.asarray(self.Gamma, dtype=float).copy(),

@@ -114,8 +114,12 @@ class TrackingNLP:
         R_sphere: float,
         clf: ClfBuilder | None = None,
         clf_slack_weight: float = 0.0,
+        command_box: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.s = s
+        # the robot's physical limits on the command itself (robust option of the adaptive
+        # planners): intersected with 16d's shifted box, None = 16d alone (the paper)
+        self._command_box = None if command_box is None else tuple(np.asarray(b, dtype=float) for b in command_box)
         N = s.horizon
         self._N = N
         X = ca.SX.sym("X", 3, N + 1)
@@ -221,7 +225,11 @@ class TrackingNLP:
         With Δu(u) = Δû + [ξ v, 0] that is a box on u: v ∈ [(v_min + Δv̂), (v_max + Δv̂)]/(1 − ξ),
         q_r ∈ [q_min + Δq̂_r, q_max + Δq̂_r] (ξ = 0 gives the paper's 16d)."""
         scale = np.array([1.0 / (1.0 - xi), 1.0])
-        return (self.s.u_min + du_hat) * scale, (self.s.u_max + du_hat) * scale
+        lo, hi = (self.s.u_min + du_hat) * scale, (self.s.u_max + du_hat) * scale
+        if self._command_box is not None:  # within the physical limits too; never an empty box
+            lo = np.minimum(np.maximum(lo, self._command_box[0]), self._command_box[1])
+            hi = np.maximum(np.minimum(hi, self._command_box[1]), lo)
+        return lo, hi
 
     def solve(
         self,

@@ -8,6 +8,7 @@ sub-network, metric O_1), weights ``W_hat`` (2m+1, 2) with columns W_1, W_2.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -127,4 +128,36 @@ class MaxAbsNormaliser:
             self.clipped += int(bad.sum())
             raw = np.where(bad, 0.0, raw)
         self.scale = np.maximum(self.scale, np.abs(raw))
+        return raw / self.scale
+
+
+@dataclass
+class WindowedMaxAbsNormaliser(MaxAbsNormaliser):
+    """MaxAbs(·) of eq. 23 over a sliding window of the last ``window`` inputs (robust option).
+
+    Over the whole run (``MaxAbsNormaliser``) the start-up transient — residuals of metres while
+    the torque-limited robot gets going — sets the scale for good, so later residuals map to
+    χ ≈ 0, ζ ≈ 0 and VAN-MPC's Γ sits at b. A window lets the scale follow the residuals the
+    network sees now; the floor still keeps sensor-level noise from being blown up to ±1.
+    """
+
+    window: int = 50
+
+    def __post_init__(self) -> None:
+        if self.window < 1:
+            raise ValueError(f"normaliser window must be at least 1 step (got {self.window})")
+        super().__post_init__()
+
+    def reset(self) -> None:
+        super().reset()
+        self._recent: deque[np.ndarray] = deque(maxlen=int(self.window))
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        raw = np.asarray(raw, dtype=float)
+        bad = ~np.isfinite(raw)
+        if bad.any():
+            self.clipped += int(bad.sum())
+            raw = np.where(bad, 0.0, raw)
+        self._recent.append(np.abs(raw))
+        self.scale = np.maximum(self.floor, np.max(self._recent, axis=0))
         return raw / self.scale

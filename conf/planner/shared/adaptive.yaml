@@ -14,3 +14,13 @@ adaptive:
   buffer_length: 10  # l: ζ̄ averages the last 1 s of levels, long enough to break Γ's gradient path
   clf: true          # 16g on (set false for the ablation)
   clf_slack_weight: 100.0  # linear penalty on the CLF slack: dominates the cost at cm-level violations
+  # Departures from the paper where it is open or misbehaves (docs/model-and-choices.md, "Robust
+  # adaptation"); planner=vanmpc_paper / anmpc_*_paper, or planner.adaptive.robust.enabled=false,
+  # is the paper-exact planner. The ablation (docs/reproduction.md) turns each one on alone.
+  robust:
+    enabled: true                  # master switch: false turns every option below off
+    project_du: true               # Δû projected onto [physical_u_min − u_min, physical_u_max − u_max] (the commands 16d allows stay physical), with anti-windup of Ŵ
+    clip_command: true             # the command sent is kept within the physical limits below, as well as 16d's shifted box
+    normaliser_window_s: 0.0       # > 0: χ's MaxAbs (eq. 23) over the last that many s; 0 = over the whole run (the paper's reading). Off: on flat/sine/dv02 a 2.5-10 s window gains <= 4 % mean d_m but VAN-MPC's e_rmser goes 0.30 -> 0.48-0.80 (docs/model-and-choices.md)
+    physical_u_min: [0.0, -0.45]   # the robot's command limits: no reversing; ~0.45 rad, the lean HTSMC can reach inside the roll joint's ±0.5236 rad (conf/controller/smc.yaml, beta_margin)
+    physical_u_max: [1.2, 0.45]    # 1.2 m/s = the main joint's ±3 rad/s action limit × R 0.4 m (shared/reference/robot-platform.md)
