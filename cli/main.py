@@ -112,15 +112,25 @@ _INDICATOR_ROWS = (
 def _print_indicators(metrics: dict, run_dir: str | None = None) -> None:
     title = (f"{metrics['planner']} · {metrics['terrain']} · {metrics['trajectory']} · "
              f"{metrics['uncertainty']} · seed {metrics['seed']}")
+    from sphere_track.report.published import published
+
+    # the paper's value beside ours when this run is one of its cells (a *_paper planner is the
+    # paper's planner with our robust options off: same published row)
+    condition = (metrics["terrain"], metrics["trajectory"], metrics["uncertainty"])
+    paper = published(condition, str(metrics["planner"]).removesuffix("_paper"))
     table = Table(title=title, title_justify="left")
     table.add_column("indicator")
     table.add_column("value", justify="right")
+    if paper:
+        table.add_column("paper", justify="right", style="cyan")
     table.add_column("unit")
     table.add_column("meaning", style="dim")
+    fmt = lambda v: "None" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))  # noqa: E731
     for key, unit, meaning in _INDICATOR_ROWS:
-        v = metrics[key]
-        text = "None" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
-        table.add_row(key, text, unit, meaning)
+        cells = [key, fmt(metrics[key])]
+        if paper:
+            cells.append(fmt(paper[key]) if key in paper else "—")
+        table.add_row(*cells, unit, meaning)
     out.print(table)
     if run_dir:
         out.print(f"run dir: {run_dir}", highlight=False)
@@ -235,11 +245,13 @@ def config(ctx: typer.Context) -> None:
 
 
 # --- commands that live in modules of their own register here (one line each) ---
-from cli import bench_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
+from cli import ablation_cmd, bench_cmd, calibrate_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
 
 report_cmd.register(app)  # report, paper
 robot_cmd.register(app)  # robot-emulator
 bench_cmd.register(app)  # bench
+calibrate_cmd.register(app)  # calibrate
+ablation_cmd.register(app)  # ablation
 
 
 def main(argv: Optional[list[str]] = None) -> None:

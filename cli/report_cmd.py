@@ -86,6 +86,12 @@ def _print_paired(rep) -> None:
     out.print(t)
 
 
+def _print_claims(rep) -> None:
+    """'claims held k/n' for each variant the runs hold (report/claims.py)."""
+    for board in getattr(rep, "claims", []) or []:
+        out.print(board.summary())
+
+
 def report(
     directory: Path = typer.Argument(..., help="A run dir or a sweep dir (searched recursively for run.mcap)."),
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default DIR/report)."),
@@ -110,6 +116,7 @@ def report(
     runs = rep.collection.runs
     n_inc = sum(not r.complete for r in runs)
     _print_paired(rep)
+    _print_claims(rep)
     out.print(f"report: {dest / 'report.html'} ({len(runs)} runs, {n_inc} incomplete, "
               f"{len(rep.collection.skipped)} skipped, {len(rep.collection.failed)} failed jobs)")
 
@@ -227,6 +234,7 @@ def paper(
     (dest / "paper.json").write_text(json.dumps(summary, indent=2) + "\n")
     if rep is not None:
         _print_paired(rep)
+        _print_claims(rep)
     out.print(f"paper: {total} runs planned, {summary['runs_reported']} reported from {dest} in {total_s:.0f} s "
               f"(runs {run_s:.0f} s); report: {dest / 'report' / 'report.html'}")
     if failed or rep is None:

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sphere_track.report import claims as C
 from sphere_track.report import figures as F
 from sphere_track.report import seed_tables as S
 from sphere_track.report.collect import Collection, Run, collect
@@ -51,6 +52,7 @@ class Report:
     tables: list[Table]
     figures: list[Figure] = field(default_factory=list)
     seeds: S.SeedReport | None = None
+    claims: list = field(default_factory=list)  # claims.Scoreboard per variant (robust default, paper-exact)
 
 
 Progress = Callable[[str, int, int], None]  # (phase, done, total)
@@ -143,6 +145,7 @@ def _markdown(rep: Report, root: Path, when: str) -> str:
         lines.append("")
     if rep.seeds is not None and rep.seeds.groups:
         lines += [S.to_markdown(rep.seeds), ""]
+    lines += [C.to_markdown(rep.claims)]  # the paper's claims, scored (report/claims.py)
     lines += ["## Figures", ""]
     for f in rep.figures:
         lines += [f"![{f.caption}](figures/{f.png.name})", "", f"*{f.caption}* (PDF: `figures/{f.stem}.pdf`)", ""]
@@ -204,6 +207,7 @@ def _html(rep: Report, root: Path, when: str) -> str:
         parts.append(_html_table(t) if t.has_data else f"<h3>{html.escape(t.spec.title)}</h3><p>No runs for this table.</p>")
     if rep.seeds is not None and rep.seeds.groups:
         parts.append(S.to_html(rep.seeds))
+    parts.append(C.to_html(rep.claims))  # the paper's claims, scored (report/claims.py)
     parts.append("<h2>Figures</h2>")
     for f in rep.figures:
         data = base64.b64encode(f.png.read_bytes()).decode("ascii")  # embedded: the file stands alone
@@ -239,6 +243,8 @@ def build_report(root: Path, out: Path, progress: Progress | None = None) -> Rep
     (tdir / "seed_stats.md").write_text(S.to_markdown(rep.seeds))
     (tdir / "seed_stats.csv").write_text(S.groups_csv(rep.seeds))
     (tdir / "paired_d_m.csv").write_text(S.pairs_csv(rep.seeds))
+    rep.claims = C.scoreboards(C.table_from_groups(rep.seeds.groups))
+    (tdir / "claims.md").write_text(C.to_markdown(rep.claims))
     rep.figures = _figures(collection.runs, out, progress)
     when = dt.datetime.now().strftime("%Y-%m-%d %H:%M")
     (out / "report.md").write_text(_markdown(rep, root, when))
