@@ -150,17 +150,29 @@ def ablation(
     t0 = time.perf_counter()
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1" and err.is_terminal
     results = []
+    # the Gerono runs are ~3x the sine runs: last, so an interrupted ablation misses the fewest cells
+    job_list.sort(key=lambda j: j[0]["trajectory"]["name"] == "gerono")
+    interrupted = False
     with Progress(TextColumn("[bold]ablation"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TimeRemainingColumn(), console=err, disable=not show) as bar:
         task = bar.add_task("runs", total=len(job_list))
         pool = Parallel(n_jobs=jobs, return_as="generator_unordered")
-        for r in pool(delayed(run_one)(cfg, tags) for cfg, tags in job_list):
-            results.append(r)
-            bar.advance(task)
+        try:
+            for r in pool(delayed(run_one)(cfg, tags) for cfg, tags in job_list):
+                results.append(r)
+                bar.advance(task)
+                if len(results) % 20 == 0:  # a partial record survives a kill
+                    (dest / "ablation.partial.json").write_text(json.dumps(results) + "\n")
+        except KeyboardInterrupt:
+            interrupted = True
+            err.print(f"interrupted after {len(results)}/{len(job_list)} runs: writing the table of those")
+    n_done = len(results)
     results = _replicate(results, list(range(seeds))) + reused
     wall = time.perf_counter() - t0
     note = ("Flat-floor cells have no stochastic element: one run stands for every seed (CI 0). "
             "MPC has no adaptive state: the same runs in every column.")
+    if interrupted:
+        note += f" INTERRUPTED: {n_done} of {len(job_list)} runs; cells with fewer seeds have wider intervals or none."
     body = to_markdown(results, list(range(seeds)), note)
     stamp = (f"Rebuilt by `sphere-track ablation --seeds {seeds} --jobs {jobs}"
              + (f" --doc {doc}" if doc else "") + (f" --reuse {reuse}" if reuse else "")
@@ -174,6 +186,8 @@ def ablation(
         write_section(doc, stamp + body)
     out.print(body)
     out.print(f"ablation: {dest / 'ablation.md'}" + (f"; section rewritten in {doc}" if doc else ""))
+    if interrupted:
+        raise typer.Exit(130)
 
 
 def register(app: typer.Typer) -> None:
