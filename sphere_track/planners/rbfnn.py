@@ -121,12 +121,17 @@ class MaxAbsNormaliser:
         self.scale = self.floor.copy()
         self.clipped = 0
 
-    def __call__(self, raw: np.ndarray) -> np.ndarray:
+    def _finite(self, raw: np.ndarray) -> np.ndarray:
+        """raw with non-finite entries replaced by 0 (and counted)."""
         raw = np.asarray(raw, dtype=float)
         bad = ~np.isfinite(raw)
         if bad.any():
             self.clipped += int(bad.sum())
             raw = np.where(bad, 0.0, raw)
+        return raw
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        raw = self._finite(raw)
         self.scale = np.maximum(self.scale, np.abs(raw))
         return raw / self.scale
 
@@ -153,11 +158,7 @@ class WindowedMaxAbsNormaliser(MaxAbsNormaliser):
         self._recent: deque[np.ndarray] = deque(maxlen=int(self.window))
 
     def __call__(self, raw: np.ndarray) -> np.ndarray:
-        raw = np.asarray(raw, dtype=float)
-        bad = ~np.isfinite(raw)
-        if bad.any():
-            self.clipped += int(bad.sum())
-            raw = np.where(bad, 0.0, raw)
+        raw = self._finite(raw)
         self._recent.append(np.abs(raw))
         self.scale = np.maximum(self.floor, np.max(self._recent, axis=0))
         return raw / self.scale
