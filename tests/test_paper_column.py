@@ -1,0 +1,38 @@
+"""`run`'s console table shows the paper's published value beside each indicator on a paper cell."""
+
+from __future__ import annotations
+
+import io
+
+from rich.console import Console
+
+import cli.main as main
+
+
+def _table(metrics: dict, monkeypatch) -> str:
+    buf = io.StringIO()
+    monkeypatch.setattr(main, "out", Console(file=buf, width=200, color_system=None))
+    main._print_indicators(metrics)
+    return buf.getvalue()
+
+
+def _metrics(**labels) -> dict:
+    base = {k: None for k, _, _ in main._INDICATOR_ROWS}
+    base.update({"d_m": 0.5, "t_r": 12.0, "planner_ms_p50": 20.0, "solver_failures": 0})
+    return {**base, "trajectory": "sine", "uncertainty": "none", "seed": 0, **labels}
+
+
+def test_paper_cell_shows_published_values(monkeypatch):
+    text = _table(_metrics(planner="vanmpc", terrain="grass"), monkeypatch)
+    assert "paper" in text
+    row = next(line for line in text.splitlines() if " d_m " in line)
+    assert "0.5" in row and "0.2701" in row  # ours beside Table II's VAN-MPC on grass
+    # the paper-exact variant is the paper's planner: the same published row
+    row = next(line for line in _table(_metrics(planner="vanmpc_paper", terrain="grass"), monkeypatch).splitlines()
+               if " d_m " in line)
+    assert "0.2701" in row
+
+
+def test_other_conditions_have_no_paper_column(monkeypatch):
+    text = _table(_metrics(planner="vanmpc", terrain="grass", trajectory="gerono"), monkeypatch)
+    assert "paper" not in text.split("\n", 2)[1] and "0.2701" not in text
