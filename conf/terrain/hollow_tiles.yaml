@@ -13,6 +13,6 @@ slip_max: 0.5
 lateral_creep: 0.0
 disturbance_std_nm: 3.0       # N m: rocking tiles and hollow lips, ~0.5% of m g R (chosen)
 tile_size_m: 0.5              # common 500 mm x 500 mm outdoor paving slab
-depression_depth_m: 0.0052    # calibrated (docs/calibration.md); was 0.006: the 0.4 m shell sags w^2/(8R) into a hollow of width w: 0.2 m hollows give 12.5 mm, taken at half (partly filled)
-edge_speed_loss: 0.043        # calibrated (docs/calibration.md); was 0.03: speed fraction lost per joint: impact about a lip h, m R h / M_thth, for h ~ 13 mm (raised lip of a loose tile)
+depression_depth_m: 0.0052    # calibrated (docs/calibration/); was 0.006: the 0.4 m shell sags w^2/(8R) into a hollow of width w: 0.2 m hollows give 12.5 mm, taken at half (partly filled)
+edge_speed_loss: 0.043        # calibrated (docs/calibration/); was 0.03: speed fraction lost per joint: impact about a lip h, m R h / M_thth, for h ~ 13 mm (raised lip of a loose tile)
 edge_width_m: 0.03            # m: loss window either side of a joint (~ contact patch half-length of a rigid shell)

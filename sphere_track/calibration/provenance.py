@@ -4,7 +4,7 @@
 commit, the objective, seeds and budget, and for every stage its optimiser, the start and best
 values and the residual of each cell. ``apply(...)`` writes the best values into the YAML files of
 conf/ in place, keeping every comment, and marks each line "calibrated" so a reader of the config
-sees which values were fitted and where the record is (docs/calibration.md).
+sees which values were fitted and where the record is (docs/calibration/).
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ from pathlib import Path
 
 from sphere_track.calibration import objective as O
 from sphere_track.calibration.driver import StageResult, round_value
-from sphere_track.calibration.spec import STAGES, Target  # noqa: F401  (Target: re-exported)
+from sphere_track.calibration.spec import STAGES
 from sphere_track.report.published import published
 
-MARK = "calibrated (docs/calibration.md)"
+MARK = "calibrated (docs/calibration/)"
 
 
 def git_commit(repo: Path) -> str:
@@ -135,4 +135,4 @@ def apply(prov: dict, conf: Path) -> list[str]:
     return sorted(changed)
 
 
-__all__ = ["provenance", "apply", "set_yaml_value", "Target", "MARK"]
+__all__ = ["provenance", "apply", "set_yaml_value", "git_commit", "MARK"]

@@ -8,7 +8,7 @@ R: [10.0, 50.0]      # input tracking about u_ref: the lean weight keeps command
 x_min: [-100.0, -100.0, -.inf]  # 16c: an arena bound far outside every trajectory; φ continuous, unbounded
 x_max: [100.0, 100.0, .inf]
 u_min: [0.0, -0.35]  # 16d on the effective input: no reversing; lean limited below the 0.5236 rad roll joint limit
-u_max: [0.697, 0.35]  # calibrated (docs/calibration.md); was [1.0, 0.35]: 1.0 m/s: robot top speed with margin above the sine's 0.71 m/s peak reference speed
+u_max: [0.697, 0.35]  # calibrated (docs/calibration/); was [1.0, 0.35]: 1.0 m/s: robot top speed with margin above the sine's 0.71 m/s peak reference speed
 solver:
   name: sqpmethod    # nlpsol plugin: sqpmethod (SQP over a dense QP, qrqp) or ipopt (the paper's); same closed-loop indicators to 3e-6 m (docs/bench.md)
   qpsol: qrqp        # sqpmethod's QP solver: qrqp (active set) or osqp
