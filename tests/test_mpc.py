@@ -148,7 +148,9 @@ def test_factory_rejects_bad_adaptive_config():
 
 
 def test_mpc_tracks_sine_on_flat_standin():
-    planner = make_planner(planner_cfg("mpc"), sine_ref(), R_SPHERE)
+    # the NLP's tracking, with room above the sine's 0.71 m/s peak: the calibrated 0.697 m/s speed
+    # bound (docs/calibration/) is below that peak by design, which is what makes MPC fail under Δu
+    planner = make_planner(planner_cfg("mpc", "planner.u_max=[1.0,0.35]"), sine_ref(), R_SPHERE)
     log = simulate_standin(planner, sine_ref())
     i_r = rise_index(log["d"])
     assert i_r is not None
