@@ -118,6 +118,18 @@ def conf_root():
     return resources.files(CONF_PACKAGE)
 
 
+def source_checkout() -> Path:
+    """The repository whose conf/ this package's configs are (an editable install of a clone):
+    where `calibrate --apply` writes. UserError for an installed wheel, whose configs are not
+    the user's to rewrite."""
+    conf = Path(str(conf_root()))
+    repo = conf.parent
+    if not ((repo / "pyproject.toml").is_file() and (repo / "sphere_track").is_dir()):
+        raise UserError(f"the configs at {conf} are an installed package, not a source checkout: "
+                        "run this from a clone installed with `pip install -e .` (make install)")
+    return repo
+
+
 def _dirs(extra_dirs: list[str] | None):
     yield conf_root()
     for d in extra_dirs or []:

@@ -9,7 +9,7 @@ from pydantic import Discriminator, Field, Tag, model_validator
 
 from sphere_track.schema.component import UserPlanner
 
-from sphere_track.schema.types import Bound, NonNegative, OpenUnit, Positive, PositiveInt, Schema, vec
+from sphere_track.schema.types import Bound, Finite, NonNegative, OpenUnit, Positive, PositiveInt, Schema, vec
 
 
 class Solver(Schema):
@@ -47,6 +47,24 @@ class _MPC(Schema):
         return self
 
 
+class Robust(Schema):
+    """``planner.adaptive.robust``: our departures from the paper where it is open or misbehaves
+    (docs/model-and-choices.md); ``enabled: false`` is the paper-exact planner."""
+
+    enabled: bool = False
+    project_du: bool = False
+    clip_command: bool = False
+    normaliser_window_s: NonNegative = 0.0  # 0: χ's MaxAbs over the whole run (the paper's reading)
+    physical_u_min: vec(Finite, 2) = [0.0, -0.45]
+    physical_u_max: vec(Finite, 2) = [1.2, 0.45]
+
+    @model_validator(mode="after")
+    def _limits_not_empty(self):
+        if any(a >= b for a, b in zip(self.physical_u_min, self.physical_u_max)):
+            raise ValueError(f"physical_u_min must be below physical_u_max ({self.physical_u_min} vs {self.physical_u_max})")
+        return self
+
+
 class Adaptive(Schema):
     """``planner.adaptive``: the RBFNN (eq. 18–23) and its adaptive law (eq. 25–28)."""
 
@@ -61,6 +79,7 @@ class Adaptive(Schema):
     buffer_length: PositiveInt
     clf: bool
     clf_slack_weight: Positive
+    robust: Robust = Robust()
 
     @model_validator(mode="after")
     def _one_width_per_centre(self):
