@@ -20,7 +20,7 @@ run: $(STAMP)  ## the default experiment; prints the indicators
 	$(BIN)/sphere-track run
 
 test: $(STAMP)  ## the whole test suite
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -rA  # -rA: one line per test at the end, so a CI log shows what ran
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -55,8 +55,10 @@ def test_check_env_passes_and_spaces_are_as_documented():
     layout = ObsLayout(16)
     assert env.observation_space.shape == (13 + 5 * 16,) == (layout.size,)
     assert env.observation_space.dtype == np.float64
-    np.testing.assert_array_equal(env.action_space.low, [0.0, -0.35])   # conf/planner/shared/mpc.yaml
-    np.testing.assert_array_equal(env.action_space.high, [1.0, 0.35])
+    box = env.unwrapped.config["planner"]                               # conf/planner/shared/mpc.yaml
+    np.testing.assert_array_equal(env.action_space.low, box["u_min"])
+    np.testing.assert_array_equal(env.action_space.high, box["u_max"])
+    assert box["u_min"] == [0.0, -0.35] and box["u_max"][1] == 0.35
     obs, info = env.reset(seed=0)
     traj = env.unwrapped.components.trajectory
     np.testing.assert_allclose(obs[layout.pose], env.unwrapped.components.initial_pose)

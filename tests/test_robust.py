@@ -78,13 +78,14 @@ def test_master_switch_turns_every_option_off():
 
 
 @pytest.mark.parametrize("key,value,needle", [
-    ("project_du", 1, "project_du must be true or false"),
-    ("normaliser_window_s", -1.0, "normaliser_window_s must be a finite number"),
-    ("physical_u_max", [1.2], "physical_u_max must be a list of 2 numbers"),
-    ("speed", 1.0, "robust.speed is not a robust setting"),
+    ("project_du", 1, "planner.adaptive.robust.project_du: input should be a valid boolean"),
+    ("normaliser_window_s", -1.0, "planner.adaptive.robust.normaliser_window_s: input should be greater than or equal to 0"),
+    ("physical_u_max", [1.2], "planner.adaptive.robust.physical_u_max: list should have at least 2 items"),
+    ("speed", 1.0, "unknown key 'planner.adaptive.robust.speed'"),
 ])
 def test_bad_robust_settings_are_one_line_errors(key, value, needle):
-    cfg = planner_cfg("vanmpc")
-    cfg["adaptive"] = {**cfg["adaptive"], "robust": _robust(**{key: value})}
-    with pytest.raises(ValueError, match=needle):
-        make_planner(cfg, sine_ref(), R_SPHERE)
+    from conftest import plain_config, schema_error
+
+    plain = plain_config("planner=vanmpc")
+    plain["planner"]["adaptive"]["robust"] = _robust(**{key: value})
+    assert needle in schema_error(plain)
