@@ -8,7 +8,7 @@ from typing import Optional
 
 from pydantic import Discriminator, Field, Tag, model_validator
 
-from sphere_track.schema.component import UserBackend
+from sphere_track.schema.component import UserBackend, tag_by
 
 from sphere_track.schema.types import Name, Positive, PositiveInt, Schema
 
@@ -60,13 +60,7 @@ class Robot(Schema):
         return self
 
 
-def _which(v) -> str | None:
-    if isinstance(v, dict):
-        return "user" if "_target_" in v else v.get("name")
-    return "user" if isinstance(v, UserBackend) else v.name
-
-
 Backend = Annotated[
     Union[Annotated[Sim, Tag("sim")], Annotated[Robot, Tag("robot")], Annotated[UserBackend, Tag("user")]],
-    Discriminator(_which),
+    Discriminator(tag_by("name")),
 ]

@@ -47,3 +47,13 @@ class UserUncertainty(_UserComponent):
 
 class UserBackend(_UserComponent):
     group: ClassVar[str] = "backend"
+
+
+def tag_by(key: str):
+    """A union's discriminator: a ``_target_`` makes the config the user's own ("user"), else the
+    built-in member named by ``key``."""
+    def tag(v):
+        if isinstance(v, dict):
+            return "user" if "_target_" in v else v.get(key)
+        return "user" if isinstance(v, _UserComponent) else getattr(v, key)
+    return tag

@@ -7,7 +7,7 @@ from typing import Annotated, Literal, Union
 
 from pydantic import Discriminator, Field, Tag, model_validator
 
-from sphere_track.schema.component import UserPlanner
+from sphere_track.schema.component import UserPlanner, tag_by
 
 from sphere_track.schema.types import Bound, Finite, NonNegative, OpenUnit, Positive, PositiveInt, Schema, vec
 
@@ -125,16 +125,9 @@ class VANMPCPlanner(_MPC):
 KINDS = ("mpc", "oracle", "anmpc", "vanmpc")
 
 
-def _kind(v) -> str | None:
-    """A built-in planner by its ``kind``; a ``_target_`` makes it the user's own."""
-    if isinstance(v, dict):
-        return "user" if "_target_" in v else v.get("kind")
-    return "user" if isinstance(v, UserPlanner) else v.kind
-
-
 Planner = Annotated[
     Union[Annotated[MPCPlanner, Tag("mpc")], Annotated[OraclePlanner, Tag("oracle")],
           Annotated[ANMPCPlanner, Tag("anmpc")], Annotated[VANMPCPlanner, Tag("vanmpc")],
           Annotated[UserPlanner, Tag("user")]],
-    Discriminator(_kind),
+    Discriminator(tag_by("kind")),
 ]

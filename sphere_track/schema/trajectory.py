@@ -7,7 +7,7 @@ from typing import Annotated, Literal, Union
 
 from pydantic import Discriminator, Tag
 
-from sphere_track.schema.component import UserTrajectory
+from sphere_track.schema.component import UserTrajectory, tag_by
 
 from sphere_track.schema.types import Finite, NonNegative, Positive, Schema
 
@@ -31,13 +31,7 @@ class Gerono(Schema):
     t_end: Positive
 
 
-def _which(v) -> str | None:
-    if isinstance(v, dict):
-        return "user" if "_target_" in v else v.get("name")
-    return "user" if isinstance(v, UserTrajectory) else v.name
-
-
 Trajectory = Annotated[
     Union[Annotated[Sine, Tag("sine")], Annotated[Gerono, Tag("gerono")], Annotated[UserTrajectory, Tag("user")]],
-    Discriminator(_which),
+    Discriminator(tag_by("name")),
 ]
