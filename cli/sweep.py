@@ -607,9 +607,10 @@ def _submitit_root(cfg, sweep_dir: Path) -> Path | None:
 def covering(jobs: list[list[str]]) -> list[list[str]]:
     """The jobs that between them hold every override value of the sweep at least once.
 
-    Validating a job composes and builds its components (≈0.5 s); a 36-job experiment sweep
-    would spend half a minute before starting.  A bad value (unknown option, wrong type) is bad in
-    any job that holds it, so one job per value is enough to catch it before anything is written."""
+    Validating a job composes its config (Hydra's compose is the cost, a few tenths of a second),
+    so a 155-job sweep would spend a minute before starting.  A bad value (unknown option, wrong
+    type) is bad in any job that holds it, so one job per value catches it before anything is
+    written."""
     seen: set[str] = set()
     out = []
     for job in jobs:

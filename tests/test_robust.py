@@ -5,14 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sphere_track.planners import make_planner, rbfnn
+from sphere_track.planners import rbfnn
 from sphere_track.planners.adaptive import AdaptiveSettings, du_bounds, project_with_anti_windup
 from sphere_track.planners.mpc import MPCSettings, TrackingNLP
 
-try:
-    from test_mpc import R_SPHERE, planner_cfg, sine_ref
-except ImportError:
-    from tests.test_mpc import R_SPHERE, planner_cfg, sine_ref
+from test_mpc import R_SPHERE, planner_cfg
 
 
 def test_du_bounds_follow_from_the_limits():

@@ -27,7 +27,6 @@ from sphere_track.report.tables import (
     TABLES,
     Table,
     build_table,
-    header,
     footnote,
     legend,
     natural_key,
