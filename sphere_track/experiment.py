@@ -51,15 +51,15 @@ class Components:
     realtime: bool = False  # pace a simulation to the wall clock (a robot is paced by its link)
 
 
-def build(cfg: Mapping) -> Components:
-    """Every component of a run, built once, from the composed config (a plain mapping). The
-    config is checked against the typed schema first: a bad value raises
-    :class:`sphere_track.schema.ConfigError` (a ValueError) with one line naming the key."""
-    from sphere_track.schema import ConfigError, check
+def build(cfg) -> Components:
+    """Every component of a run, built once, from the composed config (a plain mapping, or a
+    RunConfig already checked). A mapping is checked against the typed schema first: a bad value
+    raises :class:`sphere_track.schema.ConfigError` (a ValueError) with one line naming the key."""
+    from sphere_track.schema import ConfigError, RunConfig, check
     from sphere_track.schema.run import planner_period_error
     from sphere_track.targets import instantiate
 
-    rc = check(cfg)
+    rc = cfg if isinstance(cfg, RunConfig) else check(cfg)
     d = rc.model_dump(by_alias=True)
     user = {g for g in ("planner", "trajectory", "uncertainty", "backend") if "_target_" in d[g]}
     robot = rc.robot.params()

@@ -10,9 +10,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import queue
-import re
-import signal
 import socket
 import struct
 import subprocess
@@ -22,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+from test_robot import Emulator
 import websockets
 from mcap.reader import make_reader
 
@@ -155,41 +153,11 @@ def _run_live(args: list[str], port: int, want: set[str], watch_s: float) -> tup
     return client, subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
-class _Emulator:
-    def __init__(self) -> None:
-        self.port = _free_port(socket.SOCK_DGRAM)
-        self.proc = subprocess.Popen(
-            [EXE, "robot-emulator", "--port", str(self.port), "--bridge-port", "0", "--duration", "60",
-             "terrain=flat"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
-        lines: queue.Queue[str] = queue.Queue()
-        threading.Thread(target=lambda: [lines.put(x) for x in self.proc.stdout], daemon=True).start()
-        end = time.monotonic() + 30
-        while time.monotonic() < end:
-            try:
-                line = lines.get(timeout=1)
-            except queue.Empty:
-                continue
-            m = re.search(r"bridge on 127\.0\.0\.1:(\d+)", line)
-            if m:
-                self.bridge_port = int(m.group(1))
-                return
-        raise AssertionError("the emulator never said where its bridge is")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
-
-
 WANT = {"/robot/pose", "/tf", "/robot/joints", "/robot/scene", "/terrain/scene", "/tracking/distance"}
 
 
 def test_live_emulator_run_is_received_by_a_websocket_client(tmp_path):
-    emu = _Emulator()
+    emu = Emulator(duration=60.0)  # tests/test_robot.py's emulator process
     port = _free_port()
     try:
         client, res = _run_live(

@@ -145,8 +145,9 @@ class SphereTrackEnv(gymnasium.Env):
         if int(reference_window) < 1:
             raise ValueError(f"reference_window must be >= 1 (got {reference_window})")
         self.config = compose_config(overrides, config_dirs)
-        self.components: Components = build(self.config)  # checks the schema first (ConfigError)
-        self._checked = check(self.config).model_dump()
+        checked = check(self.config)  # ConfigError (one line) before anything is built
+        self._checked = checked.model_dump()
+        self.components: Components = build(checked)
         planner_cfg = self._checked["planner"]
         if "u_min" not in planner_cfg or "u_max" not in planner_cfg:
             raise ConfigError("planner.u_min/u_max: the environment's action box is the planner's input box")
