@@ -4,6 +4,7 @@
 # HSMC / HTSMC docstrings and checked by make_bottom_controllers.
 name: smc
 dt_s: 0.02                # 50 Hz bottom-controller rate (paper, Section II.A)
+compiled: true            # both laws and the affine form as one compiled C function, cached on disk; false: CasADi's interpreter
 hsmc:
   lambda_v: 5.0           # velocity-surface weight: with g_v ~ 5.7 m/s^2/rad, omega_n ~ 5.3 rad/s; tuned on flat for a 5% step settle in ~1.45 s (0 -> 0.5 m/s, torque-limited)
   c_alpha: 8.0            # pendulum-pitch surface slope: damping 2*zeta*omega_n of the sliding motion (zeta ~ 0.75); tuned with lambda_v

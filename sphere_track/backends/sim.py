@@ -50,5 +50,6 @@ def make_sim_backend(cfg: Mapping, robot: RobotParams, terrain: Mapping, seed: i
     """The simulated backend for the ``sim`` backend group (terrain and seed reach the plant only)."""
     method = cfg["method"]  # checked by sphere_track.schema.backend
     model_terrain = make_terrain(terrain, robot, seed)  # None: the nominal flat floor, nothing added
-    plant = SpherePlant(robot, rtol=float(cfg["rtol"]), atol=float(cfg["atol"]), method=method, terrain=model_terrain)
+    plant = SpherePlant(robot, rtol=float(cfg["rtol"]), atol=float(cfg["atol"]), method=method, terrain=model_terrain,
+                        compiled=bool(cfg.get("compiled", True)))
     return SimBackend(plant, robot.R, model_terrain, floor=str(terrain["name"]))

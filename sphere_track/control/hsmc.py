@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from sphere_track.model.dynamics import EulerLagrangeModel
+from sphere_track.model.dynamics import EulerLagrangeModel, nominal_model
+from sphere_track.model.params import RobotParams
 
 
 @dataclass(frozen=True)
@@ -18,10 +19,6 @@ class HSMCGains:
     eta: float  # switching gain, > 0 (exceeds the coupling bound, see HSMC)
     boundary_layer: float  # φ of sat(S/φ), > 0
     error_limit: float  # e_max (m/s): the velocity error the surface sees is clipped to ±e_max, > 0
-
-
-def sat(x: float) -> float:
-    return float(min(1.0, max(-1.0, x)))
 
 
 class HSMC:
@@ -70,18 +67,30 @@ class HSMC:
     checked on the full 4-DOF model by the tests.
     """
 
-    def __init__(self, model: EulerLagrangeModel, gains: HSMCGains, tau_max: float) -> None:
-        self.model = model
+    def __init__(self, model: EulerLagrangeModel | RobotParams, gains: HSMCGains, tau_max: float) -> None:
+        """``model``: the nominal model, or its parameters (the model is then derived on first use:
+        a compiled controller whose library is cached never needs it)."""
+        self._model = model if isinstance(model, EulerLagrangeModel) else None
+        self.params = model.params if isinstance(model, EulerLagrangeModel) else model
         self.gains = gains
         self.tau_max = float(tau_max)
-        self.R = model.params.R
-        self._alpha_star = _alpha_star_function(model)
+        self.R = self.params.R
+        self._alpha_star: ca.Function | None = None
+        self._torque_fn: ca.Function | None = None
         self._alpha_star_last = (float("nan"), 0.0)  # v_d is held for 5 ticks: remember the last
+
+    @property
+    def model(self) -> EulerLagrangeModel:
+        if self._model is None:
+            self._model = nominal_model(self.params)
+        return self._model
 
     def alpha_star(self, v_d: float) -> float:
         """Pendulum pitch (rad) that balances the nominal dissipation at speed v_d."""
         v_last, alpha = self._alpha_star_last
         if v_d != v_last:
+            if self._alpha_star is None:
+                self._alpha_star = _alpha_star_function(self.model)
             alpha = float(self._alpha_star(v_d))
             self._alpha_star_last = (v_d, alpha)
         return alpha
@@ -92,18 +101,38 @@ class HSMC:
         s_alpha = qdot[1] + g.c_alpha * (q[1] - self.alpha_star(v_d))
         return float(s_alpha - g.lambda_v * s_v)
 
-    def torque_v(self, q: np.ndarray, qdot: np.ndarray, v_d: float) -> float:
+    def law(self, q, qdot, v_d, a, B):
+        """τ_v of the control law above as a CasADi expression of q, q̇, v_d and the affine form
+        (a, B) (symbols or numbers): the one definition the numeric and compiled paths evaluate."""
+        if self._alpha_star is None:
+            self._alpha_star = _alpha_star_function(self.model)
         g = self.gains
-        q = np.asarray(q, dtype=float)
-        qdot = np.asarray(qdot, dtype=float)
-        a, B = self.model.affine(q, qdot)
-        S = self.sliding_variable(q, qdot, v_d)
+        e = self.R * qdot[0] - v_d
+        s_v = ca.fmin(ca.fmax(e, -g.error_limit), g.error_limit)
+        S = qdot[1] + g.c_alpha * (q[1] - self._alpha_star(v_d)) - g.lambda_v * s_v
         # While the error is clipped, s_v is constant and drops out of Ṡ.
-        w = g.lambda_v * self.R if abs(self.R * qdot[0] - v_d) < g.error_limit else 0.0
+        w = ca.if_else(ca.fabs(e) < g.error_limit, g.lambda_v * self.R, 0.0)
         f_S = a[1] + g.c_alpha * qdot[1] - w * a[0]
         b_S = B[1, 0] - w * B[0, 0]
         tau = (-f_S - g.k * S - g.eta * sat(S / g.boundary_layer)) / b_S
-        return float(np.clip(tau, -self.tau_max, self.tau_max))
+        return ca.fmin(ca.fmax(tau, -self.tau_max), self.tau_max)
+
+    def torque_v(self, q: np.ndarray, qdot: np.ndarray, v_d: float) -> float:
+        if self._torque_fn is None:
+            self._torque_fn = _law_function(self, 1)
+        return float(self._torque_fn(np.asarray(q, dtype=float), np.asarray(qdot, dtype=float), float(v_d)))
+
+
+def sat(x):
+    """sat(x) = clip(x, −1, 1), as a CasADi expression (or a number)."""
+    return ca.fmin(1.0, ca.fmax(-1.0, x))
+
+
+def _law_function(controller, channel: int) -> ca.Function:
+    """(q, q̇, command_i) -> τ_i of one controller's ``law``, with the model's affine form inside."""
+    q, qdot, cmd = ca.SX.sym("q", 4), ca.SX.sym("qdot", 4), ca.SX.sym("cmd")
+    a, B = controller.model.affine_fn(q, qdot)
+    return ca.Function(f"law_{channel}", [q, qdot, cmd], [controller.law(q, qdot, cmd, a, B)])
 
 
 def _alpha_star_function(model: EulerLagrangeModel) -> ca.Function:

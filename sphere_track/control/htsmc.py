@@ -7,8 +7,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sphere_track.control.hsmc import sat
-from sphere_track.model.dynamics import EulerLagrangeModel
+import casadi as ca
+
+from sphere_track.control.hsmc import _law_function, sat
+from sphere_track.model.dynamics import EulerLagrangeModel, nominal_model
+from sphere_track.model.params import RobotParams
 
 
 @dataclass(frozen=True)
@@ -65,12 +68,16 @@ class HTSMC:
     −3.7 ± 3.8j on the full model (one faster real pole near −19).
     """
 
-    def __init__(self, model: EulerLagrangeModel, gains: HTSMCGains, tau_max: float, beta_max: float) -> None:
-        self.model = model
+    def __init__(self, model: EulerLagrangeModel | RobotParams, gains: HTSMCGains, tau_max: float,
+                 beta_max: float) -> None:
+        """``model``: the nominal model, or its parameters (derived on first use, as in HSMC)."""
+        self._model = model if isinstance(model, EulerLagrangeModel) else None
+        self.params = model.params if isinstance(model, EulerLagrangeModel) else model
         self.gains = gains
         self.tau_max = float(tau_max)
         self.beta_limit = float(beta_max) - gains.beta_margin
-        p = model.params
+        self._torque_fn: ca.Function | None = None
+        p = self.params
         self._lateral_ratio = p.frame_mass * p.frame_com_offset / (p.pendulum_mass * p.pendulum_com_offset)
         # The largest lean the roll joint can hold at rest: the balance of beta_ref solved for q_r.
         b = self.beta_limit
@@ -94,14 +101,29 @@ class HTSMC:
         s_beta = qdot[3] + g.c_beta * (q[3] - self.beta_ref(q_rd))
         return float(s_beta - g.mu * s_r)
 
-    def torque_r(self, q: np.ndarray, qdot: np.ndarray, q_rd: float) -> float:
+    @property
+    def model(self) -> EulerLagrangeModel:
+        if self._model is None:
+            self._model = nominal_model(self.params)
+        return self._model
+
+    def law(self, q, qdot, q_rd, a, B):
+        """τ_r of the control law above as a CasADi expression of q, q̇, q_rd and the affine form
+        (a, B): the one definition the numeric and compiled paths evaluate (reachable, beta_ref
+        and sliding_variable are its numeric pieces, for checks)."""
         g = self.gains
-        q = np.asarray(q, dtype=float)
-        qdot = np.asarray(qdot, dtype=float)
-        a, B = self.model.affine(q, qdot)
-        S = self.sliding_variable(q, qdot, q_rd)
+        q_rd = ca.fmin(ca.fmax(q_rd, -self.lean_limit), self.lean_limit)  # reachable()
+        s = ca.fmin(1.0, ca.fmax(-1.0, self._lateral_ratio * ca.sin(q_rd)))
+        beta_ref = ca.fmin(ca.fmax(-q_rd - ca.asin(s), -self.beta_limit), self.beta_limit)  # beta_ref()
+        s_r = qdot[2] + g.c_r * (q[2] - q_rd)
+        S = qdot[3] + g.c_beta * (q[3] - beta_ref) - g.mu * s_r
         f_S = a[3] + g.c_beta * qdot[3] - g.mu * (a[2] + g.c_r * qdot[2])
         b_S = B[3, 1] - g.mu * B[2, 1]
-        reach = g.k1 * S + g.k2 * abs(S) ** g.rho * sat(S / g.boundary_layer)
+        reach = g.k1 * S + g.k2 * ca.fabs(S) ** g.rho * sat(S / g.boundary_layer)
         tau = (-f_S - reach) / b_S
-        return float(np.clip(tau, -self.tau_max, self.tau_max))
+        return ca.fmin(ca.fmax(tau, -self.tau_max), self.tau_max)
+
+    def torque_r(self, q: np.ndarray, qdot: np.ndarray, q_rd: float) -> float:
+        if self._torque_fn is None:
+            self._torque_fn = _law_function(self, 2)
+        return float(self._torque_fn(np.asarray(q, dtype=float), np.asarray(qdot, dtype=float), float(q_rd)))

@@ -241,6 +241,7 @@ class AdaptivePlanner:
             clf=lambda f0, Ee, Er, xp, xr: clf_value(f0, Ee, Er, xp, xr, g, K),
             clf_slack_weight=adaptive.clf_slack_weight,
             command_box=self._phys,
+            clf_key={"H_clf": "eq. 27", "gamma": float(g), "K": [float(k) for k in K]},
         )
         self._rh = RecedingHorizon(nlp, trajectory)
         self.C = rbfnn.centres(adaptive.m)

@@ -115,13 +115,69 @@ class TrackingNLP:
         clf: ClfBuilder | None = None,
         clf_slack_weight: float = 0.0,
         command_box: tuple[np.ndarray, np.ndarray] | None = None,
+        clf_key: object = None,
     ) -> None:
+        """``clf_key`` describes what ``clf`` builds (its constants), for the compiled solver's cache
+        key; a CLF without one is never compiled."""
         self.s = s
+        self._R_sphere = float(R_sphere)
+        self._clf = clf
+        self._clf_slack_weight = float(clf_slack_weight)
         # the robot's physical limits on the command itself (robust option of the adaptive
         # planners): intersected with 16d's shifted box, None = 16d alone (the paper)
         self._command_box = None if command_box is None else tuple(np.asarray(b, dtype=float) for b in command_box)
         N = s.horizon
         self._N = N
+        self._has_clf = clf is not None
+        self._graph: dict | None = None  # the symbolic NLP, built only when something needs it
+        n_eq = 3 * (N + 1)
+        n_g = n_eq + (1 if clf is not None else 0)
+        self._nX = 3 * (N + 1)
+        self._nU = 2 * N
+        nw = self._nX + self._nU + 1
+        # p's layout, as slices of one preallocated vector
+        o = 0
+        self._sl: dict[str, slice] = {}
+        for name, n in (("x0", 3), ("x_ref", 3 * (N + 1)), ("u_ref", 2 * N), ("du", 2), ("xi", 1),
+                        ("E_e", 3), ("E_r", 3), ("xdot_prev", 3), ("xdot_ref", 3), ("clf_on", 1)):
+            self._sl[name] = slice(o, o + n)
+            o += n
+        self._p = np.zeros(o)
+        self._lbg = np.zeros(n_g)
+        self._ubg = np.zeros(n_g)
+        if clf is not None:
+            self._ubg[-1] = np.inf
+        # state bounds never change; the input box moves with Δû, ξ (filled per solve)
+        self._lbx = np.concatenate([np.tile(s.x_min, N + 1), np.zeros(self._nU), [0.0]])
+        self._ubx = np.concatenate([np.tile(s.x_max, N + 1), np.zeros(self._nU), [np.inf]])
+        self._w0 = np.zeros(nw)
+        self._lam_x0 = np.zeros(nw)
+        self._lam_g0 = np.zeros(n_g)
+        # views of the input-box and input-guess blocks, written in place every solve
+        iu = slice(self._nX, self._nX + self._nU)
+        self._iu = iu
+        self._lbx_U, self._ubx_U = self._lbx[iu].reshape(N, 2), self._ubx[iu].reshape(N, 2)
+        self._w0_U = self._w0[iu].reshape(N, 2)
+        # solver outputs land here (zero-copy path below)
+        self._out = {"x": np.zeros(nw), "f": np.zeros(1), "g": np.zeros(n_g),
+                     "lam_x": np.zeros(nw), "lam_g": np.zeros(n_g), "lam_p": np.zeros(o)}
+        self._status = None  # the compiled solver's exit status reader (None: interpreted)
+        self._solver = self._compiled_solver(clf_key) if s.solver.compiled and s.solver.name == "sqpmethod" else None
+        if self._solver is None:
+            self._solver = ca.nlpsol("tracking_nlp", s.solver.name, self._nlp(), nlpsol_options(s.solver))
+        # A fast solver that fails (an SQP far from its last active set: a robot far off the
+        # path) hands the same problem to IPOPT before the receding horizon falls back to the
+        # old plan; built on the first failure (~0.1 s), nothing while the fast one succeeds.
+        self._backup = None
+        self._bind_buffers()
+        self._predict = None
+
+    def _nlp(self) -> dict:
+        """The symbolic NLP {x, p, f, g} of eq. 24 s.t. 16a–16d (+16g), and the one-interval
+        integrator the fallbacks use; built once, on first use."""
+        if self._graph is not None:
+            return self._graph["nlp"]
+        s, N, clf = self.s, self._N, self._clf
         X = ca.SX.sym("X", 3, N + 1)
         U = ca.SX.sym("U", 2, N)
         slack = ca.SX.sym("s")
@@ -133,6 +189,7 @@ class TrackingNLP:
         E_e, E_r = ca.SX.sym("E_e", 3), ca.SX.sym("E_r", 3)
         xdot_prev, xdot_ref = ca.SX.sym("xdot_prev", 3), ca.SX.sym("xdot_ref", 3)
         clf_on = ca.SX.sym("clf_on")
+        R_sphere = self._R_sphere
 
         def du_of(u):  # Δu(u) = Δû + [ξ v, 0]
             return du + ca.vertcat(xi * u[0], 0)
@@ -150,65 +207,55 @@ class TrackingNLP:
             eu = U[:, i] - du_of(U[:, i]) - u_ref[:, i]
             J += ca.mtimes([eu.T, Rm, eu])
             g.append(X[:, i + 1] - rk4_step(f, X[:, i], U[:, i], s.dt_s / s.substeps, s.substeps))
-        n_eq = 3 * (N + 1)
         if clf is not None:
             H = clf(f(X[:, 0], U[:, 0]), E_e, E_r, xdot_prev, xdot_ref)
             g.append(clf_on * H + slack)  # soft 16g: H_clf + s ≥ 0
-            J += clf_slack_weight * slack
+            J += self._clf_slack_weight * slack
         else:
             J += slack  # keeps s pinned at its lower bound 0
-        self._has_clf = clf is not None
-
         w = ca.vertcat(ca.vec(X), ca.vec(U), slack)
         p = ca.vertcat(
             x0, ca.vec(x_ref), ca.vec(u_ref), du, xi, E_e, E_r, xdot_prev, xdot_ref, clf_on
         )
-        nlp = {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)}
-        self._solver = ca.nlpsol("tracking_nlp", s.solver.name, nlp, nlpsol_options(s.solver))
-        # A fast solver that fails (an SQP far from its last active set: a robot far off the
-        # path) hands the same problem to IPOPT before the receding horizon falls back to the
-        # old plan; it costs a second NLP build (~0.1 s) and nothing while the fast one succeeds.
-        self._backup = None
-        if s.solver.name != "ipopt":
-            backup = dataclasses.replace(s.solver, name="ipopt", jit=False)
-            self._backup = ca.nlpsol("tracking_nlp_backup", "ipopt", nlp, nlpsol_options(backup))
-        n_g = n_eq + (1 if clf is not None else 0)
-        self._lbg = np.zeros(n_g)
-        self._ubg = np.zeros(n_g)
-        if clf is not None:
-            self._ubg[-1] = np.inf
-        self._nX = 3 * (N + 1)
-        self._nU = 2 * N
-        nw = self._nX + self._nU + 1
-        # p's layout, as slices of one preallocated vector
-        self._p = np.zeros(p.numel())
-        o = 0
-        self._sl: dict[str, slice] = {}
-        for name, n in (("x0", 3), ("x_ref", 3 * (N + 1)), ("u_ref", 2 * N), ("du", 2), ("xi", 1),
-                        ("E_e", 3), ("E_r", 3), ("xdot_prev", 3), ("xdot_ref", 3), ("clf_on", 1)):
-            self._sl[name] = slice(o, o + n)
-            o += n
-        assert o == p.numel(), "parameter layout out of step with p"
-        # state bounds never change; the input box moves with Δû, ξ (filled per solve)
-        self._lbx = np.concatenate([np.tile(s.x_min, N + 1), np.zeros(self._nU), [0.0]])
-        self._ubx = np.concatenate([np.tile(s.x_max, N + 1), np.zeros(self._nU), [np.inf]])
-        self._w0 = np.zeros(nw)
-        self._lam_x0 = np.zeros(nw)
-        self._lam_g0 = np.zeros(n_g)
-        # views of the input-box and input-guess blocks, written in place every solve
-        iu = slice(self._nX, self._nX + self._nU)
-        self._iu = iu
-        self._lbx_U, self._ubx_U = self._lbx[iu].reshape(N, 2), self._ubx[iu].reshape(N, 2)
-        self._w0_U = self._w0[iu].reshape(N, 2)
-        # solver outputs land here (zero-copy path below)
-        self._out = {"x": np.zeros(nw), "f": np.zeros(1), "g": np.zeros(n_g),
-                     "lam_x": np.zeros(nw), "lam_g": np.zeros(n_g), "lam_p": np.zeros(p.numel())}
-        self._bind_buffers()
-        self._predict = ca.Function(
+        assert p.numel() == self._p.size, "parameter layout out of step with p"
+        predict = ca.Function(
             "predict_one",
             [X[:, 0], U[:, 0], du, xi],
             [rk4_step(f, X[:, 0], U[:, 0], s.dt_s / s.substeps, s.substeps)],
         )
+        self._graph = {"nlp": {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)}, "predict": predict}
+        return self._graph["nlp"]
+
+    def _compiled_solver(self, clf_key: object):
+        """sqpmethod + qrqp generated as one C function, compiled once per NLP (cache key: every
+        setting and constant the NLP's expressions hold, and this module's source), or None."""
+        from sphere_track import compiled
+        from sphere_track.planners.solvers import CompiledSqpStatus, sqp_status_patch
+
+        if self._has_clf and clf_key is None:
+            return None
+        s = self.s
+        key = {"N": s.horizon, "dt_s": s.dt_s, "substeps": s.substeps, "Q": list(map(float, s.Q)),
+               "R": list(map(float, s.R)), "R_sphere": self._R_sphere, "clf": clf_key,
+               "clf_slack_weight": self._clf_slack_weight if self._has_clf else None,
+               "solver": {"max_iter": s.solver.max_iter, "tol": s.solver.tol, "qpsol": s.solver.qpsol}}
+        sources = ("sphere_track.planners.mpc", "sphere_track.planners.solvers", "sphere_track.planners.adaptive",
+                   "sphere_track.model.kinematics")
+        plain = dataclasses.replace(s.solver, jit=False)
+        got = compiled.load("tracking_nlp", key, sources,
+                            lambda: ca.nlpsol("tracking_nlp", "sqpmethod", self._nlp(), nlpsol_options(plain)),
+                            patch=sqp_status_patch)
+        if got is None:
+            return None
+        fn, library = got
+        self._status = CompiledSqpStatus(str(library))
+        return fn
+
+    def _backup_solver(self):
+        if self._backup is None:
+            backup = dataclasses.replace(self.s.solver, name="ipopt", jit=False)
+            self._backup = ca.nlpsol("tracking_nlp_backup", "ipopt", self._nlp(), nlpsol_options(backup))
+        return self._backup
 
     @property
     def horizon(self) -> int:
@@ -263,16 +310,22 @@ class TrackingNLP:
         w0[-1] = 0.0
         t0 = time.perf_counter()
         self._eval()  # reads the arrays above, writes self._out: no conversion, no dict
-        st = self._buf.stats()
+        if self._status is not None:
+            success, iterations, status = self._status()
+        else:
+            st = self._buf.stats()
+            success, iterations = bool(st.get("success", False)), int(st.get("iter_count", 0))
+            status = str(st.get("return_status", "unknown"))
         sol = self._out
-        w = _flat(sol["x"]).copy()
-        ok = bool(st.get("success", False)) and bool(np.isfinite(w).all())
-        status = str(st.get("return_status", "unknown"))
-        if not ok and self._backup is not None:
-            sol = self._backup(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
-            st = self._backup.stats()
+        w = sol["x"].copy()
+        ok = success and bool(np.isfinite(w).all())
+        if not ok and self.s.solver.name != "ipopt":
+            backup = self._backup_solver()
+            sol = backup(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+            st = backup.stats()
             w = _flat(sol["x"]).copy()
             ok = bool(st.get("success", False)) and bool(np.isfinite(w).all())
+            iterations = int(st.get("iter_count", 0))
             status = f"ipopt after {self.s.solver.name} {status}: {st.get('return_status', 'unknown')}"
         solve_ms = 1e3 * (time.perf_counter() - t0)
         X = w[: self._nX].reshape(N + 1, 3)
@@ -283,7 +336,7 @@ class TrackingNLP:
         stats = SolverStats(
             status=status,
             success=ok,
-            iterations=int(st.get("iter_count", 0)),
+            iterations=iterations,
             solve_ms=solve_ms,
             clf_slack=slack if self._has_clf else 0.0,
         )
@@ -317,6 +370,9 @@ class TrackingNLP:
 
     def predict_one(self, x: np.ndarray, u: np.ndarray, du_hat: np.ndarray, xi: float) -> np.ndarray:
         """x(1|k) from x, u over one interval with the NLP's own integrator (used by fallbacks)."""
+        if self._predict is None:
+            self._nlp()
+            self._predict = self._graph["predict"]
         return np.asarray(self._predict(x, u, du_hat, xi)).reshape(-1)
 
 

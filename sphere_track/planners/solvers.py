@@ -15,7 +15,7 @@ from typing import Mapping
 
 NAMES = ("ipopt", "sqpmethod")
 QP_SOLVERS = ("qrqp", "osqp")
-KEYS = {"name", "max_iter", "tol", "jit", "qpsol"}
+KEYS = {"name", "max_iter", "tol", "jit", "qpsol", "compiled"}
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,7 @@ class SolverSettings:
     tol: float = 1e-6
     jit: bool = False  # compile the NLP's functions with gcc once per planner (≈ seconds at build)
     qpsol: str = "qrqp"  # sqpmethod's QP solver
+    compiled: bool = False  # sqpmethod: the whole solver as compiled C (sphere_track.compiled)
 
     @staticmethod
     def from_cfg(cfg: Mapping) -> "SolverSettings":
@@ -36,12 +37,14 @@ class SolverSettings:
             tol=float(cfg["tol"]),
             jit=bool(cfg.get("jit", False)),
             qpsol=str(cfg.get("qpsol", "qrqp")),
+            compiled=bool(cfg.get("compiled", False)),
         )
 
 
 def nlpsol_options(s: SolverSettings) -> dict:
     """CasADi options for ``nlpsol(name, s.name, ...)``; nothing printed, nothing checked per call."""
-    opts: dict = {"print_time": False, "error_on_fail": False}
+    # lam_p (the parameters' multipliers) is never read: not computing it saves a gradient per solve
+    opts: dict = {"print_time": False, "error_on_fail": False, "calc_lam_p": False}
     if s.jit:
         # the derivative functions are generated as C and compiled once; -O1 compiles 3x faster
         # than -O3 and runs as fast at this size
@@ -80,3 +83,73 @@ def _qp_options(qpsol: str) -> dict:
     if qpsol == "osqp":
         return {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9}, "error_on_fail": False}
     raise ValueError(f"planner.solver.qpsol must be one of {', '.join(QP_SOLVERS)} (got {qpsol!r})")
+
+
+# --- the compiled SQP (sphere_track.compiled): its exit status -----------------------------------
+#
+# CasADi generates sqpmethod + qrqp as C (the whole solve in one compiled function), but the
+# generated code keeps no statistics: it returns the last iterate whether the loop ended on
+# convergence, on the iteration cap or on a vanishing step. ``sqp_status_patch`` marks each of
+# those exits (and any QP that did not solve) in three static variables and exports one accessor,
+# so a compiled solve reports what the interpreted one reports in its ``stats()``: success,
+# iteration count and the same return status names. Each pattern must match exactly once, or the
+# patch refuses (CompileError) and the planner uses the interpreted solver.
+
+SQP_STATUS = {1: "Solve_Succeeded", 2: "Maximum_Iterations_Exceeded", 3: "Search_Direction_Becomes_Too_Small"}
+STATUS_SYMBOL = "sphere_track_sqp_status"
+
+
+def sqp_status_patch(source: str) -> str:
+    import re
+
+    from sphere_track.compiled import CompileError
+
+    def once(pattern: str, repl, text: str) -> str:
+        out, n = re.subn(pattern, repl, text, count=2)
+        if n != 1:
+            raise CompileError(f"the generated SQP does not have the expected shape ({n} matches of {pattern!r})")
+        return out
+
+    exits = (  # the three ways out of sqpmethod's main loop, in the order CasADi tests them
+        (r"(if \(iter_count >= \d+ && pr_inf < [^&]+ && du_inf < [^)]+\)) break;", 1),
+        (r"(if \(iter_count >= \d+\)) break;", 2),
+        (r"(if \(iter_count >= 1 && iter_count >= \d+ && dx_norminf <= [^)]+\)) break;", 3),
+    )
+    for pattern, code in exits:
+        source = once(pattern, lambda m, c=code: f"{m.group(1)} {{ st_status = {c}; st_iter = iter_count; break; }}",
+                      source)
+    # a QP that did not solve (qrqp returns nonzero) is counted: the solve is then not a success
+    source = once(r"(\n\s*ret = casadi_f\d+\(d->arg, d->res, d->iw, d->w, 0\);\n)",
+                  lambda m: m.group(1) + "    if (ret) st_qp_failures++;\n", source)
+    # the statics and their accessor just before the solver function (the one holding the main
+    # loop), which resets them on entry
+    header = (
+        "\nstatic int st_status = 0;\nstatic casadi_int st_iter = 0;\nstatic casadi_int st_qp_failures = 0;\n"
+        f"CASADI_SYMBOL_EXPORT int {STATUS_SYMBOL}(casadi_int* iter, casadi_int* qp_failures) "
+        "{ *iter = st_iter; *qp_failures = st_qp_failures; return st_status; }\n"
+    )
+    return once(r"\n(static int casadi_f\d+\(const casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, "
+                r"casadi_real\* w, int mem\) \{\n  casadi_int iter_count=0, ls_iter=0;\n)",
+                lambda m: header + m.group(1) + "  st_status = 0; st_iter = 0; st_qp_failures = 0;\n", source)
+
+
+class CompiledSqpStatus:
+    """Reads the exit status the patched solver leaves after each call (ctypes on the same library
+    CasADi loaded: one copy of its statics). ``()`` -> (success, iterations, status name)."""
+
+    def __init__(self, library: str) -> None:
+        import ctypes
+
+        self._lib = ctypes.CDLL(library)
+        fn = getattr(self._lib, STATUS_SYMBOL)
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.POINTER(ctypes.c_longlong), ctypes.POINTER(ctypes.c_longlong)]
+        self._fn = fn
+        self._iter, self._qp = ctypes.c_longlong(0), ctypes.c_longlong(0)
+        self._args = (ctypes.byref(self._iter), ctypes.byref(self._qp))
+
+    def __call__(self) -> tuple[bool, int, str]:
+        code = self._fn(*self._args)
+        if self._qp.value:
+            return False, int(self._iter.value), f"QP_Failed ({self._qp.value} of {self._iter.value} QPs)"
+        return code == 1, int(self._iter.value), SQP_STATUS.get(code, "unknown")

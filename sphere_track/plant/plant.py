@@ -88,17 +88,20 @@ class SpherePlant:
         method: str = "RK45",
         generalized_force: GeneralizedForce | None = None,
         terrain: Terrain | None = None,
+        compiled: bool = False,
     ) -> None:
+        """``compiled``: evaluate the right-hand side as compiled C (``sphere_track.compiled``,
+        cached on disk; the simulated backend's default) instead of CasADi's interpreter: the
+        same function, ~10x cheaper per call. SciPy integrates it either way."""
         if method not in _METHODS:
             raise ValueError(f"method must be one of {', '.join(_METHODS)} (got {method!r})")
         if not (np.isfinite(rtol) and rtol > 0 and np.isfinite(atol) and atol > 0):
             raise ValueError(f"rtol and atol must be finite and > 0 (got rtol={rtol!r}, atol={atol!r})")
         self.params = params
-        self.model = nominal_model(params)
         self.rtol, self.atol, self.method = float(rtol), float(atol), method
         self.generalized_force = generalized_force
         self.terrain = terrain
-        self._rhs = rhs_function(self.model, terrain)
+        self._rhs = (self._compiled_rhs() if compiled else None) or rhs_function(self.model, terrain)
         self._z = np.zeros(_N_Z)  # input buffer [s, τ, Q_extra, n], bound to the Function below
         self._sdot = np.zeros(_N_STATE)  # output buffer
         # The buffer object must outlive every call: keep it as an attribute.
@@ -112,6 +115,35 @@ class SpherePlant:
             )
         self._t = 0.0
         self._s = np.zeros(_N_STATE)
+
+    @property
+    def model(self) -> EulerLagrangeModel:
+        """The nominal Euler–Lagrange model (differentiated on first use: a compiled plant whose
+        library is cached never needs it)."""
+        return nominal_model(self.params)
+
+    def _compiled_rhs(self) -> ca.Function | None:
+        """The RHS as compiled C, keyed by the robot's parameters and the terrain's description
+        (a terrain without one, e.g. a user's, is keyed by its generated code)."""
+        import dataclasses
+        import hashlib
+
+        from sphere_track import compiled
+
+        terrain = self.terrain
+        key: dict = {"robot": dataclasses.asdict(self.params)}
+        if terrain is not None:
+            described = getattr(terrain, "cache_key", None)
+            if described is None:
+                gen = ca.CodeGenerator("sphere_rhs.c")
+                gen.add(rhs_function(self.model, terrain))
+                described = {"code": hashlib.sha256(gen.dump().encode()).hexdigest()}
+            key["terrain"] = described
+        sources = ("sphere_track.plant.plant", "sphere_track.model.dynamics", "sphere_track.terrain.base",
+                   "sphere_track.terrain.effects", "sphere_track.terrain.heightfield", "sphere_track.terrain.regions",
+                   "sphere_track.terrain.surface")
+        got = compiled.load("sphere_rhs", key, sources, lambda: rhs_function(self.model, terrain))
+        return None if got is None else got[0]
 
     # ---------------------------------------------------------------------------------------
     @property

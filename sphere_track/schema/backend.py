@@ -18,6 +18,7 @@ class Sim(Schema):
     method: Literal["RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA"] = "RK45"
     rtol: Positive = 1e-6
     atol: Positive = 1e-8
+    compiled: bool = True
 
 
 class Robot(Schema):

@@ -36,5 +36,6 @@ class HTSMC(Schema):
 class Controller(Schema):
     name: Name
     dt_s: Positive = 0.02
+    compiled: bool = True
     hsmc: HSMC
     htsmc: HTSMC

@@ -18,6 +18,7 @@ class Solver(Schema):
     name: Literal["sqpmethod", "ipopt"] = "sqpmethod"
     qpsol: Literal["qrqp", "osqp"] = "qrqp"
     jit: bool = False
+    compiled: bool = True
     max_iter: PositiveInt = 100
     tol: Positive = 1e-6
 

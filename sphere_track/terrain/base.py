@@ -66,6 +66,9 @@ class Terrain:
         # θ alone turns the shell and carries every body with the centre: M_θθ = I_s,axial + m R².
         self.M_thth = p.shell_inertia_axial + self.mass_kg * p.R**2
         self._query_fn: ca.Function | None = None
+        # what symbolic() derives from, for the compiled plant's cache key (make_terrain sets it;
+        # None: the plant keys a compiled RHS by its generated code instead)
+        self.cache_key: dict | None = None
 
     # ---- what the plant folds into its RHS ------------------------------------------------
     def symbolic(self, pose, q, qdot, tau, noise) -> tuple[ca.SX, ca.SX, ca.SX]:

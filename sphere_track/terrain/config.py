@@ -42,4 +42,8 @@ def make_terrain(cfg: Mapping, robot: RobotParams, seed: int) -> Terrain | None:
         regions = RegionMap([HalfPlane(name)], blend_width_m=1.0)
     noisy = any(s.disturbance_std_nm > 0 for s in surfaces.values())
     disturbance = OUDisturbance(seed, float(cfg["disturbance_corr_time_s"]), channels=N_NOISE) if noisy else None
-    return Terrain(name, surfaces, regions, robot, grade=grade, disturbance=disturbance)
+    terrain = Terrain(name, surfaces, regions, robot, grade=grade, disturbance=disturbance)
+    # everything Terrain.symbolic derives from (not the seed: the disturbance is an input n(t)),
+    # so a compiled plant RHS is found again by it (sphere_track.compiled)
+    terrain.cache_key = {k: v for k, v in cfg.items() if k not in ("description",)}
+    return terrain

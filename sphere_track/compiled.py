@@ -1,0 +1,166 @@
+"""CasADi functions compiled to machine code once, and cached on disk across runs.
+
+A function on a hot path (the planner's whole SQP solver, the plant's right-hand side, the
+controllers' control-affine form) is generated as C by CasADi, compiled by the system C compiler
+into a shared library and loaded back as an external ``casadi.Function`` with the same inputs and
+outputs. Evaluating it then runs no CasADi virtual machine and no plugin machinery: the solver's
+step is a few hundred microseconds of straight C (docs/bench.md has the numbers).
+
+The library lives in ``<cache>/compiled/<name>-<key>.so`` (``sphere_track.cache.cache_dir``:
+``$SPHERE_TRACK_CACHE`` or the user's cache dir). The key hashes everything the code derives from:
+the caller's description of the model and settings, the source of the modules that build it
+(``sources``), CasADi's version, the compiler and its flags. Generating and compiling happens once
+per key, under a file lock, so the workers of a sweep wait for one compile instead of racing.
+
+Fallback: with no C compiler (``$CC``, else ``cc``/``gcc`` on PATH) or a failed compile, ``load``
+returns None once with a warning naming the reason, and the caller evaluates the same function
+through CasADi's interpreter: the same numbers, only slower.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from sphere_track.cache import cache_dir, key_of
+
+if TYPE_CHECKING:
+    import casadi as ca
+
+log = logging.getLogger(__name__)
+
+# -O2: ~15% faster than -O1 on the solver. CasADi's generated code keeps one memory slot per
+# evaluation buffer checked out at a time, CASADI_MAX_NUM_THREADS of them (default 1): a process
+# holding several planners or plants of the same library (the bench, a test, a Gymnasium
+# vector env) needs more, or the second one evaluates in slot -1.
+FLAGS = ("-O2", "-fPIC", "-shared", "-DCASADI_MAX_NUM_THREADS=64")
+_warned: set[str] = set()
+
+
+class CompileError(RuntimeError):
+    """Generating, patching or compiling the C code failed (the message says which)."""
+
+
+def compiler() -> str | None:
+    """The C compiler to use: ``$CC``, else ``cc`` or ``gcc`` on PATH; None when there is none."""
+    for name in (os.environ.get("CC"), "cc", "gcc"):
+        if name:
+            path = shutil.which(name)
+            if path:
+                return path
+    return None
+
+
+def source_hash(modules: Iterable[str]) -> str:
+    """A hash of the source files of these modules (dotted names): a change to the code that
+    builds a function changes its key, so a stale library is never loaded."""
+    import importlib.util
+
+    h = hashlib.sha256()
+    for mod in sorted(set(modules)):
+        spec = importlib.util.find_spec(mod)
+        origin = spec.origin if spec is not None else None
+        h.update(mod.encode())
+        if origin and os.path.isfile(origin):
+            h.update(Path(origin).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def library_path(name: str, key: str) -> Path:
+    return cache_dir() / "compiled" / f"{name}-{key}.so"
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _warn_once(reason: str, what: str) -> None:
+    if reason not in _warned:
+        _warned.add(reason)
+        warnings.warn(f"{what}: {reason}; evaluating it through CasADi instead (slower, same numbers)",
+                      RuntimeWarning, stacklevel=3)
+
+
+def build_library(
+    name: str,
+    key: str,
+    generate: Callable[[], "ca.Function"],
+    patch: Callable[[str], str] | None = None,
+    cc: str | None = None,
+) -> Path:
+    """The compiled library of ``generate()`` for this key: from the cache, or generated, patched
+    (``patch(source) -> source``), compiled and cached now. Raises CompileError."""
+    import casadi as ca
+
+    so = library_path(name, key)
+    if so.is_file():
+        return so
+    cc = cc or compiler()
+    if cc is None:
+        raise CompileError("no C compiler found (set $CC, or install gcc)")
+    with _locked(so.with_suffix(".lock")):
+        if so.is_file():  # another process compiled it while this one waited
+            return so
+        t0 = time.perf_counter()
+        log.info("compiling %s to C once (cached in %s)", name, so.parent)
+        fn = generate()
+        with tempfile.TemporaryDirectory(prefix=f"{name}-", dir=so.parent) as tmp:
+            c_file = Path(tmp) / f"{name}.c"
+            gen = ca.CodeGenerator(c_file.name, {"with_header": False})
+            gen.add(fn)
+            gen.generate(tmp + os.sep)
+            if patch is not None:
+                c_file.write_text(patch(c_file.read_text()))
+            out = Path(tmp) / so.name
+            proc = subprocess.run([cc, *FLAGS, str(c_file), "-o", str(out), "-lm"],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
+                raise CompileError(f"{Path(cc).name} failed on {name}: {first}")
+            os.replace(out, so)  # atomic: a reader sees no library or a whole one
+        log.info("compiled %s in %.1f s", name, time.perf_counter() - t0)
+    return so
+
+
+def load(
+    name: str,
+    key_parts: object,
+    sources: Iterable[str],
+    generate: Callable[[], "ca.Function"],
+    patch: Callable[[str], str] | None = None,
+) -> tuple["ca.Function", Path] | None:
+    """``generate()`` compiled (from the cache when it is there): the external Function and its
+    library's path, or None (with one warning) when it cannot be compiled here. ``name`` is the
+    Function's name; ``key_parts`` describes everything its expressions depend on besides the
+    ``sources`` modules."""
+    import casadi as ca
+
+    cc = compiler()
+    key = key_of(name, key_parts, source_hash([*sources, __name__]), ca.__version__,
+                 Path(cc).name if cc else None, FLAGS)
+    try:
+        so = build_library(name, key, generate, patch, cc)
+        return ca.external(name, str(so)), so
+    except CompileError as exc:
+        _warn_once(str(exc), f"compiling {name}")
+    except (OSError, RuntimeError) as exc:  # unwritable cache, a library CasADi cannot load
+        _warn_once(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", f"compiling {name}")
+    return None
