@@ -1,5 +1,5 @@
 """`sphere-track bench`: how fast the planners and the closed loop are, against do-mpc on the same
-problem (issue #8). Prints a table and writes bench.json; the measuring lives in
+problem (issues #8, #13). Prints a table and writes bench.json; the measuring lives in
 ``sphere_track.bench.runner``."""
 
 from __future__ import annotations
@@ -78,6 +78,13 @@ def _print(result: dict) -> None:
               f"{loop['sim_time_s']:.1f} s simulated in {loop['wall_s']:.2f} s, real-time factor "
               f"{result['realtime_factor']:.1f}; split " +
               ", ".join(f"{k} {v:.2f} s" for k, v in split.items()), highlight=False)
+    peer = result["closed_loop_interpreted"]
+    out.print(f"  the same run interpreted (no compiled path): {peer['wall_s']:.2f} s, real-time factor "
+              f"{result['realtime_factor_interpreted']:.1f}", highlight=False)
+    for label, r in result["one_run"].items():
+        if r is not None:
+            out.print(f"one run from the command line, cache {label}: {_fmt(r['wall_s'], '.2f')} s"
+                      + (f" ({r['note']})" if r.get("note") else ""), highlight=False)
     out.print(f"paper sweep: {_fmt(result['paper_wall_s'], '.1f')} s ({result['paper_note']})", highlight=False)
     missed = [k for k, v in result["targets"].items() if v["met"] is False]
     note = " (quick: 3 s of start transient, not the targets' conditions)" if result["quick"] else ""

@@ -1,4 +1,4 @@
-"""`sphere-track bench --quick`: bench.json carries every key of issue #8 with sane types.
+"""`sphere-track bench --quick`: bench.json carries every key of issues #8 and #13 with sane types.
 
 No wall-clock assertions: the bench measures this machine, the test only checks its report."""
 
@@ -58,5 +58,13 @@ def test_quick_bench_writes_every_key(quick_bench):
     assert all(isinstance(v, float) and v >= 0 for v in b["split_s"].values())
     assert sum(b["split_s"].values()) == pytest.approx(b["closed_loop"]["wall_s"], rel=0.05)
     assert b["paper_wall_s"] is None and isinstance(b["paper_note"], str)
+    # issue #13: the interpreted peer of the same loop, and the run from the command line
+    assert _positive(b["realtime_factor_interpreted"])
+    assert b["closed_loop_interpreted"]["labels"] == b["closed_loop"]["labels"]
+    assert _positive(b["one_run_wall_s"]) and b["one_run"]["warm"]["command"].startswith("sphere-track run")
+    assert b["one_run"]["cold"] is None  # --quick skips the cold run (it compiles everything)
+    assert set(b["targets"]) == {"realtime_factor_ge_100", "vanmpc_p50_le_0.3ms", "vanmpc_p99_le_1ms",
+                                 "speedup_ge_20", "one_run_le_1.2s", "paper_wall_le_30s"}
+    assert b["targets"]["paper_wall_le_30s"]["met"] is None
     assert b["quick"] is True
     assert "real-time factor" in stdout and "planner step" in stdout

@@ -5,7 +5,10 @@
    the peer is handed the same observation at every step): both step times and how far apart
    their first commands are;
 3. one full flat/sine/dv02 run of the default planner with the MCAP log written, components wrapped in
-   timing proxies: the real-time factor and where the wall time goes.
+   timing proxies: the real-time factor and where the wall time goes; the same run with every
+   compiled path off (``INTERPRETED``) beside it, its peer;
+4. that run from the command line (`sphere-track run ...` in a process of its own), with the compiled
+   artefacts' cache warm and cold (an empty cache: every library compiled in that run).
 The configs come from the caller (composed by Hydra), so the bench times what `run` runs.
 """
 
@@ -32,10 +35,14 @@ from sphere_track.planners.mpc import MPCSettings
 PLANNERS = ("mpc", "anmpc_small", "anmpc_large", "vanmpc")
 LOOP = ["terrain=flat", "trajectory=sine", "uncertainty=dv02"]  # the paper's main condition (Table I, Fig. 14)
 # <planner>_<setting>: planners under the solver settings that are not the default (docs/bench.md)
+# every compiled path off: CasADi's interpreter evaluates the same functions (the peer of the default)
+INTERPRETED = ["planner.solver.compiled=false", "backend.compiled=false", "controller.compiled=false"]
 VARIANTS = {
+    "vanmpc_interpreted": ["planner.solver.compiled=false"],
+    "mpc_interpreted": ["planner.solver.compiled=false"],
     "vanmpc_ipopt": ["planner.solver.name=ipopt"],
     "mpc_ipopt": ["planner.solver.name=ipopt"],
-    "vanmpc_sqp_jit": ["planner.solver.name=sqpmethod", "planner.solver.jit=true"],
+    "vanmpc_sqp_jit": ["planner.solver.compiled=false", "planner.solver.jit=true"],
 }
 AGREE_TOL = 1e-3  # max |Δ first command| (m/s, rad): far below what the bottom controllers resolve
 
@@ -166,14 +173,50 @@ def closed_loop_split(compose: ComposeFn, extra: list[str]) -> dict[str, Any]:
     }
 
 
+ONE_RUN = ["planner=vanmpc", *LOOP]  # issue #13: one 37.7 s sine run from the command line
+
+
+def one_run_cli(extra: list[str], cold: bool, repeats: int = 3) -> dict[str, Any]:
+    """Wall seconds of `sphere-track run <ONE_RUN>` in a process of its own, as a user types it:
+    warm (the compiled artefacts cached; the median of ``repeats`` after one priming run) or cold
+    (an empty cache dir, so the run compiles every library it uses)."""
+    import shutil
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).with_name("sphere-track")
+    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "sphere_track.cli.main"]
+    walls: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="sphere_track_bench_run_") as tmp:
+        env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
+        if cold:
+            env["SPHERE_TRACK_CACHE"] = str(Path(tmp) / "cache")
+        for i in range(1 if cold else repeats + 1):
+            run_dir = Path(tmp) / f"run{i}"
+            t0 = time.perf_counter()
+            proc = subprocess.run([*cmd, "run", *ONE_RUN, *extra, f"hydra.run.dir={run_dir}"],
+                                  capture_output=True, text=True, env=env)
+            wall = time.perf_counter() - t0
+            if proc.returncode != 0:
+                tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
+                return {"wall_s": None, "note": f"run failed (exit {proc.returncode}): {tail[0]}"}
+            shutil.rmtree(run_dir, ignore_errors=True)
+            if cold or i > 0:
+                walls.append(wall)
+    return {"wall_s": float(np.median(walls)), "walls_s": walls,
+            "cache": "cold (empty: compiles included)" if cold else f"warm (median of {repeats})",
+            "command": "sphere-track run " + " ".join([*ONE_RUN, *extra])}
+
+
 def bench(
     compose: ComposeFn,
     quick: bool = False,
     paper: Callable[[], tuple[float | None, str]] | None = None,
     progress: Callable[[str], None] = lambda msg: None,
 ) -> dict[str, Any]:
-    """bench.json's content. ``quick`` shortens every run to 3 s of trajectory (smoke test);
-    ``paper`` runs the paper sweep and returns (wall seconds or None, note)."""
+    """bench.json's content. ``quick`` shortens every run to 3 s of trajectory (smoke test) and
+    skips the solver variants and the cold command-line run; ``paper`` runs the paper sweep and
+    returns (wall seconds or None, note)."""
     extra = ["trajectory.t_end=3"] if quick else []
     load0 = _load()
     t_start = time.perf_counter()
@@ -190,6 +233,14 @@ def bench(
     peer = peer_side_by_side(compose, extra)
     progress("closed loop")
     loop = closed_loop_split(compose, extra)
+    progress("closed loop, interpreted (its peer)")
+    loop_peer = closed_loop_split(compose, [*extra, *INTERPRETED])
+    progress("one run from the command line, cache warm")
+    run_warm = one_run_cli(extra, cold=False, repeats=1 if quick else 3)
+    run_cold = None
+    if not quick:
+        progress("one run from the command line, cache cold (compiles everything)")
+        run_cold = one_run_cli(extra, cold=True)
     paper_wall, paper_note = (None, "not run (pass --paper)")
     if paper is not None:
         progress("paper sweep")
@@ -205,11 +256,15 @@ def bench(
         "peer": peer,
         "speedup_vs_do_mpc": speedup,
         "realtime_factor": loop["realtime_factor"],
+        "realtime_factor_interpreted": loop_peer["realtime_factor"],
         "split_s": loop["split_s"],
         "closed_loop": loop,
+        "closed_loop_interpreted": loop_peer,
+        "one_run_wall_s": run_warm["wall_s"],
+        "one_run": {"warm": run_warm, "cold": run_cold},
         "paper_wall_s": paper_wall,
         "paper_note": paper_note,
-        "targets": _targets(planner_ms, speedup, loop["realtime_factor"], paper_wall),
+        "targets": _targets(planner_ms, speedup, loop["realtime_factor"], paper_wall, run_warm["wall_s"]),
         "solver": solver,
         "quick": quick,
         "machine": {
@@ -223,14 +278,16 @@ def bench(
     }
 
 
-def _targets(planner_ms: Mapping, speedup: float | None, rtf: float | None, paper_wall: float | None) -> dict:
-    """Issue #8's targets, each with the measured value and whether it is met (None: not measured)."""
+def _targets(planner_ms: Mapping, speedup: float | None, rtf: float | None, paper_wall: float | None,
+             one_run: float | None) -> dict:
+    """Issue #13's targets, each with the measured value and whether it is met (None: not measured)."""
     v = planner_ms["vanmpc"]
     met = lambda ok, measured: {"measured": measured, "met": ok}  # noqa: E731
     return {
-        "vanmpc_p50_le_1ms": met(v["p50"] <= 1.0, v["p50"]),
-        "vanmpc_p99_le_5ms": met(v["p99"] <= 5.0, v["p99"]),
-        "speedup_ge_5": met(None if speedup is None else speedup >= 5.0, speedup),
-        "realtime_factor_ge_50": met(None if rtf is None else rtf >= 50.0, rtf),
-        "paper_wall_lt_60s": met(None if paper_wall is None else paper_wall < 60.0, paper_wall),
+        "realtime_factor_ge_100": met(None if rtf is None else rtf >= 100.0, rtf),
+        "vanmpc_p50_le_0.3ms": met(v["p50"] <= 0.3, v["p50"]),
+        "vanmpc_p99_le_1ms": met(v["p99"] <= 1.0, v["p99"]),
+        "speedup_ge_20": met(None if speedup is None else speedup >= 20.0, speedup),
+        "one_run_le_1.2s": met(None if one_run is None else one_run <= 1.2, one_run),
+        "paper_wall_le_30s": met(None if paper_wall is None else paper_wall <= 30.0, paper_wall),
     }

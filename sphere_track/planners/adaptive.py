@@ -289,7 +289,7 @@ class AdaptivePlanner:
                 self.Gamma = variable_step_size(self.zeta_bar, s.a, s.b, s.c)
             h = rbfnn.basis(chi, self.C, self.O, self.a.b)
             # 2. errors and the weight update BEFORE the estimate (Algorithm 1, line 4)
-            x_ref_k = self._rh.references(k, float(x_i[2]))[0][0]  # heading aligned as the NLP sees it
+            x_ref_k = self._rh.reference_at(k, float(x_i[2]))  # heading aligned as the NLP sees it
             E_e = _pose_error(x_i, X_prev[1])
             E_r = _pose_error(x_i, x_ref_k)
             E_c = composite_error(E_e, E_r, self.a.gamma)

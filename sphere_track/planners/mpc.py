@@ -412,6 +412,12 @@ class RecedingHorizon:
         self.age = 0  # steps since that plan was made
         self.failures = 0
 
+    def reference_at(self, k: int, phi: float) -> np.ndarray:
+        """x_ref(k) with the heading aligned to φ as in :meth:`references` (its first row)."""
+        x = self.table.window(k)[0][0].copy()
+        x[2] += 2.0 * np.pi * np.round((phi - x[2]) / (2.0 * np.pi))
+        return x
+
     def references(self, k: int, phi: float) -> tuple[np.ndarray, np.ndarray]:
         """x_ref (N+1, 3) with the heading aligned to φ (a fresh array), u_ref (N, 2) (a view)."""
         x_ref, u_ref = self.table.window(k)

@@ -8,6 +8,7 @@ sub-network, metric O_1), weights ``W_hat`` (2m+1, 2) with columns W_1, W_2.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -47,8 +48,7 @@ def d2m(A: np.ndarray) -> np.ndarray:
     sub-network drives only its own input channel.
     """
     A = np.asarray(A, dtype=float)
-    e0, e1 = np.array([1.0, 0.0]), np.array([0.0, 1.0])
-    return np.diag(e0) @ A @ e0 + np.diag(e1) @ A @ e1
+    return np.array([A[0, 0], A[1, 1]])  # the two selections of eq. 19, without the 2×2 products
 
 
 def du_hat(h: np.ndarray, W_hat: np.ndarray, Gamma: np.ndarray) -> np.ndarray:
@@ -85,8 +85,8 @@ def network_input_raw(
     Since the planner's model applies u − Δû, a measured input lagging the command by the true
     Δu makes these terms the uncompensated uncertainty Δv̂ − Δv (resp. Δq̂_r − Δq_r).
     """
-    d_AB = float(np.hypot(*(np.asarray(x_B[:2]) - np.asarray(x_A[:2]))))
-    d_AC = float(np.hypot(*(np.asarray(x_C[:2]) - np.asarray(x_A[:2]))))
+    d_AB = math.hypot(float(x_B[0]) - float(x_A[0]), float(x_B[1]) - float(x_A[1]))
+    d_AC = math.hypot(float(x_C[0]) - float(x_A[0]), float(x_C[1]) - float(x_A[1]))
     dphi = wrap_angle(float(x_B[2]) - float(x_C[2]))
     dv = float(u_meas[0]) - float(u_cmd[0]) + float(du_hat_prev[0])
     dq = float(u_meas[1]) - float(u_cmd[1]) + float(du_hat_prev[1])
@@ -95,6 +95,8 @@ def network_input_raw(
 
 def wrap_angle(a):
     """Wrap angle(s) to (−π, π] (π − mod(π − a, 2π) maps −π to +π)."""
+    if isinstance(a, float):  # the planner's per-step scalars: the same formula without numpy
+        return math.pi - (math.pi - a) % (2.0 * math.pi)
     w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
     return float(w) if np.ndim(w) == 0 else w
 

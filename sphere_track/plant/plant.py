@@ -115,6 +115,7 @@ class SpherePlant:
             )
         self._t = 0.0
         self._s = np.zeros(_N_STATE)
+        self._ode_at_state = False  # whether the ode integrator's (t, y) is this plant's state
 
     @property
     def model(self) -> EulerLagrangeModel:
@@ -160,6 +161,7 @@ class SpherePlant:
         if qdot0 is not None:
             s[4:8] = _vector(qdot0, 4, "qdot0")
         self._t, self._s = 0.0, s
+        self._ode_at_state = False
         return self.state
 
     def step(self, tau: np.ndarray, dt_s: float) -> PlantState:
@@ -174,9 +176,16 @@ class SpherePlant:
         t0 = self._t
         self._z[11:13] = tau  # held over the interval (zero-order hold)
         if self._ode is not None:
-            self._ode.set_initial_value(self._s, t0).set_f_params(tau)
-            s = np.array(self._ode.integrate(t0 + dt_s))
+            # Each integrate() is a fresh call of the Fortran code from the integrator's current
+            # (t, y), so continuing from the last interval's end is the same integration as
+            # set_initial_value(state, t0) without re-allocating its work arrays every 20 ms;
+            # after a reset (or a failed interval) the integrator is set up again.
+            if not self._ode_at_state:
+                self._ode.set_initial_value(self._s, t0)
+                self._ode_at_state = True
+            s = np.array(self._ode.set_f_params(tau).integrate(t0 + dt_s))
             if not self._ode.successful():
+                self._ode_at_state = False
                 raise FloatingPointError(f"plant integration failed at t = {t0:.3f} s "
                                          f"({self.method}, status {self._ode.get_return_code()})")
         else:
