@@ -12,9 +12,21 @@ the caller's description of the model and settings, the source of the modules th
 (``sources``), CasADi's version, the compiler and its flags. Generating and compiling happens once
 per key, under a file lock, so the workers of a sweep wait for one compile instead of racing.
 
+When a library is not in the cache yet, ``$SPHERE_TRACK_COMPILE`` says what happens:
+
+* ``background`` (the default): the C code is generated now (a fraction of a second) and compiled
+  by a detached compiler process, while this run evaluates the function through CasADi's
+  interpreter; the next run finds the library. A first run is never held up by the compiler
+  (~15 s for the planner's solver), and nothing differs but speed: the compiled and interpreted
+  functions give the same numbers (tests/test_compiled.py);
+* ``wait``: compile now and use the library in this run (the bench's cold run; a sweep's parent
+  before it starts its workers);
+* ``off``: never compile; evaluate through the interpreter.
+
 Fallback: with no C compiler (``$CC``, else ``cc``/``gcc`` on PATH) or a failed compile, ``load``
 returns None once with a warning naming the reason, and the caller evaluates the same function
-through CasADi's interpreter: the same numbers, only slower.
+through CasADi's interpreter: the same numbers, only slower. A background compile that failed
+leaves ``<name>-<key>.failed`` (the compiler's output) and is not retried.
 """
 
 from __future__ import annotations
@@ -45,6 +57,9 @@ log = logging.getLogger(__name__)
 # holding several planners or plants of the same library (the bench, a test, a Gymnasium
 # vector env) needs more, or the second one evaluates in slot -1.
 FLAGS = ("-O2", "-fPIC", "-shared", "-DCASADI_MAX_NUM_THREADS=64")
+POLICY_ENV = "SPHERE_TRACK_COMPILE"
+POLICIES = ("background", "wait", "off")
+STALE_BUILD_S = 600.0  # a background build marker older than this is a compiler that died
 _warned: set[str] = set()
 
 
@@ -99,6 +114,76 @@ def _warn_once(reason: str, what: str) -> None:
                       RuntimeWarning, stacklevel=3)
 
 
+def policy() -> str:
+    value = os.environ.get(POLICY_ENV, "background").strip().lower() or "background"
+    if value not in POLICIES:
+        raise CompileError(f"${POLICY_ENV} must be one of {', '.join(POLICIES)} (got {value!r})")
+    return value
+
+
+def _write_source(path: Path, generate: Callable[[], "ca.Function"], patch: Callable[[str], str] | None) -> None:
+    import casadi as ca
+
+    gen = ca.CodeGenerator(path.name, {"with_header": False})
+    gen.add(generate())
+    gen.generate(str(path.parent) + os.sep)
+    if patch is not None:
+        path.write_text(patch(path.read_text()))
+
+
+def compile_in_background(
+    name: str,
+    key: str,
+    generate: Callable[[], "ca.Function"],
+    patch: Callable[[str], str] | None = None,
+    cc: str | None = None,
+) -> bool:
+    """Generate the C code now and hand it to a detached compiler process that installs the
+    library when done. False when nothing was started: another process is building this key, or
+    an earlier build of it failed. Raises CompileError (no compiler, a patch that does not fit)."""
+    import shlex
+
+    so = library_path(name, key)
+    cc = cc or compiler()
+    if cc is None:
+        raise CompileError("no C compiler found (set $CC, or install gcc)")
+    failed = so.with_suffix(".failed")
+    if failed.is_file():
+        first = (failed.read_text(errors="replace").strip().splitlines() or ["(no output)"])[0]
+        raise CompileError(f"an earlier compile of {name} failed ({failed}): {first}")
+    so.parent.mkdir(parents=True, exist_ok=True)
+    marker = so.with_suffix(".building")
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        try:
+            if time.time() - marker.stat().st_mtime < STALE_BUILD_S:
+                return False  # someone is on it
+            marker.unlink()
+            fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except OSError:
+            return False
+    os.close(fd)
+    work = Path(tempfile.mkdtemp(prefix=f".{so.stem}-", dir=so.parent))
+    try:
+        src = work / f"{name}.c"  # CodeGenerator wants an identifier for a file name
+        _write_source(src, generate, patch)
+    except BaseException:
+        marker.unlink(missing_ok=True)
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    tmp = work / so.name
+    q = shlex.quote
+    script = (f"if {q(cc)} {' '.join(FLAGS)} {q(str(src))} -o {q(str(tmp))} -lm 2> {q(str(failed) + '.tmp')}; "
+              f"then mv -f {q(str(tmp))} {q(str(so))}; rm -f {q(str(failed) + '.tmp')}; "
+              f"else mv -f {q(str(failed) + '.tmp')} {q(str(failed))}; rm -f {q(str(tmp))}; fi; "
+              f"rm -rf {q(str(work))}; rm -f {q(str(marker))}")
+    subprocess.Popen(["/bin/sh", "-c", script], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                     stderr=subprocess.DEVNULL, start_new_session=True)
+    log.info("compiling %s in the background (cached in %s); this run uses CasADi's interpreter", name, so.parent)
+    return True
+
+
 def build_library(
     name: str,
     key: str,
@@ -121,14 +206,9 @@ def build_library(
             return so
         t0 = time.perf_counter()
         log.info("compiling %s to C once (cached in %s)", name, so.parent)
-        fn = generate()
         with tempfile.TemporaryDirectory(prefix=f"{name}-", dir=so.parent) as tmp:
             c_file = Path(tmp) / f"{name}.c"
-            gen = ca.CodeGenerator(c_file.name, {"with_header": False})
-            gen.add(fn)
-            gen.generate(tmp + os.sep)
-            if patch is not None:
-                c_file.write_text(patch(c_file.read_text()))
+            _write_source(c_file, generate, patch)
             out = Path(tmp) / so.name
             proc = subprocess.run([cc, *FLAGS, str(c_file), "-o", str(out), "-lm"],
                                   capture_output=True, text=True)
@@ -148,17 +228,32 @@ def load(
     patch: Callable[[str], str] | None = None,
 ) -> tuple["ca.Function", Path] | None:
     """``generate()`` compiled (from the cache when it is there): the external Function and its
-    library's path, or None (with one warning) when it cannot be compiled here. ``name`` is the
-    Function's name; ``key_parts`` describes everything its expressions depend on besides the
-    ``sources`` modules."""
+    library's path, or None when it is not available to this run: being compiled in the
+    background (the default policy, module docstring), switched off, or impossible here (one
+    warning naming why). ``name`` is the Function's name; ``key_parts`` describes everything its
+    expressions depend on besides the ``sources`` modules."""
     import casadi as ca
 
     cc = compiler()
     key = key_of(name, key_parts, source_hash([*sources, __name__]), ca.__version__,
                  Path(cc).name if cc else None, FLAGS)
+    so = library_path(name, key)
     try:
+        if not so.is_file():
+            how = policy()
+            if how == "off":
+                return None
+            if how == "background":
+                compile_in_background(name, key, generate, patch, cc)
+                return None
         so = build_library(name, key, generate, patch, cc)
-        return ca.external(name, str(so)), so
+        try:
+            return ca.external(name, str(so)), so
+        except RuntimeError:
+            # a library CasADi cannot load (truncated by a full disk, another CasADi build):
+            # drop it, so the next run builds it again, and use the interpreter now
+            so.unlink(missing_ok=True)
+            raise
     except CompileError as exc:
         _warn_once(str(exc), f"compiling {name}")
     except (OSError, RuntimeError) as exc:  # unwritable cache, a library CasADi cannot load

@@ -105,6 +105,10 @@ class StageEvaluator:
                 cfg["seed"] = int(seed)
                 for name, v in values.items():
                     set_path(cfg, name, float(v))
+                if any(name.startswith("terrain.") for name in values):
+                    # every trial holds new terrain constants, i.e. a new plant RHS: compiling each
+                    # (~1 s) costs more than it saves on one run, and would fill the cache
+                    cfg["backend"]["compiled"] = False
                 jobs.append((cell.label, cfg))
         return jobs
 
