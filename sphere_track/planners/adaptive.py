@@ -7,7 +7,6 @@ The planner classes wire them around the shared tracking NLP of ``mpc.py``.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -46,8 +45,8 @@ def integrate_weights(
     if not np.all(np.isfinite(W_dot)):
         return W_hat, int(np.sum(~np.isfinite(W_dot)))
     W_new = W_hat + W_dot * dt_s
-    clipped = int(np.sum(np.abs(W_new) > W_clip))
-    return np.clip(W_new, -W_clip, W_clip), clipped
+    clipped = int(np.count_nonzero(np.abs(W_new) > W_clip))
+    return np.minimum(np.maximum(W_new, -W_clip), W_clip), clipped  # np.clip's result, a third of its cost
 
 
 def clf_value(f0, E_e, E_r, xdot_prev, xdot_ref, gamma: float, K: np.ndarray):
@@ -112,17 +111,20 @@ class ZetaBuffer:
     Averaging over past levels breaks the gradient path from Γ back into the adaptive law."""
 
     def __init__(self, length: int) -> None:
-        self._buf: deque[np.ndarray] = deque(maxlen=length)
+        self._ring = np.zeros((int(length), 2))  # the last l levels, oldest overwritten first
+        self._n = 0  # levels pushed since the reset
 
     def reset(self) -> None:
-        self._buf.clear()
+        self._n = 0
 
     def push(self, zeta: np.ndarray) -> np.ndarray:
-        self._buf.append(np.asarray(zeta, dtype=float))
+        self._ring[self._n % len(self._ring)] = zeta
+        self._n += 1
         return self.mean()
 
     def mean(self) -> np.ndarray:
-        return np.mean(self._buf, axis=0) if self._buf else np.zeros(2)
+        n = min(self._n, len(self._ring))
+        return self._ring[:n].mean(axis=0) if n else np.zeros(2)
 
 
 @dataclass(frozen=True)

@@ -403,6 +403,7 @@ class RecedingHorizon:
         self.dt_s = nlp.s.dt_s
         self.N = nlp.horizon
         self.table = ReferenceTable(trajectory, self.dt_s, self.N)
+        self._shift_index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -425,9 +426,11 @@ class RecedingHorizon:
 
     def _shifted(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Previous plan advanced by n steps, tails held at their last value."""
-        idx_x = np.minimum(np.arange(self.N + 1) + n, self.N)
-        idx_u = np.minimum(np.arange(self.N) + n, self.N - 1)
-        return self.X_plan[idx_x], self.U_plan[idx_u]
+        idx = self._shift_index.get(n)
+        if idx is None:  # n is 1 on every step a solve succeeds: the index arrays are made once
+            idx = (np.minimum(np.arange(self.N + 1) + n, self.N), np.minimum(np.arange(self.N) + n, self.N - 1))
+            self._shift_index[n] = idx
+        return self.X_plan[idx[0]], self.U_plan[idx[1]]
 
     def plan(
         self, x0: np.ndarray, k: int, du_hat: np.ndarray, xi: float, clf_terms: ClfTerms | None
