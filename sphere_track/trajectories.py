@@ -32,6 +32,15 @@ class Trajectory:
     phi: np.ndarray  # (n,) unwrapped heading
     R: float  # sphere radius used for q_ref (eq. 2)
 
+    @property
+    def _pose_grid(self) -> np.ndarray:
+        """[X, Y, φ] on the grid, (n, 3), stacked once (the 50 Hz scalar query reads rows of it)."""
+        g = self.__dict__.get("_grid3")
+        if g is None:
+            g = np.column_stack([self.pos[:, 0], self.pos[:, 1], self.phi])
+            object.__setattr__(self, "_grid3", g)  # a cache of fields, not a field: frozen stays true
+        return g
+
     def _interp(self, t, values: np.ndarray) -> np.ndarray:
         tq = np.clip(np.asarray(t, dtype=float), 0.0, self.t_end)
         if values.ndim == 1:
@@ -44,9 +53,9 @@ class Trajectory:
             u = min(max(t, 0.0), self.t_end) / _GRID_DT_S
             i = min(int(u), self.t.size - 2)
             w = u - i
-            a = np.array([self.pos[i, 0], self.pos[i, 1], self.phi[i]])
-            b = np.array([self.pos[i + 1, 0], self.pos[i + 1, 1], self.phi[i + 1]])
-            return a + w * (b - a)
+            g = self._pose_grid
+            a = g[i]
+            return a + w * (g[i + 1] - a)
         xy = self._interp(t, self.pos)
         phi = self._interp(t, self.phi)
         return np.concatenate([xy, np.asarray(phi)[..., None]], axis=-1)

@@ -24,11 +24,11 @@ class SimBackend:
         self._floor = floor  # the region label when there is no terrain model (the nominal floor)
 
     def _observe(self, s: PlantState) -> Observation:
-        return Observation(
+        return Observation(  # PlantState's arrays are already this observation's own copies
             t_s=s.t_s,
-            x=np.array(s.pose, dtype=float),
-            q=np.array(s.q, dtype=float),
-            qdot=np.array(s.qdot, dtype=float),
+            x=s.pose,
+            q=s.q,
+            qdot=s.qdot,
             u=np.array([self._R * s.qdot[0], s.q[2]]),
             region=self._floor if self._terrain is None else self._terrain.region(s.pose[0], s.pose[1]),
         )
