@@ -42,7 +42,7 @@ def integrate_weights(
 
     Returns the new weights and the number of clip events (entries clipped, or the whole step
     dropped because Ŵ̇ was not finite)."""
-    if not np.all(np.isfinite(W_dot)):
+    if not np.isfinite(W_dot).all():
         return W_hat, int(np.sum(~np.isfinite(W_dot)))
     W_new = W_hat + W_dot * dt_s
     clipped = int(np.count_nonzero(np.abs(W_new) > W_clip))
@@ -88,16 +88,16 @@ def project_with_anti_windup(
     clipped to the set (Γ of VAN-MPC changes Δû without a weight update). Returns (Ŵ, Δû, the
     number of channels held)."""
     W = np.array(W_new, dtype=float, copy=True)
-    du_old = rbfnn.du_hat(h, W_old, Gamma)
     du_new = rbfnn.du_hat(h, W, Gamma)
+    old, new, lo_, hi_ = rbfnn.du_hat(h, W_old, Gamma).tolist(), du_new.tolist(), list(lo), list(hi)
     held = 0
     for i in range(2):
-        outward = (du_new[i] > hi[i] and du_new[i] > du_old[i]) or (du_new[i] < lo[i] and du_new[i] < du_old[i])
+        outward = (new[i] > hi_[i] and new[i] > old[i]) or (new[i] < lo_[i] and new[i] < old[i])
         if outward:
             W[:, i] = W_old[:, i]
             held += 1
-    du = np.clip(rbfnn.du_hat(h, W, Gamma), lo, hi)
-    return W, du, held
+    du = rbfnn.du_hat(h, W, Gamma) if held else du_new
+    return W, np.minimum(np.maximum(du, lo), hi), held  # np.clip's result (lo <= hi), a third of its cost
 
 
 def variable_step_size(zeta_bar: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -124,7 +124,7 @@ class ZetaBuffer:
 
     def mean(self) -> np.ndarray:
         n = min(self._n, len(self._ring))
-        return self._ring[:n].mean(axis=0) if n else np.zeros(2)
+        return self._ring[:n].sum(axis=0) / n if n else np.zeros(2)  # np.mean's arithmetic, without its wrapper
 
 
 @dataclass(frozen=True)
@@ -306,7 +306,7 @@ class AdaptivePlanner:
                 clipped += held
             else:
                 du = rbfnn.du_hat(h, self.W_hat, self.Gamma)
-            if np.all(np.isfinite(du)):
+            if np.isfinite(du).all():
                 self.du_hat = du
             else:
                 clipped += 1

@@ -238,7 +238,7 @@ class TrackingNLP:
         key = {"N": s.horizon, "dt_s": s.dt_s, "substeps": s.substeps, "Q": list(map(float, s.Q)),
                "R": list(map(float, s.R)), "R_sphere": self._R_sphere, "clf": clf_key,
                "clf_slack_weight": self._clf_slack_weight if self._has_clf else None,
-               "solver": {"max_iter": s.solver.max_iter, "tol": s.solver.tol, "qpsol": s.solver.qpsol}}
+               "solver": {"max_iter": s.solver.sqp_iterations, "tol": s.solver.tol, "qpsol": s.solver.qpsol}}
         sources = ("sphere_track.planners.mpc", "sphere_track.planners.solvers", "sphere_track.planners.adaptive",
                    "sphere_track.model.kinematics")
         plain = dataclasses.replace(s.solver, jit=False)
@@ -311,11 +311,12 @@ class TrackingNLP:
         t0 = time.perf_counter()
         self._eval()  # reads the arrays above, writes self._out: no conversion, no dict
         if self._status is not None:
-            success, iterations, status = self._status()
+            converged, iterations, status = self._status()
         else:
             st = self._buf.stats()
-            success, iterations = bool(st.get("success", False)), int(st.get("iter_count", 0))
+            converged, iterations = bool(st.get("success", False)), int(st.get("iter_count", 0))
             status = str(st.get("return_status", "unknown"))
+        success = self.s.solver.accepts(converged, status)
         sol = self._out
         w = sol["x"].copy()
         ok = success and bool(np.isfinite(w).all())

@@ -15,7 +15,7 @@ from typing import Mapping
 
 NAMES = ("ipopt", "sqpmethod")
 QP_SOLVERS = ("qrqp", "osqp")
-KEYS = {"name", "max_iter", "tol", "jit", "qpsol", "compiled"}
+KEYS = {"name", "max_iter", "tol", "jit", "qpsol", "compiled", "rti"}
 
 
 @dataclass(frozen=True)
@@ -28,6 +28,7 @@ class SolverSettings:
     jit: bool = False  # compile the NLP's functions with gcc once per planner (≈ seconds at build)
     qpsol: str = "qrqp"  # sqpmethod's QP solver
     compiled: bool = False  # sqpmethod: the whole solver as compiled C (sphere_track.compiled)
+    rti: bool = False  # sqpmethod: one SQP iteration per sample (real-time iteration), see below
 
     @staticmethod
     def from_cfg(cfg: Mapping) -> "SolverSettings":
@@ -38,7 +39,20 @@ class SolverSettings:
             jit=bool(cfg.get("jit", False)),
             qpsol=str(cfg.get("qpsol", "qrqp")),
             compiled=bool(cfg.get("compiled", False)),
+            rti=bool(cfg.get("rti", False)),
         )
+
+    @property
+    def sqp_iterations(self) -> int:
+        return 1 if self.rti else self.max_iter
+
+    def accepts(self, converged: bool, status: str) -> bool:
+        """Whether a solve that ended with ``status`` gives a plan to use. The full solve needs
+        convergence (the solver's own success flag); a real-time iteration (``rti``) is by design one QP from the shifted
+        previous solution, so its iteration cap is its normal end (Diehl et al.'s RTI scheme,
+        without the preparation/feedback split: the whole iteration runs after the measurement).
+        Its accuracy against the full solve is in docs/bench.md."""
+        return converged or (self.rti and self.name == "sqpmethod" and status == "Maximum_Iterations_Exceeded")
 
 
 def nlpsol_options(s: SolverSettings) -> dict:
@@ -58,7 +72,7 @@ def nlpsol_options(s: SolverSettings) -> dict:
         })
     elif s.name == "sqpmethod":
         opts.update({
-            "max_iter": s.max_iter,
+            "max_iter": s.sqp_iterations,
             "tol_pr": s.tol,
             "tol_du": s.tol,
             "qpsol": s.qpsol,

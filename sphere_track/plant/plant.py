@@ -25,6 +25,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import math
+
 import casadi as ca
 import numpy as np
 from scipy.integrate import ode, solve_ivp
@@ -169,9 +171,9 @@ class SpherePlant:
         tau = np.asarray(tau, dtype=float).reshape(-1)
         if tau.shape != (2,):
             raise ValueError(f"tau must have shape (2,) (got {tau.shape})")
-        if not np.all(np.isfinite(tau)):
+        if not np.isfinite(tau).all():
             raise FloatingPointError(f"non-finite torque {tau.tolist()} at t = {self._t:.3f} s")
-        if not (np.isfinite(dt_s) and dt_s > 0):
+        if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s must be finite and > 0 (got {dt_s!r})")
         t0 = self._t
         self._z[11:13] = tau  # held over the interval (zero-order hold)
@@ -195,7 +197,7 @@ class SpherePlant:
                 raise FloatingPointError(f"plant integration failed at t = {t0:.3f} s: {sol.message}")
             s = sol.y[:, -1]
         # One check per interval: a non-finite derivative makes the end state non-finite too.
-        if not np.all(np.isfinite(s)):
+        if not np.isfinite(s).all():
             raise FloatingPointError(f"plant state became non-finite at t = {t0 + dt_s:.3f} s")
         self._t, self._s = t0 + float(dt_s), s
         return self.state

@@ -19,6 +19,7 @@ class Solver(Schema):
     qpsol: Literal["qrqp", "osqp"] = "qrqp"
     jit: bool = False
     compiled: bool = True
+    rti: bool = False
     max_iter: PositiveInt = 100
     tol: Positive = 1e-6
 

@@ -13,6 +13,7 @@ solver:
   name: sqpmethod    # nlpsol plugin: sqpmethod (SQP over a dense QP, qrqp) or ipopt (the paper's); same closed-loop indicators to 3e-6 m (docs/bench.md)
   qpsol: qrqp        # sqpmethod's QP solver: qrqp (active set) or osqp
   compiled: true     # sqpmethod only: the whole solver generated as C, compiled once and cached on disk (sphere_track/compiled.py); false: CasADi's interpreter, same iterates
+  rti: false         # sqpmethod only: true = one SQP iteration per sample (real-time iteration), an option; its accuracy against the full solve is in docs/bench.md
   jit: false         # compile the NLP's derivatives with gcc at build time (interpreted solver only)
   max_iter: 100      # iterations; warm-started solves need < 20, the cap bounds a bad step's time
   tol: 1.0e-6        # tolerance (IPOPT tol; SQP primal and dual): far below the mm-level effect on the command
