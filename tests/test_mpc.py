@@ -184,3 +184,29 @@ def test_oracle_matches_mpc_without_uncertainty_and_beats_it_with():
     )
     assert ora_dv["d"][50:].mean() < 0.5 * mpc_dv["d"][50:].mean()
     np.testing.assert_allclose(ora_dv["du_hat"][:, 0], 0.2 * ora_dv["cmd"][:, 0])
+
+
+def test_real_time_iteration_takes_one_qp_per_sample_and_tracks_like_the_full_solve():
+    # planner.solver.rti: one SQP iteration from the shifted previous solution each sample, its
+    # iteration cap accepted as its end (no IPOPT backup, no fallback); the interpreted solver is
+    # used so that this test builds no library (the compiled one reports the same stats:
+    # tests/test_compiled.py)
+    full = make_planner(planner_cfg("vanmpc", "planner.solver.compiled=false"), sine_ref(), R_SPHERE)
+    rti = make_planner(planner_cfg("vanmpc", "planner.solver.compiled=false", "planner.solver.rti=true"),
+                       sine_ref(), R_SPHERE)
+    iterations = []
+    inner = rti.step
+
+    def counted(obs, k):
+        out = inner(obs, k)
+        iterations.append((out.solver.iterations, out.solver.status))
+        return out
+
+    rti.step = counted
+    a, b = simulate_standin(full, sine_ref(), xi_v=0.2), simulate_standin(rti, sine_ref(), xi_v=0.2)
+    assert not b["fallback"].any()
+    assert all(n <= 1 for n, _ in iterations), iterations[:5]
+    assert {s for _, s in iterations} <= {"Maximum_Iterations_Exceeded", "Solve_Succeeded"}
+    # the same tracking: mean distance after the rise within 1 cm of the full solve's
+    i_r = rise_index(a["d"])
+    assert i_r is not None and abs(a["d"][i_r:].mean() - b["d"][i_r:].mean()) < 0.01
