@@ -304,7 +304,7 @@ def config(ctx: typer.Context) -> None:
 
 
 # --- commands that live in modules of their own register here (one line each) ---
-from sphere_track.cli import ablation_cmd, bench_cmd, calibrate_cmd, layout_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
+from sphere_track.cli import ablation_cmd, bench_cmd, cache_cmd, calibrate_cmd, layout_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
 
 report_cmd.register(app)  # report, paper
 robot_cmd.register(app)  # robot-emulator, robot-keygen
@@ -312,6 +312,7 @@ bench_cmd.register(app)  # bench
 layout_cmd.register(app)  # layout
 calibrate_cmd.register(app)  # calibrate
 ablation_cmd.register(app)  # ablation
+cache_cmd.register(app)  # cache
 
 
 def main(argv: Optional[list[str]] = None) -> None:

@@ -173,3 +173,17 @@ def test_a_sweep_experiment_without_m_runs_as_its_sweep(cli, user_conf, tmp_path
     assert "running it as a sweep" in err
     assert sorted(p.name for p in sweep.iterdir() if (p / "metrics.json").is_file()) == [
         "0_mpc_flat_sine_none_s0", "1_vanmpc_flat_sine_none_s0"]
+
+
+def test_cache_command_lists_and_clears(cli, tmp_path, monkeypatch):
+    root = tmp_path / "cache"
+    (root / "compiled").mkdir(parents=True)
+    (root / "compiled" / "tracking_nlp-0123456789abcdef0123.so").write_bytes(b"\0" * 2048)
+    (root / "compiled" / "sphere_rhs-0123456789abcdef0123.failed").write_text("rhs.c:1: error: boom\n")
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(root))
+    code, out, _ = cli("cache")
+    assert code == 0 and str(root) in out.replace("\n", "")
+    assert "tracking_nlp: 1 compiled library" in out and "failed: sphere_rhs-" in out and "boom" in out
+    assert root.is_dir()  # listing deletes nothing
+    code, out, _ = cli("cache", "--clear")
+    assert code == 0 and not root.exists()

@@ -1,0 +1,52 @@
+"""`sphere-track cache`: what the on-disk cache holds (compiled libraries, derived values) and how to
+empty it. Nothing depends on the cache but speed: an emptied cache is rebuilt as runs need it."""
+
+from __future__ import annotations
+
+import shutil
+
+import typer
+from rich.console import Console
+
+out = Console()
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1024 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n} B"
+
+
+def cache(
+    clear: bool = typer.Option(False, "--clear", help="Delete everything in the cache (it is rebuilt as runs need it)."),
+) -> None:
+    """Show where the cache is and what it holds: the compiled planner solvers, plant right-hand
+    sides and controllers (sphere_track.compiled), and cached derived values."""
+    from sphere_track.cache import cache_dir
+
+    root = cache_dir()
+    files = [p for p in root.rglob("*") if p.is_file()] if root.is_dir() else []
+    libraries = [p for p in files if p.suffix == ".so"]
+    building = [p for p in files if p.suffix == ".building"]
+    failed = [p for p in files if p.suffix == ".failed"]
+    total = sum(p.stat().st_size for p in files)
+    out.print(f"cache: {root} ({len(files)} files, {_size(total)}; $SPHERE_TRACK_CACHE moves it)", highlight=False)
+    kinds: dict[str, int] = {}
+    for p in libraries:
+        kinds[p.stem.rsplit("-", 1)[0]] = kinds.get(p.stem.rsplit("-", 1)[0], 0) + 1
+    for kind, n in sorted(kinds.items()):
+        out.print(f"  {kind}: {n} compiled librar{'y' if n == 1 else 'ies'}", highlight=False)
+    if building:
+        out.print(f"  {len(building)} being compiled now", highlight=False)
+    for p in failed:
+        first = (p.read_text(errors="replace").strip().splitlines() or ["(no output)"])[0]
+        out.print(f"  failed: {p.name}: {first}", highlight=False, soft_wrap=True)
+    if clear and root.is_dir():
+        shutil.rmtree(root, ignore_errors=True)
+        out.print(f"cleared {root}", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    app.command(name="cache")(cache)
