@@ -164,6 +164,6 @@ class CompiledSqpStatus:
 
     def __call__(self) -> tuple[bool, int, str]:
         code = self._fn(*self._args)
-        if self._qp.value:
-            return False, int(self._iter.value), f"QP_Failed ({self._qp.value} of {self._iter.value} QPs)"
-        return code == 1, int(self._iter.value), SQP_STATUS.get(code, "unknown")
+        # the exit's name as the interpreted solver gives it (a QP that failed leaves no step, so
+        # its loop ends on the vanishing step as the interpreted one does); never a success then
+        return code == 1 and not self._qp.value, int(self._iter.value), SQP_STATUS.get(code, "unknown")
