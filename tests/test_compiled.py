@@ -445,6 +445,46 @@ def test_a_planner_solve_at_the_iteration_cap_fails_alike_compiled_and_interpret
     np.testing.assert_array_equal(comp[4], interp[4])
 
 
+def infeasible_sqp() -> ca.Function:
+    """Two contradicting linear constraints (x0 + x1 = 1 and = 2): the first QP has no solution."""
+    x = ca.SX.sym("x", 2)
+    nlp = {"x": x, "f": (1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2, "g": ca.vertcat(x[0] + x[1], x[0] + x[1])}
+    settings = SolverSettings(name="sqpmethod", max_iter=20, tol=1e-8, qpsol="qrqp")
+    return ca.nlpsol("infeasible_sqp", "sqpmethod", nlp, nlpsol_options(settings))
+
+
+INFEASIBLE_ARGS = {"x0": [-1.2, 1.0], "lbg": [1.0, 2.0], "ubg": [1.0, 2.0]}
+
+
+@pytest.fixture(scope="module")
+def failed_qp(tmp_path_factory):
+    """One solve whose QP fails, compiled (in a cache of its own) and interpreted:
+    ((success, iterations, status), x) of each."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SPHERE_TRACK_CACHE", str(tmp_path_factory.mktemp("cache")))
+        fn, so = compiled.load("infeasible_sqp", {}, [], infeasible_sqp, patch=sqp_status_patch)
+        x_c = fn(**INFEASIBLE_ARGS)["x"].full().ravel()
+        status = CompiledSqpStatus(str(so))()
+    interpreted = infeasible_sqp()
+    x_i = interpreted(**INFEASIBLE_ARGS)["x"].full().ravel()
+    st = interpreted.stats()
+    return (status, x_c), ((bool(st["success"]), int(st["iter_count"]), st["return_status"]), x_i)
+
+
+@pytest.mark.timeout(120)
+def test_a_failed_qp_fails_the_compiled_solve_as_it_fails_the_interpreted_one(failed_qp):
+    (st_c, x_c), (st_i, x_i) = failed_qp
+    assert st_c[:2] == st_i[:2] and st_c[0] is False
+    np.testing.assert_array_equal(x_c, x_i)
+
+
+@pytest.mark.xfail(strict=True, reason="the compiled SQP names a failed QP 'QP_Failed (1 of 1 QPs)' where "
+                   "the interpreted one reports 'Search_Direction_Becomes_Too_Small' (reported to the lead)")
+def test_a_failed_qp_has_the_interpreted_status_name(failed_qp):
+    (st_c, _), (st_i, _) = failed_qp
+    assert st_c[2] == st_i[2]
+
+
 def toy_source() -> str:
     gen = ca.CodeGenerator("toy_sqp.c", {"with_header": False})
     gen.add(toy_sqp(10))
