@@ -118,7 +118,8 @@ def runtime_warnings(caught) -> list[str]:
 
 @pytest.fixture(scope="module")
 def runs(compiled_cache):
-    """flat/sine/dv02 per planner, fully compiled and fully interpreted: (metrics, stats, kinds)."""
+    """flat/sine/dv02 per planner, fully compiled and fully interpreted: (metrics, per-step solver
+    stats, which implementation each hot path used, records)."""
     out = {}
     for planner in ("vanmpc", "mpc"):
         for path, overrides in (("compiled", ()), ("interpreted", INTERPRETED)):
@@ -151,6 +152,7 @@ def test_compiled_and_interpreted_paths_give_the_same_indicators_and_solver_stat
         assert np.max(np.abs(rec_c.array(series) - rec_i.array(series))) <= 1e-9, series
 
 
+@pytest.mark.timeout(600)  # the shared fixture may compile, as above
 @pytest.mark.parametrize("planner", ["vanmpc", "mpc"])
 def test_compiled_path_gives_the_indicators_of_main_before_it(runs, planner):
     m = runs[planner, "compiled"][0]
@@ -192,6 +194,38 @@ def test_without_a_compiler_a_run_builds_warns_once_and_gives_the_same_commands(
     assert "External" not in kinds(c).values() and c.planner._rh.nlp._status is None
     assert libraries(empty) == []
     same_loop(reference, fallback)
+
+
+@pytest.mark.parametrize("trouble", ["compiler fails", "cache unwritable"])
+def test_a_failed_compile_or_an_unwritable_cache_falls_back_with_one_warning(fresh_cache, monkeypatch, trouble):
+    from sphere_track.control import make_bottom_controllers
+
+    robot, cfg = robot_and_controller_cfg()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        monkeypatch.setattr(compiled, "compiler", lambda: None)
+        reference = torque_of(make_bottom_controllers(robot, cfg))  # interpreted
+    monkeypatch.undo()
+    monkeypatch.setattr(compiled, "_warned", set())
+    if trouble == "compiler fails":
+        monkeypatch.setenv("SPHERE_TRACK_CACHE", str(fresh_cache))
+        monkeypatch.setenv("CC", "false")  # a "compiler" that exits 1 with no output
+        expected = "false failed on bottom_controllers"
+    else:
+        fresh_cache.parent.mkdir(parents=True, exist_ok=True)
+        fresh_cache.write_text("a file where the cache directory should be\n")
+        monkeypatch.setenv("SPHERE_TRACK_CACHE", str(fresh_cache))
+        expected = "Error"  # the OSError's class name
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        first = make_bottom_controllers(robot, cfg)
+        second = make_bottom_controllers(robot, cfg)  # the same reason: not warned again
+    found = runtime_warnings(caught)
+    assert len(found) == 1 and expected in found[0] and "bottom_controllers" in found[0], found
+    assert first._fn.class_name() == second._fn.class_name() == "SXFunction"
+    if fresh_cache.is_dir():  # nothing half-built left behind
+        assert [p.name for p in (fresh_cache / "compiled").iterdir() if p.suffix != ".lock"] == []
+    np.testing.assert_array_equal(torque_of(first), reference)
 
 
 # --- 3. the cache ------------------------------------------------------------------------------
