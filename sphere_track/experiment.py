@@ -135,7 +135,7 @@ SCENE_PERIOD_STEPS = 10  # planner steps between re-sends of the shapes (1 s): a
 
 class _Scene:
     """The robot's shapes (frame-locked to the joint frames) and the ground's regions and tiles,
-    built once per run and re-stamped at each re-send."""
+    built once per run; the writer encodes each once and re-stamps it at every re-send."""
 
     def __init__(self, c: Components, path_xy: np.ndarray) -> None:
         from sphere_track.log import scene
@@ -145,50 +145,31 @@ class _Scene:
         extent = scene.ground_extent(path_xy[:, 0], path_xy[:, 1])
         self.ground = scene.terrain_entities(zero, c.terrain_cfg, extent)
 
-    @staticmethod
-    def _stamped(update: dict, stamp: dict) -> dict:
-        return {**update, "entities": [{**e, "timestamp": stamp} for e in update["entities"]]}
-
     def log(self, log, t: float) -> None:
         from sphere_track.log import TOPIC_ROBOT_SCENE, TOPIC_TERRAIN_SCENE
 
-        log.scene(TOPIC_ROBOT_SCENE, t, lambda stamp: self._stamped(self.robot, stamp))
-        log.scene(TOPIC_TERRAIN_SCENE, t, lambda stamp: self._stamped(self.ground, stamp))
+        log.scene(TOPIC_ROBOT_SCENE, t, self.robot)
+        log.scene(TOPIC_TERRAIN_SCENE, t, self.ground)
 
 
 def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_region: str | None,
                 R: float) -> None:
-    t = obs.t_s
+    """One control tick: six topics from one buffered row (``sphere_track.log.loop_topics``)."""
+    from sphere_track.log.loop_topics import tick_table
+
     if obs.region != last_region:  # region changes matter (varied terrain); log only the changes
-        log.scalars("/terrain/region", t, {"region": obs.region})
-    log.transform(t, *obs.x)  # /tf at the pose rate, so the 3D view moves as smoothly as the pose
-    log.joints(t, R, obs.q)   # shell rolling, lean and pendulum for the robot's shapes
-    log.robot_pose(t, *obs.x)
-    log.reference_pose(t, *ref)
-    log.scalars("/tracking/distance", t, {"distance": float(np.hypot(*(obs.x[:2] - ref[:2])))})
-    names = ("theta", "alpha", "q_r", "beta")
-    state = {n: float(v) for n, v in zip(names, obs.q)}
-    state.update({f"{n}_dot": float(v) for n, v in zip(names, obs.qdot)})
-    state.update({"tau_v": float(tau[0]), "tau_r": float(tau[1]), "v": float(obs.u[0])})
-    log.scalars("/plant/state", t, state)
+        log.scalars("/terrain/region", obs.t_s, {"region": obs.region})
+    log.row(tick_table(R), obs.t_s, obs.x, ref, obs.q, obs.qdot, tau, obs.u[:1])
 
 
 def _log_plan(log, obs: Observation, out: PlannerOutput, du_true: np.ndarray, step_ms: float) -> None:
-    t = obs.t_s
-    log.scalars("/planner/command", t, {"v_d": float(out.command[0]), "q_rd": float(out.command[1])})
-    log.scalars("/planner/uncertainty", t, {
-        "dv_hat": float(out.du_hat[0]), "dqr_hat": float(out.du_hat[1]),
-        "Gamma1": float(out.Gamma[0]), "Gamma2": float(out.Gamma[1]),
-        "zeta_bar_v": float(out.zeta_bar[0]), "zeta_bar_q": float(out.zeta_bar[1]),
-        "dv_true": float(du_true[0]), "dqr_true": float(du_true[1]),
-    })
-    log.scalars("/planner/solver", t, {
-        "status": out.solver.status, "success": int(out.solver.success),
-        "iterations": int(out.solver.iterations), "solve_ms": float(out.solver.solve_ms),
-        "step_ms": float(step_ms), "clf_slack": float(out.solver.clf_slack),
-        "fallback": int(out.fallback),
-    })
-    log.prediction(t, out.prediction)
+    """One planner step: four topics from one buffered row."""
+    from sphere_track.log.loop_topics import plan_table
+
+    s = out.solver
+    log.row(plan_table(), obs.t_s, out.command, out.du_hat, out.Gamma, out.zeta_bar, du_true,
+            (s.success, s.iterations, s.solve_ms, step_ms, s.clf_slack, out.fallback),
+            texts=(s.status,), arrays=(out.prediction,))
 
 
 def _pace(wall0: float, t_s: float) -> None:
@@ -264,7 +245,10 @@ class ClosedLoop:
         self.records = Records()
         self.k = 0
         path = self.c.trajectory.x_ref(np.arange(0.0, self.c.trajectory.t_end, 0.1))
-        self.log.reference_path(0.0, path)
+        if not isinstance(self.log, _NullLog):
+            from sphere_track.log.loop_topics import path_table
+
+            self.log.row(path_table(), 0.0, arrays=(path,))  # /reference/path, once
         self.shapes = None if isinstance(self.log, _NullLog) else _Scene(self.c, path)
         self.obs = self.c.backend.reset(self.c.initial_pose)
         self.wall0 = time.perf_counter()
@@ -293,6 +277,7 @@ class ClosedLoop:
         link = c.backend.stats()
         if link:
             log.scalars("/link/stats", obs.t_s, link)
+        log.flush_live()  # a live viewer gets this period's rows now (a no-op without one)
         self.obs = obs
         self.k += 1
         return obs

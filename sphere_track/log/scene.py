@@ -58,10 +58,15 @@ def quat_mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, floa
             aw * bw - ax * bx - ay * by - az * bz)
 
 
+def axis_quat_parts(axis: str, s: Any, c: Any) -> tuple[Any, Any, Any, Any]:
+    """(x, y, z, w) of a rotation about the unit axis "x", "y" or "z" given s = sin(angle/2) and
+    c = cos(angle/2) (numbers, or numpy arrays of them: the run log encodes joints in batches)."""
+    return {"x": (s, 0.0, 0.0, c), "y": (0.0, s, 0.0, c), "z": (0.0, 0.0, s, c)}[axis]
+
+
 def axis_quat(axis: str, angle: float) -> tuple[float, float, float, float]:
     """Rotation by ``angle`` (rad) about the unit axis "x", "y" or "z", as (x, y, z, w)."""
-    s, c = math.sin(0.5 * angle), math.cos(0.5 * angle)
-    return {"x": (s, 0.0, 0.0, c), "y": (0.0, s, 0.0, c), "z": (0.0, 0.0, s, c)}[axis]
+    return axis_quat_parts(axis, math.sin(0.5 * angle), math.cos(0.5 * angle))
 
 
 def _q(q: Sequence[float]) -> dict[str, float]:
@@ -79,11 +84,18 @@ def transform(stamp: dict[str, int], parent: str, child: str, xyz: Sequence[floa
 def joint_transforms(stamp: dict[str, int], R: float, theta: float, alpha: float, q_r: float,
                      beta: float) -> list[dict[str, Any]]:
     """robot → body → shell / pendulum for one sample of the joints q = [θ, α, q_r, β] (eq. 3)."""
+    return joint_transforms_q(stamp, R, axis_quat("x", q_r), axis_quat("y", theta),
+                              quat_mul(axis_quat("y", alpha), axis_quat("x", beta)))
+
+
+def joint_transforms_q(stamp: dict[str, int], R: float, body: Sequence, shell: Sequence,
+                       pendulum: Sequence) -> list[dict[str, Any]]:
+    """The three joint transforms from their rotations: the body's lean (about x), the shell's
+    rolling (about y) and the pendulum's pitch-then-roll, each (x, y, z, w)."""
     return [
-        transform(stamp, "robot", "body", (0.0, 0.0, R), axis_quat("x", q_r)),
-        transform(stamp, "body", "shell", (0.0, 0.0, 0.0), axis_quat("y", theta)),
-        transform(stamp, "body", "pendulum", (0.0, 0.0, 0.0),
-                  quat_mul(axis_quat("y", alpha), axis_quat("x", beta))),
+        transform(stamp, "robot", "body", (0.0, 0.0, R), body),
+        transform(stamp, "body", "shell", (0.0, 0.0, 0.0), shell),
+        transform(stamp, "body", "pendulum", (0.0, 0.0, 0.0), pendulum),
     ]
 
 

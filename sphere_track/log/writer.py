@@ -5,6 +5,23 @@ Foxglove opens the file without any setup.  Each message is encoded once and han
 and to every sink (``sinks=``; e.g. ``sphere_track.log.live.LiveSink``, Foxglove's WebSocket
 protocol), so what a live viewer sees is byte for byte what the file holds.
 
+Two ways in, one file:
+
+* **rows** (``row``): the closed loop's high-rate samples (``sphere_track.log.loop_topics``: six
+  topics per control tick, four per planner step).  A row is one copy into a preallocated numpy
+  buffer of its table (``sphere_track.log.columns``); the rows are encoded in batches (numpy and
+  orjson over whole columns, byte templates for the JSON) when the buffered rows reach about one
+  chunk (``chunk_size`` bytes), at ``flush``/``close``, and, when sinks are attached, at every
+  ``flush_live`` (the loop calls it once per planner step).  A live viewer therefore sees a
+  control tick at most one planner period (0.1 s) late; without sinks nothing is sent anywhere
+  before its chunk is due.
+* **single messages** (``robot_pose``, ``scalars``, ``scene``, ...): encoded at once with
+  ``json.dumps`` and sent to the sinks at once; they join the rows in the next chunk.
+
+Messages reach the file a chunk at a time (``sphere_track.log.chunks``), each chunk in log-time
+order (equal times: in the order the topics were first written), one message per sample, with
+per-topic sequence numbers, exactly as a message-by-message writer would have put them.
+
 Times: the run's wall-clock start is the epoch.  A sample at simulated time ``t_s`` gets
 ``log_time = publish_time = epoch_ns + round(t_s * 1e9)`` and the same value in its
 ``timestamp`` field, so Foxglove shows the date and hour the run was made; the simulated time
@@ -13,17 +30,18 @@ and as the ``sim_time_s`` field of every scalar message.  ``read_run`` gives ``t
 Logs written before the clock record existed have an epoch of 0 (times started at 1970).
 
 Non-finite floats: JSON has no literal for NaN or +/-inf, and Python's default
-``json.dumps`` would emit the invalid tokens ``NaN``/``Infinity``.  Every float is
-therefore passed through ``_num`` which writes NaN, +inf and -inf all as ``null``; the
-reader turns ``null`` in a numeric column back into NaN (the sign of an infinity is
-not kept).  ``json.dumps(..., allow_nan=False)`` guards against anything slipping past.
+``json.dumps`` would emit the invalid tokens ``NaN``/``Infinity``.  Both paths write NaN, +inf
+and -inf all as ``null`` (single messages through ``_num``, rows through orjson, whose rule it
+is); the reader turns ``null`` in a numeric column back into NaN (the sign of an infinity is
+not kept).  ``json.dumps(..., allow_nan=False)`` guards the single messages against anything
+slipping past.
 
-Crash safety: the ``mcap`` writer keeps the current chunk in memory and writes it when
-it exceeds ``chunk_size`` bytes.  We flush our file object after every message so each
-completed chunk reaches the OS at once; a process killed with SIGKILL then loses only
-the chunk still being built (at most ``chunk_size`` bytes of messages), and the reader
-recovers everything before it.  Call ``flush()`` to close the current chunk early (e.g.
-at a checkpoint); it costs a little compression ratio.
+Crash safety: a chunk is written, and the file flushed to the OS, as soon as the messages
+buffered since the last one (rows not yet encoded included) reach ``chunk_size`` bytes.  A
+process killed with SIGKILL therefore loses only the chunk being built (about ``chunk_size``
+bytes of messages: some 1 s of a simulated run at the default 64 KiB), and the reader recovers
+everything before it.  Call ``flush()`` to close the current chunk early (e.g. at a
+checkpoint); it costs a little compression ratio.
 """
 
 from __future__ import annotations
@@ -37,9 +55,20 @@ from types import TracebackType
 from typing import IO, Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 
 from sphere_track.log import schemas as sc
+from sphere_track.log.chunks import ChunkedMcap
+from sphere_track.log.columns import (
+    Table,
+    TableSpec,
+    compile_template,
+    message_frame_transform,
+    message_pose,
+    message_pose_in_frame,
+    message_poses_in_frame,
+    message_scalars,
+    slot,
+)
 
 WORLD_FRAME = "world"
 ROBOT_FRAME = "robot"
@@ -58,20 +87,20 @@ SIM_TIME_FIELD = "sim_time_s"           # simulated time, beside the wall-clock 
 ScalarValue = float | int | str | None
 
 
-def _pick_compression() -> CompressionType:
+def _pick_compression() -> str:
     """zstd if importable (``zstandard`` is a dependency of ``mcap``), else lz4, else none."""
     try:
         import zstandard  # noqa: F401
 
-        return CompressionType.ZSTD
+        return "zstd"
     except ImportError:
         pass
     try:
         import lz4.frame  # noqa: F401
 
-        return CompressionType.LZ4
+        return "lz4"
     except ImportError:
-        return CompressionType.NONE
+        return ""
 
 
 def _num(value: Any) -> float | None:
@@ -120,20 +149,17 @@ def _stamp(t_ns: int) -> dict[str, int]:
     return {"sec": sec, "nsec": nsec}
 
 
-def _yaw_quat(phi: float) -> dict[str, float | None]:
-    # Rotation about +z by phi: (x, y, z, w) = (0, 0, sin(phi/2), cos(phi/2)).
+def _yaw_quat(phi: float) -> tuple[float | None, float | None]:
+    # Rotation about +z by phi: (x, y, z, w) = (0, 0, sin(phi/2), cos(phi/2)); (qz, qw) here.
     half = 0.5 * float(phi)
     if not math.isfinite(half):
         # sin/cos of inf raise; an unknown heading is an unknown quaternion.
-        return {"x": 0.0, "y": 0.0, "z": None, "w": None}
-    return {"x": 0.0, "y": 0.0, "z": _num(math.sin(half)), "w": _num(math.cos(half))}
+        return None, None
+    return _num(math.sin(half)), _num(math.cos(half))
 
 
 def _pose(x: float, y: float, phi: float) -> dict[str, Any]:
-    return {
-        "position": {"x": _num(x), "y": _num(y), "z": 0.0},
-        "orientation": _yaw_quat(phi),
-    }
+    return message_pose(_num(x), _num(y), *_yaw_quat(phi))
 
 
 def _poses(poses_xyphi: np.ndarray) -> list[dict[str, Any]]:
@@ -141,6 +167,9 @@ def _poses(poses_xyphi: np.ndarray) -> list[dict[str, Any]]:
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"poses must have shape (n, 3) [x, y, phi], got {arr.shape}")
     return [_pose(x, y, phi) for x, y, phi in arr.tolist()]
+
+
+_SCENE_STAMP = {"sec": slot("sec"), "nsec": slot("nsec")}
 
 
 class RunLogWriter:
@@ -158,32 +187,31 @@ class RunLogWriter:
         (default: now)."""
         self.path = Path(path) if path is not None else None
         self.epoch_ns = time.time_ns() if epoch_ns is None else int(epoch_ns)
+        self._chunk_size = int(chunk_size)
         self._sinks = list(sinks)
-        self._sink_channels: dict[str, list[Any]] = {}  # topic -> one handle per sink
+        self._sink_channels: dict[int, list[Any]] = {}  # channel id -> one handle per sink
         self._fp: IO[bytes] | None = None
-        self._writer: Writer | None = None
+        self._file: ChunkedMcap | None = None
         if self.path is not None:
-            self._fp = open(self.path, "wb")
-            self._writer = Writer(
-                self._fp,
-                chunk_size=chunk_size,
-                compression=_pick_compression(),
-                # Data-section CRC lets a full linear read verify the whole file.
-                enable_data_crcs=True,
-            )
             from sphere_track import __version__
 
-            self._writer.start(profile="", library=f"sphere-track/{__version__}")
+            self._fp = open(self.path, "wb")
+            self._file = ChunkedMcap(self._fp, chunk_size=chunk_size, compression=_pick_compression(),
+                                     library=f"sphere-track/{__version__}")
             # First record after the header, so a file cut short still has its clock.
             start = dt.datetime.fromtimestamp(self.epoch_ns / 1e9, tz=dt.timezone.utc)
-            self._writer.add_metadata(CLOCK_METADATA, {
+            self._file.metadata(CLOCK_METADATA, {
                 "epoch_ns": str(self.epoch_ns), "epoch_utc": start.isoformat(),
                 "time_base": "log_time = epoch_ns + simulated time; sim_time_s fields hold the latter",
             })
-            self._fp.flush()
         self._schema_ids: dict[str, int] = {}  # schema name -> id
         self._channel_ids: dict[str, int] = {}  # topic -> id
         self._sequence: dict[int, int] = {}  # channel id -> next sequence number
+        self._tables: dict[TableSpec, Table] = {}
+        # single messages since the last commit: channel id, log time, sequence, bytes
+        self._loose: list[tuple[int, int, int, bytes]] = []
+        self._buffered = 0  # bytes (estimated for rows) not yet handed to the file
+        self._scene_templates: dict[tuple[str, int], tuple[Any, bytes]] = {}
         self._closed = False
 
     def _ns(self, t_s: float) -> int:
@@ -203,35 +231,108 @@ class RunLogWriter:
         if cid is not None:
             return cid
         data = sc.encode_schema(dict(schema()))
-        if self._writer is not None:
+        if self._file is not None:
             sid = self._schema_ids.get(schema_name)
             if sid is None:
-                sid = self._writer.register_schema(name=schema_name, encoding=sc.SCHEMA_ENCODING, data=data)
+                sid = self._file.schema(schema_name, sc.SCHEMA_ENCODING, data)
                 self._schema_ids[schema_name] = sid
-            cid = self._writer.register_channel(
-                topic=topic, message_encoding=sc.MESSAGE_ENCODING, schema_id=sid
-            )
+            cid = self._file.channel(topic, sc.MESSAGE_ENCODING, sid)
         else:
             cid = len(self._channel_ids) + 1
-        self._sink_channels[topic] = [k.add_channel(topic, schema_name, data) for k in self._sinks]
+        self._sink_channels[cid] = [k.add_channel(topic, schema_name, data) for k in self._sinks]
         self._channel_ids[topic] = cid
         self._sequence[cid] = 0
         return cid
 
-    def _write(self, cid: int, t_ns: int, msg: dict[str, Any], topic: str) -> None:
+    def _check_open(self) -> None:
         if self._closed:
             raise ValueError(f"run log {self.path} is closed")
-        data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+    def _write(self, cid: int, t_ns: int, msg: dict[str, Any], topic: str) -> None:
+        self._write_bytes(cid, t_ns, json.dumps(msg, separators=(",", ":"), allow_nan=False).encode("utf-8"))
+
+    def _write_bytes(self, cid: int, t_ns: int, data: bytes) -> None:
+        self._check_open()
         seq = self._sequence[cid]
         self._sequence[cid] = seq + 1
-        if self._writer is not None:
-            self._writer.add_message(
-                channel_id=cid, log_time=t_ns, publish_time=t_ns, data=data, sequence=seq
-            )
-            # Cheap when nothing is buffered; pushes a just-finished chunk to the OS.
-            self._fp.flush()
-        for sink, handle in zip(self._sinks, self._sink_channels[topic]):
+        for sink, handle in zip(self._sinks, self._sink_channels[cid]):
             sink.log(handle, data, t_ns)
+        self._loose.append((cid, t_ns, seq, data))
+        self._buffered += len(data)
+        if self._buffered >= self._chunk_size:
+            self._commit()
+
+    # -- rows: the high-rate path ------------------------------------------------------
+
+    def row(self, table: TableSpec, t_s: float, *values: Any, texts: Sequence[str | None] = (),
+            arrays: Sequence[np.ndarray] = ()) -> None:
+        """One sample of ``table`` at simulated time ``t_s``: ``values`` are its numeric columns in
+        order, as any mix of numbers and 1-D arrays that concatenate to them (e.g. the pose, the
+        reference and the joints as three arrays); ``texts`` and ``arrays`` its text and pose-array
+        columns.  Buffered; every view of the table gets one message per row (module docstring)."""
+        self._check_open()
+        t = float(t_s)
+        if not 0.0 <= t < math.inf:  # also false for NaN
+            raise ValueError(f"log time must be finite and >= 0, got {t_s!r}")
+        tb = self._tables.get(table)
+        if tb is None:
+            tb = self._open_table(table)
+        tb.add(t, values, texts, arrays)
+        self._buffered += tb.row_bytes
+        if self._buffered >= self._chunk_size or tb.n == tb.capacity:
+            self._commit()
+
+    def _open_table(self, spec: TableSpec) -> Table:
+        cids = [self._channel(v.topic, v.schema_name, v.schema) for v in spec.views]
+        tb = self._tables[spec] = Table(spec, cids, self._chunk_size)
+        return tb
+
+    def flush_live(self) -> None:
+        """Send every buffered row to the sinks now (called once per planner period by the loop,
+        so a live viewer lags by at most that); without sinks, nothing to do."""
+        if self._sinks and not self._closed:
+            self._commit()
+
+    def _commit(self) -> None:
+        """Encode the buffered rows, send them to the sinks, and hand them and the single
+        messages to the file in log-time order."""
+        cids, times, seqs, datas = [], [], [], []
+        for tb in self._tables.values():
+            if tb.n == 0:
+                continue
+            b = tb.take(self.epoch_ns)
+            msgs = tb.encode(b)
+            n_views = len(tb.channel_ids)
+            ids = np.tile(tb.channel_ids, b.n)
+            first = np.array([self._sequence[c] for c in tb.channel_ids.tolist()], dtype=np.int64)
+            for c in tb.channel_ids.tolist():
+                self._sequence[c] += b.n
+            seq = (first[None, :] + np.arange(b.n)[:, None]).ravel()
+            t_ns = np.repeat(b.t_ns, n_views)
+            if self._sinks:
+                for c, t, d in zip(ids.tolist(), t_ns.tolist(), msgs):
+                    for sink, handle in zip(self._sinks, self._sink_channels[c]):
+                        sink.log(handle, d, t)
+            cids.append(ids)
+            times.append(t_ns)
+            seqs.append(seq)
+            datas.extend(msgs)
+        if self._loose:
+            c, t, q, d = zip(*self._loose)
+            cids.append(np.array(c, dtype=np.int64))
+            times.append(np.array(t, dtype=np.int64))
+            seqs.append(np.array(q, dtype=np.int64))
+            datas.extend(d)
+            self._loose = []
+        self._buffered = 0
+        if not datas:
+            return
+        cid = np.concatenate(cids)
+        t_ns = np.concatenate(times)
+        seq = np.concatenate(seqs)
+        order = np.lexsort((cid, t_ns))  # log time, then channel (first written first); stable
+        if self._file is not None:
+            self._file.add(cid[order], t_ns[order], seq[order], [datas[i] for i in order.tolist()])
 
     # -- public API --------------------------------------------------------------------
 
@@ -240,11 +341,9 @@ class RunLogWriter:
 
         Non-string values are converted with ``str`` because MCAP metadata is str->str.
         """
-        if self._closed:
-            raise ValueError(f"run log {self.path} is closed")
-        if self._writer is not None:
-            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
-            self._fp.flush()
+        self._check_open()
+        if self._file is not None:
+            self._file.metadata(name, {str(k): str(v) for k, v in data.items()})
 
     def reference_path(self, t_s: float, poses_xyphi: np.ndarray) -> None:
         """The whole reference path on /reference/path (meant to be written once)."""
@@ -264,18 +363,8 @@ class RunLogWriter:
         """world -> robot transform on /tf, so Foxglove's 3D panel can follow the robot."""
         cid = self._channel(TOPIC_TF, sc.FRAME_TRANSFORM, sc.frame_transform_schema)
         t_ns = self._ns(t_s)
-        self._write(
-            cid,
-            t_ns,
-            {
-                "timestamp": _stamp(t_ns),
-                "parent_frame_id": WORLD_FRAME,
-                "child_frame_id": ROBOT_FRAME,
-                "translation": {"x": _num(x), "y": _num(y), "z": 0.0},
-                "rotation": _yaw_quat(phi),
-            },
-            TOPIC_TF,
-        )
+        self._write(cid, t_ns, message_frame_transform(_stamp(t_ns), WORLD_FRAME, ROBOT_FRAME, _num(x), _num(y),
+                                                       *_yaw_quat(phi)), TOPIC_TF)
 
     def joints(self, t_s: float, R: float, q: Sequence[float]) -> None:
         """robot → body → shell / pendulum on /robot/joints from the joints q = [θ, α, q_r, β]
@@ -288,12 +377,27 @@ class RunLogWriter:
         self._write(cid, t_ns, {"transforms": joint_transforms(_stamp(t_ns), R, theta, alpha, q_r, beta)},
                     TOPIC_JOINTS)
 
-    def scene(self, topic: str, t_s: float, build: Callable[[dict[str, int]], dict[str, Any]]) -> None:
-        """A ``foxglove.SceneUpdate`` on ``topic``; ``build(stamp)`` returns the message (see
-        ``sphere_track.log.scene``)."""
+    def scene(self, topic: str, t_s: float,
+              build: Callable[[dict[str, int]], dict[str, Any]] | Mapping[str, Any]) -> None:
+        """A ``foxglove.SceneUpdate`` on ``topic``: ``build(stamp)`` returns the message (see
+        ``sphere_track.log.scene``), or ``build`` is the update itself, sent again and again
+        (e.g. the robot's shapes): then every entity gets the message's stamp, and the update is
+        encoded once, the stamps filled into its bytes at each send."""
         cid = self._channel(topic, sc.SCENE_UPDATE, sc.scene_update_schema)
         t_ns = self._ns(t_s)
-        self._write(cid, t_ns, build(_stamp(t_ns)), topic)
+        if callable(build):
+            self._write(cid, t_ns, build(_stamp(t_ns)), topic)
+            return
+        key = (topic, id(build))
+        cached = self._scene_templates.get(key)
+        if cached is None or cached[0] is not build:
+            stamped = {**build, "entities": [{**e, "timestamp": _SCENE_STAMP} for e in build["entities"]]}
+            template, names = compile_template(stamped)
+            cached = self._scene_templates[key] = (build, template, names)
+        _, template, names = cached
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        parts = {"sec": b"%d" % sec, "nsec": b"%d" % nsec}
+        self._write_bytes(cid, t_ns, template % tuple(parts[n] for n in names))
 
     def scalars(
         self,
@@ -318,27 +422,31 @@ class RunLogWriter:
             self._channel(topic, name, lambda: sc.scalar_schema(name, clean))
         cid = self._channel_ids[topic]
         t_ns = self._ns(t_s)
-        self._write(cid, t_ns, {"timestamp": _stamp(t_ns), **clean}, topic)
+        self._write(cid, t_ns, message_scalars(_stamp(t_ns), clean), topic)
 
     def flush(self) -> None:
         """Close the current chunk and hand it to the OS (survives a process kill)."""
-        if not self._closed and self._writer is not None:
-            self._writer.flush()
-            self._fp.flush()
+        if not self._closed:
+            self._commit()
+            if self._file is not None:
+                self._file.flush()
 
     def close(self) -> None:
         """Write the last chunk, the summary (statistics, indexes) and the footer."""
         if self._closed:
             return
-        self._closed = True
         try:
-            if self._writer is not None:
-                self._writer.finish()
+            self._commit()
         finally:
-            if self._fp is not None:
-                self._fp.close()
-            for sink in self._sinks:
-                sink.close()
+            self._closed = True
+            try:
+                if self._file is not None:
+                    self._file.finish()
+            finally:
+                if self._fp is not None:
+                    self._fp.close()
+                for sink in self._sinks:
+                    sink.close()
 
     def __enter__(self) -> RunLogWriter:
         return self
@@ -356,20 +464,10 @@ class RunLogWriter:
     def _pose_in_frame(self, topic: str, t_s: float, x: float, y: float, phi: float) -> None:
         cid = self._channel(topic, sc.POSE_IN_FRAME, sc.pose_in_frame_schema)
         t_ns = self._ns(t_s)
-        self._write(
-            cid,
-            t_ns,
-            {"timestamp": _stamp(t_ns), "frame_id": WORLD_FRAME, "pose": _pose(x, y, phi)},
-            topic,
-        )
+        self._write(cid, t_ns, message_pose_in_frame(_stamp(t_ns), WORLD_FRAME, _num(x), _num(y), *_yaw_quat(phi)),
+                    topic)
 
     def _poses_in_frame(self, topic: str, t_s: float, poses_xyphi: np.ndarray) -> None:
         cid = self._channel(topic, sc.POSES_IN_FRAME, sc.poses_in_frame_schema)
         t_ns = self._ns(t_s)
-        self._write(
-            cid,
-            t_ns,
-            {"timestamp": _stamp(t_ns), "frame_id": WORLD_FRAME, "poses": _poses(poses_xyphi)},
-            topic,
-        )
-
+        self._write(cid, t_ns, message_poses_in_frame(_stamp(t_ns), WORLD_FRAME, _poses(poses_xyphi)), topic)
