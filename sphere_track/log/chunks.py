@@ -182,20 +182,24 @@ class ChunkedMcap:
         chunk_start = self._pos
         self._emit(chunk_record)
         index_start = self._pos
+        # every channel's message index at once: entries grouped by channel, in message order
+        by_channel = np.argsort(channel, kind="stable")
+        entries = np.empty((n, 2), dtype="<u8")
+        entries[:, 0] = log_time[by_channel]
+        entries[:, 1] = offsets[by_channel]
+        body = entries.tobytes()
+        ids, counts = np.unique(channel, return_counts=True)
         index_offsets: dict[int, int] = {}
         blobs = []
-        at = index_start
-        for cid in np.unique(channel).tolist():
-            mine = channel == cid
-            entries = np.empty((int(mine.sum()), 2), dtype="<u8")
-            entries[:, 0] = log_time[mine]
-            entries[:, 1] = offsets[mine]
-            body = entries.tobytes()
-            record = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body
+        at, row = index_start, 0
+        for cid, k in zip(ids.tolist(), counts.tolist()):
+            size = 16 * k
+            record = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + size, cid, size) + body[16 * row:16 * row + size]
             index_offsets[cid] = at
             at += len(record)
+            row += k
             blobs.append(record)
-            self._message_counts[cid] += len(entries)
+            self._message_counts[cid] += k
         self._emit(b"".join(blobs))
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
