@@ -277,7 +277,7 @@ class ClosedLoop:
         link = c.backend.stats()
         if link:
             log.scalars("/link/stats", obs.t_s, link)
-        log.flush_live()  # a live viewer gets this period's rows now (a no-op without one)
+        log.sync()  # a live viewer gets this period's rows now; a paced run encodes them in small batches
         self.obs = obs
         self.k += 1
         return obs

@@ -45,7 +45,7 @@ def _replay(calls: list[tuple[str, tuple, dict]], w: RunLogWriter, R: float) -> 
     tick, plan, path = tick_table(R), plan_table(), path_table()
     for name, args, kw in calls:
         if name != "row":
-            if name != "flush_live":
+            if name != "sync":
                 getattr(w, name)(*args, **kw)
             continue
         table, t, *parts = args
@@ -227,7 +227,7 @@ class ListSink:
         self.closed = True
 
 
-def test_live_sink_gets_every_row_at_flush_live_as_the_file_holds_it(tmp_path: Path) -> None:
+def test_live_sink_gets_every_row_at_sync_as_the_file_holds_it(tmp_path: Path) -> None:
     sink = ListSink()
     p = tmp_path / "live.mcap"
     with RunLogWriter(p, epoch_ns=EPOCH_NS, sinks=[sink]) as w:
@@ -236,7 +236,7 @@ def test_live_sink_gets_every_row_at_flush_live_as_the_file_holds_it(tmp_path: P
                   np.ones(1))
             if i == 4:
                 assert sink.got == []  # buffered until the planner period ends
-                w.flush_live()
+                w.sync()
                 assert len(sink.got) == 5 * 6 and {t for _, t, _ in sink.got} == \
                     {EPOCH_NS + round(0.02 * k * 1e9) for k in range(5)}
     assert sink.closed and len(sink.got) == 10 * 6
@@ -254,3 +254,21 @@ def test_bad_rows_are_refused_with_the_table_named(tmp_path: Path) -> None:
         with pytest.raises(ValueError, match="poses must have shape"):
             w.row(plan_table(), 0.0, np.zeros(16), texts=("ok",), arrays=(np.zeros((3, 2)),))
     assert read_run(tmp_path / "bad.mcap").complete_file
+
+
+def test_sync_encodes_rows_of_a_paced_run_without_sinks(tmp_path: Path, monkeypatch) -> None:
+    """Without sinks, sync() leaves a fresh batch alone and encodes one older than SYNC_PERIOD_S."""
+    from sphere_track.log import writer as wmod
+
+    clock = [1000.0]
+    monkeypatch.setattr(wmod, "_now", lambda: clock[0])
+    w = RunLogWriter(tmp_path / "paced.mcap")
+    tb = tick_table(0.3)
+    w.row(tb, 0.0, np.zeros(17))
+    w.sync()
+    assert w._tables[tb].n == 1  # a fresh batch waits for more rows
+    clock[0] += wmod.SYNC_PERIOD_S + 0.01
+    w.sync()
+    assert w._tables[tb].n == 0 and len(w._file._pending) == 1  # encoded, waiting for its chunk
+    w.close()
+    assert len(read_run(tmp_path / "paced.mcap").topics["/robot/pose"]) == 1

@@ -439,7 +439,7 @@ class Table:
         for s in self.slots:
             est += {"p": _POSES_BYTES, "i": _INT_BYTES, "s": _INT_BYTES}.get(s[0], _FLOAT_BYTES)
         self.row_bytes = max(est, 1)
-        self.capacity = max(16, 2 * int(chunk_size) // self.row_bytes + 2)
+        self.capacity = min(1 << 16, max(16, 2 * int(chunk_size) // self.row_bytes + 2))
         self.t = np.empty(self.capacity)
         self.num = np.empty((self.capacity, len(spec.columns)))
         self.texts: list[list] = [[] for _ in spec.texts]

@@ -11,10 +11,12 @@ Two ways in, one file:
   topics per control tick, four per planner step).  A row is one copy into a preallocated numpy
   buffer of its table (``sphere_track.log.columns``); the rows are encoded in batches (numpy and
   orjson over whole columns, byte templates for the JSON) when the buffered rows reach about one
-  chunk (``chunk_size`` bytes), at ``flush``/``close``, and, when sinks are attached, at every
-  ``flush_live`` (the loop calls it once per planner step).  A live viewer therefore sees a
-  control tick at most one planner period (0.1 s) late; without sinks nothing is sent anywhere
-  before its chunk is due.
+  chunk (``chunk_size`` bytes), at ``flush``/``close``, and at ``sync`` (the loop calls it once
+  per planner step) when sinks are attached or when the last batch is more than
+  ``SYNC_PERIOD_S`` of wall time old.  A live viewer therefore sees a control tick at most one
+  planner period (0.1 s) late; a run paced by the wall clock (the robot, ``realtime=true``)
+  encodes small batches often instead of one large batch in a single 20 ms control interval; a
+  simulation running flat out fills a chunk in well under that time and encodes per chunk.
 * **single messages** (``robot_pose``, ``scalars``, ``scene``, ...): encoded at once with
   ``json.dumps`` and sent to the sinks at once; they join the rows in the next chunk.
 
@@ -83,6 +85,8 @@ TOPIC_PREDICTION = "/planner/prediction"
 TOPIC_JOINTS = "/robot/joints"          # robot -> body -> shell / pendulum (FrameTransforms)
 TOPIC_ROBOT_SCENE = "/robot/scene"      # shell, axle, pendulum (SceneUpdate, frame-locked)
 TOPIC_TERRAIN_SCENE = "/terrain/scene"  # regions and tiles on the ground (SceneUpdate)
+_now = time.monotonic  # the wall clock of ``sync`` (a name of its own, so a test can set it)
+SYNC_PERIOD_S = 0.25  # wall time after which ``sync`` encodes the buffered rows even without sinks
 CLOCK_METADATA = "clock"                # metadata record: epoch_ns of the run's start
 SIM_TIME_FIELD = "sim_time_s"           # simulated time, beside the wall-clock stamp
 
@@ -213,7 +217,8 @@ class RunLogWriter:
         # single messages since the last commit: channel id, log time, sequence, bytes
         self._loose: list[tuple[int, int, int, bytes]] = []
         self._buffered = 0  # bytes (estimated for rows) not yet handed to the file
-        self._scene_templates: dict[tuple[str, int], tuple[Any, bytes]] = {}
+        self._scene_templates: dict[tuple[str, int], tuple[Any, bytes, list[str]]] = {}
+        self._last_commit = _now()
         self._closed = False
 
     def _ns(self, t_s: float) -> int:
@@ -289,10 +294,14 @@ class RunLogWriter:
         tb = self._tables[spec] = Table(spec, cids, self._chunk_size)
         return tb
 
-    def flush_live(self) -> None:
-        """Send every buffered row to the sinks now (called once per planner period by the loop,
-        so a live viewer lags by at most that); without sinks, nothing to do."""
-        if self._sinks and not self._closed:
+    def sync(self) -> None:
+        """The end of a planner period (the loop calls it): with sinks, every buffered row is
+        sent to them now, so a live viewer lags by at most one period; without, the rows are
+        encoded now only if the last batch is older than ``SYNC_PERIOD_S`` of wall time (a paced
+        run: many small batches rather than one long one inside a control interval)."""
+        if self._closed:
+            return
+        if self._sinks or _now() - self._last_commit > SYNC_PERIOD_S:
             self._commit()
 
     def _commit(self) -> None:
@@ -327,6 +336,7 @@ class RunLogWriter:
             datas.extend(d)
             self._loose = []
         self._buffered = 0
+        self._last_commit = _now()
         if not datas:
             return
         cid = np.concatenate(cids)
