@@ -2,6 +2,8 @@
 
 ``RunLogWriter`` writes it (and, given sinks, feeds a live viewer the same messages:
 ``log.live.LiveSink``), ``read_run`` reads it back into pandas DataFrames (one per topic).
+The closed loop logs rows (``log.loop_topics``): buffered in numpy columns and encoded a batch
+at a time (``log.columns``), written a chunk at a time (``log.chunks``).
 ``log.scene`` builds the 3D view's shapes, ``log.layout`` holds the shipped Foxglove layout.
 Reports are built from these files, not from in-memory state.
 """

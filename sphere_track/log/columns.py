@@ -442,6 +442,7 @@ class Table:
         self.capacity = min(1 << 16, max(16, 2 * int(chunk_size) // self.row_bytes + 2))
         self.t = np.empty(self.capacity)
         self.num = np.empty((self.capacity, len(spec.columns)))
+        self._rows = list(self.num)  # one view per row, made once
         self.texts: list[list] = [[] for _ in spec.texts]
         self.arrays: list[list] = [[] for _ in spec.arrays]
         self.n = 0
@@ -449,6 +450,15 @@ class Table:
 
     def add(self, t: float, values: tuple, texts: Sequence, arrays: Sequence) -> None:
         """Copy one row in (checked whole before anything is stored)."""
+        n = self.n
+        if not (texts or arrays or self.texts or self.arrays):  # numbers only: one copy
+            try:
+                np.concatenate(values, out=self._rows[n])
+            except ValueError:
+                self._bad_numbers(values)
+            self.t[n] = t
+            self.n = n + 1
+            return
         spec = self.spec
         if len(texts) != len(self.texts) or len(arrays) != len(self.arrays):
             raise ValueError(f"table {spec.name}: a row needs texts {spec.texts} and arrays "
@@ -462,19 +472,22 @@ class Table:
             if a.ndim != 2 or a.shape[1] != 3:
                 raise ValueError(f"poses must have shape (n, 3) [x, y, phi], got {a.shape}")
             poses.append(a)
-        n = self.n
         try:
             if values or self.index:
-                np.concatenate(values, out=self.num[n])
-        except ValueError as exc:
-            raise ValueError(f"table {spec.name}: a row needs {len(spec.columns)} numbers "
-                             f"{spec.columns}, got parts {[np.shape(v) for v in values]} ({exc})") from None
+                np.concatenate(values, out=self._rows[n])
+        except ValueError:
+            self._bad_numbers(values)
         for col, v in zip(self.texts, texts):
             col.append(v)
         for col, a in zip(self.arrays, poses):
             col.append(a)
         self.t[n] = t
         self.n = n + 1
+
+    def _bad_numbers(self, values: tuple) -> None:
+        spec = self.spec
+        raise ValueError(f"table {spec.name}: a row needs {len(spec.columns)} numbers {spec.columns}, "
+                         f"got parts of shapes {[np.shape(v) for v in values]}") from None
 
     def take(self, epoch_ns: int) -> Batch:
         n = self.n

@@ -3,8 +3,10 @@
 Built on the official ``foxglove-sdk`` (its WebSocket server speaks the ``foxglove.sdk.v1``
 subprotocol to Foxglove's "Open connection" dialog).  ``RunLogWriter`` hands every message it
 writes to the file to this sink as well, already encoded, so the live view and the file hold the
-same messages with the same timestamps.  The server has a context of its own, so two runs in one
-process (tests, sweeps) never mix their channels.
+same messages with the same timestamps.  The loop's rows (50 Hz ticks, 10 Hz planner steps) are
+buffered and handed over together once per planner period (``RunLogWriter.sync``), so the view
+lags the run by at most 0.1 s; single messages (shapes, region changes) go at once.  The server
+has a context of its own, so two runs in one process (tests, sweeps) never mix their channels.
 
 Messages are sent only to clients subscribed to a channel at that moment; the robot's and the
 ground's shapes are therefore re-sent now and then by the loop (see ``experiment.py``), so a
