@@ -23,6 +23,11 @@ When a library is not in the cache yet, ``$SPHERE_TRACK_COMPILE`` says what happ
   before it starts its workers);
 * ``off``: never compile; evaluate through the interpreter.
 
+One library serves every holder in a process (a planner, a plant, ...) through its own memory
+slot, up to ``SLOTS`` at once; holders beyond that get the interpreter. Evaluations of one
+library are not meant to run from several threads at once (the compiled solver's exit status is
+kept per library).
+
 Fallback: with no C compiler (``$CC``, else ``cc``/``gcc`` on PATH) or a failed compile, ``load``
 returns None once with a warning naming the reason, and the caller evaluates the same function
 through CasADi's interpreter: the same numbers, only slower. A background compile that failed
@@ -41,6 +46,7 @@ import subprocess
 import tempfile
 import time
 import warnings
+import weakref
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -56,11 +62,13 @@ log = logging.getLogger(__name__)
 # evaluation buffer checked out at a time, CASADI_MAX_NUM_THREADS of them (default 1): a process
 # holding several planners or plants of the same library (the bench, a test, a Gymnasium
 # vector env) needs more, or the second one evaluates in slot -1.
-FLAGS = ("-O2", "-fPIC", "-shared", "-DCASADI_MAX_NUM_THREADS=64")
+SLOTS = 64
+FLAGS = ("-O2", "-fPIC", "-shared", f"-DCASADI_MAX_NUM_THREADS={SLOTS}")
 POLICY_ENV = "SPHERE_TRACK_COMPILE"
 POLICIES = ("background", "wait", "off")
 STALE_BUILD_S = 600.0  # a background build marker older than this is a compiler that died
 _warned: set[str] = set()
+_live: dict[str, int] = {}  # library path -> Functions handed out and not yet collected (memory slots)
 
 
 class CompileError(RuntimeError):
@@ -105,6 +113,10 @@ def _locked(path: Path):
             yield
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _release(path: str) -> None:
+    _live[path] = max(_live.get(path, 1) - 1, 0)
 
 
 def _warn_once(reason: str, what: str) -> None:
@@ -235,9 +247,14 @@ def load(
     import casadi as ca
 
     cc = compiler()
-    key = key_of(name, key_parts, source_hash([*sources, __name__]), ca.__version__,
-                 Path(cc).name if cc else None, FLAGS)
+    # not the compiler's name: a node without one still loads what another compiled into a shared cache
+    key = key_of(name, key_parts, source_hash([*sources, __name__]), ca.__version__, FLAGS)
     so = library_path(name, key)
+    if _live.get(str(so), 0) >= SLOTS:
+        # each evaluation buffer holds one of the library's SLOTS memory slots; one more would
+        # evaluate out of bounds, so this holder gets the interpreter instead
+        _warn_once(f"{SLOTS} holders of {so.name} are alive in this process", f"compiling {name}")
+        return None
     try:
         if not so.is_file():
             how = policy()
@@ -248,12 +265,15 @@ def load(
                 return None
         so = build_library(name, key, generate, patch, cc)
         try:
-            return ca.external(name, str(so)), so
+            fn = ca.external(name, str(so))
         except RuntimeError:
             # a library CasADi cannot load (truncated by a full disk, another CasADi build):
-            # drop it, so the next run builds it again, and use the interpreter now
+            # drop it, so that the next run builds it again, and use the interpreter now
             so.unlink(missing_ok=True)
-            raise
+            raise CompileError(f"{so} could not be loaded and was removed; the next run rebuilds it") from None
+        _live[str(so)] = _live.get(str(so), 0) + 1
+        weakref.finalize(fn, _release, str(so))
+        return fn, so
     except CompileError as exc:
         _warn_once(str(exc), f"compiling {name}")
     except (OSError, RuntimeError) as exc:  # unwritable cache, a library CasADi cannot load

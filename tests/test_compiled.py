@@ -32,6 +32,15 @@ from sphere_track.experiment import ClosedLoop, build, run
 from sphere_track.metrics import INDICATORS
 from sphere_track.planners.solvers import CompiledSqpStatus, SolverSettings, nlpsol_options, sqp_status_patch
 
+@pytest.fixture(autouse=True, scope="module")
+def compile_now():
+    """The tests here look at compiled libraries in the process that asks for them, so a cache
+    miss compiles at once (``wait``) instead of in the background (the default, tested below)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(compiled.POLICY_ENV, "wait")
+        yield
+
+
 INTERPRETED = ("planner.solver.compiled=false", "backend.compiled=false", "controller.compiled=false")
 CONDITION = ("terrain=flat", "trajectory=sine", "uncertainty=dv02")  # the issue's flat/sine/0.2v
 
@@ -512,8 +521,6 @@ def test_a_failed_qp_fails_the_compiled_solve_as_it_fails_the_interpreted_one(fa
     np.testing.assert_array_equal(x_c, x_i)
 
 
-@pytest.mark.xfail(strict=True, reason="the compiled SQP names a failed QP 'QP_Failed (1 of 1 QPs)' where "
-                   "the interpreted one reports 'Search_Direction_Becomes_Too_Small' (reported to the lead)")
 def test_a_failed_qp_has_the_interpreted_status_name(failed_qp):
     (st_c, _), (st_i, _) = failed_qp
     assert st_c[2] == st_i[2]
@@ -592,3 +599,62 @@ def test_a_change_to_a_source_module_changes_its_hash(tmp_path, monkeypatch):
     assert compiled.source_hash(["sphere_track.compiled", "ctests_builder"]) == before  # order-free
     module.write_text("GAIN = 2.0\n")
     assert compiled.source_hash(["ctests_builder", "sphere_track.compiled"]) != before
+
+
+def tiny(name: str) -> ca.Function:
+    x = ca.SX.sym("x", 2)
+    return ca.Function(name, [x], [ca.cos(x) * ca.sumsqr(x)])
+
+
+@pytest.mark.timeout(120)
+def test_a_miss_compiles_in_the_background_and_the_next_load_finds_the_library(fresh_cache, monkeypatch):
+    monkeypatch.setenv(compiled.POLICY_ENV, "background")
+    assert compiled.load("bg_fn", {"test": "background"}, [], lambda: tiny("bg_fn")) is None  # this run: interpreted
+    building = list((fresh_cache / "compiled").glob("bg_fn-*.building"))
+    assert len(building) == 1
+    # a second holder while the compiler runs starts no second compile and also gets None
+    assert compiled.load("bg_fn", {"test": "background"}, [], lambda: tiny("bg_fn")) is None
+    deadline = time.monotonic() + 90
+    while not libraries(fresh_cache, "bg_fn") and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert len(libraries(fresh_cache, "bg_fn")) == 1
+    while list((fresh_cache / "compiled").glob("bg_fn-*.building")) and time.monotonic() < deadline:
+        time.sleep(0.1)  # the detached shell removes its marker and sources after installing
+    assert sorted(p.name for p in (fresh_cache / "compiled").iterdir()) == [libraries(fresh_cache, "bg_fn")[0].name]
+    fn, _ = compiled.load("bg_fn", {"test": "background"}, [], lambda: pytest.fail("compiled again"))
+    np.testing.assert_allclose(fn(ca.DM([1.0, 2.0])).full().ravel(), np.cos([1.0, 2.0]) * 5.0)
+
+
+@pytest.mark.timeout(120)
+def test_a_background_compile_that_fails_is_recorded_and_not_retried(fresh_cache, monkeypatch):
+    monkeypatch.setenv(compiled.POLICY_ENV, "background")
+    monkeypatch.setenv("CC", "false")  # exits 1
+    assert compiled.load("bad_fn", {"test": "fails"}, [], lambda: tiny("bad_fn")) is None
+    deadline = time.monotonic() + 60
+    while not list((fresh_cache / "compiled").glob("bad_fn-*.failed")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert list((fresh_cache / "compiled").glob("bad_fn-*.failed")) and not libraries(fresh_cache, "bad_fn")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert compiled.load("bad_fn", {"test": "fails"}, [], lambda: pytest.fail("retried")) is None
+    assert any("earlier compile of bad_fn failed" in m for m in runtime_warnings(caught))
+
+
+def test_off_never_compiles(fresh_cache, monkeypatch):
+    monkeypatch.setenv(compiled.POLICY_ENV, "off")
+    assert compiled.load("off_fn", {}, [], lambda: pytest.fail("generated")) is None
+    assert not (fresh_cache / "compiled").exists() or not any((fresh_cache / "compiled").iterdir())
+
+
+@pytest.mark.timeout(120)
+def test_holders_beyond_the_librarys_memory_slots_get_the_interpreter(fresh_cache):
+    import gc
+
+    held = [compiled.load("slot_fn", {}, [], lambda: tiny("slot_fn"))[0] for _ in range(compiled.SLOTS)]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert compiled.load("slot_fn", {}, [], lambda: tiny("slot_fn")) is None
+    assert any(f"{compiled.SLOTS} holders" in m for m in runtime_warnings(caught))
+    del held[0]
+    gc.collect()
+    assert compiled.load("slot_fn", {}, [], lambda: pytest.fail("compiled again")) is not None
