@@ -22,6 +22,7 @@ from sphere_track.compose import (
     compose,
     group_choices,
     group_defaults,
+    compose_run,
     split_hydra_flags,
     validate,
     validate_composed,
@@ -213,8 +214,13 @@ def run(
         if multirun and "live=true" in (o.lower() for o in overrides) and "live_port=0" not in overrides:
             raise UserError("live=true in a sweep: its jobs cannot share one port; add live_port=0 (each job takes a free one)")
         single = None
+        # One job with nothing but overrides (the common case) is composed once, here, and that
+        # config is what the job runs (compose_run); Hydra's flags and search paths keep hydra.main.
+        once = not hydra_args.flags and not any(
+            o.lstrip("+~").startswith(("hydra.searchpath=", "hydra.mode=")) for o in overrides)
         if not multirun and not hydra_args.prints:
-            single = compose(overrides, hydra_args, with_hydra=True)
+            single = (compose_run(overrides, cached=True) if once
+                      else compose(overrides, hydra_args, with_hydra=True, cached=True))
             sweep = _sweep_of(single)
             if sweep:  # an experiment file's sweep (experiment=table1) is what the user asked for
                 err.print(f"note: this experiment sweeps {', '.join(sweep)}: running it as a sweep (-m)", highlight=False)
@@ -236,30 +242,68 @@ def run(
         else:
             job_list = [] if single is not None else [overrides]
         if single is not None:
-            validate_composed(single)
+            validate_composed(single, cached=True)
         for job in job_list:
             validate(job, hydra_args)
         if not hydra_args.prints:
             _check_output_dirs(overrides)
     except UserError as exc:
         _fail(str(exc))
-    _launch(overrides, hydra_args, multirun, plan, resume)
+    _launch(overrides, hydra_args, multirun, plan, resume, single if once else None)
 
 
-def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, resume: bool) -> None:
-    """Hand the validated command line to hydra.main, as if it had been typed to a Hydra app."""
-    import hydra
+def _run_composed(cfg, task) -> None:
+    """What hydra.main does for one job (Hydra.run), with the config composed once already
+    (compose_run) instead of composed twice more: Hydra's logging, callbacks and run_job (the run
+    dir, .hydra/, the job's logging), and Hydra's report of a job that raised (then exit 1)."""
+    from hydra._internal.callbacks import Callbacks
+    from hydra._internal.utils import run_and_report
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.utils import configure_log, run_job
+    from hydra.types import HydraContext
 
+    from sphere_track.compose import run_hydra
+
+    hydra_app = run_hydra()
+
+    def run_one() -> None:
+        configure_log(cfg.hydra.hydra_logging, cfg.hydra.verbose)
+        callbacks = Callbacks(cfg)
+        callbacks.on_run_start(config=cfg, config_name="config")
+        ret = run_job(hydra_context=HydraContext(config_loader=hydra_app.config_loader, callbacks=callbacks),
+                      task_function=task, config=cfg, job_dir_key="hydra.run.dir", job_subdir_key=None,
+                      configure_logging=True)
+        callbacks.on_run_end(config=cfg, config_name="config", job_return=ret)
+        _ = ret.return_value  # re-raises the job's exception, as Hydra.run does
+
+    try:
+        run_and_report(run_one)
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, resume: bool,
+            composed=None) -> None:
+    """Hand the validated command line to Hydra, as if it had been typed to a Hydra app: the
+    ``composed`` config of one job straight to its run (_run_composed), anything else through
+    hydra.main."""
     from sphere_track.cli.task import LinkLostExit, request_stop, run_task
 
     result: dict = {}
 
-    @hydra.main(config_path=PRIMARY_CONFIG, config_name="config", version_base="1.3")
-    def _entry(cfg):
+    def task(cfg):
         from hydra.core.hydra_config import HydraConfig
 
         result.update(run_task(cfg) or {})
         result["_run_dir"] = HydraConfig.get().runtime.output_dir
+
+    if composed is None:
+        import hydra
+
+        _entry = hydra.main(config_path=PRIMARY_CONFIG, config_name="config", version_base="1.3")(task)
+    else:
+        def _entry():
+            _run_composed(composed, task)
 
     # Ctrl-C and SIGTERM stop a run at the next planner step: metrics complete=false, exit 130.
     signal.signal(signal.SIGINT, request_stop)
@@ -296,8 +340,8 @@ def config(ctx: typer.Context) -> None:
 
     try:
         overrides, hydra_args = split_hydra_flags(list(ctx.args))
-        cfg = compose(overrides, hydra_args)
-        validate_composed(cfg)
+        cfg = compose(overrides, hydra_args, cached=True)
+        validate_composed(cfg, cached=True)
         out.print(OmegaConf.to_yaml(cfg, resolve=True), highlight=False, markup=False, end="")
     except UserError as exc:
         _fail(str(exc))

@@ -193,27 +193,103 @@ def one_line(exc: BaseException, extra_dirs: list[str] | None = None) -> str:
     return text
 
 
-def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydra: bool = False) -> DictConfig:
+def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydra: bool = False,
+            cached: bool = False) -> DictConfig:
     """The composed config for these overrides (as hydra.main will compose it), or UserError
-    naming what is wrong. ``with_hydra`` keeps the ``hydra`` node (sweeper params, dirs)."""
+    naming what is wrong. ``with_hydra`` keeps the ``hydra`` node (sweeper params, dirs).
+    ``cached``: take it from, and leave it in, the on-disk cache of composed configs
+    (sphere_track.config_cache; the CLI's commands use it, library callers that may register
+    structured configs of their own do not)."""
+    h = hydra_args or HydraArgs()
+    # Of the hydra.* overrides only the search path changes what composes; run/sweep dirs and
+    # launcher settings are Hydra's to check when it starts.
+    keep = [o for o in overrides if with_hydra or not o.lstrip("+~").startswith("hydra")
+            or o.startswith("hydra.searchpath=")]
+    full = h.search_overrides() + keep
+    key = None
+    if cached:
+        from sphere_track import config_cache
+
+        key = config_cache.compose_key(conf_root(), h.config_name, full, with_hydra)
+        cfg = config_cache.load_composed(key)
+        if cfg is not None:
+            return cfg
+    cfg = _hydra_compose(h, full, with_hydra)
+    if key is not None:
+        config_cache.store_composed(key, cfg)
+    return cfg
+
+
+def _hydra_compose(h: HydraArgs, overrides: list[str], with_hydra: bool) -> DictConfig:
     from hydra import compose as hydra_compose
     from hydra import initialize_config_module
     from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    h = hydra_args or HydraArgs()
-    # Of the hydra.* overrides only the search path changes what composes; run/sweep dirs and
-    # launcher settings are Hydra's to check when it starts.
-    keep = [o for o in overrides if with_hydra or not o.lstrip("+~").startswith("hydra")
-            or o.startswith("hydra.searchpath=")]
     GlobalHydra.instance().clear()
     try:
         with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"):
-            return hydra_compose(config_name=h.config_name, overrides=h.search_overrides() + keep,
+            return hydra_compose(config_name=h.config_name, overrides=overrides,
                                  return_hydra_config=with_hydra)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
         raise UserError(one_line(exc, h.config_dirs)) from None
+
+
+# --- one run's config, composed once -------------------------------------------------------
+
+# The job name hydra.main gives the CLI's task (a function of sphere_track.cli.main): hydra.job.name.
+RUN_TASK_NAME = "main"
+
+
+def run_hydra():
+    """A Hydra instance set up as hydra.main sets one up for the CLI (the packaged configs on the
+    search path, the search-path plugins, Hydra's resolvers); it becomes the global Hydra."""
+    from hydra import version
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_automatic_config_search_path
+
+    version.setbase("1.3")  # hydra.main(version_base="1.3")
+    search = create_automatic_config_search_path(None, None, PRIMARY_CONFIG)
+    return Hydra.create_main_hydra2(task_name=RUN_TASK_NAME, config_search_path=search)
+
+
+def run_overrides(overrides: list[str]) -> list[str]:
+    """The overrides hydra.main runs one job with: ours, and the mode it adds when the config
+    leaves ``hydra.mode`` unset (ours always do)."""
+    return [*overrides, "hydra.mode=RUN"]
+
+
+def compose_run(overrides: list[str], cached: bool = False) -> DictConfig:
+    """The config (``hydra`` node included) that Hydra's run mode composes for one job of these
+    overrides, exactly as ``hydra.main`` would compose it before running the job: the CLI composes
+    it once, checks it and hands this same config to the job (sphere_track.cli.main), instead of
+    composing three times (our check, hydra.main's mode probe, its run). ``cached``: from and to
+    the on-disk cache (sphere_track.config_cache). UserError naming what is wrong."""
+    from omegaconf.errors import OmegaConfBaseException
+
+    full = run_overrides(overrides)
+    key = None
+    if cached:
+        from sphere_track import config_cache
+
+        key = config_cache.compose_key(conf_root(), "run:config", full, True)
+        cfg = config_cache.load_composed(key)
+        if cfg is not None:
+            return cfg
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from hydra.types import RunMode
+
+    try:
+        cfg = run_hydra().compose_config(config_name="config", overrides=full, run_mode=RunMode.RUN)
+    except (HydraException, OmegaConfBaseException, ValueError) as exc:
+        raise UserError(one_line(exc)) from None
+    finally:
+        GlobalHydra.instance().clear()
+    if key is not None:
+        config_cache.store_composed(key, cfg)
+    return cfg
 
 
 def to_plain(cfg: DictConfig) -> dict:
@@ -237,15 +313,25 @@ def validate(overrides: list[str], hydra_args: HydraArgs | None = None) -> dict:
     return validate_composed(compose(overrides, hydra_args))
 
 
-def validate_composed(cfg: DictConfig) -> dict:
-    """A composed config checked against the typed schema; its plain form."""
+def validate_composed(cfg: DictConfig, cached: bool = False) -> dict:
+    """A composed config checked against the typed schema; its plain form. ``cached``: a config
+    that passed before (same config, same code; sphere_track.config_cache) is not checked again."""
+    plain = to_plain(cfg)
+    key = None
+    if cached:
+        from sphere_track import config_cache
+
+        key = config_cache.check_key(plain)
+        if config_cache.passed_before(key):
+            return plain
     from sphere_track.schema import ConfigError, check
 
-    plain = to_plain(cfg)
     try:
         check(plain)
     except ConfigError as exc:
         raise UserError(str(exc)) from None
+    if key is not None:
+        config_cache.mark_passed(key)
     return plain
 
 

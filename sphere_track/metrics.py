@@ -73,12 +73,45 @@ def mean_distance_after_rise(t: np.ndarray, d: np.ndarray, t_r: float | None) ->
     return float(np.mean(d[t >= t_r]))
 
 
-def first_peak(d: np.ndarray, prominence: float = 0.05) -> float | None:
-    """d_fp: value of the first local maximum of d with at least ``prominence``."""
-    from scipy.signal import find_peaks  # here, not at import: scipy.signal is slow to import and only the end of a run needs it
+def local_maxima(x: np.ndarray) -> list[int]:
+    """Indices of the local maxima of ``x``: samples above their left neighbour and above the
+    first different sample to their right; a flat top counts once, at its middle (rounded down).
+    The end samples never count. The same maxima as ``scipy.signal.find_peaks`` finds."""
+    out: list[int] = []
+    i, last = 1, x.size - 1
+    while i < last:
+        if x[i - 1] < x[i]:
+            ahead = i + 1
+            while ahead < last and x[ahead] == x[i]:
+                ahead += 1
+            if x[ahead] < x[i]:
+                out.append((i + ahead - 1) // 2)
+                i = ahead
+        i += 1
+    return out
 
-    peaks, _ = find_peaks(d, prominence=prominence)
-    return float(d[peaks[0]]) if peaks.size else None
+
+def peak_prominence(x: np.ndarray, peak: int) -> float:
+    """Topographic prominence of ``x[peak]``: its height above the higher of the two lowest points
+    reached on each side before the signal rises above the peak (or ends); scipy.signal's
+    definition (``peak_prominences`` with no window)."""
+    top = x[peak]
+    left = np.flatnonzero(~(x[:peak] <= top))  # a NaN stops the search as a higher sample does
+    right = np.flatnonzero(~(x[peak + 1:] <= top))
+    lo = left[-1] + 1 if left.size else 0
+    hi = peak + 1 + right[0] if right.size else x.size
+    return float(top - max(np.min(x[lo:peak + 1]), np.min(x[peak:hi])))
+
+
+def first_peak(d: np.ndarray, prominence: float = 0.05) -> float | None:
+    """d_fp: value of the first local maximum of d with a prominence of at least
+    ``prominence`` (what ``scipy.signal.find_peaks(d, prominence=...)`` finds first; written
+    out here because importing scipy.signal costs a run ~0.5 s, and a test holds the two equal)."""
+    d = np.asarray(d, dtype=float)
+    for peak in local_maxima(d):
+        if peak_prominence(d, peak) >= prominence:
+            return float(d[peak])
+    return None
 
 
 def fluctuation(t: np.ndarray, est: np.ndarray | None, window_s: float = 1.0) -> float | None:

@@ -74,3 +74,49 @@ def test_fluctuation_of_a_series_shorter_than_the_window():
     est = np.where(t < 0.3, 0.0, 1.0)
     value = metrics.fluctuation(t, est, window_s=1.0)
     assert value is not None and 0.0 < value < 0.5
+
+
+def _scipy_first_peak(d, prominence):
+    from scipy.signal import find_peaks
+
+    peaks, _ = find_peaks(d, prominence=prominence)
+    return float(d[peaks[0]]) if peaks.size else None
+
+
+def test_first_peak_is_scipy_find_peaks_first_peak():
+    """d_fp's own peak search (no scipy.signal import in a run) finds what find_peaks finds: on
+    noisy curves, quantised ones (flat tops, plateaus at the ends), curves with NaN, and short ones."""
+    rng = np.random.default_rng(7)
+    cases = [np.array([]), np.array([1.0]), np.array([0.0, 1.0]), np.array([0.0, 1.0, 0.0]),
+             np.array([0.0, 1.0, 1.0, 1.0, 0.0]), np.array([0.0, 1.0, 1.0]), np.array([2.0, 1.0, 2.0]),
+             np.array([0.0, 0.3, np.nan, 0.5, 0.1]), np.array([0.0, 0.5, 0.2, 0.5, 0.0])]
+    for _ in range(400):
+        n = int(rng.integers(3, 300))
+        x = np.cumsum(rng.normal(size=n)) * rng.uniform(0.01, 0.5)
+        if rng.random() < 0.5:
+            x = np.round(x, int(rng.integers(0, 2)))  # plateaus and equal neighbours
+        if rng.random() < 0.1:
+            x[rng.integers(0, n)] = np.nan
+        cases.append(np.abs(x))
+    d = np.where(T < 2.0, 0.4 * T, 0.8 * np.exp(-(T - 2.0))) + 0.1 * np.exp(-((T - 15.0) ** 2))
+    cases.append(d)
+    found = 0
+    for x in cases:
+        for p in (0.0, 0.05, 0.2):
+            ours, theirs = metrics.first_peak(x, p), _scipy_first_peak(x, p)
+            assert ours == theirs or (ours is not None and theirs is not None and np.isclose(ours, theirs)), (x, p)
+            found += ours is not None
+    assert found > 500  # the cases do have peaks to find
+
+
+def test_a_run_does_not_import_scipy_signal():
+    """The indicators of a run need no scipy.signal (its import costs each run ~0.5 s)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np; from sphere_track import metrics; t = np.linspace(0, 5, 251); "
+            "pos = np.stack([t, np.sin(t)], -1); metrics.indicators(t, pos, pos * 0.9); "
+            "print('scipy.signal' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"

@@ -1,0 +1,189 @@
+"""Composed configs and their schema check, remembered across processes (issue #13's cheap start).
+
+Composing with Hydra costs ~0.3 s a time (importing Hydra, reading and merging ~20 YAML files in
+pure Python) and checking against the pydantic schema ~0.2 s (importing pydantic, building the
+models), while the result is a pure function of what went in. So the CLI keeps both on disk
+(:mod:`sphere_track.cache`'s directory), keyed by everything they derive from:
+
+- a composed config: the overrides, the primary config's name, the stamp (path, size, mtime) of
+  every YAML file in each config dir searched, the cwd (the ``hydra`` node records it), and the
+  installed Hydra, OmegaConf and Hydra plugins. A file edited, added or removed is a new key.
+  Stored pickled: a ``DictConfig`` pickles with its flags and the typed ``hydra`` node, exactly as
+  launchers ship configs to their workers. Only configs that composed are stored; a mistake is
+  composed (and reported) afresh every time.
+- a passed schema check: the plain config itself and the stamp of this package's source (the
+  validators call into the model and terrain code). Only for configs whose check reads nothing but
+  the config: no ``_target_`` (it imports the user's code), sim backend (the robot's checks read a
+  key file), no live view (it probes a port).
+
+A cache that cannot be read or written is skipped: nothing depends on it but speed.
+``SPHERE_TRACK_CONFIG_CACHE=0`` switches it off.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import sys
+from importlib.util import find_spec
+from pathlib import Path
+
+_FORMAT = 1  # bump when what is stored changes
+
+
+def enabled() -> bool:
+    return os.environ.get("SPHERE_TRACK_CONFIG_CACHE", "1") != "0"
+
+
+def _yaml_stamps(root: Path) -> list:
+    """(relative path, size, mtime_ns) of every YAML file under ``root``."""
+    out = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
+        for f in sorted(filenames):
+            if f.endswith((".yaml", ".yml")):
+                p = os.path.join(dirpath, f)
+                st = os.stat(p)
+                out.append((os.path.relpath(p, root), st.st_size, st.st_mtime_ns))
+    return out
+
+
+def _installed(module: str) -> list:
+    """Where ``module`` is installed and when it was (its files are rewritten on any reinstall);
+    for a namespace package (hydra_plugins) each of its portions, so an added plugin is seen."""
+    try:
+        spec = find_spec(module)
+    except (ImportError, ValueError):
+        return [module, None]
+    if spec is None:
+        return [module, None]
+    out: list = [module, spec.origin]
+    if spec.origin and os.path.exists(spec.origin):
+        out.append(os.stat(spec.origin).st_mtime_ns)
+    for loc in spec.submodule_search_locations or []:
+        if spec.origin is None:  # namespace package: its portions are the plugins
+            for name in sorted(os.listdir(loc)):
+                p = os.path.join(loc, name)
+                out.append((p, os.stat(p).st_mtime_ns))
+    return out
+
+
+def _search_dirs(conf_root: Path, overrides: list[str]) -> list[Path] | None:
+    """Every config dir the compose reads: the packaged conf/ and each ``file://`` and ``pkg://``
+    entry of ``hydra.searchpath=[...]`` (-cd DIR arrives as one). None when one cannot be told
+    (then nothing is cached)."""
+    dirs = [conf_root]
+    for o in overrides:
+        key, _, value = o.lstrip("+~").partition("=")
+        if key != "hydra.searchpath":
+            continue
+        value = value.strip()
+        if not (value.startswith("[") and value.endswith("]")):
+            return None
+        for entry in filter(None, (e.strip().strip("'\"") for e in value[1:-1].split(","))):
+            if entry.startswith("file://"):
+                dirs.append(Path(entry[len("file://"):]))
+            elif entry.startswith("pkg://"):
+                spec = find_spec(entry[len("pkg://"):].split(".")[0])
+                if spec is None or not spec.submodule_search_locations:
+                    return None
+                dirs.append(Path(list(spec.submodule_search_locations)[0]).parent.joinpath(
+                    *entry[len("pkg://"):].split(".")))
+            else:
+                return None
+    return dirs
+
+
+def compose_key(conf_root, config_name: str, overrides: list[str], with_hydra: bool) -> str | None:
+    """The key of one compose, or None when this compose is not to be cached."""
+    if not enabled():
+        return None
+    root = Path(str(conf_root))
+    if not root.is_dir():
+        return None
+    dirs = _search_dirs(root, overrides)
+    if dirs is None:
+        return None
+    from sphere_track.cache import key_of
+
+    try:
+        stamps = [(str(d), _yaml_stamps(d)) for d in dirs]
+        software = [_installed(m) for m in ("hydra", "omegaconf", "yaml", "hydra_plugins")]
+    except OSError:
+        return None
+    return key_of(_FORMAT, sys.version, config_name, overrides, with_hydra,
+                  os.getcwd() if with_hydra else None, stamps, software)
+
+
+def _path(kind: str, key: str) -> Path:
+    from sphere_track.cache import cache_dir
+
+    return cache_dir() / "config" / f"{kind}-{key}"
+
+
+def load_composed(key: str | None):
+    """The composed config stored under ``key``, or None."""
+    if key is None:
+        return None
+    try:
+        return pickle.loads(_path("composed", key).read_bytes())
+    except Exception:  # missing, truncated, or from a version that no longer unpickles
+        return None
+
+
+def store_composed(key: str | None, cfg) -> None:
+    if key is not None:
+        _write(_path("composed", key), pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def _write(path: Path, data: bytes) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(data)
+        tmp.replace(path)  # atomic: a parallel reader sees the old file or the new one
+    except OSError:
+        pass
+
+
+def _self_contained(plain: dict) -> bool:
+    """Whether the schema check of ``plain`` reads nothing but ``plain`` (see the module doc)."""
+    text = json.dumps(plain, sort_keys=True, default=str)
+    backend = plain.get("backend") or {}
+    return ('"_target_"' not in text and not plain.get("live")
+            and isinstance(backend, dict) and backend.get("name") == "sim")
+
+
+def _package_stamp() -> list:
+    root = Path(__file__).resolve().parent
+    out = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
+        for f in sorted(filenames):
+            if f.endswith(".py"):
+                st = os.stat(os.path.join(dirpath, f))
+                out.append((os.path.relpath(os.path.join(dirpath, f), root), st.st_size, st.st_mtime_ns))
+    return out
+
+
+def check_key(plain: dict) -> str | None:
+    """The key of a schema check of ``plain``, or None when it is not to be remembered."""
+    if not enabled() or not _self_contained(plain):
+        return None
+    from sphere_track.cache import key_of
+
+    try:
+        return key_of(_FORMAT, sys.version, plain, _package_stamp(), _installed("pydantic"),
+                      _installed("pydantic_core"))
+    except OSError:
+        return None
+
+
+def passed_before(key: str | None) -> bool:
+    return key is not None and _path("checked", key).is_file()
+
+
+def mark_passed(key: str | None) -> None:
+    if key is not None:
+        _write(_path("checked", key), b"")
