@@ -12,9 +12,8 @@ import sys
 from typing import Optional
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
+from sphere_track.cli.lazy import LazyConsole, lazy_group
 from sphere_track.compose import (
     PRIMARY_CONFIG,
     HydraArgs,
@@ -35,8 +34,8 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
-err = Console(stderr=True)
-out = Console()
+err = LazyConsole(stderr=True)
+out = LazyConsole()
 
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -143,6 +142,8 @@ _INDICATOR_ROWS = (
 def _print_indicators(metrics: dict, run_dir: str | None = None) -> None:
     title = (f"{metrics['planner']} · {metrics['terrain']} · {metrics['trajectory']} · "
              f"{metrics['uncertainty']} · seed {metrics['seed']}")
+    from rich.table import Table
+
     from sphere_track.report.published import published
 
     # the paper's value beside ours when this run is one of its cells (a *_paper planner is the
@@ -244,7 +245,7 @@ def run(
         if single is not None:
             validate_composed(single, cached=True)
         for job in job_list:
-            validate(job, hydra_args)
+            validate(job, hydra_args, cached=True)
         if not hydra_args.prints:
             _check_output_dirs(overrides)
     except UserError as exc:
@@ -312,7 +313,7 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
     if plan is not None:
         from sphere_track.cli.sweep import run_sweep
 
-        code = run_sweep(_entry, plan, overrides, resume, err)
+        code = run_sweep(_entry, plan, overrides, resume, err.get())
         if code:
             raise typer.Exit(code)
         return
@@ -342,20 +343,26 @@ def config(ctx: typer.Context) -> None:
         overrides, hydra_args = split_hydra_flags(list(ctx.args))
         cfg = compose(overrides, hydra_args, cached=True)
         validate_composed(cfg, cached=True)
-        out.print(OmegaConf.to_yaml(cfg, resolve=True), highlight=False, markup=False, end="")
+        text = OmegaConf.to_yaml(cfg, resolve=True)
     except UserError as exc:
         _fail(str(exc))
+    # as it is, not through rich: a console wraps long lines, and piped YAML must stay YAML
+    sys.stdout.write(text)
+    sys.stdout.flush()
 
 
-# --- commands that live in modules of their own register here (one line each) ---
-from sphere_track.cli import ablation_cmd, bench_cmd, calibrate_cmd, layout_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
-
-report_cmd.register(app)  # report, paper
-robot_cmd.register(app)  # robot-emulator, robot-keygen
-bench_cmd.register(app)  # bench
-layout_cmd.register(app)  # layout
-calibrate_cmd.register(app)  # calibrate
-ablation_cmd.register(app)  # ablation
+# --- commands that live in modules of their own: name -> the module whose register(app) adds it,
+# imported only when that command runs or --help lists it (cli/lazy.py; tests/test_cli_lazy.py
+# checks this table against what the modules register). A module may also register eagerly here.
+LAZY_COMMANDS = {
+    "report": "sphere_track.cli.report_cmd", "paper": "sphere_track.cli.report_cmd",
+    "robot-emulator": "sphere_track.cli.robot_cmd", "robot-keygen": "sphere_track.cli.robot_cmd",
+    "bench": "sphere_track.cli.bench_cmd",
+    "layout": "sphere_track.cli.layout_cmd",
+    "calibrate": "sphere_track.cli.calibrate_cmd",
+    "ablation": "sphere_track.cli.ablation_cmd",
+}
+app.info.cls = lazy_group(app, LAZY_COMMANDS)
 
 
 def main(argv: Optional[list[str]] = None) -> None:

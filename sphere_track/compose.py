@@ -295,22 +295,29 @@ def compose_run(overrides: list[str], cached: bool = False) -> DictConfig:
 def to_plain(cfg: DictConfig) -> dict:
     from omegaconf.errors import OmegaConfBaseException
 
-    if "hydra" in cfg:  # composed with_hydra: the job's config is the rest
-        from omegaconf import open_dict
-
-        cfg = cfg.copy()
-        with open_dict(cfg):
-            del cfg["hydra"]
     try:
-        return OmegaConf.to_container(cfg, resolve=True)
+        if "hydra" not in cfg:
+            return OmegaConf.to_container(cfg, resolve=True)
+        # composed with the hydra node: the job's config is the rest, key by key (a copy of the
+        # whole config without it costs ~40 ms); values resolve against the whole config as before
+        plain = {}
+        for key in cfg:
+            if key == "hydra":
+                continue
+            if OmegaConf.is_missing(cfg, key):
+                plain[key] = "???"  # as to_container leaves a missing value
+                continue
+            value = cfg[key]
+            plain[key] = OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+        return plain
     except OmegaConfBaseException as exc:
         raise UserError(one_line(exc)) from None
 
 
-def validate(overrides: list[str], hydra_args: HydraArgs | None = None) -> dict:
+def validate(overrides: list[str], hydra_args: HydraArgs | None = None, cached: bool = False) -> dict:
     """Compose and check against the typed schema (sphere_track.schema): UserError naming the
-    key on any bad value. Builds nothing."""
-    return validate_composed(compose(overrides, hydra_args))
+    key on any bad value. Builds nothing. ``cached``: as for compose and validate_composed."""
+    return validate_composed(compose(overrides, hydra_args, cached=cached), cached=cached)
 
 
 def validate_composed(cfg: DictConfig, cached: bool = False) -> dict:

@@ -1,0 +1,117 @@
+"""A cheap start (issue #13): commands import only what they use, `config` prints its YAML as
+it is, and one run composed once by the CLI runs as hydra.main would run it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import typer
+import yaml
+
+
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))
+
+
+def test_the_lazy_command_table_is_what_the_modules_register():
+    """Every command a module registers is in LAZY_COMMANDS under that module, and nothing else is
+    (a command added to a module but not to the table would vanish from the CLI)."""
+    import importlib
+
+    from sphere_track.cli.main import LAZY_COMMANDS
+
+    registered = {}
+    for module in set(LAZY_COMMANDS.values()):
+        sub = typer.Typer()
+        importlib.import_module(module).register(sub)
+        for info in sub.registered_commands:
+            registered[info.name or info.callback.__name__.replace("_", "-")] = module
+    assert registered == LAZY_COMMANDS
+
+
+def test_every_command_is_listed_and_runs_its_help(cli):
+    from sphere_track.cli.main import LAZY_COMMANDS
+
+    code, out, _ = cli("--help")
+    assert code == 0
+    listed = [line.split()[1] for line in out.splitlines() if line.startswith("│ ") and len(line.split()) > 2
+              and line.split()[1][:1].isalpha() and not line.split()[1].startswith("-")]
+    for name in ["run", "config", *LAZY_COMMANDS]:
+        assert name in listed, name
+        if name != "run":  # run's -h/--help is its own page
+            code, out, err = cli(name, "--help")
+            assert code == 0 and "Usage" in out, (name, err)
+
+
+def _config_imports(*heavy: str) -> tuple[str, list[str]]:
+    code = ("import sys\n"
+            "from sphere_track.cli.main import main\n"
+            "try:\n    main(['config', 'planner=mpc'])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            f"print('HEAVY', sorted({{m.split('.')[0] if not m.startswith('sphere_track') else m for m in sys.modules if m.startswith({heavy!r})}}), file=sys.stderr)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    return res.stdout, res.stderr.split("HEAVY", 1)[1].strip()
+
+
+def test_config_imports_no_other_command_nor_rich():
+    heavy = ("rich", "sphere_track.cli.report_cmd", "sphere_track.cli.bench_cmd", "sphere_track.cli.robot_cmd",
+             "scipy", "casadi", "pandas", "hydra")
+    out, cold = _config_imports(*heavy)  # a cold cache: Hydra composes, the schema check may use the model
+    assert "horizon:" in out
+    assert "rich" not in cold and "cli" not in cold, cold
+    out_warm, warm = _config_imports(*heavy)  # warm: the composed config and its passed check
+    assert out_warm == out
+    assert warm == "[]", warm
+
+
+def test_config_prints_long_values_on_one_line(cli):
+    """The YAML is printed as it is: a console's line wrapping would break it when piped."""
+    long_name = "a-planner-name-" + "x" * 150
+    code, out, err = cli("config", "planner=mpc", f"planner.name={long_name}")
+    assert code == 0, err
+    assert yaml.safe_load(out)["planner"]["name"] == long_name
+    code2, out2, _ = cli("config", "planner=mpc", f"planner.name={long_name}")  # from the cache
+    assert (code2, out2) == (code, out)
+
+
+def _hydra_files(run_dir):
+    return {name: (run_dir / ".hydra" / name).read_text().replace(str(run_dir), "RUN_DIR")
+            for name in ("config.yaml", "hydra.yaml", "overrides.yaml")}
+
+
+def test_one_run_composed_once_runs_as_hydra_main_runs_it(cli, tmp_path):
+    """The run dir of a run composed once by the CLI (compose_run, then Hydra's run_job) holds
+    what hydra.main's own run leaves: the same .hydra files, run.log and metrics."""
+    from sphere_track.cli import main
+    from sphere_track.compose import HydraArgs
+
+    base = ["planner=mpc", "terrain=flat", "trajectory.t_end=0.4", "log_mcap=false", "progress=false"]
+    fast, slow = tmp_path / "once", tmp_path / "hydra_main"
+    code, out, err = cli("run", *base, f"hydra.run.dir={fast}")
+    assert code == 0, err
+    assert "d_m" in out and f"run dir: {fast}" in out
+    main._launch([*base, f"hydra.run.dir={slow}"], HydraArgs(), False, None, False, composed=None)  # hydra.main
+    assert _hydra_files(fast) == _hydra_files(slow)
+    drop = ("wall_time_s", "planner_ms_p50", "planner_ms_p95", "planner_ms_max", "overruns")
+    m_fast, m_slow = (json.loads((d / "metrics.json").read_text()) for d in (fast, slow))
+    assert {k: v for k, v in m_fast.items() if k not in drop} == {k: v for k, v in m_slow.items() if k not in drop}
+    assert "metrics:" in (fast / "run.log").read_text()
+
+
+def test_a_job_that_raises_exits_1_with_failed_json(cli, tmp_path, monkeypatch):
+    from sphere_track import experiment
+
+    def broken(cfg):
+        raise RuntimeError("the solver exploded")
+
+    monkeypatch.setattr(experiment, "build", broken)
+    run_dir = tmp_path / "r"
+    code, _, err = cli("run", "planner=mpc", "terrain=flat", "trajectory.t_end=0.4", f"hydra.run.dir={run_dir}")
+    assert code == 1
+    assert "the solver exploded" in err
+    failed = json.loads((run_dir / "failed.json").read_text())
+    assert failed["type"] == "RuntimeError" and failed["error"] == "the solver exploded"

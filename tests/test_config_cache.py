@@ -1,0 +1,99 @@
+"""The on-disk cache of composed configs and passed schema checks (sphere_track.config_cache):
+a cached config is the one Hydra composes, an edit to a config file is seen at once, and nothing
+that failed, or whose check reads more than the config, is remembered."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from omegaconf import OmegaConf
+
+from sphere_track import config_cache
+from sphere_track.compose import HydraArgs, UserError, compose, compose_run, to_plain, validate_composed
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("SPHERE_TRACK_CONFIG_CACHE", raising=False)
+    return tmp_path / "cache" / "config"
+
+
+def _stored(cache, kind):
+    return sorted(p.name for p in cache.glob(f"{kind}-*")) if cache.is_dir() else []
+
+
+@pytest.mark.parametrize("with_hydra", [False, True])
+def test_a_cached_compose_is_the_composed_config(cache, with_hydra):
+    overrides = ["planner=mpc", "trajectory=gerono", "seed=4"]
+    fresh = compose(overrides, with_hydra=with_hydra)
+    first = compose(overrides, with_hydra=with_hydra, cached=True)
+    assert len(_stored(cache, "composed")) == 1
+    again = compose(overrides, with_hydra=with_hydra, cached=True)  # from the file
+    for cfg in (first, again):
+        # unresolved: ${now:...} in the hydra node reads the clock when resolved
+        assert OmegaConf.to_container(cfg) == OmegaConf.to_container(fresh)
+        assert OmegaConf.to_yaml(cfg) == OmegaConf.to_yaml(fresh)
+        assert OmegaConf.is_struct(cfg)  # unknown keys still raise, as on Hydra's own config
+    if with_hydra:
+        assert OmegaConf.get_type(again, "hydra") is OmegaConf.get_type(fresh, "hydra")
+    compose(["planner=mpc", "seed=5"], cached=True)
+    assert len(_stored(cache, "composed")) == 2  # other overrides: another entry
+
+
+def test_an_edited_config_file_is_composed_afresh(cache, tmp_path):
+    conf = tmp_path / "user_conf"
+    (conf / "trajectory").mkdir(parents=True)
+    mine = conf / "trajectory" / "mysine.yaml"
+    mine.write_text("name: sine\nspeed: 0.5\namplitude: 1.0\nomega: 0.25\nt_end: 5.0\n")
+    args = HydraArgs(config_dirs=[str(conf)])
+    assert compose(["trajectory=mysine"], args, cached=True).trajectory.amplitude == 1.0
+    assert compose(["trajectory=mysine"], args, cached=True).trajectory.amplitude == 1.0
+    st = mine.stat()
+    mine.write_text("name: sine\nspeed: 0.5\namplitude: 3.0\nomega: 0.25\nt_end: 5.0\n")
+    os.utime(mine, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a new stamp even on a coarse clock
+    assert compose(["trajectory=mysine"], args, cached=True).trajectory.amplitude == 3.0
+    (conf / "trajectory" / "other.yaml").write_text(mine.read_text())  # a file added: a new key too
+    assert compose(["trajectory=other"], args, cached=True).trajectory.amplitude == 3.0
+
+
+def test_mistakes_are_never_cached(cache):
+    for _ in range(2):
+        with pytest.raises(UserError, match="unknown planner 'nope'"):
+            compose(["planner=nope"], cached=True)
+        with pytest.raises(UserError, match="planner.horizon"):
+            validate_composed(compose(["planner.horizon=0"], cached=True), cached=True)
+    assert _stored(cache, "checked") == []
+
+
+def test_a_passed_check_is_remembered_only_for_self_contained_configs(cache):
+    validate_composed(compose(["planner=mpc"]), cached=True)
+    assert len(_stored(cache, "checked")) == 1
+    plain = to_plain(compose(["planner=mpc"]))
+    assert config_cache.passed_before(config_cache.check_key(plain))
+    # what the check reads beyond the config: a port (live), a key file (robot), the user's code
+    assert config_cache.check_key({**plain, "live": True}) is None
+    assert config_cache.check_key({**plain, "backend": {"name": "robot"}}) is None
+    assert config_cache.check_key({**plain, "planner": {"_target_": "my.Planner", "name": "x"}}) is None
+    # another value is another key, never a pass it did not earn
+    other = {**plain, "seed": plain["seed"] + 1}
+    assert not config_cache.passed_before(config_cache.check_key(other))
+
+
+def test_switched_off(cache, monkeypatch):
+    monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "0")
+    compose(["planner=mpc"], cached=True)
+    validate_composed(compose(["planner=mpc"]), cached=True)
+    assert not cache.exists()
+
+
+def test_compose_run_is_the_job_config_hydra_runs(cache):
+    """The config one run is composed into (once, by the CLI) holds the same job config as a
+    compose does, and the hydra node Hydra's run mode fills: the job's name and mode."""
+    for overrides in ([], ["planner=mpc", "trajectory=gerono"], ["terrain=varied", "seed=3"]):
+        run_cfg = compose_run(overrides, cached=True)
+        assert to_plain(run_cfg) == to_plain(compose(overrides))
+        assert to_plain(compose_run(overrides, cached=True)) == to_plain(run_cfg)  # from the cache
+        assert run_cfg.hydra.job.name == "main" and str(run_cfg.hydra.mode) == "RunMode.RUN"
+        assert list(run_cfg.hydra.overrides.task) == overrides
