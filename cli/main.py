@@ -218,7 +218,7 @@ def run(
         # One job with nothing but overrides (the common case) is composed once, here, and that
         # config is what the job runs (compose_run); Hydra's flags and search paths keep hydra.main.
         once = not hydra_args.flags and not any(
-            o.lstrip("+~").startswith(("hydra.searchpath=", "hydra.mode=")) for o in overrides)
+            o.lstrip("+~").startswith(("hydra.searchpath=", "hydra.mode=", "hydra.verbose=")) for o in overrides)
         if not multirun and not hydra_args.prints:
             single = (compose_run(overrides, cached=True) if once
                       else compose(overrides, hydra_args, with_hydra=True, cached=True))

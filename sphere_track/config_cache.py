@@ -16,7 +16,8 @@ models), while the result is a pure function of what went in. So the CLI keeps b
   the config: no ``_target_`` (it imports the user's code), sim backend (the robot's checks read a
   key file), no live view (it probes a port).
 
-A cache that cannot be read or written is skipped: nothing depends on it but speed.
+A cache that cannot be read or written is skipped: nothing depends on it but speed. Each kind
+keeps at most MAX_ENTRIES files (the oldest go first).
 ``SPHERE_TRACK_CONFIG_CACHE=0`` switches it off.
 """
 
@@ -137,14 +138,30 @@ def store_composed(key: str | None, cfg) -> None:
         _write(_path("composed", key), pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL))
 
 
+MAX_ENTRIES = 512  # per kind; past it the least recently written half goes (runs with a run dir each are keys each)
+
+
 def _write(path: Path, data: bytes) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         tmp.write_bytes(data)
         tmp.replace(path)  # atomic: a parallel reader sees the old file or the new one
+        _prune(path.parent, path.name.split("-", 1)[0])
     except OSError:
         pass
+
+
+def _prune(folder: Path, kind: str) -> None:
+    entries = [e for e in os.scandir(folder) if e.name.startswith(kind + "-") and not e.name.endswith(".tmp")]
+    if len(entries) <= MAX_ENTRIES:
+        return
+    entries.sort(key=lambda e: e.stat().st_mtime_ns)
+    for e in entries[: len(entries) - MAX_ENTRIES // 2]:
+        try:
+            os.unlink(e.path)
+        except OSError:
+            pass
 
 
 def _self_contained(plain: dict) -> bool:

@@ -97,3 +97,15 @@ def test_compose_run_is_the_job_config_hydra_runs(cache):
         assert to_plain(compose_run(overrides, cached=True)) == to_plain(run_cfg)  # from the cache
         assert run_cfg.hydra.job.name == "main" and str(run_cfg.hydra.mode) == "RunMode.RUN"
         assert list(run_cfg.hydra.overrides.task) == overrides
+
+
+def test_the_cache_stays_bounded(cache, monkeypatch):
+    monkeypatch.setattr(config_cache, "MAX_ENTRIES", 4)
+    for seed in range(7):
+        compose(["planner=mpc", f"seed={seed}"], cached=True)
+    kept = _stored(cache, "composed")
+    assert 2 <= len(kept) <= 4
+    from sphere_track.compose import conf_root
+
+    newest = config_cache.compose_key(conf_root(), "config", ["planner=mpc", "seed=6"], False)
+    assert f"composed-{newest}" in kept  # the oldest went, the newest stays
