@@ -37,13 +37,13 @@ def enabled() -> bool:
     return os.environ.get("SPHERE_TRACK_CONFIG_CACHE", "1") != "0"
 
 
-def _yaml_stamps(root: Path) -> list:
-    """(relative path, size, mtime_ns) of every YAML file under ``root``."""
+def _stamps(root: Path, suffixes: tuple[str, ...]) -> list:
+    """(relative path, size, mtime_ns) of every file under ``root`` whose name ends in ``suffixes``."""
     out = []
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
         for f in sorted(filenames):
-            if f.endswith((".yaml", ".yml")):
+            if f.endswith(suffixes):
                 p = os.path.join(dirpath, f)
                 st = os.stat(p)
                 out.append((os.path.relpath(p, root), st.st_size, st.st_mtime_ns))
@@ -109,7 +109,7 @@ def compose_key(conf_root, config_name: str, overrides: list[str], with_hydra: b
     from sphere_track.cache import key_of
 
     try:
-        stamps = [(str(d), _yaml_stamps(d)) for d in dirs]
+        stamps = [(str(d), _stamps(d, (".yaml", ".yml"))) for d in dirs]
         software = [_installed(m) for m in ("hydra", "omegaconf", "yaml", "hydra_plugins")]
     except OSError:
         return None
@@ -172,18 +172,6 @@ def _self_contained(plain: dict) -> bool:
             and isinstance(backend, dict) and backend.get("name") == "sim")
 
 
-def _package_stamp() -> list:
-    root = Path(__file__).resolve().parent
-    out = []
-    for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
-        for f in sorted(filenames):
-            if f.endswith(".py"):
-                st = os.stat(os.path.join(dirpath, f))
-                out.append((os.path.relpath(os.path.join(dirpath, f), root), st.st_size, st.st_mtime_ns))
-    return out
-
-
 def check_key(plain: dict) -> str | None:
     """The key of a schema check of ``plain``, or None when it is not to be remembered."""
     if not enabled() or not _self_contained(plain):
@@ -191,7 +179,8 @@ def check_key(plain: dict) -> str | None:
     from sphere_track.cache import key_of
 
     try:
-        return key_of(_FORMAT, sys.version, plain, _package_stamp(), _installed("pydantic"),
+        return key_of(_FORMAT, sys.version, plain, _stamps(Path(__file__).resolve().parent, (".py",)),
+                      _installed("pydantic"),
                       _installed("pydantic_core"))
     except OSError:
         return None
