@@ -266,29 +266,59 @@ def compose_run(overrides: list[str], cached: bool = False) -> DictConfig:
     it once, checks it and hands this same config to the job (sphere_track.cli.main), instead of
     composing three times (our check, hydra.main's mode probe, its run). ``cached``: from and to
     the on-disk cache (sphere_track.config_cache). UserError naming what is wrong."""
-    from omegaconf.errors import OmegaConfBaseException
-
     full = run_overrides(overrides)
-    key = None
-    if cached:
-        from sphere_track import config_cache
+    if not cached:
+        return _compose_run(full)
+    from sphere_track import config_cache
 
-        key = config_cache.compose_key(conf_root(), "run:config", full, True)
-        cfg = config_cache.load_composed(key)
-        if cfg is not None:
-            return cfg
+    # A run dir of its own per run (scripts, benches, tests) would make every run a new key: the
+    # config is cached without it and the one override applied as Hydra applies it.
+    run_dirs = [o for o in full if o.startswith("hydra.run.dir=")]
+    base = [o for o in full if o not in run_dirs] if len(run_dirs) == 1 else full
+    applied = ["<hydra.run.dir applied>"] if base is not full else []
+    key = config_cache.compose_key(conf_root(), "run:config", base + applied, True)
+    cfg = config_cache.load_composed(key)
+    if cfg is None:
+        cfg = _compose_run(base)
+        if not cfg.hydra.job.env_copy:  # values copied from the environment are not the config's
+            config_cache.store_composed(key, cfg)
+    if base is not full:
+        cfg = _with_run_dir(cfg, full, run_dirs[0])
+    return cfg
+
+
+def _compose_run(overrides: list[str]) -> DictConfig:
     from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from hydra.types import RunMode
+    from omegaconf.errors import OmegaConfBaseException
 
     try:
-        cfg = run_hydra().compose_config(config_name="config", overrides=full, run_mode=RunMode.RUN)
+        return run_hydra().compose_config(config_name="config", overrides=overrides, run_mode=RunMode.RUN)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
         raise UserError(one_line(exc)) from None
     finally:
         GlobalHydra.instance().clear()
-    if key is not None:
-        config_cache.store_composed(key, cfg)
+
+
+def _with_run_dir(cfg: DictConfig, full: list[str], line: str) -> DictConfig:
+    """``cfg`` (composed without the override ``line``, ``hydra.run.dir=...``) as composed with
+    it: the value set as Hydra's override parser reads it, and the line recorded among the hydra
+    overrides in the order given. Anything but a plain string value is composed afresh."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        parser = OverridesParser.create()
+        override = parser.parse_override(line)
+        value = override.value()
+        if override.is_sweep_override() or not isinstance(value, str):
+            return _compose_run(full)
+        hydra_lines = [o.input_line for o in parser.parse_overrides(full) if o.is_hydra_override()]
+    except HydraException:
+        return _compose_run(full)  # reports the mistake as a compose would
+    OmegaConf.update(cfg, "hydra.run.dir", value, merge=True)
+    cfg.hydra.overrides.hydra = hydra_lines
     return cfg
 
 

@@ -109,3 +109,16 @@ def test_the_cache_stays_bounded(cache, monkeypatch):
 
     newest = config_cache.compose_key(conf_root(), "config", ["planner=mpc", "seed=6"], False)
     assert f"composed-{newest}" in kept  # the oldest went, the newest stays
+
+
+@pytest.mark.parametrize("run_dir", ["/tmp/somewhere/r1", "out/${now:%H-%M}_${planner.name}", "'a dir, quoted'"])
+def test_a_run_dir_of_its_own_shares_the_cached_config(cache, run_dir):
+    """Runs that differ only in hydra.run.dir share one cache entry, and each gets the config a
+    compose with its run dir gives (the value as Hydra parses it, the override recorded in order)."""
+    for d in (run_dir, run_dir.replace("r1", "r2").replace("a dir", "b dir")):
+        overrides = ["planner=mpc", f"hydra.run.dir={d}", "seed=2"]
+        cached = compose_run(overrides, cached=True)
+        fresh = compose_run(overrides)
+        assert OmegaConf.to_container(cached) == OmegaConf.to_container(fresh)
+        assert OmegaConf.to_container(cached.hydra.overrides.hydra) == [f"hydra.run.dir={d}", "hydra.mode=RUN"]
+    assert len(_stored(cache, "composed")) == 1
