@@ -215,7 +215,7 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
         if cfg is not None:
             return cfg
     cfg = _hydra_compose(h, full, with_hydra)
-    if key is not None:
+    if key is not None and not (with_hydra and cfg.hydra.job.env_copy):  # env values are not the config's
         config_cache.store_composed(key, cfg)
     return cfg
 

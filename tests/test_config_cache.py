@@ -122,3 +122,14 @@ def test_a_run_dir_of_its_own_shares_the_cached_config(cache, run_dir):
         assert OmegaConf.to_container(cached) == OmegaConf.to_container(fresh)
         assert OmegaConf.to_container(cached.hydra.overrides.hydra) == [f"hydra.run.dir={d}", "hydra.mode=RUN"]
     assert len(_stored(cache, "composed")) == 1
+
+
+def test_values_copied_from_the_environment_are_not_cached(cache, monkeypatch):
+    monkeypatch.setenv("ST_TEST_VALUE", "one")
+    overrides = ["planner=mpc", "hydra.job.env_copy=[ST_TEST_VALUE]"]
+    assert compose_run(overrides, cached=True).hydra.job.env_set.ST_TEST_VALUE == "one"
+    assert compose(overrides, with_hydra=True, cached=True).hydra.job.env_set.ST_TEST_VALUE == "one"
+    monkeypatch.setenv("ST_TEST_VALUE", "two")
+    assert compose_run(overrides, cached=True).hydra.job.env_set.ST_TEST_VALUE == "two"
+    assert compose(overrides, with_hydra=True, cached=True).hydra.job.env_set.ST_TEST_VALUE == "two"
+    assert _stored(cache, "composed") == []
