@@ -12,14 +12,14 @@ import sys
 from typing import Optional
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
+from sphere_track.cli.lazy import LazyConsole, lazy_group
 from sphere_track.compose import (
     PRIMARY_CONFIG,
     HydraArgs,
     UserError,
     compose,
+    compose_run,
     group_choices,
     group_defaults,
     split_hydra_flags,
@@ -34,8 +34,8 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
-err = Console(stderr=True)
-out = Console()
+err = LazyConsole(stderr=True)
+out = LazyConsole()
 
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -142,6 +142,8 @@ _INDICATOR_ROWS = (
 def _print_indicators(metrics: dict, run_dir: str | None = None) -> None:
     title = (f"{metrics['planner']} · {metrics['terrain']} · {metrics['trajectory']} · "
              f"{metrics['uncertainty']} · seed {metrics['seed']}")
+    from rich.table import Table
+
     from sphere_track.report.published import published
 
     # the paper's value beside ours when this run is one of its cells (a *_paper planner is the
@@ -213,8 +215,13 @@ def run(
         if multirun and "live=true" in (o.lower() for o in overrides) and "live_port=0" not in overrides:
             raise UserError("live=true in a sweep: its jobs cannot share one port; add live_port=0 (each job takes a free one)")
         single = None
+        # One job with nothing but overrides (the common case) is composed once, here, and that
+        # config is what the job runs (compose_run); Hydra's flags and search paths keep hydra.main.
+        once = not hydra_args.flags and not any(
+            o.lstrip("+~").startswith(("hydra.searchpath=", "hydra.mode=", "hydra.verbose=")) for o in overrides)
         if not multirun and not hydra_args.prints:
-            single = compose(overrides, hydra_args, with_hydra=True)
+            single = (compose_run(overrides, cached=True) if once
+                      else compose(overrides, hydra_args, with_hydra=True, cached=True))
             sweep = _sweep_of(single)
             if sweep:  # an experiment file's sweep (experiment=table1) is what the user asked for
                 err.print(f"note: this experiment sweeps {', '.join(sweep)}: running it as a sweep (-m)", highlight=False)
@@ -236,30 +243,68 @@ def run(
         else:
             job_list = [] if single is not None else [overrides]
         if single is not None:
-            validate_composed(single)
+            validate_composed(single, cached=True)
         for job in job_list:
-            validate(job, hydra_args)
+            validate(job, hydra_args, cached=True)
         if not hydra_args.prints:
             _check_output_dirs(overrides)
     except UserError as exc:
         _fail(str(exc))
-    _launch(overrides, hydra_args, multirun, plan, resume)
+    _launch(overrides, hydra_args, multirun, plan, resume, single if once else None)
 
 
-def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, resume: bool) -> None:
-    """Hand the validated command line to hydra.main, as if it had been typed to a Hydra app."""
-    import hydra
+def _run_composed(cfg, task) -> None:
+    """What hydra.main does for one job (Hydra.run), with the config composed once already
+    (compose_run) instead of composed twice more: Hydra's logging, callbacks and run_job (the run
+    dir, .hydra/, the job's logging), and Hydra's report of a job that raised (then exit 1)."""
+    from hydra._internal.callbacks import Callbacks
+    from hydra._internal.utils import run_and_report
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.utils import configure_log, run_job
+    from hydra.types import HydraContext
 
+    from sphere_track.compose import run_hydra
+
+    hydra_app = run_hydra()
+
+    def run_one() -> None:
+        configure_log(cfg.hydra.hydra_logging, cfg.hydra.verbose)
+        callbacks = Callbacks(cfg)
+        callbacks.on_run_start(config=cfg, config_name="config")
+        ret = run_job(hydra_context=HydraContext(config_loader=hydra_app.config_loader, callbacks=callbacks),
+                      task_function=task, config=cfg, job_dir_key="hydra.run.dir", job_subdir_key=None,
+                      configure_logging=True)
+        callbacks.on_run_end(config=cfg, config_name="config", job_return=ret)
+        _ = ret.return_value  # re-raises the job's exception, as Hydra.run does
+
+    try:
+        run_and_report(run_one)
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, resume: bool,
+            composed=None) -> None:
+    """Hand the validated command line to Hydra, as if it had been typed to a Hydra app: the
+    ``composed`` config of one job straight to its run (_run_composed), anything else through
+    hydra.main."""
     from sphere_track.cli.task import LinkLostExit, request_stop, run_task
 
     result: dict = {}
 
-    @hydra.main(config_path=PRIMARY_CONFIG, config_name="config", version_base="1.3")
-    def _entry(cfg):
+    def task(cfg):
         from hydra.core.hydra_config import HydraConfig
 
         result.update(run_task(cfg) or {})
         result["_run_dir"] = HydraConfig.get().runtime.output_dir
+
+    if composed is None:
+        import hydra
+
+        _entry = hydra.main(config_path=PRIMARY_CONFIG, config_name="config", version_base="1.3")(task)
+    else:
+        def _entry():
+            _run_composed(composed, task)
 
     # Ctrl-C and SIGTERM stop a run at the next planner step: metrics complete=false, exit 130.
     signal.signal(signal.SIGINT, request_stop)
@@ -268,7 +313,7 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
     if plan is not None:
         from sphere_track.cli.sweep import run_sweep
 
-        code = run_sweep(_entry, plan, overrides, resume, err)
+        code = run_sweep(_entry, plan, overrides, resume, err.get())
         if code:
             raise typer.Exit(code)
         return
@@ -296,23 +341,29 @@ def config(ctx: typer.Context) -> None:
 
     try:
         overrides, hydra_args = split_hydra_flags(list(ctx.args))
-        cfg = compose(overrides, hydra_args)
-        validate_composed(cfg)
-        out.print(OmegaConf.to_yaml(cfg, resolve=True), highlight=False, markup=False, end="")
+        cfg = compose(overrides, hydra_args, cached=True)
+        validate_composed(cfg, cached=True)
+        text = OmegaConf.to_yaml(cfg, resolve=True)
     except UserError as exc:
         _fail(str(exc))
+    # as it is, not through rich: a console wraps long lines, and piped YAML must stay YAML
+    sys.stdout.write(text)
+    sys.stdout.flush()
 
 
-# --- commands that live in modules of their own register here (one line each) ---
-from sphere_track.cli import ablation_cmd, bench_cmd, cache_cmd, calibrate_cmd, layout_cmd, report_cmd, robot_cmd  # noqa: E402  (each adds its commands to `app`)
-
-report_cmd.register(app)  # report, paper
-robot_cmd.register(app)  # robot-emulator, robot-keygen
-bench_cmd.register(app)  # bench
-layout_cmd.register(app)  # layout
-calibrate_cmd.register(app)  # calibrate
-ablation_cmd.register(app)  # ablation
-cache_cmd.register(app)  # cache
+# --- commands that live in modules of their own: name -> the module whose register(app) adds it,
+# imported only when that command runs or --help lists it (cli/lazy.py; tests/test_cli_lazy.py
+# checks this table against what the modules register). A module may also register eagerly here.
+LAZY_COMMANDS = {
+    "report": "sphere_track.cli.report_cmd", "paper": "sphere_track.cli.report_cmd",
+    "robot-emulator": "sphere_track.cli.robot_cmd", "robot-keygen": "sphere_track.cli.robot_cmd",
+    "bench": "sphere_track.cli.bench_cmd",
+    "layout": "sphere_track.cli.layout_cmd",
+    "calibrate": "sphere_track.cli.calibrate_cmd",
+    "ablation": "sphere_track.cli.ablation_cmd",
+    "cache": "sphere_track.cli.cache_cmd",
+}
+app.info.cls = lazy_group(app, LAZY_COMMANDS)
 
 
 def main(argv: Optional[list[str]] = None) -> None:

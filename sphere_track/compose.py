@@ -193,59 +193,182 @@ def one_line(exc: BaseException, extra_dirs: list[str] | None = None) -> str:
     return text
 
 
-def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydra: bool = False) -> DictConfig:
+def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydra: bool = False,
+            cached: bool = False) -> DictConfig:
     """The composed config for these overrides (as hydra.main will compose it), or UserError
-    naming what is wrong. ``with_hydra`` keeps the ``hydra`` node (sweeper params, dirs)."""
+    naming what is wrong. ``with_hydra`` keeps the ``hydra`` node (sweeper params, dirs).
+    ``cached``: take it from, and leave it in, the on-disk cache of composed configs
+    (sphere_track.config_cache; the CLI's commands use it, library callers that may register
+    structured configs of their own do not)."""
+    h = hydra_args or HydraArgs()
+    # Of the hydra.* overrides only the search path changes what composes; run/sweep dirs and
+    # launcher settings are Hydra's to check when it starts.
+    keep = [o for o in overrides if with_hydra or not o.lstrip("+~").startswith("hydra")
+            or o.startswith("hydra.searchpath=")]
+    full = h.search_overrides() + keep
+    key = None
+    if cached:
+        from sphere_track import config_cache
+
+        key = config_cache.compose_key(conf_root(), h.config_name, full, with_hydra)
+        cfg = config_cache.load_composed(key)
+        if cfg is not None:
+            return cfg
+    cfg = _hydra_compose(h, full, with_hydra)
+    if key is not None and not (with_hydra and cfg.hydra.job.env_copy):  # env values are not the config's
+        config_cache.store_composed(key, cfg)
+    return cfg
+
+
+def _hydra_compose(h: HydraArgs, overrides: list[str], with_hydra: bool) -> DictConfig:
     from hydra import compose as hydra_compose
     from hydra import initialize_config_module
     from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    h = hydra_args or HydraArgs()
-    # Of the hydra.* overrides only the search path changes what composes; run/sweep dirs and
-    # launcher settings are Hydra's to check when it starts.
-    keep = [o for o in overrides if with_hydra or not o.lstrip("+~").startswith("hydra")
-            or o.startswith("hydra.searchpath=")]
     GlobalHydra.instance().clear()
     try:
         with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"):
-            return hydra_compose(config_name=h.config_name, overrides=h.search_overrides() + keep,
+            return hydra_compose(config_name=h.config_name, overrides=overrides,
                                  return_hydra_config=with_hydra)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
         raise UserError(one_line(exc, h.config_dirs)) from None
 
 
+# --- one run's config, composed once -------------------------------------------------------
+
+# The job name hydra.main gives the CLI's task (a function of sphere_track.cli.main): hydra.job.name.
+RUN_TASK_NAME = "main"
+
+
+def run_hydra():
+    """A Hydra instance set up as hydra.main sets one up for the CLI (the packaged configs on the
+    search path, the search-path plugins, Hydra's resolvers); it becomes the global Hydra."""
+    from hydra import version
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_automatic_config_search_path
+
+    version.setbase("1.3")  # hydra.main(version_base="1.3")
+    search = create_automatic_config_search_path(None, None, PRIMARY_CONFIG)
+    return Hydra.create_main_hydra2(task_name=RUN_TASK_NAME, config_search_path=search)
+
+
+def run_overrides(overrides: list[str]) -> list[str]:
+    """The overrides hydra.main runs one job with: ours, and the mode it adds when the config
+    leaves ``hydra.mode`` unset (ours always do)."""
+    return [*overrides, "hydra.mode=RUN"]
+
+
+def compose_run(overrides: list[str], cached: bool = False) -> DictConfig:
+    """The config (``hydra`` node included) that Hydra's run mode composes for one job of these
+    overrides, exactly as ``hydra.main`` would compose it before running the job: the CLI composes
+    it once, checks it and hands this same config to the job (sphere_track.cli.main), instead of
+    composing three times (our check, hydra.main's mode probe, its run). ``cached``: from and to
+    the on-disk cache (sphere_track.config_cache). UserError naming what is wrong."""
+    full = run_overrides(overrides)
+    if not cached:
+        return _compose_run(full)
+    from sphere_track import config_cache
+
+    # A run dir of its own per run (scripts, benches, tests) would make every run a new key: the
+    # config is cached without it and the one override applied as Hydra applies it.
+    run_dirs = [o for o in full if o.startswith("hydra.run.dir=")]
+    base = [o for o in full if o not in run_dirs] if len(run_dirs) == 1 else full
+    applied = ["<hydra.run.dir applied>"] if base is not full else []
+    key = config_cache.compose_key(conf_root(), "run:config", base + applied, True)
+    cfg = config_cache.load_composed(key)
+    if cfg is None:
+        cfg = _compose_run(base)
+        if not cfg.hydra.job.env_copy:  # values copied from the environment are not the config's
+            config_cache.store_composed(key, cfg)
+    if base is not full:
+        cfg = _with_run_dir(cfg, full, run_dirs[0])
+    return cfg
+
+
+def _compose_run(overrides: list[str]) -> DictConfig:
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from hydra.types import RunMode
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        return run_hydra().compose_config(config_name="config", overrides=overrides, run_mode=RunMode.RUN)
+    except (HydraException, OmegaConfBaseException, ValueError) as exc:
+        raise UserError(one_line(exc)) from None
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _with_run_dir(cfg: DictConfig, full: list[str], line: str) -> DictConfig:
+    """``cfg`` (composed without the override ``line``, ``hydra.run.dir=...``) as composed with
+    it: the value set as Hydra's override parser reads it, and the line recorded among the hydra
+    overrides in the order given. Anything but a plain string value is composed afresh."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        parser = OverridesParser.create()
+        override = parser.parse_override(line)
+        value = override.value()
+        if override.is_sweep_override() or not isinstance(value, str):
+            return _compose_run(full)
+        hydra_lines = [o.input_line for o in parser.parse_overrides(full) if o.is_hydra_override()]
+    except HydraException:
+        return _compose_run(full)  # reports the mistake as a compose would
+    OmegaConf.update(cfg, "hydra.run.dir", value, merge=True)
+    cfg.hydra.overrides.hydra = hydra_lines
+    return cfg
+
+
 def to_plain(cfg: DictConfig) -> dict:
     from omegaconf.errors import OmegaConfBaseException
 
-    if "hydra" in cfg:  # composed with_hydra: the job's config is the rest
-        from omegaconf import open_dict
-
-        cfg = cfg.copy()
-        with open_dict(cfg):
-            del cfg["hydra"]
     try:
-        return OmegaConf.to_container(cfg, resolve=True)
+        if "hydra" not in cfg:
+            return OmegaConf.to_container(cfg, resolve=True)
+        # composed with the hydra node: the job's config is the rest, key by key (a copy of the
+        # whole config without it costs ~40 ms); values resolve against the whole config as before
+        plain = {}
+        for key in cfg:
+            if key == "hydra":
+                continue
+            if OmegaConf.is_missing(cfg, key):
+                plain[key] = "???"  # as to_container leaves a missing value
+                continue
+            value = cfg[key]
+            plain[key] = OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+        return plain
     except OmegaConfBaseException as exc:
         raise UserError(one_line(exc)) from None
 
 
-def validate(overrides: list[str], hydra_args: HydraArgs | None = None) -> dict:
+def validate(overrides: list[str], hydra_args: HydraArgs | None = None, cached: bool = False) -> dict:
     """Compose and check against the typed schema (sphere_track.schema): UserError naming the
-    key on any bad value. Builds nothing."""
-    return validate_composed(compose(overrides, hydra_args))
+    key on any bad value. Builds nothing. ``cached``: as for compose and validate_composed."""
+    return validate_composed(compose(overrides, hydra_args, cached=cached), cached=cached)
 
 
-def validate_composed(cfg: DictConfig) -> dict:
-    """A composed config checked against the typed schema; its plain form."""
+def validate_composed(cfg: DictConfig, cached: bool = False) -> dict:
+    """A composed config checked against the typed schema; its plain form. ``cached``: a config
+    that passed before (same config, same code; sphere_track.config_cache) is not checked again."""
+    plain = to_plain(cfg)
+    key = None
+    if cached:
+        from sphere_track import config_cache
+
+        key = config_cache.check_key(plain)
+        if config_cache.passed_before(key):
+            return plain
     from sphere_track.schema import ConfigError, check
 
-    plain = to_plain(cfg)
     try:
         check(plain)
     except ConfigError as exc:
         raise UserError(str(exc)) from None
+    if key is not None:
+        config_cache.mark_passed(key)
     return plain
 
 
