@@ -8,7 +8,6 @@ at a time (``log.columns``), written a chunk at a time (``log.chunks``).
 Reports are built from these files, not from in-memory state.
 """
 
-from sphere_track.log.reader import RunLog, explode_poses, read_run, yaw_from_quaternion
 from sphere_track.log.writer import (
     TOPIC_JOINTS,
     TOPIC_PREDICTION,
@@ -20,6 +19,19 @@ from sphere_track.log.writer import (
     TOPIC_TF,
     RunLogWriter,
 )
+
+_READER = ("RunLog", "explode_poses", "read_run", "yaw_from_quaternion")
+
+
+def __getattr__(name: str):
+    """The reader's names on first use: it imports pandas (~0.25 s), which a run that only
+    writes its log never needs."""
+    if name in _READER:
+        from sphere_track.log import reader
+
+        return getattr(reader, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "RunLog",
