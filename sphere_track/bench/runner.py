@@ -179,7 +179,8 @@ ONE_RUN = ["planner=vanmpc", *LOOP]  # issue #13: one 37.7 s sine run from the c
 def one_run_cli(extra: list[str], cold: bool, repeats: int = 3) -> dict[str, Any]:
     """Wall seconds of `sphere-track run <ONE_RUN>` in a process of its own, as a user types it:
     warm (the compiled artefacts cached; the median of ``repeats`` after one priming run) or cold
-    (an empty cache dir, so the run compiles every library it uses)."""
+    (an empty cache dir: what a first run meets, interpreted while the libraries compile in the
+    background)."""
     import shutil
     import subprocess
     import sys
@@ -204,7 +205,8 @@ def one_run_cli(extra: list[str], cold: bool, repeats: int = 3) -> dict[str, Any
             if cold or i > 0:
                 walls.append(wall)
     return {"wall_s": float(np.median(walls)), "walls_s": walls,
-            "cache": "cold (empty: compiles included)" if cold else f"warm (median of {repeats})",
+            "cache": ("cold (an empty cache: the run is interpreted while its libraries compile in the background, "
+                      "$SPHERE_TRACK_COMPILE's default)") if cold else f"warm (median of {repeats})",
             "command": "sphere-track run " + " ".join([*ONE_RUN, *extra])}
 
 
@@ -239,7 +241,7 @@ def bench(
     run_warm = one_run_cli(extra, cold=False, repeats=1 if quick else 3)
     run_cold = None
     if not quick:
-        progress("one run from the command line, cache cold (compiles everything)")
+        progress("one run from the command line, cache cold")
         run_cold = one_run_cli(extra, cold=True)
     paper_wall, paper_note = (None, "not run (pass --paper)")
     if paper is not None:
