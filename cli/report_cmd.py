@@ -1,14 +1,21 @@
 """`sphere-track report` (tables, figures and documents from run logs) and `sphere-track paper`
 (the paper's whole experiment set, then its report).
 
-`paper` runs each of the paper's sweeps (conf/experiment/table1, table2, varied) as its own Hydra
-multirun in a child process, with the joblib launcher (or, with ``--launcher slurm``, as one
-SLURM array job per sweep): one process per job, no shared state, and a job that fails leaves the
-others running (Hydra raises only after the whole batch).  The sweeps are run one after the other
-because the paper's set is a union of three Cartesian products and Hydra's basic sweeper sweeps
-one product.  One display (``sphere_track.cli.sweep.SweepMonitor``) counts the
-jobs done, running and failed across the three, with the time left; with ``--seeds K`` the report
-adds mean ± 95 % t-intervals over seeds and the paired VAN-MPC comparison on d_m.
+`paper` runs the union of the paper's sweeps (conf/experiment/table1, table2, varied; with
+``--seeds K`` every seed) in ONE pool of ``--jobs`` worker processes (``cli.pool``), each running
+many jobs: the workers start and import once, every job is Hydra's own job in a worker
+(``cli.pool_jobs``: the run dirs and their files are those of a Hydra multirun), and the report
+that follows reads the logs and renders its figures in the same workers.  A job that fails leaves
+the others running; Ctrl-C stops the runs in flight at their next planner step and exits 130.
+The set is a union of three Cartesian products (Hydra's basic sweeper sweeps one), so each sweep
+keeps its own sweep dir, sweep.json and job numbering.  One display
+(``sphere_track.cli.sweep.SweepMonitor``) counts the jobs done, running and failed across the
+three, with the time left; with ``--seeds K`` the report adds mean ± 95 % t-intervals over seeds
+and the paired VAN-MPC comparison on d_m.
+
+``--launcher joblib|slurm|local`` runs each sweep instead as its own Hydra multirun in a child
+process (the joblib launcher, or one SLURM array job per sweep, or submitit's local mode), one
+sweep after the other, and builds the report in this process.
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 
 PAPER_SWEEPS = ("table1", "table2", "varied")
-PAPER_LAUNCHERS = ("joblib", "slurm", "local")  # hydra/launcher options: local processes, a SLURM cluster, submitit's local mode
+PAPER_LAUNCHERS = ("pool", "joblib", "slurm", "local")  # our worker pool (cli/pool.py); hydra/launcher options: joblib, a SLURM cluster, submitit's local mode
 
 
 def _bad(message: str) -> None:
@@ -49,8 +56,10 @@ def _progress() -> Progress:
                     disable=os.environ.get("SPHERE_TRACK_NO_PROGRESS") == "1" or not err.is_terminal)
 
 
-def build(root: Path, dest: Path, style: str = "screen") -> "object":
-    """The report of root into dest, with a progress bar and one warning line per bad log."""
+def build(root: Path, dest: Path, style: str = "screen", mapper=None) -> "object":
+    """The report of root into dest, with a progress bar and one warning line per bad log;
+    ``mapper`` (a worker pool's ``starmap``) reads the logs and renders the figures in its workers."""
+    from sphere_track.report.collect import serial_map
     from sphere_track.report.document import build_report
 
     with _progress() as bar:
@@ -61,7 +70,7 @@ def build(root: Path, dest: Path, style: str = "screen") -> "object":
                 tasks[phase] = bar.add_task(phase, total=total)
             bar.update(tasks[phase], completed=done, total=total)
 
-        rep = build_report(root, dest, progress=step, style=style)
+        rep = build_report(root, dest, progress=step, style=style, mapper=mapper or serial_map)
     for f in rep.collection.failed:  # first: a failed job is a hole in the tables
         err.print(f"[bold red]failed job:[/] {f.path}: {f.type}: {f.error}")
     for path, why in rep.collection.skipped:
@@ -167,14 +176,16 @@ def _plan(name: str, extra: list[str], add_planners: list[str] | None = None) ->
 def paper(
     ctx: typer.Context,
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default runs/paper-<date-time>)."),
-    jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Local worker processes (joblib launcher)."),
+    jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Local worker processes (the pool, or the joblib launcher)."),
     seeds: int = typer.Option(1, "--seeds", "-s", min=1, help="Seeds per condition and planner (0..K-1)."),
     only: Optional[str] = typer.Option(None, "--only", help="Comma list of sweeps to run: table1,table2,varied (default all)."),
     resume: bool = typer.Option(False, "--resume", help="Into an existing --out: skip runs that are already complete."),
     add_planner: list[str] = typer.Option([], "--add-planner", help="A planner of yours to run beside the paper's (repeatable; with -cd DIR for its config)."),
     style: str = typer.Option("screen", "--style", help="Report figures: paper (IEEE column widths, for print) or screen."),
-    launcher: str = typer.Option("joblib", "--launcher", help="joblib: --jobs local processes; slurm: one SLURM array "
-                                 "job per sweep (conf/hydra/launcher/slurm.yaml; its keys as extra arguments, e.g. "
+    launcher: str = typer.Option("pool", "--launcher", help="pool: every run of every sweep, then the report, in one "
+                                 "pool of --jobs local worker processes; joblib: one Hydra multirun per sweep with "
+                                 "the joblib launcher (the former way); slurm: one SLURM array job per sweep "
+                                 "(conf/hydra/launcher/slurm.yaml; its keys as extra arguments, e.g. "
                                  "hydra.launcher.partition=cpu); local: submitit's local mode."),
 ) -> None:
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
@@ -196,9 +207,12 @@ def paper(
         _bad(f"unknown sweep '{unknown[0]}' (choose from: {', '.join(PAPER_SWEEPS)})")
     if launcher not in PAPER_LAUNCHERS:
         _bad(f"unknown launcher '{launcher}' (choose from: {', '.join(PAPER_LAUNCHERS)})")
+    if launcher == "pool" and any(o.lstrip("+~").startswith("hydra/launcher=") for o in extra):
+        _bad("the pool runs the jobs itself: leave hydra/launcher out, or choose --launcher joblib|slurm|local")
     dest = out_dir or Path("runs") / f"paper-{dt.datetime.now():%Y-%m-%d_%H-%M-%S}"
     seed_override = [f"seed=range(0,{seeds})"] if seeds > 1 else ["seed=0"]
     plans = []
+    t_end: dict[str, float] = {}  # each sweep's run length: the pool starts the longest runs first
     try:
         for name in names:
             overrides, n, missing = _plan(name, extra + seed_override, add_planner)
@@ -208,7 +222,8 @@ def paper(
             if n == 0:
                 continue
             fixed = [o for o in extra if "=" in o and "," not in o]
-            validate([f"experiment={name}", *fixed], hydra_args)
+            plain = validate([f"experiment={name}", *fixed], hydra_args)
+            t_end[name] = float((plain.get("trajectory") or {}).get("t_end") or 0.0)
             for p in add_planner:
                 validate([f"experiment={name}", *fixed, f"planner={p}"], hydra_args)
             plans.append((name, overrides, n))
@@ -218,14 +233,127 @@ def paper(
         _bad("nothing to run (no sweep has its terrains in conf/terrain)")
     dest.mkdir(parents=True, exist_ok=True)
     total = sum(n for _, _, n in plans)
-    where = f"{jobs} processes" if launcher == "joblib" else f"the {launcher} launcher"
+    where = {"pool": f"a pool of {jobs} processes", "joblib": f"{jobs} processes per sweep (joblib)"}.get(
+        launcher, f"the {launcher} launcher")
     out.print(f"paper: {total} runs on {where} into {dest}")
     t0 = time.perf_counter()
-    failed: list[str] = []
-    env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
+    show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
+    pool = None
+    if launcher == "pool":
+        from sphere_track.cli.pool import WorkerPool
+        from sphere_track.cli.pool_jobs import warm_up
+        from sphere_track.cli.task import RESUME_ENV
+
+        env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
+        pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=warm_up)
+    try:
+        if pool is not None:
+            failed = _run_pool(pool, plans, dest, extra + seed_override, hydra_args, resume, t_end, total, show)
+        else:
+            failed = _run_sweeps(plans, dest, launcher, jobs, extra, seed_override, hydra_args, resume, total, show)
+        run_s = time.perf_counter() - t0
+        mapper = pool.starmap if pool is not None else None
+        try:
+            rep = build(dest, dest / "report", style, mapper) if any(dest.rglob("run.mcap")) else None
+        except KeyboardInterrupt:
+            err.print(f"interrupted while building the report; `sphere-track report {dest}` builds it")
+            raise typer.Exit(EXIT_INTERRUPTED)
+    finally:
+        if pool is not None:
+            pool.close()
+    total_s = time.perf_counter() - t0
+    summary = {"runs_planned": total, "launcher": launcher, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
+               "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),
+               "report_wall_s": round(total_s - run_s, 1), "total_wall_s": round(total_s, 1),
+               "runs_reported": len(rep.collection.runs) if rep else 0}
+    (dest / "paper.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if rep is not None:
+        _print_paired(rep)
+        _print_claims(rep)
+    out.print(f"paper: {total} runs planned, {summary['runs_reported']} reported from {dest} in {total_s:.0f} s "
+              f"(runs {run_s:.0f} s, report {total_s - run_s:.0f} s); report: {dest / 'report' / 'report.html'}")
+    if failed or rep is None:
+        raise typer.Exit(EXIT_FAILED)
+
+
+def _interrupted(dest: Path) -> None:
+    err.print(f"interrupted: partial runs in {dest}; `sphere-track report {dest}` reports them")
+    raise typer.Exit(EXIT_INTERRUPTED)
+
+
+def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume: bool, t_end: dict[str, float],
+              total: int, show: bool) -> list[str]:
+    """Every job of every sweep on the pool, the longest runs first (the tail of the set then
+    holds short runs, which balance the workers); per sweep its sweep.json, and <sweep>.log with
+    the summary and the results table (what the sweep's own process used to print).  Returns the
+    sweeps with a failed job; exits 130 on Ctrl-C once the runs in flight have stopped."""
+    from sphere_track.cli import pool as P
+    from sphere_track.cli.pool_jobs import prepare_sweep, run_hydra_job
+    from sphere_track.cli.sweep import SweepMonitor, print_results, summarize, write_summary
+
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from sphere_track.compose import one_line
+
+    specs = []
+    try:
+        for name, sweep_overrides, _ in plans:
+            specs.append(prepare_sweep(name, [f"experiment={name}", *sweep_overrides, *overrides], dest / name,
+                                       tuple(hydra_args.config_dirs), hydra_args.config_name))
+    except (HydraException, OmegaConfBaseException, ValueError) as exc:  # validated before: unlikely, still the input's
+        _bad(one_line(exc, hydra_args.config_dirs))
+    finally:
+        GlobalHydra.instance().clear()  # the parent composes nothing more; the workers have their own
+    tasks, owner = [], []
+    for s in sorted(specs, key=lambda s: -t_end.get(s.name, 0.0)):
+        for idx, job in enumerate(s.jobs):
+            tasks.append((run_hydra_job, (s.master, s.config_dirs, idx, job)))
+            owner.append((s, idx))
+    lost: dict[str, list[str]] = {}
+
+    def on_done(i: int, o) -> None:
+        s, idx = owner[i]
+        if o.status in (P.ERROR, P.LOST):  # not a job's own failure (run_job records those): the machinery's
+            lost.setdefault(s.name, []).append(f"job {idx}: {o.value}")
+
+    t0 = time.time()
+    with SweepMonitor([s.sweep_dir for s in specs], total, resume, err, label="paper", enabled=show) as monitor:
+        pool.run(tasks, on_done=on_done)
+    wall = time.time() - t0
+    failed = []
+    for s in specs:
+        summary = summarize(s.sweep_dir, len(s.jobs), monitor.since, resume, wall, "pool", [f"experiment={s.name}", *overrides])
+        path = write_summary(s.sweep_dir, summary)
+        with open(dest / f"{s.name}.log", "w") as f:
+            log = Console(file=f, width=160, soft_wrap=True, highlight=False)
+            log.print(f"sweep: {len(summary.done)} done, {len(summary.skipped)} skipped, {len(summary.failed)} failed "
+                      f"of {summary.total} in {wall:.0f} s (pool of {pool.size}); summary: {path}")
+            for line in lost.get(s.name, []):
+                log.print(f"pool: {line}")
+            for fj in summary.failed:
+                log.print(f"failed: {fj['job']}: {fj['type']}: {fj['error']}")
+            print_results(s.sweep_dir, log)
+        if summary.failed and not pool.interrupted:
+            failed.append(s.name)
+            for fj in summary.failed:
+                err.print(f"[bold red]failed:[/] {s.name}/{fj['job']}: {fj['type']}: {fj['error']}")
+            err.print(f"[yellow]warning:[/] {s.name}: {len(summary.failed)} job(s) failed, see {path} and "
+                      f"{dest / (s.name + '.log')}; the other runs are reported")
+    if pool.interrupted:
+        _interrupted(dest)
+    return failed
+
+
+def _run_sweeps(plans, dest: Path, launcher: str, jobs: int, extra: list[str], seed_override: list[str], hydra_args,
+                resume: bool, total: int, show: bool) -> list[str]:
+    """Each sweep as its own Hydra multirun (``run -m``) in a child process, one after the other:
+    the joblib launcher, or submitit's (SLURM, local).  Returns the sweeps whose process failed."""
     from sphere_track.cli.sweep import SweepMonitor
 
-    show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
+    failed: list[str] = []
+    env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
     # One display for the whole set, fed by the run dirs every child's workers write into.
     # On SLURM the counts of pending/running/done come from the cluster (the sweeps' submitit folders).
     roots = [dest / name / ".submitit" for name, _, _ in plans] if launcher == "slurm" else None
@@ -245,27 +373,12 @@ def paper(
                 except KeyboardInterrupt:
                     proc.send_signal(signal.SIGINT)
                     proc.wait(timeout=60)
-                    err.print(f"interrupted: partial runs in {dest}; `sphere-track report {dest}` reports them")
-                    raise typer.Exit(EXIT_INTERRUPTED)
+                    _interrupted(dest)
             if proc.returncode != 0:
                 failed.append(name)
                 err.print(f"[yellow]warning:[/] {name}: a job failed (exit {proc.returncode}), see "
                           f"{sweep_dir / 'sweep.json'} and {dest / (name + '.log')}; the other runs are reported")
-    run_s = time.perf_counter() - t0
-    rep = build(dest, dest / "report", style) if any(dest.rglob("run.mcap")) else None
-    total_s = time.perf_counter() - t0
-    summary = {"runs_planned": total, "launcher": launcher, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
-               "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),
-               "total_wall_s": round(total_s, 1),
-               "runs_reported": len(rep.collection.runs) if rep else 0}
-    (dest / "paper.json").write_text(json.dumps(summary, indent=2) + "\n")
-    if rep is not None:
-        _print_paired(rep)
-        _print_claims(rep)
-    out.print(f"paper: {total} runs planned, {summary['runs_reported']} reported from {dest} in {total_s:.0f} s "
-              f"(runs {run_s:.0f} s); report: {dest / 'report' / 'report.html'}")
-    if failed or rep is None:
-        raise typer.Exit(EXIT_FAILED)
+    return failed
 
 
 def register(app: typer.Typer) -> None:

@@ -18,8 +18,8 @@ import pandas as pd
 import yaml
 
 from sphere_track import metrics
-from sphere_track.log import read_run
 from sphere_track.report.series import RunSeries, indicators_of, run_series
+from sphere_track.report.topics import read_report_log
 
 LABELS = ("planner", "terrain", "trajectory", "uncertainty", "seed")
 
@@ -102,7 +102,7 @@ def read_one(mcap: Path) -> tuple[Run, str | None]:
     """One run from its log; the second value is a warning to show (None if clean).
     Raises ValueError (one line) if nothing usable can be read."""
     try:
-        log = read_run(mcap)
+        log = read_report_log(mcap)  # the report's topics only (report/topics.py)
     except Exception as exc:  # noqa: BLE001 - any failure to read means: skip this file
         raise ValueError(f"unreadable MCAP ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
     meta = log.metadata.get("run", {})
@@ -134,20 +134,43 @@ def read_one(mcap: Path) -> tuple[Run, str | None]:
     return run, warning
 
 
-def collect(root: Path, on_progress: Callable[[int, int], None] | None = None) -> Collection:
-    """Read every run under root; an unreadable log is skipped with a reason, never fatal."""
+Mapper = Callable[..., list]
+"""``mapper(fn, items, on_each=None)`` → ``[fn(*args) for args in items]``, in order, calling
+``on_each(done, total)`` as items finish: ``serial_map`` here, or a process pool's (``cli.pool``),
+so the report can spread its reading and rendering over workers without knowing of processes."""
+
+
+def serial_map(fn: Callable, items: list[tuple], on_each: Callable[[int, int], None] | None = None) -> list:
+    out = []
+    for i, args in enumerate(items):
+        out.append(fn(*args))
+        if on_each is not None:
+            on_each(i + 1, len(items))
+    return out
+
+
+def read_or_reason(mcap: Path) -> tuple[Run | None, str | None, str | None]:
+    """``read_one`` as one picklable task: (run, warning, None), or (None, None, why skipped)."""
+    try:
+        run, warning = read_one(mcap)
+    except ValueError as exc:
+        return None, None, str(exc)
+    return run, warning, None
+
+
+def collect(root: Path, on_progress: Callable[[int, int], None] | None = None,
+            mapper: Mapper = serial_map) -> Collection:
+    """Read every run under root, each log once; an unreadable log is skipped with a reason,
+    never fatal.  ``mapper`` may read the logs in other processes (the order stays the files')."""
     logs = find_logs(root)
     runs, skipped, warnings = [], [], []
-    for i, mcap in enumerate(logs):
-        try:
-            run, warning = read_one(mcap)
-            runs.append(run)
-            if warning:
-                warnings.append(warning)
-        except ValueError as exc:
-            skipped.append((mcap, str(exc)))
-        if on_progress is not None:
-            on_progress(i + 1, len(logs))
+    for mcap, (run, warning, reason) in zip(logs, mapper(read_or_reason, [(m,) for m in logs], on_progress)):
+        if run is None:
+            skipped.append((mcap, reason))
+            continue
+        runs.append(run)
+        if warning:
+            warnings.append(warning)
     return Collection(runs=runs, skipped=skipped, warnings=warnings, failed=find_failures(root))
 
 

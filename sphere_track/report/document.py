@@ -19,7 +19,7 @@ from pathlib import Path
 from sphere_track.report import claims as C
 from sphere_track.report import figures as F
 from sphere_track.report import seed_tables as S
-from sphere_track.report.collect import Collection, Run, collect
+from sphere_track.report.collect import Collection, Mapper, Run, collect, serial_map
 from sphere_track.report.style import SCREEN, FigureStyle
 from sphere_track.report.style import style as figure_style
 from sphere_track.report.tables import (
@@ -92,32 +92,27 @@ def _captions(c: tuple, title: str) -> dict[str, str]:
     }
 
 
-def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureStyle = SCREEN) -> list[Figure]:
+def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureStyle = SCREEN,
+             mapper: Mapper = serial_map) -> list[Figure]:
+    """Every figure of the report, rendered through ``mapper`` (each a ``figures.render_kind``
+    task: in worker processes when the mapper is a pool's).  A per-condition figure draws the
+    lowest seed of each planner (``figures.one_per_planner``), so only those runs are handed over."""
     conditions: dict[tuple, list[Run]] = {}
     for r in runs:
         conditions.setdefault(r.condition, []).append(r)
     known = [c for spec in TABLES for c, _ in spec.conditions]
     order = sorted(conditions, key=lambda c: (known.index(c) if c in known else len(known), c))
-    jobs: list[tuple[str, str, Callable]] = []
+    specs: list[tuple[str, str, str, tuple | None, list[Run]]] = []
     for c in order:
-        rs, s = conditions[c], F.slug(c)
+        rs, s = F.one_per_planner(conditions[c]), F.slug(c)
         cap = _captions(c, F.condition_title(c))
-        jobs += [
-            (f"path_{s}", cap["path"], lambda st, c=c, rs=rs: F.path_figure(c, rs, st=st)),
-            (f"distance_{s}", cap["distance"], lambda st, c=c, rs=rs: F.distance_figure(c, rs, st=st)),
-            (f"relerr_{s}", cap["relerr"], lambda st, c=c, rs=rs: F.relative_error_figure(c, rs, st=st)),
-            (f"gamma_{s}", cap["gamma"], lambda st, c=c, rs=rs: F.gamma_figure(c, rs, st=st)),
-        ]
-    jobs.append(("solve_time", "Planner solve time per step of every run, one histogram per planner; dashed: "
-                 "the 100 ms budget of the 10 Hz planner.", lambda st: F.solve_time_figure(runs, st=st)))
-    made = []
-    for i, (stem, caption, draw) in enumerate(jobs):
-        png = F.render(draw, out / "figures", stem, st)
-        if png is not None:
-            made.append(Figure(stem, caption, png, _png_width_px(png) / st.png_dpi))
-        if progress:
-            progress("figures", i + 1, len(jobs))
-    return made
+        specs += [(kind, f"{kind}_{s}", cap[kind], c, rs) for kind in ("path", "distance", "relerr", "gamma")]
+    specs.append(("solve_time", "solve_time", "Planner solve time per step of every run, one histogram per planner; "
+                  "dashed: the 100 ms budget of the 10 Hz planner.", None, runs))
+    on_each = (lambda i, n: progress("figures", i, n)) if progress else None
+    pngs = mapper(F.render_kind, [(kind, c, rs, out / "figures", stem, st) for kind, stem, _, c, rs in specs], on_each)
+    return [Figure(stem, caption, png, _png_width_px(png) / st.png_dpi)
+            for (_, stem, caption, _, _), png in zip(specs, pngs) if png is not None]
 
 
 def _one_run_per_cell(runs):
@@ -293,11 +288,18 @@ def _html(rep: Report, root: Path, when: str) -> str:
     return "\n".join(parts)
 
 
-def build_report(root: Path, out: Path, progress: Progress | None = None, style: str = "screen") -> Report:
+def build_report(root: Path, out: Path, progress: Progress | None = None, style: str = "screen",
+                 mapper: Mapper = serial_map) -> Report:
     """Read every run under root and write the whole report into out; ``style`` is the figures'
-    style (``paper``: IEEE column widths for print; ``screen``: larger, for report.html)."""
+    style (``paper``: IEEE column widths for print; ``screen``: larger, for report.html).
+
+    ``mapper`` (``collect.serial_map`` by default) runs the two costly parts, reading the logs
+    and rendering the figures, one task per log or figure: `paper` passes its worker pool's, so
+    they run in the processes that ran the jobs, imports done.  The tables, claims and documents
+    are built here from the runs read; the content is the same either way."""
     st = figure_style(style)
-    collection = collect(root, on_progress=(lambda i, n: progress("reading runs", i, n)) if progress else None)
+    collection = collect(root, on_progress=(lambda i, n: progress("reading runs", i, n)) if progress else None,
+                         mapper=mapper)
     if not collection.runs:
         raise NoRuns(f"no readable runs (run.mcap) under {root}")
     tables = [build_table(spec, collection.runs) for spec in TABLES]
@@ -313,7 +315,7 @@ def build_report(root: Path, out: Path, progress: Progress | None = None, style:
     (tdir / "paired_d_m.csv").write_text(S.pairs_csv(rep.seeds))
     rep.claims = C.scoreboards(C.table_from_groups(rep.seeds.groups))
     (tdir / "claims.md").write_text(C.to_markdown(rep.claims))
-    rep.figures = _figures(collection.runs, out, progress, st)
+    rep.figures = _figures(collection.runs, out, progress, st, mapper)
     when = dt.datetime.now().strftime("%Y-%m-%d %H:%M")
     (out / "report.md").write_text(_markdown(rep, root, when))
     (out / "report.html").write_text(_html(rep, root, when))

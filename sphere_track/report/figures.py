@@ -232,3 +232,16 @@ def render(draw: Callable[[FigureStyle], plt.Figure | None], out_dir: Path, stem
         if fig is None:
             return None
         return save(fig, out_dir, stem, st)
+
+
+DRAW = {"path": path_figure, "distance": distance_figure, "relerr": relative_error_figure, "gamma": gamma_figure}
+
+
+def render_kind(kind: str, condition, runs: list[Run], out_dir: Path, stem: str,
+                st: FigureStyle = SCREEN) -> Path | None:
+    """One figure of the report by name (``DRAW``'s kinds per condition, or ``solve_time`` over
+    every run), drawn and saved: a picklable task, so figures can be rendered in worker processes."""
+    if kind == "solve_time":
+        return render(lambda st: solve_time_figure(runs, st=st), out_dir, stem, st)
+    draw = DRAW[kind]
+    return render(lambda st: draw(condition, runs, st=st), out_dir, stem, st)

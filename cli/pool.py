@@ -1,0 +1,247 @@
+"""A pool of long-lived worker processes, each running many tasks: the engine under `paper`.
+
+Why a pool of our own rather than Hydra's joblib launcher, or joblib's reusable executor:
+
+- ONE pool for everything `paper` does: the jobs of all three sweeps (and every seed) share the
+  same workers, and so do the report's log reading and figure rendering afterwards.  A worker pays
+  its interpreter start and its imports (CasADi, SciPy, Hydra, matplotlib) once, and whatever a
+  library caches in the process (compiled functions, parsed configs, font caches) serves every
+  later task.  With the joblib launcher each sweep was a Hydra multirun in a child process of its
+  own, so each sweep paid a cold start, Hydra's validation of every job in the parent, and loky's
+  worker start.
+- A worker that dies (a segfault inside a solver, the OOM killer) costs the one task it was
+  running: the parent sees the process's sentinel, reports that task lost and starts a replacement.
+  joblib's executor marks every pending task of the batch broken instead.
+- Ctrl-C is ours to order: workers ignore SIGINT, and the parent, on the first Ctrl-C, stops
+  handing out tasks and sends each busy worker ONE SIGTERM, which the task's own handler turns into
+  "stop at the next step" (`cli.task.request_stop`); the tasks in flight then return normally.  A
+  second Ctrl-C kills the workers.
+- The parent always knows which task each worker holds (one pipe per worker), and needs no
+  dependency beyond the standard library.
+
+Workers are started with the ``spawn`` method: no state of the parent (threads, open files, a
+half-built Rich display) is copied into them, and the behaviour is the same on Linux and macOS.
+A task is a module-level function and its arguments (pickled by reference and by value).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from typing import Any
+
+OK = "ok"            # the task returned; value is its result
+ERROR = "error"      # the task raised; value is "Type: first line"
+LOST = "lost"        # the worker died while running it; value says how
+CANCELLED = "cancelled"  # never started (the pool was interrupted first)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    status: str
+    value: Any = None
+    worker: int = -1        # the worker process's pid
+    wall_s: float = 0.0
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _worker_main(conn: Connection, env: dict[str, str], log_path: str | None,
+                 init: Callable[[], None] | None) -> None:
+    """A worker's life: set up once, then run tasks until told to stop (None) or the parent goes."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what a Ctrl-C means
+    os.environ.update(env)
+    if log_path:
+        # Solvers print to the C-level stdout (IPOPT's banner): both fds go to the pool's log so
+        # nothing interleaves with the parent's progress line.
+        fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+    if init is not None:
+        try:
+            init()
+        except Exception:  # noqa: BLE001 - a failed warm-up only costs time: the task imports again
+            traceback.print_exc()
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return  # the parent is gone
+        if msg is None:
+            return
+        tid, fn, args = msg
+        t0 = time.perf_counter()
+        try:
+            reply = (tid, OK, fn(*args), time.perf_counter() - t0)
+        except KeyboardInterrupt:
+            conn.send((tid, ERROR, "KeyboardInterrupt: stopped", time.perf_counter() - t0))
+            return
+        except BaseException as exc:  # noqa: BLE001 - one task's failure is that task's outcome
+            traceback.print_exc()
+            reply = (tid, ERROR, _first_line(exc), time.perf_counter() - t0)
+        try:
+            conn.send(reply)
+        except (OSError, ValueError):
+            return
+
+
+class _Worker:
+    def __init__(self, ctx, env: dict[str, str], log_path: str | None, init) -> None:
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker_main, args=(child, env, log_path, init), daemon=True)
+        self.proc.start()
+        child.close()
+        self.task: int | None = None
+        self.started = 0.0
+
+
+class WorkerPool:
+    """``jobs`` spawned worker processes, kept for the pool's life (use as a context manager).
+
+    ``env`` is set in each worker before ``init`` runs (e.g. imports that warm it up); their
+    stdout and stderr go to ``log_path`` when given."""
+
+    def __init__(self, jobs: int, env: dict[str, str] | None = None, log_path: Path | None = None,
+                 init: Callable[[], None] | None = None) -> None:
+        self._ctx = mp.get_context("spawn")
+        self._env = dict(env or {})
+        self._log = str(log_path) if log_path else None
+        self._init = init
+        self.workers = [self._start() for _ in range(max(1, jobs))]
+        self.interrupted = False
+
+    def _start(self) -> _Worker:
+        return _Worker(self._ctx, self._env, self._log, self._init)
+
+    @property
+    def size(self) -> int:
+        return len(self.workers)
+
+    def run(self, tasks: Sequence[tuple[Callable, tuple]],
+            on_done: Callable[[int, Outcome], None] | None = None) -> list[Outcome]:
+        """Every task on the first idle worker, in the given order; outcomes in task order.
+
+        A Ctrl-C (KeyboardInterrupt in this process) stops the hand-out: busy workers get one
+        SIGTERM each and are waited for, the rest is CANCELLED and ``interrupted`` is set; a second
+        Ctrl-C kills the busy workers (their tasks LOST) and returns at once."""
+        out: list[Outcome | None] = [None] * len(tasks)
+        queue = list(range(len(tasks)))
+        queue.reverse()  # pop() from the end = the first task first
+
+        def finish(i: int, o: Outcome) -> None:
+            out[i] = o
+            if on_done is not None:
+                on_done(i, o)
+
+        while True:
+            if not self.interrupted:
+                for w in self.workers:
+                    if w.task is None and queue:
+                        i = queue.pop()
+                        fn, args = tasks[i]
+                        try:
+                            w.conn.send((i, fn, args))
+                        except (OSError, ValueError):
+                            queue.append(i)  # that worker is gone: its sentinel says so below
+                            continue
+                        w.task, w.started = i, time.perf_counter()
+            busy = [w for w in self.workers if w.task is not None]
+            if not busy:
+                break
+            try:
+                ready = wait([w.conn for w in busy] + [w.proc.sentinel for w in busy])
+            except KeyboardInterrupt:
+                if self.interrupted:
+                    self._kill(busy, finish)
+                    break
+                self.interrupted = True
+                for w in busy:
+                    if w.proc.pid is not None:
+                        try:
+                            os.kill(w.proc.pid, signal.SIGTERM)
+                        except ProcessLookupError:
+                            pass
+                continue
+            for w in busy:
+                if w.conn in ready:
+                    try:
+                        tid, status, value, wall = w.conn.recv()
+                    except (EOFError, OSError):
+                        continue  # died mid-reply: the sentinel reports it
+                    w.task = None
+                    finish(tid, Outcome(status, value, w.proc.pid or -1, wall))
+                elif w.proc.sentinel in ready and w.task is not None:
+                    w.proc.join(timeout=1)
+                    finish(w.task, Outcome(LOST, f"worker process died (exit code {w.proc.exitcode})",
+                                           w.proc.pid or -1, time.perf_counter() - w.started))
+                    self.workers[self.workers.index(w)] = self._start()
+        for i, o in enumerate(out):
+            if o is None:
+                out[i] = Outcome(CANCELLED)
+        return out  # type: ignore[return-value]
+
+    def _kill(self, busy: list[_Worker], finish) -> None:
+        for w in busy:
+            w.proc.kill()
+            w.proc.join(timeout=5)
+            finish(w.task, Outcome(LOST, "killed (second interrupt)", w.proc.pid or -1,
+                                   time.perf_counter() - w.started))
+            w.task = None
+        self.workers = [w for w in self.workers if w.proc.is_alive()]
+
+    def starmap(self, fn: Callable, items: Sequence[tuple],
+                on_each: Callable[[int, int], None] | None = None) -> list:
+        """``[fn(*args) for args in items]`` across the workers, results in order, calling
+        ``on_each(done, total)`` as tasks finish (``report.collect.Mapper``).  A task a worker
+        could not finish (it died) is run again here, so the result is the serial one; a task
+        that raised raises here."""
+        done = [0]
+
+        def tick(i: int, o: Outcome) -> None:
+            done[0] += 1
+            if on_each is not None:
+                on_each(done[0], len(items))
+
+        outcomes = self.run([(fn, tuple(a)) for a in items], on_done=tick)
+        if self.interrupted:
+            raise KeyboardInterrupt
+        results = []
+        for args, o in zip(items, outcomes):
+            if o.status == OK:
+                results.append(o.value)
+            elif o.status == ERROR:
+                raise RuntimeError(f"{getattr(fn, '__name__', fn)}: {o.value}")
+            else:
+                results.append(fn(*args))
+        return results
+
+    def close(self) -> None:
+        for w in self.workers:
+            try:
+                w.conn.send(None)
+            except (OSError, ValueError):
+                pass
+        for w in self.workers:
+            w.proc.join(timeout=10)
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join(timeout=5)
+            w.conn.close()
+        self.workers = []
+
+    def __enter__(self) -> "WorkerPool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

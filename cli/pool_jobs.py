@@ -1,0 +1,138 @@
+"""Hydra jobs in `cli.pool` workers: the job function `paper` hands its pool, and its parent side.
+
+A job runs exactly as under Hydra's joblib launcher, whose ``execute_job`` this mirrors: the
+job's config is Hydra's ``load_sweep_config`` of the sweep's master config with the job's
+overrides, ``hydra.job.num``/``id`` are its index in the sweep, and Hydra's own ``run_job``
+makes the run dir, writes ``.hydra/{config,hydra,overrides}.yaml``, points ``run.log`` at it and
+calls ``cli.task.run_task``, which writes metrics.json, run.mcap and, for a job that raises,
+failed.json.  So a run dir from the pool is the one the launcher made, and ``report``,
+``--resume`` and the sweep bookkeeping (``cli.sweep``) read it unchanged.
+
+What is not repeated per job: the worker's interpreter and imports, its Hydra instance (the
+config search path and the plugin scan, built once per worker), and whatever the run's libraries
+cache in the process.  What the parent no longer does: Hydra's basic sweeper composes every job
+of a batch before launching it (``validate_batch_is_legal``); `paper` has already validated one
+job per override value (``cli.sweep.covering``), which catches the same mistakes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+TASK_NAME = "main"  # hydra.job.name as hydra.main gives it for cli/main.py (recorded in .hydra/hydra.yaml)
+
+
+@dataclass
+class SweepSpec:
+    """One sweep, ready for the pool: its master config (as Hydra's multirun composes it) and the
+    override list of each job, in the basic sweeper's order (so job numbers and run-dir names are
+    the launcher's)."""
+
+    name: str
+    sweep_dir: Path
+    master: DictConfig
+    jobs: list[list[str]]
+    config_dirs: tuple[str, ...] = ()
+    config_name: str = "config"
+
+
+def _search_path(config_dirs: tuple[str, ...]):
+    """Hydra's search path for the packaged configs plus ``-cd`` dirs, as hydra.main builds it."""
+    import os
+
+    from hydra._internal.utils import create_config_search_path
+    from hydra.core.config_search_path import SearchPathQuery
+
+    from sphere_track.compose import PRIMARY_CONFIG
+
+    sp = create_config_search_path(PRIMARY_CONFIG)
+    for d in config_dirs:
+        sp.prepend(provider="command-line", path=f"file://{os.path.abspath(d)}",
+                   anchor=SearchPathQuery(provider="schema"))
+    return sp
+
+
+_HYDRA: dict[tuple[str, ...], object] = {}  # per process: one Hydra instance per search path
+
+
+def hydra_instance(config_dirs: tuple[str, ...] = ()):
+    """This process's Hydra for these config dirs, made once (GlobalHydra points at it)."""
+    from hydra._internal.hydra import Hydra
+    from hydra.core.global_hydra import GlobalHydra
+
+    from hydra import version
+
+    version.setbase("1.3")  # as hydra.main(version_base="1.3") in cli/main.py
+    h = _HYDRA.get(config_dirs)
+    if h is None or not GlobalHydra.instance().is_initialized() or GlobalHydra.instance().hydra is not h:
+        GlobalHydra.instance().clear()
+        h = Hydra.create_main_hydra2(task_name=TASK_NAME, config_search_path=_search_path(config_dirs))
+        _HYDRA[config_dirs] = h
+    return h
+
+
+def prepare_sweep(name: str, overrides: list[str], sweep_dir: Path, config_dirs: tuple[str, ...] = (),
+                  config_name: str = "config") -> SweepSpec:
+    """The master config of ``run -m OVERRIDES hydra.sweep.dir=SWEEP_DIR`` and its jobs: Hydra's
+    multirun compose, then the basic sweeper's product of the experiment's ``hydra.sweeper.params``
+    and the command line; ``multirun.yaml`` written into the sweep dir as the sweeper does."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.types import RunMode
+
+    h = hydra_instance(config_dirs)
+    master = h.compose_config(config_name=config_name, overrides=[*overrides, f"hydra.sweep.dir={sweep_dir}",
+                                                                      "hydra.mode=MULTIRUN"],
+                              run_mode=RunMode.MULTIRUN, with_log_configuration=False)
+    params = OmegaConf.select(master, "hydra.sweeper.params") or {}
+    swept = [f"{k}={v}" for k, v in params.items()]
+    task = list(OmegaConf.to_container(master.hydra.overrides.task, resolve=False))
+    parsed = OverridesParser.create(config_loader=h.config_loader).parse_overrides(swept + task)
+    jobs = [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(master, sweep_dir / "multirun.yaml")
+    return SweepSpec(name, sweep_dir, master, jobs, tuple(config_dirs), config_name)
+
+
+def run_hydra_job(master: DictConfig, config_dirs: tuple[str, ...], idx: int, overrides: list[str]) -> dict:
+    """Job ``idx`` of a sweep, in this (worker) process; returns where it ran and how it ended
+    (``status``: COMPLETED or FAILED, ``error``: "Type: message" of a failed job)."""
+    from hydra._internal.callbacks import Callbacks
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.core.utils import JobStatus, run_job, setup_globals
+    from hydra.types import HydraContext
+    from omegaconf import open_dict
+
+    from sphere_track.cli.task import run_task
+
+    h = hydra_instance(tuple(config_dirs))
+    setup_globals()
+    cfg = h.config_loader.load_sweep_config(master, list(overrides))
+    with open_dict(cfg):
+        cfg.hydra.job.id = f"{cfg.hydra.job.name}_{idx}"
+        cfg.hydra.job.num = idx
+    HydraConfig.instance().set_config(cfg)
+    ret = run_job(hydra_context=HydraContext(config_loader=h.config_loader, callbacks=Callbacks(cfg)),
+                  task_function=run_task, config=cfg, job_dir_key="hydra.sweep.dir",
+                  job_subdir_key="hydra.sweep.subdir")
+    run_dir = str(ret.hydra_cfg.hydra.runtime.output_dir) if ret.hydra_cfg is not None else ""
+    error = ""
+    if ret.status == JobStatus.FAILED:
+        exc = ret._return_value
+        error = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    return {"run_dir": run_dir, "status": ret.status.name, "error": error}
+
+
+def warm_up() -> None:
+    """A worker's imports, once, before its first task: the run's stack and the report's."""
+    import hydra.core.utils  # noqa: F401
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import sphere_track.cli.task  # noqa: F401
+    import sphere_track.experiment  # noqa: F401
+    import sphere_track.report.collect  # noqa: F401
+    import sphere_track.report.figures  # noqa: F401
