@@ -126,8 +126,21 @@ def run_hydra_job(master: DictConfig, config_dirs: tuple[str, ...], idx: int, ov
     return {"run_dir": run_dir, "status": ret.status.name, "error": error}
 
 
+def worker_init() -> None:
+    """A `paper` worker's set-up, once, before its first task: SIGTERM asks the run in progress
+    to stop at its next planner step (``cli.task.request_stop``: metrics.json says complete:
+    false, run.mcap is closed), which is how the pool passes a Ctrl-C on; then the imports of the
+    run's stack and the report's, so no task pays them."""
+    import signal
+
+    from sphere_track.cli.task import request_stop
+
+    signal.signal(signal.SIGTERM, request_stop)
+    warm_up()
+
+
 def warm_up() -> None:
-    """A worker's imports, once, before its first task: the run's stack and the report's."""
+    """The imports a worker's tasks need: the run's stack and the report's."""
     import hydra.core.utils  # noqa: F401
     import matplotlib
 

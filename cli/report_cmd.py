@@ -107,6 +107,7 @@ def report(
     directory: Path = typer.Argument(..., help="A run dir or a sweep dir (searched recursively for run.mcap)."),
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default DIR/report)."),
     style: str = typer.Option("screen", "--style", help="Figures: paper (IEEE column widths, TrueType fonts, for print) or screen."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes that read the logs and render the figures (1: this process)."),
 ) -> None:
     """Rebuild the paper's tables and figures from the runs' MCAP logs: tables/, figures/, report.md, report.html."""
     from sphere_track.report.style import STYLES
@@ -123,12 +124,24 @@ def report(
             err.print(f"[bold red]failed job:[/] {f.path}: {f.type}: {f.error}")
         _bad(f"no runs (run.mcap) under {directory}")
     dest = out_dir or directory / "report"
+    pool = None
     try:
-        rep = build(directory, dest, style)
+        if jobs > 1:
+            from sphere_track.cli.pool import WorkerPool
+            from sphere_track.cli.pool_jobs import worker_init
+
+            pool = WorkerPool(jobs, init=worker_init)
+        rep = build(directory, dest, style, pool.starmap if pool is not None else None)
     except NoRuns as exc:
         _bad(str(exc))
     except OSError as exc:
         _bad(f"cannot write the report into {dest}: {exc.strerror or exc}")
+    except KeyboardInterrupt:
+        err.print("interrupted: the report is not complete")
+        raise typer.Exit(EXIT_INTERRUPTED)
+    finally:
+        if pool is not None:
+            pool.close()
     runs = rep.collection.runs
     n_inc = sum(not r.complete for r in runs)
     _print_paired(rep)
@@ -239,16 +252,18 @@ def paper(
     t0 = time.perf_counter()
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     pool = None
-    if launcher == "pool":
-        from sphere_track.cli.pool import WorkerPool
-        from sphere_track.cli.pool_jobs import warm_up
-        from sphere_track.cli.task import RESUME_ENV
-
-        env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
-        pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=warm_up)
+    stats: dict = {}
     try:
+        if launcher == "pool":
+            from sphere_track.cli.pool import WorkerPool
+            from sphere_track.cli.pool_jobs import worker_init
+            from sphere_track.cli.task import RESUME_ENV
+
+            # the workers start (and import) while the parent composes the sweeps
+            env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
+            pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=worker_init)
         if pool is not None:
-            failed = _run_pool(pool, plans, dest, extra + seed_override, hydra_args, resume, t_end, total, show)
+            failed = _run_pool(pool, plans, dest, seed_override + extra, hydra_args, resume, t_end, total, show, stats)
         else:
             failed = _run_sweeps(plans, dest, launcher, jobs, extra, seed_override, hydra_args, resume, total, show)
         run_s = time.perf_counter() - t0
@@ -258,6 +273,8 @@ def paper(
         except KeyboardInterrupt:
             err.print(f"interrupted while building the report; `sphere-track report {dest}` builds it")
             raise typer.Exit(EXIT_INTERRUPTED)
+    except KeyboardInterrupt:  # between the pool's own handling (set-up, summaries)
+        _interrupted(dest)
     finally:
         if pool is not None:
             pool.close()
@@ -265,7 +282,7 @@ def paper(
     summary = {"runs_planned": total, "launcher": launcher, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
                "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),
                "report_wall_s": round(total_s - run_s, 1), "total_wall_s": round(total_s, 1),
-               "runs_reported": len(rep.collection.runs) if rep else 0}
+               "runs_reported": len(rep.collection.runs) if rep else 0, **stats}
     (dest / "paper.json").write_text(json.dumps(summary, indent=2) + "\n")
     if rep is not None:
         _print_paired(rep)
@@ -282,11 +299,12 @@ def _interrupted(dest: Path) -> None:
 
 
 def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume: bool, t_end: dict[str, float],
-              total: int, show: bool) -> list[str]:
+              total: int, show: bool, stats: dict) -> list[str]:
     """Every job of every sweep on the pool, the longest runs first (the tail of the set then
     holds short runs, which balance the workers); per sweep its sweep.json, and <sweep>.log with
     the summary and the results table (what the sweep's own process used to print).  Returns the
-    sweeps with a failed job; exits 130 on Ctrl-C once the runs in flight have stopped."""
+    sweeps with a failed job; exits 130 on Ctrl-C once the runs in flight have stopped.  ``stats``
+    gets how many jobs each worker process ran (paper.json's ``pool``)."""
     from sphere_track.cli import pool as P
     from sphere_track.cli.pool_jobs import prepare_sweep, run_hydra_job
     from sphere_track.cli.sweep import SweepMonitor, print_results, summarize, write_summary
@@ -312,9 +330,12 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
             tasks.append((run_hydra_job, (s.master, s.config_dirs, idx, job)))
             owner.append((s, idx))
     lost: dict[str, list[str]] = {}
+    by_worker: dict[int, int] = {}
 
     def on_done(i: int, o) -> None:
         s, idx = owner[i]
+        if o.status != P.CANCELLED:
+            by_worker[o.worker] = by_worker.get(o.worker, 0) + 1
         if o.status in (P.ERROR, P.LOST):  # not a job's own failure (run_job records those): the machinery's
             lost.setdefault(s.name, []).append(f"job {idx}: {o.value}")
 
@@ -322,6 +343,7 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
     with SweepMonitor([s.sweep_dir for s in specs], total, resume, err, label="paper", enabled=show) as monitor:
         pool.run(tasks, on_done=on_done)
     wall = time.time() - t0
+    stats["pool"] = {"workers": pool.size, "jobs_per_worker": sorted(by_worker.values(), reverse=True)}
     failed = []
     for s in specs:
         summary = summarize(s.sweep_dir, len(s.jobs), monitor.since, resume, wall, "pool", [f"experiment={s.name}", *overrides])

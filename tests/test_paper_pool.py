@@ -1,0 +1,188 @@
+"""`paper` on its worker pool (cli/pool.py, cli/pool_jobs.py): the run dirs a Hydra multirun
+makes, many jobs per worker, failure isolation, --resume, Ctrl-C, and a report read and rendered
+in the pool that equals the one built in one process.  Runs are 2 s long."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from sphere_track.cli import pool as P
+
+EXE = str(Path(sys.executable).with_name("sphere-track"))
+ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
+SHORT = "trajectory.t_end=2"
+NAMES = ["0_mpc_varied_gerono_none_s0", "1_anmpc_small_varied_gerono_none_s0",
+         "2_anmpc_large_varied_gerono_none_s0", "3_vanmpc_varied_gerono_none_s0"]
+PLUGIN = Path(__file__).resolve().parent / "plugins" / "fault"
+
+
+def sphere_track(*args: str, env: dict | None = None, timeout: float = 400.0) -> subprocess.CompletedProcess:
+    return subprocess.run([EXE, *args], capture_output=True, text=True, timeout=timeout, env=env or ENV)
+
+
+def _metrics(run_dir: Path) -> dict:
+    return json.loads((run_dir / "metrics.json").read_text())
+
+
+# --- the pool itself ------------------------------------------------------------------------
+
+def _pid(x: int) -> tuple[int, int]:
+    return x, os.getpid()
+
+
+def _raise(x: int) -> None:
+    raise ValueError(f"bad {x}")
+
+
+def _die(code: int) -> None:
+    os._exit(code)
+
+
+def test_pool_runs_many_tasks_per_worker_and_isolates_failures():
+    with P.WorkerPool(2) as pool:
+        tasks = [(_pid, (i,)) for i in range(6)] + [(_raise, (7,)), (_die, (3,)), (_pid, (8,))]
+        out = pool.run(tasks)
+        assert [o.status for o in out] == [P.OK] * 6 + [P.ERROR, P.LOST, P.OK]
+        assert [o.value[0] for o in out[:6]] == list(range(6))  # results in task order
+        assert len({o.value[1] for o in out[:6]}) <= 2           # six tasks, two processes
+        assert out[6].value == "ValueError: bad 7"
+        assert "exit code 3" in out[7].value
+        assert out[8].value[0] == 8 and pool.size == 2            # the dead worker was replaced
+        # starmap: the serial result, a task lost to a dying worker redone in this process
+        assert pool.starmap(_pid, [(1,), (2,)])[1][0] == 2
+
+
+# --- paper on the pool: one sweep, a job that fails -----------------------------------------
+
+@pytest.fixture(scope="module")
+def varied(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """The varied-terrain sweep (4 jobs) on a pool of 2, the anmpc_small job made to raise."""
+    out = tmp_path_factory.mktemp("paper") / "p"
+    env = {**ENV, "SPHERE_TRACK_TEST_FAULT_PLANNER": "anmpc_small",
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(PLUGIN), ENV.get("PYTHONPATH")]))}
+    res = sphere_track("paper", "--only", "varied", "--jobs", "2", "--out", str(out), SHORT, env=env)
+    return out, res
+
+
+def test_run_dirs_are_a_hydra_multiruns(varied):
+    out, res = varied
+    sweep = out / "varied"
+    assert sorted(p.name for p in sweep.iterdir() if (p / ".hydra").is_dir()) == NAMES
+    assert (sweep / "multirun.yaml").is_file()
+    first = sweep / NAMES[0]
+    assert {p.name for p in first.iterdir()} >= {".hydra", "metrics.json", "run.mcap", "run.log"}
+    # the basic sweeper's order of overrides, the job's number and id as the joblib launcher sets them
+    assert yaml.safe_load((first / ".hydra" / "overrides.yaml").read_text()) == [
+        "terrain=varied", "planner=mpc", "experiment=varied", "seed=0", SHORT]
+    job = yaml.safe_load((sweep / NAMES[3] / ".hydra" / "hydra.yaml").read_text())["hydra"]["job"]
+    assert (job["num"], job["id"], job["name"]) == (3, "main_3", "main")
+    assert "metrics:" in (first / "run.log").read_text()  # run.log is the job's, via Hydra's job logging
+
+
+def test_a_failing_job_is_recorded_and_the_others_finish(varied):
+    out, res = varied
+    assert res.returncode == 1, res.stderr[-2000:]
+    assert f"failed: varied/{NAMES[1]}: RuntimeError: injected fault" in res.stderr
+    info = json.loads((out / "varied" / NAMES[1] / "failed.json").read_text())
+    assert info["type"] == "RuntimeError"
+    assert all(_metrics(out / "varied" / n)["complete"] is True for n in (NAMES[0], NAMES[2], NAMES[3]))
+    s = json.loads((out / "varied" / "sweep.json").read_text())
+    assert s["counts"] == {"total": 4, "done": 3, "skipped": 0, "failed": 1} and s["launcher"] == "pool"
+    paper = json.loads((out / "paper.json").read_text())
+    assert paper["launcher"] == "pool" and paper["runs_reported"] == 3
+    # four jobs on two long-lived workers: some worker ran more than one
+    assert paper["pool"]["workers"] == 2 and sum(paper["pool"]["jobs_per_worker"]) == 4
+    assert len(paper["pool"]["jobs_per_worker"]) <= 2 and max(paper["pool"]["jobs_per_worker"]) >= 2
+    assert paper["runs_wall_s"] + paper["report_wall_s"] == pytest.approx(paper["total_wall_s"], abs=0.2)
+    assert "Failed jobs (1)" in (out / "report" / "report.md").read_text()
+    assert "sweep: 3 done, 0 skipped, 1 failed of 4" in (out / "varied.log").read_text()
+
+
+def test_the_pools_report_is_the_one_built_in_one_process(varied, tmp_path: Path):
+    out, _ = varied
+    res = sphere_track("report", str(out), "--out", str(tmp_path / "rep"))
+    assert res.returncode == 0, res.stderr[-2000:]
+    ours, serial = out / "report", tmp_path / "rep"
+    strip = lambda p: [ln for ln in p.read_text().splitlines() if not ln.startswith("Built ")]  # noqa: E731
+    assert strip(ours / "report.md") == strip(serial / "report.md")
+    for t in sorted((serial / "tables").iterdir()):
+        assert (ours / "tables" / t.name).read_bytes() == t.read_bytes(), t.name
+    pngs = sorted((serial / "figures").glob("*.png"))
+    assert len(pngs) >= 4
+    for png in pngs:
+        assert (ours / "figures" / png.name).read_bytes() == png.read_bytes(), png.name
+
+
+def test_report_reads_only_its_topics_and_the_same_frames(varied, tmp_path: Path):
+    import pandas as pd
+
+    from sphere_track.log import read_run
+    from sphere_track.report.topics import REPORT_TOPICS, read_report_log
+
+    mcap = varied[0] / "varied" / NAMES[3] / "run.mcap"
+    full, ours = read_run(mcap), read_report_log(mcap)
+    assert ours.complete_file and ours.metadata == full.metadata and ours.epoch_ns == full.epoch_ns
+    assert set(ours.topics) == {t for t in REPORT_TOPICS if t in full.topics} and len(full.topics) > len(ours.topics)
+    for topic, df in ours.topics.items():
+        if topic == "/reference/path":
+            assert (df["poses"].iloc[0] == full.topics[topic]["poses"].iloc[0]).all()
+        else:
+            pd.testing.assert_frame_equal(df, full.topics[topic])
+    # a file cut short goes to the log's reader, which recovers its complete chunks
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    recovered = read_report_log(cut)
+    assert not recovered.complete_file and len(recovered.topics["/robot/pose"]) > 0
+
+
+def test_resume_skips_the_complete_and_reruns_the_failed(varied):
+    out, _ = varied
+    done = out / "varied" / NAMES[0]
+    files = [done / n for n in ("metrics.json", "run.mcap", "run.log")]
+    before = {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files}
+    res = sphere_track("paper", "--only", "varied", "--jobs", "2", "--resume", "--out", str(out), SHORT)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files} == before
+    assert _metrics(out / "varied" / NAMES[1])["complete"] is True
+    assert not (out / "varied" / NAMES[1] / "failed.json").exists()
+    s = json.loads((out / "varied" / "sweep.json").read_text())
+    assert s["counts"] == {"total": 4, "done": 1, "skipped": 3, "failed": 0}
+
+
+# --- Ctrl-C ---------------------------------------------------------------------------------
+
+def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path):
+    from sphere_track.log import read_run
+
+    out = tmp_path / "p"
+    proc = subprocess.Popen([EXE, "paper", "--only", "varied", "--jobs", "2", "--out", str(out), "trajectory.t_end=60"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not list(out.glob("varied/*/run.mcap")):
+            time.sleep(0.2)
+        assert list(out.glob("varied/*/run.mcap")), "no run started"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "interrupted: partial runs in" in stderr
+    stopped = [d for d in (out / "varied").iterdir() if (d / "metrics.json").is_file()]
+    assert stopped and all(_metrics(d)["complete"] is False for d in stopped)  # 60 s runs: none got to the end
+    assert all(read_run(d / "run.mcap").complete_file for d in stopped)      # each log closed properly
+    assert len([d for d in (out / "varied").iterdir() if (d / ".hydra").is_dir()]) < 4  # the rest never started
+    s = json.loads((out / "varied" / "sweep.json").read_text())
+    assert s["counts"]["done"] == 0 and s["counts"]["failed"] >= 1
+    assert not (out / "report").exists()
