@@ -179,6 +179,8 @@ def _plan(name: str, extra: list[str], add_planners: list[str] | None = None) ->
         if missing:
             overrides.append(f"terrain={','.join(kept)}")
     given = {o.split("=", 1)[0].lstrip("+~") for o in extra}
+    if add_planners and "planner" in params and "planner" not in given:
+        overrides.append(f"planner={params['planner']}")  # replaces the experiment's list, in its place
     swept = [f"{k}={v}" for k, v in params.items() if k not in given and k != "terrain"]
     if "terrain" in params and "terrain" not in given:
         swept.append(f"terrain={','.join(kept)}")

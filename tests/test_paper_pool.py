@@ -186,3 +186,18 @@ def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path):
     s = json.loads((out / "varied" / "sweep.json").read_text())
     assert s["counts"]["done"] == 0 and s["counts"]["failed"] >= 1
     assert not (out / "report").exists()
+
+
+def test_add_planner_from_a_user_config_dir_runs_in_the_pool(tmp_path: Path):
+    """-cd DIR and --add-planner reach the workers (the search path is rebuilt in each)."""
+    conf = tmp_path / "my_conf" / "planner"
+    conf.mkdir(parents=True)
+    (conf / "my_pursuit.yaml").write_text("_target_: sphere_track.baselines.pure_pursuit.PurePursuit\n"
+                                          "name: my_pursuit\ndt_s: 0.1\nlookahead_s: 1.5\nspeed_gain: 1.0\n")
+    out = tmp_path / "p"
+    res = sphere_track("paper", "-cd", str(tmp_path / "my_conf"), "--add-planner", "my_pursuit", "--only", "varied",
+                       "--jobs", "2", "--out", str(out), SHORT)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert (out / "varied" / "4_my_pursuit_varied_gerono_none_s0" / "metrics.json").is_file()
+    assert json.loads((out / "paper.json").read_text())["runs_reported"] == 5
+    assert "| my_pursuit |" in (out / "report" / "tables" / "table3.md").read_text()
