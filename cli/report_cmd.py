@@ -255,12 +255,15 @@ def paper(
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     pool = None
     stats: dict = {}
+    on_term = signal.getsignal(signal.SIGTERM)
     try:
         if launcher == "pool":
             from sphere_track.cli.pool import WorkerPool
             from sphere_track.cli.pool_jobs import worker_init
             from sphere_track.cli.task import RESUME_ENV
 
+            # SIGTERM (a batch system's stop) means what Ctrl-C does: the runs in flight stop, exit 130
+            signal.signal(signal.SIGTERM, signal.default_int_handler)
             # the workers start (and import) while the parent composes the sweeps
             env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
             pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=worker_init)
@@ -280,6 +283,7 @@ def paper(
     finally:
         if pool is not None:
             pool.close()
+        signal.signal(signal.SIGTERM, on_term)
     total_s = time.perf_counter() - t0
     summary = {"runs_planned": total, "launcher": launcher, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
                "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),

@@ -160,7 +160,8 @@ def test_resume_skips_the_complete_and_reruns_the_failed(varied):
 
 # --- Ctrl-C ---------------------------------------------------------------------------------
 
-def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path, sig):
     from sphere_track.log import read_run
 
     out = tmp_path / "p"
@@ -172,7 +173,7 @@ def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path):
             time.sleep(0.2)
         assert list(out.glob("varied/*/run.mcap")), "no run started"
         time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         _, stderr = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:
