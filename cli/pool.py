@@ -93,7 +93,9 @@ def _worker_main(conn: Connection, env: dict[str, str], log_path: str | None,
         try:
             conn.send(reply)
         except (OSError, ValueError):
-            return
+            return  # the parent is gone
+        except Exception as exc:  # noqa: BLE001 - a result that does not pickle is that task's error
+            conn.send((tid, ERROR, f"result not sent: {_first_line(exc)}", reply[3]))
 
 
 class _Worker:
@@ -146,16 +148,20 @@ class WorkerPool:
 
         while True:
             if not self.interrupted:
-                for w in self.workers:
-                    if w.task is None and queue:
-                        i = queue.pop()
-                        fn, args = tasks[i]
-                        try:
-                            w.conn.send((i, fn, args))
-                        except (OSError, ValueError):
-                            queue.append(i)  # that worker is gone: its sentinel says so below
-                            continue
-                        w.task, w.started = i, time.perf_counter()
+                for k, w in enumerate(self.workers):
+                    if w.task is not None or not queue:
+                        continue
+                    if not w.proc.is_alive():  # died while idle (it had sent its last result)
+                        w.proc.join(timeout=1)
+                        w = self.workers[k] = self._start()
+                    i = queue.pop()
+                    fn, args = tasks[i]
+                    try:
+                        w.conn.send((i, fn, args))
+                    except (OSError, ValueError):
+                        queue.append(i)  # gone between the check and the send: replaced next round
+                        continue
+                    w.task, w.started = i, time.perf_counter()
             busy = [w for w in self.workers if w.task is not None]
             if not busy:
                 break
@@ -174,18 +180,26 @@ class WorkerPool:
                             pass
                 continue
             for w in busy:
+                if w.conn not in ready and w.proc.sentinel not in ready:
+                    continue
+                msg = None
                 if w.conn in ready:
                     try:
-                        tid, status, value, wall = w.conn.recv()
+                        msg = w.conn.recv()
                     except (EOFError, OSError):
-                        continue  # died mid-reply: the sentinel reports it
+                        msg = None  # the pipe closed without a reply: the worker is gone
+                if msg is not None:
+                    tid, status, value, wall = msg
                     w.task = None
                     finish(tid, Outcome(status, value, w.proc.pid or -1, wall))
-                elif w.proc.sentinel in ready and w.task is not None:
-                    w.proc.join(timeout=1)
-                    finish(w.task, Outcome(LOST, f"worker process died (exit code {w.proc.exitcode})",
-                                           w.proc.pid or -1, time.perf_counter() - w.started))
-                    self.workers[self.workers.index(w)] = self._start()
+                    continue
+                # no reply, and the process (or its end of the pipe) is gone: its task is lost
+                w.proc.join(timeout=5)
+                finish(w.task, Outcome(LOST, f"worker process died (exit code {w.proc.exitcode})",
+                                       w.proc.pid or -1, time.perf_counter() - w.started))
+                w.task = None
+                w.conn.close()
+                self.workers[self.workers.index(w)] = self._start()
         for i, o in enumerate(out):
             if o is None:
                 out[i] = Outcome(CANCELLED)

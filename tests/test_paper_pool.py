@@ -47,11 +47,16 @@ def _die(code: int) -> None:
     os._exit(code)
 
 
+def _unpicklable(x: int):
+    return lambda: x
+
+
 def test_pool_runs_many_tasks_per_worker_and_isolates_failures():
     with P.WorkerPool(2) as pool:
-        tasks = [(_pid, (i,)) for i in range(6)] + [(_raise, (7,)), (_die, (3,)), (_pid, (8,))]
+        tasks = [(_pid, (i,)) for i in range(6)] + [(_raise, (7,)), (_die, (3,)), (_pid, (8,)), (_unpicklable, (9,))]
         out = pool.run(tasks)
-        assert [o.status for o in out] == [P.OK] * 6 + [P.ERROR, P.LOST, P.OK]
+        assert [o.status for o in out] == [P.OK] * 6 + [P.ERROR, P.LOST, P.OK, P.ERROR]
+        assert "result not sent" in out[9].value
         assert [o.value[0] for o in out[:6]] == list(range(6))  # results in task order
         assert len({o.value[1] for o in out[:6]}) <= 2           # six tasks, two processes
         assert out[6].value == "ValueError: bad 7"
