@@ -144,7 +144,9 @@ def test_report_reads_only_its_topics_and_the_same_frames(varied, tmp_path: Path
             pd.testing.assert_frame_equal(df, full.topics[topic])
     # a file cut short goes to the log's reader, which recovers its complete chunks
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    # (its footer and summary cut off: the run log's chunks are 256 KiB, so a cut through the
+    # middle of this short run's file may leave no complete chunk to recover)
+    cut.write_bytes(mcap.read_bytes()[:-64])
     recovered = read_report_log(cut)
     assert not recovered.complete_file and len(recovered.topics["/robot/pose"]) > 0
 
