@@ -29,10 +29,10 @@ def _compose(overrides: list[str]) -> dict:
 
 def _paper_wall() -> tuple[Optional[float], str]:
     """Wall seconds of `sphere-track paper --jobs 2` (runs and report) in a scratch dir."""
-    from sphere_track.cli.main import app
+    from sphere_track.cli.main import LAZY_COMMANDS, app
 
     names = {c.name or (c.callback.__name__ if c.callback else "") for c in app.registered_commands}
-    if "paper" not in names:
+    if "paper" not in names | set(LAZY_COMMANDS):
         return None, "`sphere-track paper` does not exist in this checkout"
     with tempfile.TemporaryDirectory(prefix="sphere_track_bench_paper_") as tmp:
         cmd = [sys.executable, "-m", "sphere_track.cli.main", "paper", "--jobs", "2", "--out", str(Path(tmp) / "paper")]
