@@ -4,6 +4,7 @@ empty it. Nothing depends on the cache but speed: an emptied cache is rebuilt as
 from __future__ import annotations
 
 import shutil
+from collections import Counter
 
 import typer
 from rich.console import Console
@@ -11,12 +12,12 @@ from rich.console import Console
 out = Console()
 
 
-def _size(n: int) -> str:
-    for unit in ("B", "KB", "MB", "GB"):
-        if n < 1024 or unit == "GB":
+def _size(n: float) -> str:
+    for unit in ("B", "KB", "MB"):
+        if n < 1024:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1024
-    return f"{n} B"
+    return f"{n:.1f} GB"
 
 
 def cache(
@@ -33,9 +34,7 @@ def cache(
     failed = [p for p in files if p.suffix == ".failed"]
     total = sum(p.stat().st_size for p in files)
     out.print(f"cache: {root} ({len(files)} files, {_size(total)}; $SPHERE_TRACK_CACHE moves it)", highlight=False)
-    kinds: dict[str, int] = {}
-    for p in libraries:
-        kinds[p.stem.rsplit("-", 1)[0]] = kinds.get(p.stem.rsplit("-", 1)[0], 0) + 1
+    kinds = Counter(p.stem.rsplit("-", 1)[0] for p in libraries)  # <name>-<key>.so
     for kind, n in sorted(kinds.items()):
         out.print(f"  {kind}: {n} compiled librar{'y' if n == 1 else 'ies'}", highlight=False)
     if building:

@@ -126,6 +126,18 @@ def _warn_once(reason: str, what: str) -> None:
                       RuntimeWarning, stacklevel=3)
 
 
+def _require_compiler(cc: str | None) -> str:
+    cc = cc or compiler()
+    if cc is None:
+        raise CompileError("no C compiler found (set $CC, or install gcc)")
+    return cc
+
+
+def _compile_argv(cc: str, src: Path, out: Path) -> list[str]:
+    """The one compiler command line, for the foreground and the background build alike."""
+    return [cc, *FLAGS, str(src), "-o", str(out), "-lm"]
+
+
 def policy() -> str:
     value = os.environ.get(POLICY_ENV, "background").strip().lower() or "background"
     if value not in POLICIES:
@@ -156,9 +168,7 @@ def compile_in_background(
     import shlex
 
     so = library_path(name, key)
-    cc = cc or compiler()
-    if cc is None:
-        raise CompileError("no C compiler found (set $CC, or install gcc)")
+    cc = _require_compiler(cc)
     failed = so.with_suffix(".failed")
     if failed.is_file():
         first = (failed.read_text(errors="replace").strip().splitlines() or ["(no output)"])[0]
@@ -186,7 +196,7 @@ def compile_in_background(
         raise
     tmp = work / so.name
     q = shlex.quote
-    script = (f"if {q(cc)} {' '.join(FLAGS)} {q(str(src))} -o {q(str(tmp))} -lm 2> {q(str(failed) + '.tmp')}; "
+    script = (f"if {shlex.join(_compile_argv(cc, src, tmp))} 2> {q(str(failed) + '.tmp')}; "
               f"then mv -f {q(str(tmp))} {q(str(so))}; rm -f {q(str(failed) + '.tmp')}; "
               f"else mv -f {q(str(failed) + '.tmp')} {q(str(failed))}; rm -f {q(str(tmp))}; fi; "
               f"rm -rf {q(str(work))}; rm -f {q(str(marker))}")
@@ -205,14 +215,10 @@ def build_library(
 ) -> Path:
     """The compiled library of ``generate()`` for this key: from the cache, or generated, patched
     (``patch(source) -> source``), compiled and cached now. Raises CompileError."""
-    import casadi as ca
-
     so = library_path(name, key)
     if so.is_file():
         return so
-    cc = cc or compiler()
-    if cc is None:
-        raise CompileError("no C compiler found (set $CC, or install gcc)")
+    cc = _require_compiler(cc)
     with _locked(so.with_suffix(".lock")):
         if so.is_file():  # another process compiled it while this one waited
             return so
@@ -222,8 +228,7 @@ def build_library(
             c_file = Path(tmp) / f"{name}.c"
             _write_source(c_file, generate, patch)
             out = Path(tmp) / so.name
-            proc = subprocess.run([cc, *FLAGS, str(c_file), "-o", str(out), "-lm"],
-                                  capture_output=True, text=True)
+            proc = subprocess.run(_compile_argv(cc, c_file, out), capture_output=True, text=True)
             if proc.returncode != 0:
                 first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
                 raise CompileError(f"{Path(cc).name} failed on {name}: {first}")

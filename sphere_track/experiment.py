@@ -152,22 +152,18 @@ class _Scene:
         log.scene(TOPIC_TERRAIN_SCENE, t, self.ground)
 
 
-def _log_sample(log, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_region: str | None,
-                R: float) -> None:
-    """One control tick: six topics from one buffered row (``sphere_track.log.loop_topics``)."""
-    from sphere_track.log.loop_topics import tick_table
-
+def _log_sample(log, table, obs: Observation, ref: np.ndarray, tau: np.ndarray, last_region: str | None) -> None:
+    """One control tick: six topics from one buffered row of ``table``
+    (``sphere_track.log.loop_topics.tick_table``)."""
     if obs.region != last_region:  # region changes matter (varied terrain); log only the changes
         log.scalars("/terrain/region", obs.t_s, {"region": obs.region})
-    log.row(tick_table(R), obs.t_s, obs.x, ref, obs.q, obs.qdot, tau, obs.u[:1])
+    log.row(table, obs.t_s, obs.x, ref, obs.q, obs.qdot, tau, obs.u[:1])
 
 
-def _log_plan(log, obs: Observation, out: PlannerOutput, du_true: np.ndarray, step_ms: float) -> None:
-    """One planner step: four topics from one buffered row."""
-    from sphere_track.log.loop_topics import plan_table
-
+def _log_plan(log, table, obs: Observation, out: PlannerOutput, du_true: np.ndarray, step_ms: float) -> None:
+    """One planner step: four topics from one buffered row of ``table`` (``loop_topics.plan_table``)."""
     s = out.solver
-    log.row(plan_table(), obs.t_s, out.command, out.du_hat, out.Gamma, out.zeta_bar, du_true,
+    log.row(table, obs.t_s, out.command, out.du_hat, out.Gamma, out.zeta_bar, du_true,
             (s.success, s.iterations, s.solve_ms, step_ms, s.clf_slack, out.fallback),
             texts=(s.status,), arrays=(out.prediction,))
 
@@ -234,6 +230,11 @@ class ClosedLoop:
         self.obs: Observation | None = None
         self.shapes: _Scene | None = None
         self.wall0 = time.perf_counter()  # realtime pacing counts from reset()
+        self._tables = None  # (tick, plan) row layouts of the log, looked up once per run
+        if not isinstance(self.log, _NullLog):
+            from sphere_track.log.loop_topics import plan_table, tick_table
+
+            self._tables = (tick_table(c.robot.R), plan_table())
 
     @property
     def done(self) -> bool:
@@ -265,11 +266,14 @@ class ClosedLoop:
         rec.plan(obs.t_s, out, step_ms)
         if self.k % SCENE_PERIOD_STEPS == 0 and self.shapes is not None:
             self.shapes.log(log, obs.t_s)
-        _log_plan(log, obs, out, du_true, step_ms)
+        tables = self._tables
+        if tables is not None:
+            _log_plan(log, tables[1], obs, out, du_true, step_ms)
         for _ in range(self.n_sub):                         # HSMC + HTSMC, 50 Hz
             tau = c.controllers.torque(obs.q, obs.qdot, command)
             ref = c.trajectory.x_ref(obs.t_s)
-            _log_sample(log, obs, ref, tau, rec.region[-1] if rec.region else None, c.robot.R)
+            if tables is not None:
+                _log_sample(log, tables[0], obs, ref, tau, rec.region[-1] if rec.region else None)
             rec.sample(obs, ref, tau, out, du_true)
             obs = c.backend.apply(tau, c.control_dt_s)      # plant (or robot) over 20 ms
             if c.realtime:

@@ -37,6 +37,28 @@ def sphere_track(*args: str, timeout: float = 240.0, cwd: Path | None = None, en
                           env=env or ENV, cwd=cwd)
 
 
+def interrupt_once_started(args: list[str], started, sig, *, start_timeout: float = 120.0,
+                           settle_s: float = 0.5, exit_timeout: float = 90.0) -> tuple[int, str]:
+    """Run the console script with ``args``, wait until ``started()`` holds (e.g. a run.mcap
+    exists), let it run ``settle_s`` more, send ``sig`` and wait for it to exit: (exit code,
+    stderr). The process is killed if anything goes wrong, so a test never leaves it behind."""
+    import time
+
+    proc = subprocess.Popen([EXE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        deadline = time.monotonic() + start_timeout
+        while not started() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert started(), "the command never got going"
+        time.sleep(settle_s)
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=exit_timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc.returncode, stderr
+
+
 @pytest.fixture
 def nothing_heavy(monkeypatch):
     """Fail the test if an NLP, the Euler–Lagrange model, a plant or a run's components get built."""

@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import time
 
 import pytest
-from conftest import ENV, EXE, sphere_track
+from conftest import interrupt_once_started, sphere_track
 
 def test_help_lists_commands_and_groups():
     top = sphere_track("--help")
@@ -62,20 +60,9 @@ def test_bad_input_from_the_installed_script_exits_2():
 def test_ctrl_c_stops_cleanly_with_incomplete_metrics(tmp_path, sig):
     run_dir = tmp_path / "int"
     # Gerono's 100 s take a few seconds of wall time: long enough to be stopped part way.
-    proc = subprocess.Popen([EXE, "run", "planner=mpc", "trajectory=gerono", f"hydra.run.dir={run_dir}"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
-    try:
-        deadline = time.monotonic() + 120
-        while not (run_dir / "run.mcap").exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert (run_dir / "run.mcap").exists(), "the run never started"
-        time.sleep(0.5)
-        proc.send_signal(sig)
-        _, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, stderr
+    code, stderr = interrupt_once_started(["run", "planner=mpc", "trajectory=gerono", f"hydra.run.dir={run_dir}"],
+                                          (run_dir / "run.mcap").exists, sig, exit_timeout=60)
+    assert code == 130, stderr
     m = json.loads((run_dir / "metrics.json").read_text())
     assert m["complete"] is False
     assert 0 < m["sim_time_s"] < 100.0

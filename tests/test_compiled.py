@@ -349,7 +349,7 @@ def test_a_changed_robot_parameter_makes_a_new_library_and_keeps_the_old(fresh_c
     np.testing.assert_array_equal(torque_of(again), torque_of(a))
 
 
-def test_a_corrupt_library_in_the_cache_is_rebuilt_or_falls_back_cleanly(fresh_cache):
+def test_a_corrupt_library_falls_back_once_is_removed_and_the_next_build_compiles_it_again(fresh_cache):
     from sphere_track.control import make_bottom_controllers
 
     robot, cfg = robot_and_controller_cfg()
@@ -359,12 +359,16 @@ def test_a_corrupt_library_in_the_cache_is_rebuilt_or_falls_back_cleanly(fresh_c
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         controllers = make_bottom_controllers(robot, cfg)
-    if controllers._fn.class_name() == "External":  # rebuilt: a real library again, no warning needed
-        assert so.read_bytes()[:4] == b"\x7fELF"
-    else:  # fell back: said so once, naming the library's trouble
-        found = runtime_warnings(caught)
-        assert len(found) == 1 and "bottom_controllers" in found[0], found
+    # this build falls back, says so once naming the library, and drops it ...
+    found = runtime_warnings(caught)
+    assert controllers._fn.class_name() != "External"
+    assert len(found) == 1 and so.name in found[0] and "removed" in found[0], found
+    assert not so.exists()
     np.testing.assert_allclose(torque_of(controllers), good, rtol=0, atol=1e-12)
+    # ... so the next one compiles a real library again
+    again = make_bottom_controllers(robot, cfg)
+    assert again._fn.class_name() == "External" and so.read_bytes()[:4] == b"\x7fELF"
+    np.testing.assert_allclose(torque_of(again), good, rtol=0, atol=1e-12)
 
 
 # --- 4. two processes, one key -----------------------------------------------------------------

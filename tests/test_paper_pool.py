@@ -8,8 +8,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -17,8 +15,9 @@ import yaml
 
 from sphere_track.cli import pool as P
 
-EXE = str(Path(sys.executable).with_name("sphere-track"))
-ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
+from conftest import ENV, interrupt_once_started
+from conftest import sphere_track as _sphere_track
+
 SHORT = "trajectory.t_end=2"
 NAMES = ["0_mpc_varied_gerono_none_s0", "1_anmpc_small_varied_gerono_none_s0",
          "2_anmpc_large_varied_gerono_none_s0", "3_vanmpc_varied_gerono_none_s0"]
@@ -26,7 +25,7 @@ PLUGIN = Path(__file__).resolve().parent / "plugins" / "fault"
 
 
 def sphere_track(*args: str, env: dict | None = None, timeout: float = 400.0) -> subprocess.CompletedProcess:
-    return subprocess.run([EXE, *args], capture_output=True, text=True, timeout=timeout, env=env or ENV)
+    return _sphere_track(*args, env=env, timeout=timeout)  # paper runs: a longer bound than conftest's
 
 
 def _metrics(run_dir: Path) -> dict:
@@ -172,20 +171,10 @@ def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path, sig):
     from sphere_track.log import read_run
 
     out = tmp_path / "p"
-    proc = subprocess.Popen([EXE, "paper", "--only", "varied", "--jobs", "2", "--out", str(out), "trajectory.t_end=60"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline and not list(out.glob("varied/*/run.mcap")):
-            time.sleep(0.2)
-        assert list(out.glob("varied/*/run.mcap")), "no run started"
-        time.sleep(1.0)
-        proc.send_signal(sig)
-        _, stderr = proc.communicate(timeout=90)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, stderr[-2000:]
+    code, stderr = interrupt_once_started(
+        ["paper", "--only", "varied", "--jobs", "2", "--out", str(out), "trajectory.t_end=60"],
+        lambda: bool(list(out.glob("varied/*/run.mcap"))), sig, settle_s=1.0)
+    assert code == 130, stderr[-2000:]
     assert "interrupted: partial runs in" in stderr
     stopped = [d for d in (out / "varied").iterdir() if (d / "metrics.json").is_file()]
     assert stopped and all(_metrics(d)["complete"] is False for d in stopped)  # 60 s runs: none got to the end

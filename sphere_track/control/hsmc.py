@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
 from sphere_track.model.dynamics import EulerLagrangeModel, nominal_model
 from sphere_track.model.params import RobotParams
@@ -76,8 +75,6 @@ class HSMC:
         self.tau_max = float(tau_max)
         self.R = self.params.R
         self._alpha_star: ca.Function | None = None
-        self._torque_fn: ca.Function | None = None
-        self._alpha_star_last = (float("nan"), 0.0)  # v_d is held for 5 ticks: remember the last
 
     @property
     def model(self) -> EulerLagrangeModel:
@@ -85,31 +82,26 @@ class HSMC:
             self._model = nominal_model(self.params)
         return self._model
 
-    def alpha_star(self, v_d: float) -> float:
-        """Pendulum pitch (rad) that balances the nominal dissipation at speed v_d."""
-        v_last, alpha = self._alpha_star_last
-        if v_d != v_last:
-            if self._alpha_star is None:
-                self._alpha_star = _alpha_star_function(self.model)
-            alpha = float(self._alpha_star(v_d))
-            self._alpha_star_last = (v_d, alpha)
-        return alpha
+    def alpha_star(self, v_d):
+        """Pendulum pitch (rad) that balances the nominal dissipation at speed v_d (a number or a
+        CasADi symbol)."""
+        if self._alpha_star is None:
+            self._alpha_star = _alpha_star_function(self.model)
+        return self._alpha_star(v_d)
 
-    def sliding_variable(self, q: np.ndarray, qdot: np.ndarray, v_d: float) -> float:
+    def sliding_variable(self, q, qdot, v_d):
+        """S = s_α − λ_v s_v (numbers or CasADi symbols)."""
         g = self.gains
-        s_v = float(np.clip(self.R * qdot[0] - v_d, -g.error_limit, g.error_limit))
+        s_v = ca.fmin(ca.fmax(self.R * qdot[0] - v_d, -g.error_limit), g.error_limit)
         s_alpha = qdot[1] + g.c_alpha * (q[1] - self.alpha_star(v_d))
-        return float(s_alpha - g.lambda_v * s_v)
+        return s_alpha - g.lambda_v * s_v
 
     def law(self, q, qdot, v_d, a, B):
         """τ_v of the control law above as a CasADi expression of q, q̇, v_d and the affine form
         (a, B) (symbols or numbers): the one definition the numeric and compiled paths evaluate."""
-        if self._alpha_star is None:
-            self._alpha_star = _alpha_star_function(self.model)
         g = self.gains
         e = self.R * qdot[0] - v_d
-        s_v = ca.fmin(ca.fmax(e, -g.error_limit), g.error_limit)
-        S = qdot[1] + g.c_alpha * (q[1] - self._alpha_star(v_d)) - g.lambda_v * s_v
+        S = self.sliding_variable(q, qdot, v_d)
         # While the error is clipped, s_v is constant and drops out of Ṡ.
         w = ca.if_else(ca.fabs(e) < g.error_limit, g.lambda_v * self.R, 0.0)
         f_S = a[1] + g.c_alpha * qdot[1] - w * a[0]
@@ -117,22 +109,10 @@ class HSMC:
         tau = (-f_S - g.k * S - g.eta * sat(S / g.boundary_layer)) / b_S
         return ca.fmin(ca.fmax(tau, -self.tau_max), self.tau_max)
 
-    def torque_v(self, q: np.ndarray, qdot: np.ndarray, v_d: float) -> float:
-        if self._torque_fn is None:
-            self._torque_fn = _law_function(self, 1)
-        return float(self._torque_fn(np.asarray(q, dtype=float), np.asarray(qdot, dtype=float), float(v_d)))
-
 
 def sat(x):
     """sat(x) = clip(x, −1, 1), as a CasADi expression (or a number)."""
     return ca.fmin(1.0, ca.fmax(-1.0, x))
-
-
-def _law_function(controller, channel: int) -> ca.Function:
-    """(q, q̇, command_i) -> τ_i of one controller's ``law``, with the model's affine form inside."""
-    q, qdot, cmd = ca.SX.sym("q", 4), ca.SX.sym("qdot", 4), ca.SX.sym("cmd")
-    a, B = controller.model.affine_fn(q, qdot)
-    return ca.Function(f"law_{channel}", [q, qdot, cmd], [controller.law(q, qdot, cmd, a, B)])
 
 
 def _alpha_star_function(model: EulerLagrangeModel) -> ca.Function:

@@ -5,11 +5,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 
 import casadi as ca
 
-from sphere_track.control.hsmc import _law_function, sat
+from sphere_track.control.hsmc import sat
 from sphere_track.model.dynamics import EulerLagrangeModel, nominal_model
 from sphere_track.model.params import RobotParams
 
@@ -76,30 +75,32 @@ class HTSMC:
         self.gains = gains
         self.tau_max = float(tau_max)
         self.beta_limit = float(beta_max) - gains.beta_margin
-        self._torque_fn: ca.Function | None = None
         p = self.params
         self._lateral_ratio = p.frame_mass * p.frame_com_offset / (p.pendulum_mass * p.pendulum_com_offset)
         # The largest lean the roll joint can hold at rest: the balance of beta_ref solved for q_r.
         b = self.beta_limit
         self.lean_limit = float(math.atan2(math.sin(b), self._lateral_ratio + math.cos(b)))
 
-    def reachable(self, q_rd: float) -> float:
+    # The pieces of the law below, written in CasADi operations so that each works on numbers
+    # (checks, tests) and on the symbols the law is built from alike.
+
+    def reachable(self, q_rd):
         """q_rd clipped to ±lean_limit: an unreachable command would keep s_r from vanishing and
         drive β past its reference into the joint stop; the nearest reachable lean is held instead."""
-        return float(np.clip(q_rd, -self.lean_limit, self.lean_limit))
+        return ca.fmin(ca.fmax(q_rd, -self.lean_limit), self.lean_limit)
 
-    def beta_ref(self, q_rd: float) -> float:
+    def beta_ref(self, q_rd):
         """Roll-joint angle (rad) that holds the lean q_rd at rest, kept inside the joint limit."""
-        s = max(-1.0, min(1.0, self._lateral_ratio * math.sin(q_rd)))
-        beta = -q_rd - math.asin(s)
-        return float(np.clip(beta, -self.beta_limit, self.beta_limit))
+        s = ca.fmin(1.0, ca.fmax(-1.0, self._lateral_ratio * ca.sin(q_rd)))
+        return ca.fmin(ca.fmax(-q_rd - ca.asin(s), -self.beta_limit), self.beta_limit)
 
-    def sliding_variable(self, q: np.ndarray, qdot: np.ndarray, q_rd: float) -> float:
+    def sliding_variable(self, q, qdot, q_rd):
+        """S = s_β − μ s_r for the reachable part of q_rd."""
         g = self.gains
         q_rd = self.reachable(q_rd)
         s_r = qdot[2] + g.c_r * (q[2] - q_rd)
         s_beta = qdot[3] + g.c_beta * (q[3] - self.beta_ref(q_rd))
-        return float(s_beta - g.mu * s_r)
+        return s_beta - g.mu * s_r
 
     @property
     def model(self) -> EulerLagrangeModel:
@@ -109,21 +110,11 @@ class HTSMC:
 
     def law(self, q, qdot, q_rd, a, B):
         """τ_r of the control law above as a CasADi expression of q, q̇, q_rd and the affine form
-        (a, B): the one definition the numeric and compiled paths evaluate (reachable, beta_ref
-        and sliding_variable are its numeric pieces, for checks)."""
+        (a, B): the one definition the numeric and compiled paths evaluate."""
         g = self.gains
-        q_rd = ca.fmin(ca.fmax(q_rd, -self.lean_limit), self.lean_limit)  # reachable()
-        s = ca.fmin(1.0, ca.fmax(-1.0, self._lateral_ratio * ca.sin(q_rd)))
-        beta_ref = ca.fmin(ca.fmax(-q_rd - ca.asin(s), -self.beta_limit), self.beta_limit)  # beta_ref()
-        s_r = qdot[2] + g.c_r * (q[2] - q_rd)
-        S = qdot[3] + g.c_beta * (q[3] - beta_ref) - g.mu * s_r
+        S = self.sliding_variable(q, qdot, q_rd)
         f_S = a[3] + g.c_beta * qdot[3] - g.mu * (a[2] + g.c_r * qdot[2])
         b_S = B[3, 1] - g.mu * B[2, 1]
         reach = g.k1 * S + g.k2 * ca.fabs(S) ** g.rho * sat(S / g.boundary_layer)
         tau = (-f_S - reach) / b_S
         return ca.fmin(ca.fmax(tau, -self.tau_max), self.tau_max)
-
-    def torque_r(self, q: np.ndarray, qdot: np.ndarray, q_rd: float) -> float:
-        if self._torque_fn is None:
-            self._torque_fn = _law_function(self, 2)
-        return float(self._torque_fn(np.asarray(q, dtype=float), np.asarray(qdot, dtype=float), float(q_rd)))
