@@ -11,6 +11,7 @@ lag along the heading, so the robot catches up with a time-parametrised referenc
 import numpy as np
 
 from sphere_track.interfaces import PlannerOutput, SolverStats
+from sphere_track.model.kinematics import f_hat
 
 SOLVED = SolverStats(status="closed_form", success=True)  # no solver that could fail
 
@@ -43,7 +44,5 @@ class PurePursuit:
         """The poses the command would give over the horizon by eq. 2 (for the log's plot)."""
         out = [np.asarray(x, dtype=float)]
         for _ in range(self.horizon):
-            X, Y, phi = out[-1]
-            out.append(out[-1] + self.dt_s * np.array(
-                [u[0] * np.cos(phi), u[0] * np.sin(phi), u[0] * np.tan(u[1]) / self.R]))
+            out.append(out[-1] + self.dt_s * f_hat(out[-1], u, self.R))
         return np.array(out)
