@@ -26,7 +26,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 import pandas as pd
@@ -117,7 +117,8 @@ def _decode(message: Message) -> dict[str, Any]:
 class _Collector:
     """Accumulates rows per topic and metadata from either read path."""
 
-    def __init__(self) -> None:
+    def __init__(self, topics: Iterable[str] | None = None) -> None:
+        self.topics = None if topics is None else set(topics)  # None: every topic
         self.rows: dict[str, list[dict[str, Any]]] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.epoch_ns = 0
@@ -126,6 +127,8 @@ class _Collector:
     def message(self, schema: Schema | None, channel: Channel, message: Message) -> None:
         if channel.message_encoding != sc.MESSAGE_ENCODING:
             return  # not ours; skip rather than fail the whole run
+        if self.topics is not None and channel.topic not in self.topics:
+            return
         row: dict[str, Any] = {"t_ns": message.log_time}  # made relative once the clock is known
         row.update(_row(schema.name if schema else "", _decode(message)))
         self.rows.setdefault(channel.topic, []).append(row)
@@ -150,15 +153,16 @@ class _Collector:
                       epoch_ns=self.epoch_ns)
 
 
-def _read_indexed(path: Path) -> RunLog:
+def _read_indexed(path: Path, topics: Iterable[str] | None) -> RunLog:
     """Fast path for files closed properly: uses the summary and chunk indexes."""
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()  # raises on a missing/garbled footer
         if summary is None:
             raise ValueError("no summary")
-        col = _Collector()
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
+        col = _Collector(topics)
+        wanted = None if topics is None else list(topics)
+        for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
             col.message(schema, channel, message)
         for record in reader.iter_metadata():
             col.meta(record)
@@ -183,8 +187,8 @@ def _records_until_error(f: Any) -> Iterator[Any]:
         yield record
 
 
-def _read_linear(path: Path) -> RunLog:
-    col = _Collector()
+def _read_linear(path: Path, topics: Iterable[str] | None) -> RunLog:
+    col = _Collector(topics)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     with open(path, "rb") as f:
@@ -205,15 +209,17 @@ def _read_linear(path: Path) -> RunLog:
     return col.result(complete=False)
 
 
-def read_run(path: Path | str) -> RunLog:
-    """Read a run log; recovers the complete chunks of a file that was cut short."""
+def read_run(path: Path | str, topics: Iterable[str] | None = None) -> RunLog:
+    """Read a run log; recovers the complete chunks of a file that was cut short. ``topics``:
+    decode only these (every metadata record is read either way); their frames are the ones a
+    full read gives."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(path)
     try:
-        return _read_indexed(path)
+        return _read_indexed(path, topics)
     except Exception:  # noqa: BLE001 - any failure here means "not a complete file"
-        return _read_linear(path)
+        return _read_linear(path, topics)
 
 
 def explode_poses(df: pd.DataFrame) -> pd.DataFrame:
