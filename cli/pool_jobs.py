@@ -22,7 +22,6 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-TASK_NAME = "main"  # hydra.job.name as hydra.main gives it for cli/main.py (recorded in .hydra/hydra.yaml)
 
 
 @dataclass
@@ -39,37 +38,19 @@ class SweepSpec:
     config_name: str = "config"
 
 
-def _search_path(config_dirs: tuple[str, ...]):
-    """Hydra's search path for the packaged configs plus ``-cd`` dirs, as hydra.main builds it."""
-    import os
-
-    from hydra._internal.utils import create_config_search_path
-    from hydra.core.config_search_path import SearchPathQuery
-
-    from sphere_track.compose import PRIMARY_CONFIG
-
-    sp = create_config_search_path(PRIMARY_CONFIG)
-    for d in config_dirs:
-        sp.prepend(provider="command-line", path=f"file://{os.path.abspath(d)}",
-                   anchor=SearchPathQuery(provider="schema"))
-    return sp
-
-
 _HYDRA: dict[tuple[str, ...], object] = {}  # per process: one Hydra instance per search path
 
 
 def hydra_instance(config_dirs: tuple[str, ...] = ()):
     """This process's Hydra for these config dirs, made once (GlobalHydra points at it)."""
-    from hydra._internal.hydra import Hydra
     from hydra.core.global_hydra import GlobalHydra
 
-    from hydra import version
+    from sphere_track.compose import run_hydra
 
-    version.setbase("1.3")  # as hydra.main(version_base="1.3") in cli/main.py
     h = _HYDRA.get(config_dirs)
     if h is None or not GlobalHydra.instance().is_initialized() or GlobalHydra.instance().hydra is not h:
         GlobalHydra.instance().clear()
-        h = Hydra.create_main_hydra2(task_name=TASK_NAME, config_search_path=_search_path(config_dirs))
+        h = run_hydra(config_dirs)
         _HYDRA[config_dirs] = h
     return h
 

@@ -242,15 +242,22 @@ def _hydra_compose(h: HydraArgs, overrides: list[str], with_hydra: bool) -> Dict
 RUN_TASK_NAME = "main"
 
 
-def run_hydra():
+def run_hydra(config_dirs: tuple[str, ...] = ()):
     """A Hydra instance set up as hydra.main sets one up for the CLI (the packaged configs on the
-    search path, the search-path plugins, Hydra's resolvers); it becomes the global Hydra."""
+    search path, then ``-cd`` dirs in front of them as the command line puts them, the
+    search-path plugins, Hydra's resolvers); it becomes the global Hydra."""
+    import os
+
     from hydra import version
     from hydra._internal.hydra import Hydra
     from hydra._internal.utils import create_automatic_config_search_path
+    from hydra.core.config_search_path import SearchPathQuery
 
     version.setbase("1.3")  # hydra.main(version_base="1.3")
     search = create_automatic_config_search_path(None, None, PRIMARY_CONFIG)
+    for d in config_dirs:
+        search.prepend(provider="command-line", path=f"file://{os.path.abspath(d)}",
+                       anchor=SearchPathQuery(provider="schema"))
     return Hydra.create_main_hydra2(task_name=RUN_TASK_NAME, config_search_path=search)
 
 
