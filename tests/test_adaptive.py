@@ -137,5 +137,5 @@ def test_adaptive_state_survives_a_nonfinite_measurement():
     out = planner.step(bad, 1)
     assert out.clipped > 0
     assert np.all(np.isfinite(planner.W_hat)) and np.all(np.isfinite(out.du_hat))
-    assert np.all(np.isfinite(out.command)) and np.all(np.isfinite(planner.normaliser.scale))
+    assert np.all(np.isfinite(out.command)) and np.all(np.isfinite(planner.normaliser_scale))
     assert out.prediction.shape == (planner._rh.N + 1, 3) and out.Gamma.shape == (2,)

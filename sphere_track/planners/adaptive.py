@@ -1,8 +1,10 @@
 """Adaptive instruction planners AN-MPC (Algorithm 1) and VAN-MPC (Algorithm 2).
 
-Math (pure functions): composite error E_c, the adaptive law (eq. 25–26), the CLF constraint
-function H_clf (eq. 27), the ζ replay buffer (eq. 29) and the variable step size (eq. 30).
-The planner classes wire them around the shared tracking NLP of ``mpc.py``.
+Math (pure functions, each written once for numbers and for CasADi symbols): composite error
+E_c, the adaptive law (eq. 25–26), the CLF constraint function H_clf (eq. 27), the ζ replay
+buffer (eq. 29) and the variable step size (eq. 30). ``adaptive_law.py`` composes them into one
+CasADi function per planner (the whole adaptation of a step); the planner classes wire it around
+the shared tracking NLP of ``mpc.py``.
 """
 
 from __future__ import annotations
@@ -16,12 +18,15 @@ import numpy as np
 from sphere_track.interfaces import Observation, PlannerOutput
 from sphere_track.model.kinematics import f_adaptive, f_hat_u
 from sphere_track.planners import rbfnn
+from sphere_track.planners.adaptive_law import AdaptiveLaw
 from sphere_track.planners.mpc import ClfTerms, MPCSettings, RecedingHorizon, TrackingNLP
 from sphere_track.trajectories import Trajectory
 
 
 def composite_error(E_e: np.ndarray, E_r: np.ndarray, gamma: float) -> np.ndarray:
     """E_c = γ E_e + (1 − γ) E_r, 0.5 < γ < 1 (Section III.B)."""
+    if rbfnn.symbolic(E_e, E_r):
+        return gamma * E_e + (1.0 - gamma) * E_r
     return gamma * np.asarray(E_e, dtype=float) + (1.0 - gamma) * np.asarray(E_r, dtype=float)
 
 
@@ -31,6 +36,9 @@ def weight_rate(E_c: np.ndarray, F_u: np.ndarray, h: np.ndarray, Gamma: np.ndarr
     E_cᵀ F_u [h_1; 0]ᵀ only sees the first column of F_u for W_1 and the second for W_2, which
     is what this column-wise product computes.
     """
+    if rbfnn.symbolic(E_c, F_u, h, Gamma):
+        proj = ca.mtimes(ca.reshape(E_c, 1, 3), F_u)  # (1, 2)
+        return -ca.mtimes(h.T, ca.diag(Gamma * proj.T))
     proj = np.asarray(E_c, dtype=float) @ np.asarray(F_u, dtype=float)  # (2,): E_cᵀ f̂ᵤ′[:, j]
     return -(np.asarray(Gamma, dtype=float) * proj)[None, :] * np.asarray(h, dtype=float).T
 
@@ -42,6 +50,13 @@ def integrate_weights(
 
     Returns the new weights and the number of clip events (entries clipped, or the whole step
     dropped because Ŵ̇ was not finite)."""
+    if rbfnn.symbolic(W_hat, W_dot):
+        finite = ca.fabs(W_dot) < ca.inf
+        bad = ca.sum1(ca.sum2(1 - finite))
+        W_new = W_hat + ca.if_else(finite, W_dot, 0.0) * dt_s
+        clipped = ca.sum1(ca.sum2(ca.fabs(W_new) > W_clip))
+        W_new = ca.fmin(ca.fmax(W_new, -W_clip), W_clip)
+        return ca.if_else(bad > 0, W_hat, W_new), ca.if_else(bad > 0, bad, clipped)
     if not np.isfinite(W_dot).all():
         return W_hat, int(np.sum(~np.isfinite(W_dot)))
     W_new = W_hat + W_dot * dt_s
@@ -87,6 +102,17 @@ def project_with_anti_windup(
     wind up while the bound holds it, and starts back the moment the error turns. Δû itself is
     clipped to the set (Γ of VAN-MPC changes Δû without a weight update). Returns (Ŵ, Δû, the
     number of channels held)."""
+    if rbfnn.symbolic(W_old, W_new, h, Gamma):
+        new, old = rbfnn.du_hat(h, W_new, Gamma), rbfnn.du_hat(h, W_old, Gamma)
+        cols, held = [], 0
+        for i in range(2):
+            outward = ca.logic_or(ca.logic_and(new[i] > hi[i], new[i] > old[i]),
+                                  ca.logic_and(new[i] < lo[i], new[i] < old[i]))
+            cols.append(ca.if_else(outward, W_old[:, i], W_new[:, i]))
+            held = held + outward
+        W = ca.horzcat(*cols)
+        du = rbfnn.du_hat(h, W, Gamma)
+        return W, ca.fmin(ca.fmax(du, ca.DM(lo)), ca.DM(hi)), held
     W = np.array(W_new, dtype=float, copy=True)
     du_new = rbfnn.du_hat(h, W, Gamma)
     old, new, lo_, hi_ = rbfnn.du_hat(h, W_old, Gamma).tolist(), du_new.tolist(), list(lo), list(hi)
@@ -102,6 +128,9 @@ def project_with_anti_windup(
 
 def variable_step_size(zeta_bar: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Eq. 30: Γ_i = min(a_i ζ̄_i² + b_i, c_i)."""
+    if rbfnn.symbolic(zeta_bar):
+        return ca.fmin(ca.DM(np.asarray(a, dtype=float)) * zeta_bar ** 2 + ca.DM(np.asarray(b, dtype=float)),
+                       ca.DM(np.asarray(c, dtype=float)))
     return np.minimum(np.asarray(a) * np.asarray(zeta_bar) ** 2 + np.asarray(b), np.asarray(c))
 
 
@@ -118,13 +147,11 @@ class ZetaBuffer:
         self._n = 0
 
     def push(self, zeta: np.ndarray) -> np.ndarray:
-        self._ring[self._n % len(self._ring)] = zeta
-        self._n += 1
+        self._ring, self._n = rbfnn.ring_push(self._ring, self._n, zeta)
         return self.mean()
 
     def mean(self) -> np.ndarray:
-        n = min(self._n, len(self._ring))
-        return self._ring[:n].sum(axis=0) / n if n else np.zeros(2)  # np.mean's arithmetic, without its wrapper
+        return rbfnn.ring_mean(self._ring, self._n)
 
 
 @dataclass(frozen=True)
@@ -246,14 +273,9 @@ class AdaptivePlanner:
             clf_key={"H_clf": "eq. 27", "gamma": float(g), "K": [float(k) for k in K]},
         )
         self._rh = RecedingHorizon(nlp, trajectory)
-        self.C = rbfnn.centres(adaptive.m)
-        self.O = rbfnn.metric_diagonals(adaptive.o0, adaptive.o1)
-        if rb.normaliser_window_s > 0:
-            window = max(1, int(round(rb.normaliser_window_s / settings.dt_s)))
-            self.normaliser = rbfnn.WindowedMaxAbsNormaliser(adaptive.norm_floor, window=window)
-        else:
-            self.normaliser = rbfnn.MaxAbsNormaliser(adaptive.norm_floor)
-        self.buffer = ZetaBuffer(adaptive.buffer_length)
+        window = max(1, int(round(rb.normaliser_window_s / settings.dt_s))) if rb.normaliser_window_s > 0 else 0
+        self._law = AdaptiveLaw(adaptive, step_size, R, settings.dt_s, self._du_box, window, self._initial_gamma(),
+                                compiled=settings.solver.compiled)
         self.reset(None)
 
     def _initial_gamma(self) -> np.ndarray:
@@ -264,13 +286,30 @@ class AdaptivePlanner:
 
     def reset(self, obs: Observation | None) -> None:
         self._rh.reset()
-        self.normaliser.reset()
-        self.buffer.reset()
-        self.W_hat = np.zeros((2 * self.a.m + 1, 2))
-        self.Gamma = self._initial_gamma()
-        self.du_hat = np.zeros(2)
-        self.zeta_bar = np.zeros(2)
+        self._law.reset()
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (x_A, X, U)
+
+    # The adaptive state lives in the law's buffer (views, valid until the next step).
+    @property
+    def W_hat(self) -> np.ndarray:
+        return self._law.W_hat
+
+    @property
+    def du_hat(self) -> np.ndarray:
+        return self._law.du_hat
+
+    @property
+    def Gamma(self) -> np.ndarray:
+        return self._law.Gamma
+
+    @property
+    def zeta_bar(self) -> np.ndarray:
+        return self._law.zeta_bar
+
+    @property
+    def normaliser_scale(self) -> np.ndarray:
+        """The MaxAbs scale of eq. 23 the last step used."""
+        return self._law.scale
 
     def step(self, obs: Observation, k: int) -> PlannerOutput:
         x_i = np.asarray(obs.x, dtype=float)
@@ -278,63 +317,39 @@ class AdaptivePlanner:
         clipped = 0
         clf_terms = None
         if self._prev is not None:
+            # 1.–3. of the docstring: one evaluation of the law (adaptive_law.py)
             x_A, X_prev, U_prev = self._prev
-            du_prev = self.du_hat
-            # 1. network input from the last interval (eq. 23) and, for VAN-MPC, Γ (eq. 28–30)
-            before = self.normaliser.clipped
-            chi = self.normaliser(rbfnn.network_input_raw(x_A, x_i, X_prev[1], u_i, U_prev[0], du_prev))
-            clipped += self.normaliser.clipped - before
-            if isinstance(self.step_size, VariableStepSize):
-                zeta = rbfnn.uncertainty_level(chi, self.C, self.O, self.a.m)
-                self.zeta_bar = self.buffer.push(zeta)
-                s = self.step_size
-                self.Gamma = variable_step_size(self.zeta_bar, s.a, s.b, s.c)
-            h = rbfnn.basis(chi, self.C, self.O, self.a.b)
-            # 2. errors and the weight update BEFORE the estimate (Algorithm 1, line 4)
-            x_ref_k = self._rh.reference_at(k, float(x_i[2]))  # heading aligned as the NLP sees it
-            E_e = _pose_error(x_i, X_prev[1])
-            E_r = _pose_error(x_i, x_ref_k)
-            E_c = composite_error(E_e, E_r, self.a.gamma)
-            F_u = f_hat_u(x_i, u_i, self.R)
-            W_dot = weight_rate(E_c, F_u, h, self.Gamma)
-            W_old = self.W_hat
-            self.W_hat, n = integrate_weights(self.W_hat, W_dot, self.dt_s, self.a.W_clip)
-            clipped += n
-            # 3. estimate (projected onto its plausible set, robust option), derivatives for the CLF
-            if self.a.robust.project_du:
-                self.W_hat, du, held = project_with_anti_windup(W_old, self.W_hat, h, self.Gamma, *self._du_box)
-                clipped += held
-            else:
-                du = rbfnn.du_hat(h, self.W_hat, self.Gamma)
-            if np.isfinite(du).all():
-                self.du_hat = du
-            else:
-                clipped += 1
-            xdot_prev = f_adaptive(X_prev[1], U_prev[1 if len(U_prev) > 1 else 0], du_prev, self.R)
             xdot_ref = self._rh.table.xdot_at(k)
+            clipped = self._law.advance(x_A, x_i, X_prev[1], u_i, U_prev[0], U_prev[1 if len(U_prev) > 1 else 0],
+                                        self._rh.reference_at(k, float(x_i[2])), xdot_ref)
+            E_e, E_r, xdot_prev = self._law.clf_inputs()
             clf_terms = ClfTerms(E_e, E_r, xdot_prev, xdot_ref, enabled=self.a.clf)
         # 4. solve
-        X, U, stats, fallback = self._rh.plan(x_i, k, self.du_hat, 0.0, clf_terms)
+        du_hat = self._law.du_hat
+        X, U, stats, fallback = self._rh.plan(x_i, k, du_hat, 0.0, clf_terms)
         if clf_terms is None or not self.a.clf:
             stats.clf_slack = 0.0
         self._prev = (x_i.copy(), X, U)
         command = U[0].copy()
         if self._phys is not None:  # a fallback plan may predate the current box
-            command = np.clip(command, *self._phys)
+            command = np.minimum(np.maximum(command, self._phys[0]), self._phys[1])  # np.clip's result
         return PlannerOutput(
             command=command,
             prediction=X.copy(),
-            du_hat=self.du_hat.copy(),
-            Gamma=np.asarray(self.Gamma, dtype=float).copy(),
-            zeta_bar=np.asarray(self.zeta_bar, dtype=float).copy(),
+            du_hat=du_hat.copy(),
+            Gamma=self._law.Gamma.copy(),
+            zeta_bar=self._law.zeta_bar.copy(),
             solver=stats,
             fallback=fallback,
             clipped=clipped,
         )
 
 
-def _pose_error(x: np.ndarray, x_target: np.ndarray) -> np.ndarray:
+def pose_error(x: np.ndarray, x_target: np.ndarray) -> np.ndarray:
     """x − x_target with the heading component wrapped to (−π, π]."""
+    if rbfnn.symbolic(x, x_target):
+        e = x - x_target
+        return ca.vertcat(e[0], e[1], rbfnn.wrap_angle(e[2]))
     e = np.asarray(x, dtype=float) - np.asarray(x_target, dtype=float)
     e[2] = rbfnn.wrap_angle(e[2])
     return e

@@ -15,6 +15,7 @@ what the artificial module does to a command ([v_d − ξ v_d, q_rd − dq_r]).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable, Mapping
@@ -161,6 +162,7 @@ class TrackingNLP:
         # solver outputs land here (zero-copy path below)
         self._out = {"x": np.zeros(nw), "f": np.zeros(1), "g": np.zeros(n_g),
                      "lam_x": np.zeros(nw), "lam_g": np.zeros(n_g), "lam_p": np.zeros(o)}
+        self._dual_shift = self._shift_maps()
         self._status = None  # the compiled solver's exit status reader (None: interpreted)
         self._solver = self._compiled_solver(clf_key) if s.solver.compiled and s.solver.name == "sqpmethod" else None
         if self._solver is None:
@@ -271,8 +273,10 @@ class TrackingNLP:
 
         With Δu(u) = Δû + [ξ v, 0] that is a box on u: v ∈ [(v_min + Δv̂), (v_max + Δv̂)]/(1 − ξ),
         q_r ∈ [q_min + Δq̂_r, q_max + Δq̂_r] (ξ = 0 gives the paper's 16d)."""
-        scale = np.array([1.0 / (1.0 - xi), 1.0])
-        lo, hi = (self.s.u_min + du_hat) * scale, (self.s.u_max + du_hat) * scale
+        lo, hi = self.s.u_min + du_hat, self.s.u_max + du_hat
+        if xi:  # (a scale of 1 changes nothing: skipped for the planners without ξ)
+            scale = np.array([1.0 / (1.0 - xi), 1.0])
+            lo, hi = lo * scale, hi * scale
         if self._command_box is not None:  # within the physical limits too; never an empty box
             lo = np.minimum(np.maximum(lo, self._command_box[0]), self._command_box[1])
             hi = np.maximum(np.minimum(hi, self._command_box[1]), lo)
@@ -306,7 +310,7 @@ class TrackingNLP:
         self._lbx_U[:] = u_lo
         self._ubx_U[:] = u_hi
         w0[: self._nX] = X_guess.reshape(-1)
-        np.clip(U_guess, u_lo, u_hi, out=self._w0_U)
+        np.minimum(np.maximum(U_guess, u_lo), u_hi, out=self._w0_U)  # np.clip's result (u_lo <= u_hi), without its wrapper
         w0[-1] = 0.0
         t0 = time.perf_counter()
         self._eval()  # reads the arrays above, writes self._out: no conversion, no dict
@@ -357,17 +361,22 @@ class TrackingNLP:
 
     def _shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
         """Next solve's dual guess: stage i takes stage i+1's multipliers, the last stage keeps
-        its own (the same shift the primal guess gets)."""
+        its own (the same shift the primal guess gets); one gather per vector through the index
+        maps of ``_shift_maps``."""
+        ix, ig = self._dual_shift
+        np.take(lam_x, ix, out=self._lam_x0)
+        np.take(lam_g, ig, out=self._lam_g0)
+
+    def _shift_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """Index maps of the dual shift: X stages and the dynamics' rows move up one stage (the
+        last keeps its own), U stages likewise, the slack's and the CLF's entries stay."""
         nX, nU = self._nX, self._nU
-        lx, lg = self._lam_x0, self._lam_g0
-        lx[0 : nX - 3] = lam_x[3:nX]
-        lx[nX - 3 : nX] = lam_x[nX - 3 : nX]
-        lx[nX : nX + nU - 2] = lam_x[nX + 2 : nX + nU]
-        lx[nX + nU - 2 : nX + nU] = lam_x[nX + nU - 2 : nX + nU]
-        lx[-1] = lam_x[-1]
-        lg[0 : nX - 3] = lam_g[3:nX]
-        lg[nX - 3 : nX] = lam_g[nX - 3 : nX]
-        lg[nX:] = lam_g[nX:]
+        ix = np.arange(self._lam_x0.size)
+        ix[0 : nX - 3] = np.arange(3, nX)
+        ix[nX : nX + nU - 2] = np.arange(nX + 2, nX + nU)
+        ig = np.arange(self._lam_g0.size)
+        ig[0 : nX - 3] = np.arange(3, nX)
+        return ix, ig
 
     def predict_one(self, x: np.ndarray, u: np.ndarray, du_hat: np.ndarray, xi: float) -> np.ndarray:
         """x(1|k) from x, u over one interval with the NLP's own integrator (used by fallbacks)."""
@@ -386,8 +395,14 @@ def align_heading(x_ref: np.ndarray, phi: float) -> np.ndarray:
     """Shift the reference heading by a multiple of 2π so it starts within π of the robot's
     continuous heading: the cost then never asks the robot to unwind a full turn."""
     out = np.array(x_ref, dtype=float, copy=True)
-    out[:, 2] += 2.0 * np.pi * np.round((phi - out[0, 2]) / (2.0 * np.pi))
+    out[:, 2] += _turns(phi, float(out[0, 2]))
     return out
+
+
+def _turns(phi: float, heading: float) -> float:
+    """2π·round((φ − heading)/2π): the multiple of 2π that brings ``heading`` within π of φ
+    (Python's round is numpy's, half to even; on floats it skips numpy's per-call cost)."""
+    return 2.0 * math.pi * round((phi - heading) / (2.0 * math.pi))
 
 
 class RecedingHorizon:
@@ -417,7 +432,7 @@ class RecedingHorizon:
     def reference_at(self, k: int, phi: float) -> np.ndarray:
         """x_ref(k) with the heading aligned to φ as in :meth:`references` (its first row)."""
         x = self.table.window(k)[0][0].copy()
-        x[2] += 2.0 * np.pi * np.round((phi - x[2]) / (2.0 * np.pi))
+        x[2] += _turns(phi, float(x[2]))
         return x
 
     def references(self, k: int, phi: float) -> tuple[np.ndarray, np.ndarray]:

@@ -104,8 +104,8 @@ def _qp_options(qpsol: str) -> dict:
 # CasADi generates sqpmethod + qrqp as C (the whole solve in one compiled function), but the
 # generated code keeps no statistics: it returns the last iterate whether the loop ended on
 # convergence, on the iteration cap or on a vanishing step. ``sqp_status_patch`` marks each of
-# those exits (and any QP that did not solve) in three static variables and exports one accessor,
-# so a compiled solve reports what the interpreted one reports in its ``stats()``: success,
+# those exits (and any QP that did not solve) in one exported array of three integers (status,
+# iterations, failed QPs; read in place through ctypes, no call per solve), so a compiled solve reports what the interpreted one reports in its ``stats()``: success,
 # iteration count and the same return status names. Each pattern must match exactly once, or the
 # patch refuses (CompileError) and the planner uses the interpreted solver.
 
@@ -138,9 +138,9 @@ def sqp_status_patch(source: str) -> str:
     # the statics and their accessor just before the solver function (the one holding the main
     # loop), which resets them on entry
     header = (
-        "\nstatic int st_status = 0;\nstatic casadi_int st_iter = 0;\nstatic casadi_int st_qp_failures = 0;\n"
-        f"CASADI_SYMBOL_EXPORT int {STATUS_SYMBOL}(casadi_int* iter, casadi_int* qp_failures) "
-        "{ *iter = st_iter; *qp_failures = st_qp_failures; return st_status; }\n"
+        f"\nCASADI_SYMBOL_EXPORT casadi_int {STATUS_SYMBOL}[3] = {{0, 0, 0}};\n"
+        f"#define st_status {STATUS_SYMBOL}[0]\n#define st_iter {STATUS_SYMBOL}[1]\n"
+        f"#define st_qp_failures {STATUS_SYMBOL}[2]\n"
     )
     return once(r"\n(static int casadi_f\d+\(const casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, "
                 r"casadi_real\* w, int mem\) \{\n  casadi_int iter_count=0, ls_iter=0;\n)",
@@ -148,22 +148,22 @@ def sqp_status_patch(source: str) -> str:
 
 
 class CompiledSqpStatus:
-    """Reads the exit status the patched solver leaves after each call (ctypes on the same library
-    CasADi loaded: one copy of its statics). ``()`` -> (success, iterations, status name)."""
+    """Reads the exit status the patched solver leaves after each call: its exported array seen
+    in place (ctypes on the same library CasADi loaded: one copy of its statics; reading it is a
+    memory read, where a ctypes call cost ~10 µs per solve). ``()`` -> (success, iterations,
+    status name)."""
 
     def __init__(self, library: str) -> None:
         import ctypes
 
+        import numpy as np
+
         self._lib = ctypes.CDLL(library)
-        fn = getattr(self._lib, STATUS_SYMBOL)
-        fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.POINTER(ctypes.c_longlong), ctypes.POINTER(ctypes.c_longlong)]
-        self._fn = fn
-        self._iter, self._qp = ctypes.c_longlong(0), ctypes.c_longlong(0)
-        self._args = (ctypes.byref(self._iter), ctypes.byref(self._qp))
+        cells = (ctypes.c_longlong * 3).in_dll(self._lib, STATUS_SYMBOL)
+        self._cells = np.frombuffer(cells, dtype=np.int64)  # a view: the solver writes, we read
 
     def __call__(self) -> tuple[bool, int, str]:
-        code = self._fn(*self._args)
+        code, iterations, qp_failures = self._cells.tolist()
         # the exit's name as the interpreted solver gives it (a QP that failed leaves no step, so
         # its loop ends on the vanishing step as the interpreted one does); never a success then
-        return code == 1 and not self._qp.value, int(self._iter.value), SQP_STATUS.get(code, "unknown")
+        return code == 1 and not qp_failures, iterations, SQP_STATUS.get(code, "unknown")
