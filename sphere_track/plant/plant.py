@@ -105,6 +105,8 @@ class SpherePlant:
         self.terrain = terrain
         self._rhs = (self._compiled_rhs() if compiled else None) or rhs_function(self.model, terrain)
         self._z = np.zeros(_N_Z)  # input buffer [s, τ, Q_extra, n], bound to the Function below
+        # the terrain's disturbance n(t), or None: without one n stays the zeros it starts as
+        self._noise = None if terrain is None or getattr(terrain, "disturbance", True) is None else terrain.noise
         self._sdot = np.zeros(_N_STATE)  # output buffer
         # The buffer object must outlive every call: keep it as an attribute.
         self._rhs_buffer, self._rhs_eval = self._rhs.buffer()
@@ -171,7 +173,7 @@ class SpherePlant:
         tau = np.asarray(tau, dtype=float).reshape(-1)
         if tau.shape != (2,):
             raise ValueError(f"tau must have shape (2,) (got {tau.shape})")
-        if not np.isfinite(tau).all():
+        if not (math.isfinite(tau[0]) and math.isfinite(tau[1])):  # two floats: no numpy call
             raise FloatingPointError(f"non-finite torque {tau.tolist()} at t = {self._t:.3f} s")
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s must be finite and > 0 (got {dt_s!r})")
@@ -197,7 +199,7 @@ class SpherePlant:
                 raise FloatingPointError(f"plant integration failed at t = {t0:.3f} s: {sol.message}")
             s = sol.y[:, -1]
         # One check per interval: a non-finite derivative makes the end state non-finite too.
-        if not np.isfinite(s).all():
+        if not math.isfinite(s.sum()):  # any NaN/inf makes the sum non-finite (|s| ≪ 1e300 here)
             raise FloatingPointError(f"plant state became non-finite at t = {t0 + dt_s:.3f} s")
         self._t, self._s = t0 + float(dt_s), s
         return self.state
@@ -214,8 +216,8 @@ class SpherePlant:
             if extra.shape != (4,):
                 raise ValueError(f"generalized_force must return shape (4,) (got {extra.shape})")
             z[13:17] = extra
-        if self.terrain is not None:
-            z[17:19] = self.terrain.noise(t)  # a function of t alone: same for any step sequence
+        if self._noise is not None:
+            z[17:19] = self._noise(t)  # a function of t alone: same for any step sequence
         self._rhs_eval()
         # dopri5/dop853/lsoda copy the values into their own work arrays; solve_ivp's methods keep
         # references (RK23's stored f, BDF's Jacobian differences), so they get a fresh array.
