@@ -12,6 +12,8 @@ arithmetic, is the cost. The explicit Runge–Kutta methods run through one pers
 ``scipy.integrate.ode`` integrator per plant (RK45 → ``dopri5``, the same Dormand–Prince 5(4)
 pair; DOP853 → ``dop853``; LSODA → ``lsoda``), restarted at each interval, which avoids
 ``solve_ivp``'s set-up on every 20 ms step; the implicit ones (Radau, BDF) use ``solve_ivp``.
+RK45, the default, calls SciPy's DOPRI5 code directly (``dopri5.py``: the same Fortran and
+settings, without the 0.7 s import of ``scipy.integrate``), or ``ode`` where that is not possible.
 
 With a ``Terrain`` (``sphere_track.terrain``) the plant is the paper's *real* model: the
 terrain's generalised force enters eq. 11 beside E τ, and its realised kinematics (slip, creep:
@@ -29,7 +31,6 @@ import math
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import ode, solve_ivp
 
 from sphere_track.model.dynamics import EulerLagrangeModel, nominal_model
 from sphere_track.model.params import RobotParams
@@ -45,6 +46,7 @@ _N_NOISE = 2  # terrain disturbance channels (sphere_track.terrain.base.N_NOISE)
 _N_Z = _N_STATE + 2 + 4 + _N_NOISE  # [s, τ, Q_extra, n]
 _METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 _ODE_INTEGRATORS = {"RK45": "dopri5", "DOP853": "dop853", "LSODA": "lsoda"}  # Fortran codes, one set-up per plant
+_NSTEPS = 100_000  # steps allowed per 20 ms interval: never the limit (a stiff blow-up fails on step size first)
 
 
 @dataclass(frozen=True)
@@ -114,9 +116,17 @@ class SpherePlant:
         self._rhs_buffer.set_res(0, memoryview(self._sdot))
         self._ode = None
         if method in _ODE_INTEGRATORS:
-            self._ode = ode(self._derivative).set_integrator(
-                _ODE_INTEGRATORS[method], rtol=self.rtol, atol=self.atol, nsteps=100_000
-            )
+            from sphere_track.plant import dopri5
+
+            runner = dopri5.load() if method == "RK45" else None
+            if runner is not None:
+                self._ode = dopri5.Dopri5(runner, self._derivative, self.rtol, self.atol, _NSTEPS)
+            else:
+                from scipy.integrate import ode
+
+                self._ode = ode(self._derivative).set_integrator(
+                    _ODE_INTEGRATORS[method], rtol=self.rtol, atol=self.atol, nsteps=_NSTEPS
+                )
         self._t = 0.0
         self._s = np.zeros(_N_STATE)
         self._ode_at_state = False  # whether the ode integrator's (t, y) is this plant's state
@@ -193,6 +203,8 @@ class SpherePlant:
                 raise FloatingPointError(f"plant integration failed at t = {t0:.3f} s "
                                          f"({self.method}, status {self._ode.get_return_code()})")
         else:
+            from scipy.integrate import solve_ivp
+
             sol = solve_ivp(self._derivative, (t0, t0 + dt_s), self._s, method=self.method,
                             args=(tau,), rtol=self.rtol, atol=self.atol)
             if sol.status != 0:
