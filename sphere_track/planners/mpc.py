@@ -323,7 +323,7 @@ class TrackingNLP:
         success = self.s.solver.accepts(converged, status)
         sol = self._out
         w = sol["x"].copy()
-        ok = success and bool(np.isfinite(w).all())
+        ok = success and math.isfinite(w.sum())  # one reduction: a NaN or inf anywhere makes the sum non-finite (|w| ≪ 1e300)
         if not ok and self.s.solver.name != "ipopt":
             backup = self._backup_solver()
             sol = backup(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
