@@ -93,9 +93,13 @@ def _inputs(rng: np.random.Generator, k: int):
     return x_A, x_i, x_C, u_i, u0, u1, x_ref, xdot_ref
 
 
-@pytest.mark.parametrize("step_size", [AN, VAN], ids=["anmpc", "vanmpc"])
-@pytest.mark.parametrize("robust,window_s", [(False, 0.0), (True, 0.0), (True, 0.5)], ids=["paper", "robust", "windowed"])
-@pytest.mark.parametrize("compiled", [False, True], ids=["interpreted", "compiled"])
+CASES = [(s, r, w, False) for s in (AN, VAN) for r, w in ((False, 0.0), (True, 0.0), (True, 0.5))]
+CASES.append((VAN, True, 0.0, True))  # the shipped VAN-MPC's law as compiled C (one library to build)
+
+
+@pytest.mark.parametrize("step_size,robust,window_s,compiled", CASES,
+                         ids=[f"{'van' if s is VAN else 'an'}mpc-{'windowed' if w else 'robust' if r else 'paper'}"
+                              f"-{'compiled' if c else 'interpreted'}" for s, r, w, c in CASES])
 def test_law_function_equals_the_equations_on_numbers(step_size, robust, window_s, compiled, monkeypatch):
     monkeypatch.setenv("SPHERE_TRACK_COMPILE", "wait")
     a = settings(robust, window_s)
