@@ -107,6 +107,7 @@ def test_law_function_equals_the_equations_on_numbers(step_size, robust, window_
     window = int(round(a.robust.normaliser_window_s / DT))
     Gamma0 = step_size.Gamma if isinstance(step_size, ConstantStepSize) else variable_step_size(np.zeros(2), VAN.a, VAN.b, VAN.c)
     law = AdaptiveLaw(a, step_size, R, DT, du_box, window, Gamma0, compiled=compiled)
+    assert (law._fn.class_name() == "External") == compiled  # compiled C when asked, SX interpreted otherwise
     ref = NumericStep(a, step_size, du_box, window, Gamma0)
     rng = np.random.default_rng(3)
     moved = 0.0
