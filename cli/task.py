@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -30,6 +31,7 @@ def request_stop(signum, frame) -> None:
     STOP.set()
 
 
+@functools.cache  # once per process: a pool worker's jobs all run the code it loaded
 def _git_commit() -> str:
     try:
         out = subprocess.run(
@@ -41,6 +43,7 @@ def _git_commit() -> str:
         return "unknown"
 
 
+@functools.cache
 def _versions() -> dict[str, str]:
     names = ("sphere-track", "casadi", "numpy", "scipy", "hydra-core", "mcap")
     out = {"python": platform.python_version()}
