@@ -16,7 +16,6 @@ import casadi as ca
 import numpy as np
 
 from sphere_track.interfaces import Observation, PlannerOutput
-from sphere_track.model.kinematics import f_adaptive, f_hat_u
 from sphere_track.planners import rbfnn
 from sphere_track.planners.adaptive_law import AdaptiveLaw
 from sphere_track.planners.mpc import ClfTerms, MPCSettings, RecedingHorizon, TrackingNLP
