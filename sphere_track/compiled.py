@@ -200,7 +200,10 @@ def compile_in_background(
               f"then mv -f {q(str(tmp))} {q(str(so))}; rm -f {q(str(failed) + '.tmp')}; "
               f"else mv -f {q(str(failed) + '.tmp')} {q(str(failed))}; rm -f {q(str(tmp))}; fi; "
               f"rm -rf {q(str(work))}; rm -f {q(str(marker))}")
-    subprocess.Popen(["/bin/sh", "-c", script], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+    # At a lower priority: the run that started it (interpreted meanwhile) keeps its core, and the
+    # build takes what is left (a cold first run was slowed by its own compilers).
+    nice = ["nice", "-n", "10"] if shutil.which("nice") else []
+    subprocess.Popen([*nice, "/bin/sh", "-c", script], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                      stderr=subprocess.DEVNULL, start_new_session=True)
     log.info("compiling %s in the background (cached in %s); this run uses CasADi's interpreter", name, so.parent)
     return True
