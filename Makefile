@@ -19,8 +19,13 @@ install: $(STAMP)
 run: $(STAMP)  ## the default experiment; prints the indicators
 	$(BIN)/sphere-track run
 
+# Workers for the suite (pytest-xdist). More than the 2 cores: many tests wait on the wall clock
+# (real-time emulator runs, the SLURM queue, process start-up). loadgroup keeps the tests sharing
+# a costly module fixture on one worker (tests/conftest.py: SHARED_FIXTURES).
+TEST_WORKERS ?= 4
+
 test: $(STAMP)  ## the whole test suite
-	$(BIN)/python -m pytest -q -rA  # -rA: one line per test at the end, so a CI log shows what ran
+	$(BIN)/python -m pytest -q -rA -n $(TEST_WORKERS) --dist loadgroup  # -rA: one line per test at the end, so a CI log shows what ran
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -10,25 +10,44 @@ from pathlib import Path
 
 import pytest
 
+# No test but tests/test_compiled.py is about compiling (the compiled and interpreted paths give the
+# same numbers: that module proves it, with `wait`, in the cache every run uses). Elsewhere a cache
+# miss would start a detached gcc (~20 s of CPU per planner solver) that the suite never waits for:
+# on a fresh clone with an empty cache, a dozen of them fight the tests for the machine's 2 cores.
+# Set here, before any test module builds its ENV from os.environ, so the console script and the
+# sweeps' workers inherit it; `SPHERE_TRACK_COMPILE=background make test` runs the suite compiled.
+os.environ.setdefault("SPHERE_TRACK_COMPILE", "off")
+
 REPO = Path(__file__).resolve().parents[1]
 EXE = str(Path(sys.executable).with_name("sphere-track"))
 ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
 
 
-@pytest.fixture
-def cli():
-    """``cli(*args)`` runs the command line in this process; returns (exit code, stdout, stderr)."""
+def run_cli(*args: str) -> tuple[int, str, str]:
+    """The command line in this process (Typer's runner): (exit code, stdout, stderr). For module
+    fixtures; tests take the ``cli`` fixture."""
     from typer.testing import CliRunner
 
     from sphere_track.cli.main import app
 
-    def invoke(*args: str):
-        res = CliRunner(env={"SPHERE_TRACK_NO_PROGRESS": "1"}).invoke(app, list(args))
-        if res.exception is not None and not isinstance(res.exception, SystemExit):
-            raise res.exception
-        return res.exit_code, res.stdout, res.stderr
+    res = CliRunner(env={"SPHERE_TRACK_NO_PROGRESS": "1"}).invoke(app, list(args))
+    if res.exception is not None and not isinstance(res.exception, SystemExit):
+        raise res.exception
+    return res.exit_code, res.stdout, res.stderr
 
-    return invoke
+
+def run_report(*args: str) -> subprocess.CompletedProcess:
+    """`sphere-track report ARGS` in this process, as a CompletedProcess: the report is pure
+    computation, and a process of its own would pay ~3 s of imports for each call. The script's
+    exit codes and one-line errors are tested from a real process in tests/test_cli.py."""
+    code, out, err = run_cli("report", *args)
+    return subprocess.CompletedProcess(["sphere-track", "report", *args], code, out, err)
+
+
+@pytest.fixture
+def cli():
+    """``cli(*args)`` runs the command line in this process; returns (exit code, stdout, stderr)."""
+    return run_cli
 
 
 def sphere_track(*args: str, timeout: float = 240.0, cwd: Path | None = None, env: dict | None = None):
@@ -94,3 +113,37 @@ def schema_error(plain: dict) -> str:
     text = str(err.value)
     assert "\n" not in text
     return text
+
+
+# --- running on several workers (pytest-xdist, `make test`: -n N --dist loadgroup) -------------
+
+# Module-scoped fixtures that cost seconds (a sweep, a run, a wheel, a built model), and the
+# fixtures that depend on them: the tests using one go to one worker, so it is built once, not
+# once per worker that happens to draw one of its tests. Two of them are also state the tests
+# change in file order (test_sweeps' failed_sweep and test_paper_pool's varied: the failure is
+# checked before `--resume` mends it), which one worker keeps. Every other test is free to go to
+# any worker. A cheap module fixture (test_slurm's `cluster` check) is not listed: it would chain
+# the cluster tests, wall-clock waits mostly, on one worker.
+SHARED_FIXTURES = {
+    "test_report.py": {"sweep", "paper_report"},
+    "test_sweeps.py": {"grid", "failed_sweep"},
+    "test_paper_pool.py": {"varied"},
+    "test_compiled.py": {"runs", "failed_qp"},
+    "test_slurm.py": {"slurm_grid"},
+    "test_closed_loop.py": {"mpc_dv02"},
+    "test_controllers.py": {"controllers"},
+    "test_dynamics.py": {"model"},
+    "test_log.py": {"real_run"},
+    "test_log_columns.py": {"two_runs"},
+    "test_layout.py": {"real_run"},
+    "test_packaging.py": {"wheel"},
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.path.name
+        used = sorted(SHARED_FIXTURES.get(module, set()) & set(item.fixturenames))
+        if used:
+            # one group per module: a test using two of its fixtures joins both to one worker
+            item.add_marker(pytest.mark.xdist_group(f"{module}:shared"))

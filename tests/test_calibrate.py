@@ -86,11 +86,11 @@ def test_calibrate_tiny_budget_writes_provenance_and_applies_to_a_conf_copy(tmp_
     assert (tmp_path / "docs" / "calibration" / "calibration.json").is_file()
 
 
-def test_calibrate_bad_input_is_one_line_exit_2(tmp_path):
-    res = subprocess.run([EXE, "calibrate", "--stages", "sand", "--out", str(tmp_path)],
-                         capture_output=True, text=True, env=ENV, timeout=60)
-    assert res.returncode == 2 and "unknown stage 'sand'" in res.stderr and "Traceback" not in res.stderr
+def test_calibrate_bad_input_is_one_line_exit_2(cli, tmp_path):
+    # in-process (the console script's own exit codes: tests/test_cli.py)
+    code, _, err = cli("calibrate", "--stages", "sand", "--out", str(tmp_path))
+    assert code == 2 and "unknown stage 'sand'" in err and "Traceback" not in err
     bad = tmp_path / "x.json"
     bad.write_text("{}")
-    res = subprocess.run([EXE, "calibrate", "--from", str(bad)], capture_output=True, text=True, env=ENV, timeout=60)
-    assert res.returncode == 2 and "not a calibration record" in res.stderr
+    code, _, err = cli("calibrate", "--from", str(bad))
+    assert code == 2 and "not a calibration record" in err

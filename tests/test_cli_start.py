@@ -93,7 +93,9 @@ def test_one_run_composed_once_runs_as_hydra_main_runs_it(cli, tmp_path):
     fast, slow = tmp_path / "once", tmp_path / "hydra_main"
     code, out, err = cli("run", *base, f"hydra.run.dir={fast}")
     assert code == 0, err
-    assert "d_m" in out and f"run dir: {fast}" in out
+    # rich folds the line at the terminal's width (80 here): a long tmp path (xdist's popen-gwN
+    # dirs) lands on lines of its own, so compare with the whitespace taken out
+    assert "d_m" in out and f"rundir:{fast}" in "".join(out.split())
     main._launch([*base, f"hydra.run.dir={slow}"], HydraArgs(), False, None, False, composed=None)  # hydra.main
     assert _hydra_files(fast) == _hydra_files(slow)
     drop = ("wall_time_s", "planner_ms_p50", "planner_ms_p95", "planner_ms_max", "overruns")

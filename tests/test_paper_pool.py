@@ -15,7 +15,7 @@ import yaml
 
 from sphere_track.cli import pool as P
 
-from conftest import ENV, interrupt_once_started
+from conftest import ENV, interrupt_once_started, run_report
 from conftest import sphere_track as _sphere_track
 
 SHORT = "trajectory.t_end=2"
@@ -113,7 +113,7 @@ def test_a_failing_job_is_recorded_and_the_others_finish(varied):
 
 def test_the_pools_report_is_the_one_built_in_one_process(varied, tmp_path: Path):
     out, _ = varied
-    res = sphere_track("report", str(out), "--out", str(tmp_path / "rep"))
+    res = run_report(str(out), "--out", str(tmp_path / "rep"))
     assert res.returncode == 0, res.stderr[-2000:]
     ours, serial = out / "report", tmp_path / "rep"
     strip = lambda p: [ln for ln in p.read_text().splitlines() if not ln.startswith("Built ")]  # noqa: E731

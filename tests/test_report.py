@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import run_report
 
 from sphere_track.log import read_run
 from sphere_track.metrics import INDICATORS
@@ -76,7 +77,7 @@ def _bold_cells(md: Path) -> dict[tuple[str, str], set[str]]:
 
 def test_report_writes_every_file_with_bold_on_the_best(sweep: Path, tmp_path: Path) -> None:
     out = tmp_path / "rep"
-    res = sphere_track("report", str(sweep), "--out", str(out))
+    res = run_report(str(sweep), "--out", str(out))
     assert res.returncode == 0, res.stderr
     for name in ("table1", "table2", "table3"):
         for ext in ("md", "tex", "csv"):
@@ -121,7 +122,7 @@ def test_corrupt_mcap_is_skipped_with_one_warning(sweep: Path, tmp_path: Path) -
     shutil.copytree(next(sweep.glob("0_*")), root / "good")
     (root / "bad").mkdir()
     (root / "bad" / "run.mcap").write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 50)
-    res = sphere_track("report", str(root))
+    res = run_report(str(root))
     assert res.returncode == 0, res.stderr
     warnings = [ln for ln in res.stderr.splitlines() if "warning" in ln]
     assert len(warnings) == 1 and str(root / "bad" / "run.mcap") in warnings[0]
@@ -130,11 +131,12 @@ def test_corrupt_mcap_is_skipped_with_one_warning(sweep: Path, tmp_path: Path) -
     assert (root / "report" / "tables" / "table1.csv").is_file()
 
 
-def test_bad_dir_exits_2_with_one_line(tmp_path: Path) -> None:
+def test_bad_dir_exits_2_with_one_line(cli, tmp_path: Path) -> None:
+    # in-process (the console script's own exit codes: tests/test_cli.py)
     for target in (tmp_path / "nope", tmp_path):
-        res = sphere_track("report", str(target))
-        assert res.returncode == 2
-        assert len([ln for ln in res.stderr.splitlines() if ln.strip()]) == 1, res.stderr
+        code, _, err = cli("report", str(target))
+        assert code == 2
+        assert len([ln for ln in err.splitlines() if ln.strip()]) == 1, err
 
 
 def test_sigkilled_run_is_recovered_and_reported_incomplete(tmp_path: Path) -> None:
@@ -160,7 +162,7 @@ def test_sigkilled_run_is_recovered_and_reported_incomplete(tmp_path: Path) -> N
     assert 0.5 < t.iloc[-1] < 37.0
     assert not (run_dir / "metrics.json").exists()
 
-    res = sphere_track("report", str(run_dir))
+    res = run_report(str(run_dir))
     assert res.returncode == 0, res.stderr
     assert "truncated" in res.stderr
     row = next(r for r in csv.DictReader((run_dir / "report" / "tables" / "table1.csv").open())
@@ -199,7 +201,7 @@ def pdf_font_subtypes(pdf: Path) -> list[str]:
 @pytest.fixture(scope="module")
 def paper_report(sweep: Path, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("paper") / "rep"
-    res = sphere_track("report", str(sweep), "--out", str(out), "--style", "paper")
+    res = run_report(str(sweep), "--out", str(out), "--style", "paper")
     assert res.returncode == 0, res.stderr
     return out
 
@@ -239,9 +241,9 @@ def test_paper_style_sizes_are_ieee_column_widths(paper_report: Path) -> None:
     assert "<figcaption>Distance to the reference over time" in (paper_report / "report.html").read_text()
 
 
-def test_bad_style_is_one_line(sweep: Path) -> None:
-    res = sphere_track("report", str(sweep), "--style", "poster")
-    assert res.returncode == 2 and "unknown --style 'poster'" in res.stderr and "Traceback" not in res.stderr
+def test_bad_style_is_one_line(cli, sweep: Path) -> None:
+    code, _, err = cli("report", str(sweep), "--style", "poster")
+    assert code == 2 and "unknown --style 'poster'" in err and "Traceback" not in err
 
 
 def test_tables_units_footnote_warnings_and_booktabs(paper_report: Path) -> None:

@@ -259,22 +259,23 @@ def test_leaving_loopback_without_a_key_is_refused_unless_insecure(tmp_path):
     assert "backend.key_file: key file" in schema_error(backend(key_file=str(tmp_path / "missing")))
 
 
-def test_cli_refuses_bad_keys_and_unauthenticated_lan_with_exit_2(tmp_path):
+def test_cli_refuses_bad_keys_and_unauthenticated_lan_with_exit_2(cli, tmp_path):
+    # in-process (the console script's own exit codes: tests/test_cli.py)
     key = write_key(tmp_path / "k")
     key.chmod(0o644)
     secret = key.read_text().strip()
     cases = [
-        [EXE, "run", "backend=robot", f"backend.key_file={key}"],
-        [EXE, "run", "backend=robot", "backend.bridge_host=192.0.2.7"],
-        [EXE, "robot-emulator", "--key-file", str(key), "--duration", "1"],
-        [EXE, "robot-emulator", "--bridge-host", "0.0.0.0", "--duration", "1"],
+        ["run", "backend=robot", f"backend.key_file={key}"],
+        ["run", "backend=robot", "backend.bridge_host=192.0.2.7"],
+        ["robot-emulator", "--key-file", str(key), "--duration", "1"],
+        ["robot-emulator", "--bridge-host", "0.0.0.0", "--duration", "1"],
     ]
     for args in cases:
-        res = subprocess.run(args, capture_output=True, text=True, timeout=60, env=ENV)
-        assert res.returncode == 2, (args, res.stdout, res.stderr)
-        lines = res.stderr.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("error:") and "Traceback" not in res.stderr, res.stderr
-        assert secret not in res.stdout + res.stderr
+        code, out, err = cli(*args)
+        assert code == 2, (args, out, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error:") and "Traceback" not in err, err
+        assert secret not in out + err
 
 
 # --- attacks over real sockets, in-process ----------------------------------------------------------------------

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import run_report
 
 from sphere_track.cli.sweep import Counts, expand_task_ids, fill_vanished, merge, parse_states, status_line, tally
 from sphere_track.metrics import INDICATORS
@@ -315,7 +316,7 @@ def test_failing_job_leaves_failed_json_and_the_others_finish(cluster, tmp_path:
     assert s["done"] == [names[0], names[2]] and [f["job"] for f in s["failed"]] == [names[1]]
     # For SLURM the job that raised ended normally: Hydra caught the error inside it.
     assert s["cluster"]["states"] == {"COMPLETED": 3}
-    rep = sphere_track("report", str(sweep), "--out", str(tmp_path / "rep"))
+    rep = run_report(str(sweep), "--out", str(tmp_path / "rep"))
     assert rep.returncode == 0, rep.stderr
     assert "failed job:" in rep.stderr and names[1] in rep.stderr
     md = (tmp_path / "rep" / "report.md").read_text()

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_report
 from scipy import stats
 
 from sphere_track.cli.sweep import Counts, JobFiles, classify, covering, time_left_s
@@ -126,7 +127,7 @@ def test_joblib_grid_gives_four_complete_runs(grid: Path):
 
 
 def test_report_has_confidence_intervals(grid: Path, tmp_path: Path):
-    res = sphere_track("report", str(grid), "--out", str(tmp_path / "rep"))
+    res = run_report(str(grid), "--out", str(tmp_path / "rep"))
     assert res.returncode == 0, res.stderr
     tables = tmp_path / "rep" / "tables"
     rows = list(csv.DictReader((tables / "seed_stats.csv").open()))
@@ -164,7 +165,7 @@ def test_failing_job_is_recorded_and_others_finish(failed_sweep, tmp_path: Path)
     assert info["type"] == "RuntimeError" and "injected fault" in info["error"]
     s = _sweep_json(out)
     assert s["done"] == ["1_vanmpc_grass_sine_none_s0"] and [f["job"] for f in s["failed"]] == ["0_mpc_grass_sine_none_s0"]
-    rep = sphere_track("report", str(out), "--out", str(tmp_path / "rep"))
+    rep = run_report(str(out), "--out", str(tmp_path / "rep"))
     assert rep.returncode == 0, rep.stderr
     assert "failed job:" in rep.stderr and "0_mpc_grass_sine_none_s0" in rep.stderr
     md = (tmp_path / "rep" / "report.md").read_text()
