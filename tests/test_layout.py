@@ -33,13 +33,14 @@ def real_run(tmp_path_factory) -> dict:
     return first
 
 
-def test_layout_command_writes_the_shipped_layout(tmp_path):
+def test_layout_command_writes_the_shipped_layout(cli, tmp_path):
+    # in-process (the console script's own exit codes: tests/test_cli.py)
     out = tmp_path / "sub" / "layout.json"
-    res = subprocess.run([EXE, "layout", "--out", str(out)], capture_output=True, text=True, env=ENV, timeout=60)
-    assert res.returncode == 0, res.stderr
+    code, _, err = cli("layout", "--out", str(out))
+    assert code == 0, err
     assert json.loads(out.read_text()) == layout()
-    bad = subprocess.run([EXE, "layout", "--out", str(tmp_path)], capture_output=True, text=True, env=ENV, timeout=60)
-    assert bad.returncode == 2 and "is a directory" in bad.stderr and "Traceback" not in bad.stderr
+    code, _, err = cli("layout", "--out", str(tmp_path))
+    assert code == 2 and "is a directory" in err and "Traceback" not in err
 
 
 def test_layout_reads_only_topics_the_run_has(real_run):

@@ -203,21 +203,22 @@ def test_realtime_simulation_is_paced_and_watched_live(tmp_path):
     assert not (tmp_path / "run.mcap").exists()  # live only: log_mcap=false writes no file
 
 
-def test_taken_live_port_is_bad_input_before_the_run(tmp_path):
+def test_taken_live_port_is_bad_input_before_the_run(cli, tmp_path):
+    # in-process (the console script's own exit codes: tests/test_cli.py); the port is taken by a
+    # real listening socket all the same
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
         port = s.getsockname()[1]
-        res = subprocess.run([EXE, "run", "planner=mpc", "trajectory.t_end=1", "progress=false", "--live",
-                              f"live_port={port}", f"hydra.run.dir={tmp_path}"],
-                             capture_output=True, text=True, env=ENV, timeout=120)
-    assert res.returncode == 2, res.stderr
-    assert f"live_port={port}" in res.stderr and "is taken" in res.stderr and "Traceback" not in res.stderr
+        code, _, err = cli("run", "planner=mpc", "trajectory.t_end=1", "progress=false", "--live",
+                           f"live_port={port}", f"hydra.run.dir={tmp_path}")
+    assert code == 2, err
+    assert f"live_port={port}" in err and "is taken" in err and "Traceback" not in err
     assert not (tmp_path / "run.mcap").exists()
 
 
-def test_live_sweep_on_one_port_is_refused(tmp_path):
-    res = subprocess.run([EXE, "run", "-m", "--live", "planner=mpc,vanmpc", "trajectory.t_end=1",
-                          f"hydra.sweep.dir={tmp_path / 's'}"], capture_output=True, text=True, env=ENV, timeout=120)
-    assert res.returncode == 2 and "live_port=0" in res.stderr and "Traceback" not in res.stderr
+def test_live_sweep_on_one_port_is_refused(cli, tmp_path):
+    code, _, err = cli("run", "-m", "--live", "planner=mpc,vanmpc", "trajectory.t_end=1",
+                       f"hydra.sweep.dir={tmp_path / 's'}")
+    assert code == 2 and "live_port=0" in err and "Traceback" not in err
     assert not (tmp_path / "s").exists()

@@ -184,7 +184,15 @@ def bridge():
     b.close()
 
 
+# The in-process tests but the watchdog's own are not about the watchdog: on the shared 2-CPU
+# machine, with the suite on 4 workers at a load of 5, a healthy in-process stream showed a 107 ms
+# gap (test_apply_is_paced_by_the_wall_clock tripped the default 100 ms). They give it room, as
+# test_robot_auth does; the watchdog test sets the default 100 ms itself.
+QUIET_LINK_TIMEOUT_MS = 500.0
+
+
 def _backend(bridge_port: int, **kw) -> RobotBackend:
+    kw.setdefault("link_timeout_ms", QUIET_LINK_TIMEOUT_MS)
     return RobotBackend(LinkConfig(port=0, bridge_port=bridge_port, **kw), R=0.4)
 
 
@@ -224,7 +232,9 @@ def test_apply_is_paced_by_the_wall_clock(bridge):
         elapsed = time.monotonic() - t0
     finally:
         be.close()
-    assert 0.48 <= elapsed <= 0.8
+    # 25 ticks of 20 ms: never faster than the wall clock (the point), and not held up by more
+    # than a busy machine's scheduling delays (0.8 s unloaded; 1.5 s with the suite's workers)
+    assert 0.48 <= elapsed <= 1.5
 
 
 def test_watchdog_stops_the_bridge_and_raises_link_lost():

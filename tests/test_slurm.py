@@ -155,9 +155,9 @@ def test_merge_takes_pending_running_done_from_the_cluster():
     assert "pending" not in status_line(Counts(total=4), 1.0)  # without the cluster: not known
 
 
-def test_paper_rejects_an_unknown_launcher(tmp_path: Path):
-    res = sphere_track("paper", "--launcher", "pbs", "--out", str(tmp_path / "p"), timeout=60)
-    assert res.returncode == 2 and "unknown launcher 'pbs'" in res.stderr
+def test_paper_rejects_an_unknown_launcher(cli, tmp_path: Path):
+    code, _, err = cli("paper", "--launcher", "pbs", "--out", str(tmp_path / "p"))
+    assert code == 2 and "unknown launcher 'pbs'" in err
     assert not (tmp_path / "p").exists()
 
 

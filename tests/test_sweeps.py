@@ -94,12 +94,13 @@ def test_launcher_configs_compose():
     assert local.hydra.launcher._target_.endswith("LocalLauncher")
 
 
-def test_bad_sweep_flags_exit_2(tmp_path):
-    res = sphere_track("run", "--resume", "planner=mpc", f"hydra.run.dir={tmp_path / 'r'}", timeout=60)
-    assert res.returncode == 2 and "--resume" in res.stderr
-    res = sphere_track("run", "--jobs", "2", "hydra/launcher=submitit_local", "planner=mpc,vanmpc",
-                       f"hydra.sweep.dir={tmp_path / 's'}", timeout=60)
-    assert res.returncode == 2 and "joblib" in res.stderr
+def test_bad_sweep_flags_exit_2(cli, tmp_path):
+    # in-process (the console script's own exit codes: tests/test_cli.py)
+    code, _, err = cli("run", "--resume", "planner=mpc", f"hydra.run.dir={tmp_path / 'r'}")
+    assert code == 2 and "--resume" in err
+    code, _, err = cli("run", "--jobs", "2", "hydra/launcher=submitit_local", "planner=mpc,vanmpc",
+                       f"hydra.sweep.dir={tmp_path / 's'}")
+    assert code == 2 and "joblib" in err
     assert not (tmp_path / "s").exists()
 
 
