@@ -1,6 +1,11 @@
 """`paper` on its worker pool (cli/pool.py, cli/pool_jobs.py): the run dirs a Hydra multirun
 makes, many jobs per worker, failure isolation, --resume, Ctrl-C, and a report read and rendered
-in the pool that equals the one built in one process.  Runs are 2 s long."""
+in the pool that equals the one built in one process.  Runs are 2 s long.
+
+One sweep serves most tests (the ``varied`` fixture): the varied-terrain set on a pool of 2 with
+a user's planner added from a config dir of its own and one job made to raise, so failure
+isolation, --resume and the user's planner reaching the workers are one sweep's five jobs
+instead of two sweeps' nine."""
 
 from __future__ import annotations
 
@@ -20,7 +25,10 @@ from conftest import sphere_track as _sphere_track
 
 SHORT = "trajectory.t_end=2"
 NAMES = ["0_mpc_varied_gerono_none_s0", "1_anmpc_small_varied_gerono_none_s0",
-         "2_anmpc_large_varied_gerono_none_s0", "3_vanmpc_varied_gerono_none_s0"]
+         "2_anmpc_large_varied_gerono_none_s0", "3_vanmpc_varied_gerono_none_s0",
+         "4_my_pursuit_varied_gerono_none_s0"]
+USER_PLANNER = ("_target_: sphere_track.baselines.pure_pursuit.PurePursuit\n"
+                "name: my_pursuit\ndt_s: 0.1\nlookahead_s: 1.5\nspeed_gain: 1.0\n")
 PLUGIN = Path(__file__).resolve().parent / "plugins" / "fault"
 
 
@@ -67,13 +75,25 @@ def test_pool_runs_many_tasks_per_worker_and_isolates_failures():
 
 # --- paper on the pool: one sweep, a job that fails -----------------------------------------
 
+def _user_planner_args(root: Path) -> list[str]:
+    """-cd DIR holding planner/my_pursuit.yaml, and --add-planner for it (the paper's sets then
+    sweep it beside the paper's four)."""
+    conf = root / "my_conf" / "planner"
+    conf.mkdir(parents=True, exist_ok=True)
+    (conf / "my_pursuit.yaml").write_text(USER_PLANNER)
+    return ["-cd", str(root / "my_conf"), "--add-planner", "my_pursuit"]
+
+
 @pytest.fixture(scope="module")
 def varied(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
-    """The varied-terrain sweep (4 jobs) on a pool of 2, the anmpc_small job made to raise."""
-    out = tmp_path_factory.mktemp("paper") / "p"
+    """The varied-terrain sweep (the paper's 4 planners and a user's: 5 jobs) on a pool of 2, the
+    anmpc_small job made to raise."""
+    root = tmp_path_factory.mktemp("paper")
+    out = root / "p"
     env = {**ENV, "SPHERE_TRACK_TEST_FAULT_PLANNER": "anmpc_small",
            "PYTHONPATH": os.pathsep.join(filter(None, [str(PLUGIN), ENV.get("PYTHONPATH")]))}
-    res = sphere_track("paper", "--only", "varied", "--jobs", "2", "--out", str(out), SHORT, env=env)
+    res = sphere_track("paper", *_user_planner_args(root), "--only", "varied", "--jobs", "2", "--out", str(out),
+                       SHORT, env=env)
     return out, res
 
 
@@ -98,17 +118,17 @@ def test_a_failing_job_is_recorded_and_the_others_finish(varied):
     assert f"failed: varied/{NAMES[1]}: RuntimeError: injected fault" in res.stderr
     info = json.loads((out / "varied" / NAMES[1] / "failed.json").read_text())
     assert info["type"] == "RuntimeError"
-    assert all(_metrics(out / "varied" / n)["complete"] is True for n in (NAMES[0], NAMES[2], NAMES[3]))
+    assert all(_metrics(out / "varied" / n)["complete"] is True for n in (NAMES[0], *NAMES[2:]))
     s = json.loads((out / "varied" / "sweep.json").read_text())
-    assert s["counts"] == {"total": 4, "done": 3, "skipped": 0, "failed": 1} and s["launcher"] == "pool"
+    assert s["counts"] == {"total": 5, "done": 4, "skipped": 0, "failed": 1} and s["launcher"] == "pool"
     paper = json.loads((out / "paper.json").read_text())
-    assert paper["launcher"] == "pool" and paper["runs_reported"] == 3
-    # four jobs on two long-lived workers: some worker ran more than one
-    assert paper["pool"]["workers"] == 2 and sum(paper["pool"]["jobs_per_worker"]) == 4
+    assert paper["launcher"] == "pool" and paper["runs_reported"] == 4
+    # five jobs on two long-lived workers: some worker ran more than one
+    assert paper["pool"]["workers"] == 2 and sum(paper["pool"]["jobs_per_worker"]) == 5
     assert len(paper["pool"]["jobs_per_worker"]) <= 2 and max(paper["pool"]["jobs_per_worker"]) >= 2
     assert paper["runs_wall_s"] + paper["report_wall_s"] == pytest.approx(paper["total_wall_s"], abs=0.2)
     assert "Failed jobs (1)" in (out / "report" / "report.md").read_text()
-    assert "sweep: 3 done, 0 skipped, 1 failed of 4" in (out / "varied.log").read_text()
+    assert "sweep: 4 done, 0 skipped, 1 failed of 5" in (out / "varied.log").read_text()
 
 
 def test_the_pools_report_is_the_one_built_in_one_process(varied, tmp_path: Path):
@@ -150,18 +170,28 @@ def test_report_reads_only_its_topics_and_the_same_frames(varied, tmp_path: Path
     assert not recovered.complete_file and len(recovered.topics["/robot/pose"]) > 0
 
 
+def test_add_planner_from_a_user_config_dir_runs_in_the_pool(varied):
+    """-cd DIR and --add-planner reach the workers (the search path is rebuilt in each): the
+    user's planner ran as the sweep's fifth job, on the pool, and has its row in Table III."""
+    out, _ = varied
+    m = _metrics(out / "varied" / NAMES[4])
+    assert m["complete"] is True and m["planner"] == "my_pursuit"
+    assert "| my_pursuit |" in (out / "report" / "tables" / "table3.md").read_text()
+
+
 def test_resume_skips_the_complete_and_reruns_the_failed(varied):
     out, _ = varied
     done = out / "varied" / NAMES[0]
     files = [done / n for n in ("metrics.json", "run.mcap", "run.log")]
     before = {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files}
-    res = sphere_track("paper", "--only", "varied", "--jobs", "2", "--resume", "--out", str(out), SHORT)
+    res = sphere_track("paper", *_user_planner_args(out.parent), "--only", "varied", "--jobs", "2", "--resume",
+                       "--out", str(out), SHORT)
     assert res.returncode == 0, res.stderr[-2000:]
     assert {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files} == before
     assert _metrics(out / "varied" / NAMES[1])["complete"] is True
     assert not (out / "varied" / NAMES[1] / "failed.json").exists()
     s = json.loads((out / "varied" / "sweep.json").read_text())
-    assert s["counts"] == {"total": 4, "done": 1, "skipped": 3, "failed": 0}
+    assert s["counts"] == {"total": 5, "done": 1, "skipped": 4, "failed": 0}
 
 
 # --- Ctrl-C ---------------------------------------------------------------------------------
@@ -183,18 +213,3 @@ def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path, sig):
     s = json.loads((out / "varied" / "sweep.json").read_text())
     assert s["counts"]["done"] == 0 and s["counts"]["failed"] >= 1
     assert not (out / "report").exists()
-
-
-def test_add_planner_from_a_user_config_dir_runs_in_the_pool(tmp_path: Path):
-    """-cd DIR and --add-planner reach the workers (the search path is rebuilt in each)."""
-    conf = tmp_path / "my_conf" / "planner"
-    conf.mkdir(parents=True)
-    (conf / "my_pursuit.yaml").write_text("_target_: sphere_track.baselines.pure_pursuit.PurePursuit\n"
-                                          "name: my_pursuit\ndt_s: 0.1\nlookahead_s: 1.5\nspeed_gain: 1.0\n")
-    out = tmp_path / "p"
-    res = sphere_track("paper", "-cd", str(tmp_path / "my_conf"), "--add-planner", "my_pursuit", "--only", "varied",
-                       "--jobs", "2", "--out", str(out), SHORT)
-    assert res.returncode == 0, res.stderr[-2000:]
-    assert (out / "varied" / "4_my_pursuit_varied_gerono_none_s0" / "metrics.json").is_file()
-    assert json.loads((out / "paper.json").read_text())["runs_reported"] == 5
-    assert "| my_pursuit |" in (out / "report" / "tables" / "table3.md").read_text()
