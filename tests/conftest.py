@@ -3,7 +3,11 @@ point, and a guard that fails a test if anything heavy is built."""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -113,6 +117,49 @@ def schema_error(plain: dict) -> str:
     text = str(err.value)
     assert "\n" not in text
     return text
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    with open(path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def built_once(tmp_path_factory, name: str, build) -> tuple[Path, dict]:
+    """``build(dir)`` once per session, whichever xdist worker asks first; the others wait for it
+    and get the same dir: (dir, the JSON-able value build returned). For a costly artefact that
+    tests of several modules read and never change. A build that raises is retried by the next
+    asker (and fails its test the same way)."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # each worker's basetemp is <session basetemp>/popen-gwN
+    out, done = root / f"shared-{name}", root / f"shared-{name}.json"
+    with _locked(root / f"shared-{name}.lock"):
+        if not done.is_file():
+            shutil.rmtree(out, ignore_errors=True)
+            out.mkdir()
+            done.write_text(json.dumps(build(out)))
+        return out, json.loads(done.read_text())
+
+
+GRID_2x2 = ["planner=mpc,vanmpc", "seed=0,1", "trajectory.t_end=3"]  # local_grid's, and test_slurm's
+
+
+@pytest.fixture(scope="session")
+def local_grid(tmp_path_factory) -> tuple[Path, dict]:
+    """planner mpc, vanmpc × seed 0, 1 (3 s runs, grass) through the joblib launcher on two
+    processes: (its sweep dir, {"returncode", "stderr"}). test_sweeps checks the sweep itself,
+    test_slurm compares the cluster's runs of the same grid with it."""
+    def build(d: Path) -> dict:
+        res = sphere_track("run", "--jobs", "2", *GRID_2x2, f"hydra.sweep.dir={d / 's'}")
+        return {"returncode": res.returncode, "stderr": res.stderr}
+
+    d, info = built_once(tmp_path_factory, "local_grid", build)
+    return d / "s", info
 
 
 # --- running on several workers (pytest-xdist, `make test`: -n N --dist loadgroup) -------------

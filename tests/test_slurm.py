@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import run_report
+from conftest import GRID_2x2, run_report
 
 from sphere_track.cli.sweep import Counts, expand_task_ids, fill_vanished, merge, parse_states, status_line, tally
 from sphere_track.metrics import INDICATORS
@@ -29,7 +29,7 @@ EXE = str(Path(sys.executable).with_name("sphere-track"))
 ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
 SHORT = "trajectory.t_end=3"
 SLURM = ["hydra/launcher=slurm", "hydra.launcher.timeout_min=5"]  # a stuck job ends in minutes, not 20
-GRID = ["planner=mpc,vanmpc", "seed=0,1", SHORT]
+GRID = GRID_2x2  # planner=mpc,vanmpc seed=0,1 trajectory.t_end=3: the grid of conftest's local_grid
 NAMES = ["0_mpc_grass_sine_none_s0", "1_mpc_grass_sine_none_s1",
          "2_vanmpc_grass_sine_none_s0", "3_vanmpc_grass_sine_none_s1"]
 RUN_FILES = {".hydra", "run.log", "metrics.json", "run.mcap"}
@@ -204,11 +204,11 @@ def test_progress_line_counts_pending_and_running_from_the_cluster(slurm_grid):
     assert [d for d, _, _ in counts] == sorted(d for d, _, _ in counts)  # done never goes back
 
 
-def test_same_indicators_as_the_local_launcher(slurm_grid, tmp_path: Path):
+def test_same_indicators_as_the_local_launcher(slurm_grid, local_grid):
+    # the local launcher's run of the same GRID (conftest's local_grid, shared with test_sweeps)
     _, sweep, _ = slurm_grid
-    local = tmp_path / "local"
-    res = sphere_track("run", "--jobs", "2", *GRID, f"hydra.sweep.dir={local}")
-    assert res.returncode == 0, res.stderr[-3000:]
+    local, res = local_grid
+    assert res["returncode"] == 0, res["stderr"][-3000:]
     for name in NAMES:
         a = json.loads((sweep / name / "metrics.json").read_text())
         b = json.loads((local / name / "metrics.json").read_text())

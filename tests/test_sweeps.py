@@ -108,12 +108,12 @@ def test_bad_sweep_flags_exit_2(cli, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def grid(tmp_path_factory) -> Path:
-    """planner mpc, vanmpc × seed 0, 1 on grass, two joblib processes."""
-    out = tmp_path_factory.mktemp("grid") / "s"
-    res = sphere_track("run", "--jobs", "2", "planner=mpc,vanmpc", "seed=0,1", SHORT, f"hydra.sweep.dir={out}")
-    assert res.returncode == 0, res.stderr[-3000:]
-    assert "sweep: 4 done, 0 skipped, 0 failed of 4" in res.stderr
+def grid(local_grid) -> Path:
+    """planner mpc, vanmpc × seed 0, 1 on grass, two joblib processes (conftest's local_grid, which
+    test_slurm compares the cluster's runs with)."""
+    out, res = local_grid
+    assert res["returncode"] == 0, res["stderr"][-3000:]
+    assert "sweep: 4 done, 0 skipped, 0 failed of 4" in res["stderr"]
     return out
 
 
