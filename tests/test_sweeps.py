@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_report
 from scipy import stats
 
 from sphere_track.cli.sweep import Counts, JobFiles, classify, covering, time_left_s
@@ -93,12 +94,13 @@ def test_launcher_configs_compose():
     assert local.hydra.launcher._target_.endswith("LocalLauncher")
 
 
-def test_bad_sweep_flags_exit_2(tmp_path):
-    res = sphere_track("run", "--resume", "planner=mpc", f"hydra.run.dir={tmp_path / 'r'}", timeout=60)
-    assert res.returncode == 2 and "--resume" in res.stderr
-    res = sphere_track("run", "--jobs", "2", "hydra/launcher=submitit_local", "planner=mpc,vanmpc",
-                       f"hydra.sweep.dir={tmp_path / 's'}", timeout=60)
-    assert res.returncode == 2 and "joblib" in res.stderr
+def test_bad_sweep_flags_exit_2(cli, tmp_path):
+    # in-process (the console script's own exit codes: tests/test_cli.py)
+    code, _, err = cli("run", "--resume", "planner=mpc", f"hydra.run.dir={tmp_path / 'r'}")
+    assert code == 2 and "--resume" in err
+    code, _, err = cli("run", "--jobs", "2", "hydra/launcher=submitit_local", "planner=mpc,vanmpc",
+                       f"hydra.sweep.dir={tmp_path / 's'}")
+    assert code == 2 and "joblib" in err
     assert not (tmp_path / "s").exists()
 
 
@@ -106,12 +108,12 @@ def test_bad_sweep_flags_exit_2(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def grid(tmp_path_factory) -> Path:
-    """planner mpc, vanmpc × seed 0, 1 on grass, two joblib processes."""
-    out = tmp_path_factory.mktemp("grid") / "s"
-    res = sphere_track("run", "--jobs", "2", "planner=mpc,vanmpc", "seed=0,1", SHORT, f"hydra.sweep.dir={out}")
-    assert res.returncode == 0, res.stderr[-3000:]
-    assert "sweep: 4 done, 0 skipped, 0 failed of 4" in res.stderr
+def grid(local_grid) -> Path:
+    """planner mpc, vanmpc × seed 0, 1 on grass, two joblib processes (conftest's local_grid, which
+    test_slurm compares the cluster's runs with)."""
+    out, res = local_grid
+    assert res["returncode"] == 0, res["stderr"][-3000:]
+    assert "sweep: 4 done, 0 skipped, 0 failed of 4" in res["stderr"]
     return out
 
 
@@ -126,7 +128,7 @@ def test_joblib_grid_gives_four_complete_runs(grid: Path):
 
 
 def test_report_has_confidence_intervals(grid: Path, tmp_path: Path):
-    res = sphere_track("report", str(grid), "--out", str(tmp_path / "rep"))
+    res = run_report(str(grid), "--out", str(tmp_path / "rep"))
     assert res.returncode == 0, res.stderr
     tables = tmp_path / "rep" / "tables"
     rows = list(csv.DictReader((tables / "seed_stats.csv").open()))
@@ -164,7 +166,7 @@ def test_failing_job_is_recorded_and_others_finish(failed_sweep, tmp_path: Path)
     assert info["type"] == "RuntimeError" and "injected fault" in info["error"]
     s = _sweep_json(out)
     assert s["done"] == ["1_vanmpc_grass_sine_none_s0"] and [f["job"] for f in s["failed"]] == ["0_mpc_grass_sine_none_s0"]
-    rep = sphere_track("report", str(out), "--out", str(tmp_path / "rep"))
+    rep = run_report(str(out), "--out", str(tmp_path / "rep"))
     assert rep.returncode == 0, rep.stderr
     assert "failed job:" in rep.stderr and "0_mpc_grass_sine_none_s0" in rep.stderr
     md = (tmp_path / "rep" / "report.md").read_text()
