@@ -24,8 +24,10 @@ run: $(STAMP)  ## the default experiment; prints the indicators
 # a costly module fixture on one worker (tests/conftest.py: SHARED_FIXTURES).
 TEST_WORKERS ?= 4
 
+# The suite starts ~200 sphere-track processes: with PYTHONDONTWRITEBYTECODE set (some CI images
+# set it) each one would compile the package's sources afresh (~0.15 s), so it is unset here.
 test: $(STAMP)  ## the whole test suite
-	$(BIN)/python -m pytest -q -rA -n $(TEST_WORKERS) --dist loadgroup  # -rA: one line per test at the end, so a CI log shows what ran
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -rA -n $(TEST_WORKERS) --dist loadgroup  # -rA: one line per test at the end, so a CI log shows what ran
 
 clean:
 	rm -rf $(VENV) build *.egg-info
