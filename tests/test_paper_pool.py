@@ -130,17 +130,32 @@ def test_report_reads_only_its_topics_and_the_same_frames(varied, tmp_path: Path
     import pandas as pd
 
     from sphere_track.log import read_run
+    from sphere_track.report import topics as T
     from sphere_track.report.topics import REPORT_TOPICS, read_report_log
 
-    mcap = varied[0] / "varied" / NAMES[3] / "run.mcap"
-    full, ours = read_run(mcap), read_report_log(mcap)
-    assert ours.complete_file and ours.metadata == full.metadata and ours.epoch_ns == full.epoch_ns
-    assert set(ours.topics) == {t for t in REPORT_TOPICS if t in full.topics} and len(full.topics) > len(ours.topics)
-    for topic, df in ours.topics.items():
-        if topic == "/reference/path":
-            assert (df["poses"].iloc[0] == full.topics[topic]["poses"].iloc[0]).all()
-        else:
-            pd.testing.assert_frame_equal(df, full.topics[topic])
+    for name in (NAMES[0], NAMES[3]):
+        mcap = varied[0] / "varied" / name / "run.mcap"
+        full = read_run(mcap)
+        # the scan itself (not its fallback, read_run) and the report's entry point
+        for ours in (T._read_wanted(mcap, REPORT_TOPICS), read_report_log(mcap)):
+            assert ours.complete_file and ours.metadata == full.metadata and ours.epoch_ns == full.epoch_ns
+            assert set(ours.topics) == {t for t in REPORT_TOPICS if t in full.topics}
+            assert len(full.topics) > len(ours.topics)
+            for topic, df in ours.topics.items():
+                if topic == "/reference/path":
+                    assert (df["poses"].iloc[0] == full.topics[topic]["poses"].iloc[0]).all()
+                else:
+                    pd.testing.assert_frame_equal(df, full.topics[topic], check_exact=True)
+    # a chunk whose bytes do not match its CRC: the scan refuses it, read_run's error stands
+    raw = bytearray(mcap.read_bytes())
+    from mcap.reader import make_reader
+    with open(mcap, "rb") as f:
+        ci = make_reader(f).get_summary().chunk_indexes[0]
+    raw[ci.chunk_start_offset + ci.chunk_length - 10] ^= 0xFF  # inside the compressed records
+    bad = tmp_path / "bad_crc.mcap"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(Exception):
+        T._read_wanted(bad, REPORT_TOPICS)
     # a file cut short goes to the log's reader, which recovers its complete chunks
     cut = tmp_path / "cut.mcap"
     # (its footer and summary cut off: the run log's chunks are 256 KiB, so a cut through the
