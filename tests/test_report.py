@@ -315,3 +315,53 @@ def test_multirun_results_table_has_a_row_per_job(tmp_path: Path) -> None:
     assert "failed" in lines[1]
     assert "4.91" in lines[2] and "0.1154" in lines[2] and "complete" in lines[2]
     assert text.rstrip().endswith(f"next: sphere-track report {tmp_path}")
+
+
+def _pdffonts(pdf: Path) -> list[str]:
+    exe = shutil.which("pdffonts")
+    if exe is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("pdffonts (poppler-utils) is not installed; .ci/run installs it")
+        return []
+    return subprocess.run([exe, str(pdf)], capture_output=True, text=True, timeout=30).stdout.splitlines()
+
+
+@pytest.mark.parametrize("style_name", ["paper", "screen"])
+def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monkeypatch, style_name: str) -> None:
+    """report.pdf_fonts (each figure's TrueType subset made from a font cut down once, the same
+    subset reused) writes the PDFs matplotlib's own subsetting writes, byte for byte."""
+    import contextlib
+
+    from sphere_track.report import figures as F
+    from sphere_track.report import pdf_fonts
+    from sphere_track.report.style import style
+
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "0")  # the PDFs' creation date, the one thing that would differ
+    runs = collect(sweep).runs
+    cond = next(r.condition for r in runs if r.labels["uncertainty"] == "dv02")
+    rs = F.one_per_planner([r for r in runs if r.condition == cond])
+    st = style(style_name)
+
+    def render_all(out: Path) -> tuple[list[Path], int]:
+        for kind in ("path", "distance", "relerr", "gamma"):
+            F.render_kind(kind, cond, rs, out, kind, st)
+        F.render_kind("solve_time", None, runs, out, "solve_time", st)
+        made = len(pdf_fonts._DONE)
+        F.render_kind("gamma", cond, rs, out, "gamma_again", st)  # the same glyphs: reused subsets
+        assert len(pdf_fonts._DONE) == made
+        return sorted(out.glob("*.pdf")), made
+
+    monkeypatch.setattr(pdf_fonts, "_SMALL", {})
+    monkeypatch.setattr(pdf_fonts, "_DONE", {})
+    ours, made = render_all(tmp_path / "ours")
+    assert made >= 5 and any(v is not None for v in pdf_fonts._SMALL.values())  # the cut-down font was used
+    with monkeypatch.context() as m:  # matplotlib's own subsetting
+        m.setattr(pdf_fonts, "subsets_from_a_smaller_font", contextlib.nullcontext)
+        theirs, _ = render_all(tmp_path / "theirs")
+    assert [p.name for p in ours] == [p.name for p in theirs] and len(ours) == 6
+    for a, b in zip(ours, theirs):
+        assert a.read_bytes() == b.read_bytes(), a.name
+        assert _pdffonts(a) == _pdffonts(b)
+    from matplotlib.backends import _backend_pdf_ps
+
+    assert not getattr(_backend_pdf_ps.get_glyphs_subset, "_sphere_track", False)  # put back after saving

@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from sphere_track.report import pdf_fonts  # noqa: E402
 from sphere_track.report.collect import Run  # noqa: E402
 from sphere_track.report.series import relative_error_series  # noqa: E402
 from sphere_track.report.style import SCREEN, FigureStyle  # noqa: E402
@@ -226,12 +227,15 @@ def save(fig: plt.Figure, out_dir: Path, stem: str, st: FigureStyle = SCREEN) ->
 
 def render(draw: Callable[[FigureStyle], plt.Figure | None], out_dir: Path, stem: str,
            st: FigureStyle = SCREEN) -> Path | None:
-    """Draw and save one figure in a style; None when there is nothing to draw."""
+    """Draw and save one figure in a style; None when there is nothing to draw.  The PDF's
+    TrueType subsets are matplotlib's, made from a font cut down once per process
+    (``report.pdf_fonts``: the same bytes in about a third of the time)."""
     with plt.rc_context(st.rc):
         fig = draw(st)
         if fig is None:
             return None
-        return save(fig, out_dir, stem, st)
+        with pdf_fonts.subsets_from_a_smaller_font():
+            return save(fig, out_dir, stem, st)
 
 
 DRAW = {"path": path_figure, "distance": distance_figure, "relerr": relative_error_figure, "gamma": gamma_figure}
