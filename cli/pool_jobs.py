@@ -107,6 +107,25 @@ def run_hydra_job(master: DictConfig, config_dirs: tuple[str, ...], idx: int, ov
     return {"run_dir": run_dir, "status": ret.status.name, "error": error}
 
 
+def run_hydra_job_and_read(master: DictConfig, config_dirs: tuple[str, ...], idx: int, overrides: list[str]) -> dict:
+    """``run_hydra_job``, then, for a job that completed, its log read as the report reads it
+    (``report.collect.read_or_reason``) while its pages are still in the cache: the report of a
+    `paper` set then finds each run already read (``collect(..., preread=)``) and the reading is
+    spread over the runs instead of being a phase of its own after the last one.  ``read``
+    holds the mcap's path, size and mtime (the report uses the reading only for that very file)
+    and the reading; a reading that fails for any reason is left to the report."""
+    out = run_hydra_job(master, config_dirs, idx, overrides)
+    if out["status"] != "COMPLETED" or not out["run_dir"]:
+        return out
+    try:
+        from sphere_track.report.collect import preread_entry
+
+        out["read"] = preread_entry(Path(out["run_dir"]) / "run.mcap")
+    except Exception:  # noqa: BLE001 - the run is done; the report reads the log again
+        pass
+    return out
+
+
 def worker_init() -> None:
     """A `paper` worker's set-up, once, before its first task: SIGTERM asks the run in progress
     to stop at its next planner step (``cli.task.request_stop``: metrics.json says complete:

@@ -56,9 +56,10 @@ def _progress() -> Progress:
                     disable=os.environ.get("SPHERE_TRACK_NO_PROGRESS") == "1" or not err.is_terminal)
 
 
-def build(root: Path, dest: Path, style: str = "screen", mapper=None) -> "object":
+def build(root: Path, dest: Path, style: str = "screen", mapper=None, preread=None) -> "object":
     """The report of root into dest, with a progress bar and one warning line per bad log;
-    ``mapper`` (a worker pool's ``starmap``) reads the logs and renders the figures in its workers."""
+    ``mapper`` (a worker pool's ``starmap``) reads the logs and renders the figures in its workers;
+    ``preread``: logs the pool's jobs read already (``report.collect.collect``)."""
     from sphere_track.report.collect import serial_map
     from sphere_track.report.document import build_report
 
@@ -70,7 +71,7 @@ def build(root: Path, dest: Path, style: str = "screen", mapper=None) -> "object
                 tasks[phase] = bar.add_task(phase, total=total)
             bar.update(tasks[phase], completed=done, total=total)
 
-        rep = build_report(root, dest, progress=step, style=style, mapper=mapper or serial_map)
+        rep = build_report(root, dest, progress=step, style=style, mapper=mapper or serial_map, preread=preread)
     for f in rep.collection.failed:  # first: a failed job is a hole in the tables
         err.print(f"[bold red]failed job:[/] {f.path}: {f.type}: {f.error}")
     for path, why in rep.collection.skipped:
@@ -255,6 +256,7 @@ def paper(
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     pool = None
     stats: dict = {}
+    preread: dict = {}  # the logs the pool's jobs read right after their runs
     on_term = signal.getsignal(signal.SIGTERM)
     try:
         if launcher == "pool":
@@ -268,13 +270,14 @@ def paper(
             env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
             pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=worker_init)
         if pool is not None:
-            failed = _run_pool(pool, plans, dest, seed_override + extra, hydra_args, resume, t_end, total, show, stats)
+            failed = _run_pool(pool, plans, dest, seed_override + extra, hydra_args, resume, t_end, total, show, stats,
+                               preread)
         else:
             failed = _run_sweeps(plans, dest, launcher, jobs, extra, seed_override, hydra_args, resume, total, show)
         run_s = time.perf_counter() - t0
         mapper = pool.starmap if pool is not None else None
         try:
-            rep = build(dest, dest / "report", style, mapper) if any(dest.rglob("run.mcap")) else None
+            rep = build(dest, dest / "report", style, mapper, preread) if any(dest.rglob("run.mcap")) else None
         except KeyboardInterrupt:
             err.print(f"interrupted while building the report; `sphere-track report {dest}` builds it")
             raise typer.Exit(EXIT_INTERRUPTED)
@@ -288,7 +291,7 @@ def paper(
     summary = {"runs_planned": total, "launcher": launcher, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
                "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),
                "report_wall_s": round(total_s - run_s, 1), "total_wall_s": round(total_s, 1),
-               "runs_reported": len(rep.collection.runs) if rep else 0, **stats}
+               "runs_reported": len(rep.collection.runs) if rep else 0, "logs_read_by_jobs": len(preread), **stats}
     (dest / "paper.json").write_text(json.dumps(summary, indent=2) + "\n")
     if rep is not None:
         _print_paired(rep)
@@ -305,14 +308,15 @@ def _interrupted(dest: Path) -> None:
 
 
 def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume: bool, t_end: dict[str, float],
-              total: int, show: bool, stats: dict) -> list[str]:
+              total: int, show: bool, stats: dict, preread: dict | None = None) -> list[str]:
     """Every job of every sweep on the pool, the longest runs first (the tail of the set then
     holds short runs, which balance the workers); per sweep its sweep.json, and <sweep>.log with
     the summary and the results table (what the sweep's own process used to print).  Returns the
     sweeps with a failed job; exits 130 on Ctrl-C once the runs in flight have stopped.  ``stats``
-    gets how many jobs each worker process ran (paper.json's ``pool``)."""
+    gets how many jobs each worker process ran (paper.json's ``pool``); ``preread`` the logs the
+    jobs read after their runs (``cli.pool_jobs.run_hydra_job_and_read``), for the report."""
     from sphere_track.cli import pool as P
-    from sphere_track.cli.pool_jobs import prepare_sweep, run_hydra_job
+    from sphere_track.cli.pool_jobs import prepare_sweep, run_hydra_job_and_read
     from sphere_track.cli.sweep import SweepMonitor, print_results, summarize, write_summary
 
     from hydra.core.global_hydra import GlobalHydra
@@ -333,7 +337,7 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
     tasks, owner = [], []
     for s in sorted(specs, key=lambda s: -t_end.get(s.name, 0.0)):
         for idx, job in enumerate(s.jobs):
-            tasks.append((run_hydra_job, (s.master, s.config_dirs, idx, job)))
+            tasks.append((run_hydra_job_and_read, (s.master, s.config_dirs, idx, job)))
             owner.append((s, idx))
     lost: dict[str, list[str]] = {}
     by_worker: dict[int, int] = {}
@@ -344,6 +348,9 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
             by_worker[o.worker] = by_worker.get(o.worker, 0) + 1
         if o.status in (P.ERROR, P.LOST):  # not a job's own failure (run_job records those): the machinery's
             lost.setdefault(s.name, []).append(f"job {idx}: {o.value}")
+        elif o.status == P.OK and preread is not None and isinstance(o.value, dict) and "read" in o.value:
+            key, entry = o.value.pop("read")
+            preread[key] = entry
 
     t0 = time.time()
     with SweepMonitor([s.sweep_dir for s in specs], total, resume, err, label="paper", enabled=show) as monitor:

@@ -103,6 +103,7 @@ def test_a_failing_job_is_recorded_and_the_others_finish(varied):
     assert s["counts"] == {"total": 4, "done": 3, "skipped": 0, "failed": 1} and s["launcher"] == "pool"
     paper = json.loads((out / "paper.json").read_text())
     assert paper["launcher"] == "pool" and paper["runs_reported"] == 3
+    assert paper["logs_read_by_jobs"] == 3  # each completed job read its log for the report
     # four jobs on two long-lived workers: some worker ran more than one
     assert paper["pool"]["workers"] == 2 and sum(paper["pool"]["jobs_per_worker"]) == 4
     assert len(paper["pool"]["jobs_per_worker"]) <= 2 and max(paper["pool"]["jobs_per_worker"]) >= 2

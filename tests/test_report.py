@@ -365,3 +365,22 @@ def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monke
     from matplotlib.backends import _backend_pdf_ps
 
     assert not getattr(_backend_pdf_ps.get_glyphs_subset, "_sphere_track", False)  # put back after saving
+
+
+def test_collect_takes_logs_read_already_only_for_the_same_file(sweep: Path) -> None:
+    """`paper`'s jobs read their logs right after their runs (collect's ``preread``): a reading is
+    used for the very file it was made from, and a file changed since is read again."""
+    from sphere_track.report.collect import find_logs, preread_entry
+
+    logs = find_logs(sweep)
+    plain = collect(sweep)
+    pre = dict(preread_entry(m) for m in logs)
+    same = collect(sweep, preread=pre)
+    assert [r.path for r in same.runs] == [r.path for r in plain.runs] == [m.parent for m in logs]
+    assert [r.indicators for r in same.runs] == [r.indicators for r in plain.runs]
+    used, changed = (str(m.resolve()) for m in logs[:2])
+    pre[used] = (*pre[used][:2], (None, None, "the reading given"))           # same file: taken as given
+    pre[changed] = (pre[changed][0] + 1, pre[changed][1], (None, None, "stale"))  # another size: read again
+    got = collect(sweep, preread=pre)
+    assert [(p.parent, why) for p, why in got.skipped] == [(logs[0].parent, "the reading given")]
+    assert len(got.runs) == len(logs) - 1 and logs[1].parent in {r.path for r in got.runs}

@@ -8,6 +8,7 @@ parameters and the provenance come from the "run" metadata record (the resolved 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -158,13 +159,44 @@ def read_or_reason(mcap: Path) -> tuple[Run | None, str | None, str | None]:
     return run, warning, None
 
 
+Preread = dict[str, tuple[int, int, tuple]]
+"""A log already read: its resolved path → (size, mtime in ns, ``read_or_reason``'s result)."""
+
+
+def _stamp(mcap: Path) -> tuple[int, int]:
+    st = mcap.stat()
+    return st.st_size, st.st_mtime_ns
+
+
+def preread_entry(mcap: Path) -> tuple[str, tuple[int, int, tuple]]:
+    """One ``Preread`` item: the log read now, keyed so ``collect`` uses it only for this very
+    file (same path, size and modification time)."""
+    stamp = _stamp(mcap)  # before reading: a file changing meanwhile gets a newer mtime
+    return str(mcap.resolve()), (*stamp, read_or_reason(mcap))
+
+
+def _from_preread(mcap: Path, preread: Preread) -> tuple | None:
+    hit = preread.get(str(mcap.resolve()))
+    if hit is None or hit[:2] != _stamp(mcap):
+        return None
+    run, warning, reason = hit[2]
+    if run is not None:
+        run = dataclasses.replace(run, path=mcap.parent)  # the path as found under root
+    return run, warning, reason
+
+
 def collect(root: Path, on_progress: Callable[[int, int], None] | None = None,
-            mapper: Mapper = serial_map) -> Collection:
+            mapper: Mapper = serial_map, preread: Preread | None = None) -> Collection:
     """Read every run under root, each log once; an unreadable log is skipped with a reason,
-    never fatal.  ``mapper`` may read the logs in other processes (the order stays the files')."""
+    never fatal.  ``mapper`` may read the logs in other processes (the order stays the files').
+    ``preread`` holds logs read already (`paper` reads each run's right after the run, in the
+    worker that ran it): those are taken as read, unless the file has changed since."""
     logs = find_logs(root)
+    known = {m: _from_preread(m, preread) for m in logs} if preread else {}
+    todo = [m for m in logs if known.get(m) is None]
+    fresh = dict(zip(todo, mapper(read_or_reason, [(m,) for m in todo], on_progress)))
     runs, skipped, warnings = [], [], []
-    for mcap, (run, warning, reason) in zip(logs, mapper(read_or_reason, [(m,) for m in logs], on_progress)):
+    for mcap, (run, warning, reason) in ((m, known.get(m) or fresh[m]) for m in logs):
         if run is None:
             skipped.append((mcap, reason))
             continue

@@ -19,7 +19,7 @@ from pathlib import Path
 from sphere_track.report import claims as C
 from sphere_track.report import figures as F
 from sphere_track.report import seed_tables as S
-from sphere_track.report.collect import Collection, Mapper, Run, collect, serial_map
+from sphere_track.report.collect import Collection, Mapper, Preread, Run, collect, serial_map
 from sphere_track.report.style import SCREEN, FigureStyle
 from sphere_track.report.style import style as figure_style
 from sphere_track.report.tables import (
@@ -92,6 +92,11 @@ def _captions(c: tuple, title: str) -> dict[str, str]:
     }
 
 
+# The figure kinds by how long one takes to draw and save (measured, CPU s per figure on the
+# paper set: path 0.9, gamma 0.85, distance 0.6, solve_time 0.6, relerr 0.25).
+_RENDER_COST_RANK = {"path": 0, "gamma": 1, "distance": 2, "solve_time": 3, "relerr": 4}
+
+
 def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureStyle = SCREEN,
              mapper: Mapper = serial_map) -> list[Figure]:
     """Every figure of the report, rendered through ``mapper`` (each a ``figures.render_kind``
@@ -110,7 +115,13 @@ def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureSt
     specs.append(("solve_time", "solve_time", "Planner solve time per step of every run, one histogram per planner; "
                   "dashed: the 100 ms budget of the 10 Hz planner.", None, runs))
     on_each = (lambda i, n: progress("figures", i, n)) if progress else None
-    pngs = mapper(F.render_kind, [(kind, c, rs, out / "figures", stem, st) for kind, stem, _, c, rs in specs], on_each)
+    # handed out the costliest kinds first, so a pool's last tasks are short ones that even out
+    # its workers; the figures and their order in the report stay the same
+    order = sorted(range(len(specs)), key=lambda i: _RENDER_COST_RANK.get(specs[i][0], 0))
+    tasks = [(kind, c, rs, out / "figures", stem, st) for kind, stem, _, c, rs in (specs[i] for i in order)]
+    pngs: list = [None] * len(specs)
+    for i, png in zip(order, mapper(F.render_kind, tasks, on_each)):
+        pngs[i] = png
     return [Figure(stem, caption, png, _png_width_px(png) / st.png_dpi)
             for (_, stem, caption, _, _), png in zip(specs, pngs) if png is not None]
 
@@ -289,17 +300,18 @@ def _html(rep: Report, root: Path, when: str) -> str:
 
 
 def build_report(root: Path, out: Path, progress: Progress | None = None, style: str = "screen",
-                 mapper: Mapper = serial_map) -> Report:
+                 mapper: Mapper = serial_map, preread: Preread | None = None) -> Report:
     """Read every run under root and write the whole report into out; ``style`` is the figures'
     style (``paper``: IEEE column widths for print; ``screen``: larger, for report.html).
 
     ``mapper`` (``collect.serial_map`` by default) runs the two costly parts, reading the logs
     and rendering the figures, one task per log or figure: `paper` passes its worker pool's, so
     they run in the processes that ran the jobs, imports done.  The tables, claims and documents
-    are built here from the runs read; the content is the same either way."""
+    are built here from the runs read; the content is the same either way.  ``preread``: logs
+    read already (``collect``)."""
     st = figure_style(style)
     collection = collect(root, on_progress=(lambda i, n: progress("reading runs", i, n)) if progress else None,
-                         mapper=mapper)
+                         mapper=mapper, preread=preread)
     if not collection.runs:
         raise NoRuns(f"no readable runs (run.mcap) under {root}")
     tables = [build_table(spec, collection.runs) for spec in TABLES]
