@@ -56,6 +56,23 @@ def _first_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
+def _exit_at_once() -> None:
+    """A worker told to stop leaves without the interpreter's teardown: finalising CasADi,
+    matplotlib, pandas and the rest took 0.3-0.5 s a worker, all of it in the command's wall time
+    (``close`` waits for the workers), and does nothing a worker whose tasks are all done needs.
+    What it wrote goes out first: Python's buffered streams and any logging handler."""
+    import logging
+    import sys
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    logging.shutdown()
+    os._exit(0)
+
+
 def _worker_main(conn: Connection, env: dict[str, str], log_path: str | None,
                  init: Callable[[], None] | None) -> None:
     """A worker's life: set up once, then run tasks until told to stop (None) or the parent goes."""
@@ -79,7 +96,7 @@ def _worker_main(conn: Connection, env: dict[str, str], log_path: str | None,
         except (EOFError, OSError):
             return  # the parent is gone
         if msg is None:
-            return
+            _exit_at_once()
         tid, fn, args = msg
         t0 = time.perf_counter()
         try:

@@ -291,7 +291,8 @@ def paper(
     summary = {"runs_planned": total, "launcher": launcher, "jobs": jobs, "seeds": seeds, "resumed": resume, "sweeps": [p[0] for p in plans],
                "failed_sweeps": failed, "overrides": extra, "runs_wall_s": round(run_s, 1),
                "report_wall_s": round(total_s - run_s, 1), "total_wall_s": round(total_s, 1),
-               "runs_reported": len(rep.collection.runs) if rep else 0, "logs_read_by_jobs": len(preread), **stats}
+               "runs_reported": len(rep.collection.runs) if rep else 0, "logs_read_by_jobs": len(preread),
+               "report_phases_s": rep.phases_s if rep else {}, **stats}
     (dest / "paper.json").write_text(json.dumps(summary, indent=2) + "\n")
     if rep is not None:
         _print_paired(rep)

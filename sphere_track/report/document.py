@@ -12,6 +12,8 @@ import base64
 import datetime as dt
 import html
 import re
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,6 +69,7 @@ class Report:
     figures: list[Figure] = field(default_factory=list)
     seeds: S.SeedReport | None = None
     claims: list = field(default_factory=list)  # claims.Scoreboard per variant (robust default, paper-exact)
+    phases_s: dict[str, float] = field(default_factory=dict)  # wall time of each part of the build
 
 
 Progress = Callable[[str, int, int], None]  # (phase, done, total)
@@ -299,6 +302,24 @@ def _html(rep: Report, root: Path, when: str) -> str:
     return "\n".join(parts)
 
 
+def _tables(rep: Report) -> None:
+    """The tables, seed statistics and claims of a report's runs, into rep and out/tables."""
+    runs = rep.collection.runs
+    rep.tables = [build_table(spec, runs) for spec in TABLES]
+    tdir = rep.out / "tables"
+    tdir.mkdir(parents=True, exist_ok=True)
+    for t in rep.tables:
+        (tdir / f"{t.spec.name}.md").write_text(to_markdown(t))
+        (tdir / f"{t.spec.name}.tex").write_text(to_latex(t))
+        (tdir / f"{t.spec.name}.csv").write_text(to_csv(t))
+    rep.seeds = S.seed_report(runs)
+    (tdir / "seed_stats.md").write_text(S.to_markdown(rep.seeds))
+    (tdir / "seed_stats.csv").write_text(S.groups_csv(rep.seeds))
+    (tdir / "paired_d_m.csv").write_text(S.pairs_csv(rep.seeds))
+    rep.claims = C.scoreboards(C.table_from_groups(rep.seeds.groups))
+    (tdir / "claims.md").write_text(C.to_markdown(rep.claims))
+
+
 def build_report(root: Path, out: Path, progress: Progress | None = None, style: str = "screen",
                  mapper: Mapper = serial_map, preread: Preread | None = None) -> Report:
     """Read every run under root and write the whole report into out; ``style`` is the figures'
@@ -310,27 +331,50 @@ def build_report(root: Path, out: Path, progress: Progress | None = None, style:
     are built here from the runs read; the content is the same either way.  ``preread``: logs
     read already (``collect``)."""
     st = figure_style(style)
+    clock = [time.perf_counter()]
+    phases: dict[str, float] = {}
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        phases[name] = round(now - clock[0], 3)
+        clock[0] = now
+
     collection = collect(root, on_progress=(lambda i, n: progress("reading runs", i, n)) if progress else None,
                          mapper=mapper, preread=preread)
     if not collection.runs:
         raise NoRuns(f"no readable runs (run.mcap) under {root}")
-    tables = [build_table(spec, collection.runs) for spec in TABLES]
-    tdir = out / "tables"
-    tdir.mkdir(parents=True, exist_ok=True)
-    for t in tables:
-        (tdir / f"{t.spec.name}.md").write_text(to_markdown(t))
-        (tdir / f"{t.spec.name}.tex").write_text(to_latex(t))
-        (tdir / f"{t.spec.name}.csv").write_text(to_csv(t))
-    rep = Report(out=out, collection=collection, tables=tables, seeds=S.seed_report(collection.runs))
-    (tdir / "seed_stats.md").write_text(S.to_markdown(rep.seeds))
-    (tdir / "seed_stats.csv").write_text(S.groups_csv(rep.seeds))
-    (tdir / "paired_d_m.csv").write_text(S.pairs_csv(rep.seeds))
-    rep.claims = C.scoreboards(C.table_from_groups(rep.seeds.groups))
-    (tdir / "claims.md").write_text(C.to_markdown(rep.claims))
-    rep.figures = _figures(collection.runs, out, progress, st, mapper)
+    lap("reading")
+    rep = Report(out=out, collection=collection, tables=[])
+    if mapper is serial_map:
+        _tables(rep)
+        lap("tables")
+        rep.figures = _figures(collection.runs, out, progress, st, mapper)
+        lap("figures")
+    else:
+        # The workers render while this process builds the tables: neither needs the other, and
+        # this process is otherwise idle, waiting on the pool (it stays in the main thread, which
+        # is where a Ctrl-C lands).
+        failed: list[BaseException] = []
+
+        def tables_aside() -> None:
+            try:
+                _tables(rep)
+            except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
+                failed.append(exc)
+
+        aside = threading.Thread(target=tables_aside, name="report-tables", daemon=True)
+        aside.start()
+        rep.figures = _figures(collection.runs, out, progress, st, mapper)
+        lap("figures")  # the tables were built meanwhile
+        aside.join()
+        if failed:
+            raise failed[0]
+        lap("tables")
     when = dt.datetime.now().strftime("%Y-%m-%d %H:%M")
     (out / "report.md").write_text(_markdown(rep, root, when))
     (out / "report.html").write_text(_html(rep, root, when))
+    lap("documents")
+    rep.phases_s = phases
     return rep
 
 
