@@ -145,6 +145,7 @@ def warm_up() -> None:
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401 - the figures import it on first use
     import sphere_track.cli.task  # noqa: F401
     import sphere_track.experiment  # noqa: F401
     import sphere_track.report.collect  # noqa: F401

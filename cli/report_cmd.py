@@ -26,6 +26,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Optional
@@ -308,6 +309,13 @@ def _interrupted(dest: Path) -> None:
     raise typer.Exit(EXIT_INTERRUPTED)
 
 
+def _import_report() -> None:
+    try:
+        import sphere_track.report.document  # noqa: F401
+    except Exception:  # noqa: BLE001 - imported again, and any error shown, when the report is built
+        pass
+
+
 def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume: bool, t_end: dict[str, float],
               total: int, show: bool, stats: dict, preread: dict | None = None) -> list[str]:
     """Every job of every sweep on the pool, the longest runs first (the tail of the set then
@@ -354,6 +362,8 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
             preread[key] = entry
 
     t0 = time.time()
+    # this process's imports for the report (pandas, the report's modules) while the workers run
+    threading.Thread(target=_import_report, name="report-imports", daemon=True).start()
     with SweepMonitor([s.sweep_dir for s in specs], total, resume, err, label="paper", enabled=show) as monitor:
         pool.run(tasks, on_done=on_done)
     wall = time.time() - t0

@@ -13,18 +13,30 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-import matplotlib
+from typing import TYPE_CHECKING
 
-matplotlib.use("Agg")  # files only, no display; safe in worker processes and CI
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+import numpy as np
 
-from sphere_track.report import pdf_fonts  # noqa: E402
-from sphere_track.report.collect import Run  # noqa: E402
-from sphere_track.report.series import relative_error_series  # noqa: E402
-from sphere_track.report.style import SCREEN, FigureStyle  # noqa: E402
-from sphere_track.report.tables import PAPER_PLANNERS, PLANNER_LABELS  # noqa: E402
+from sphere_track.report import pdf_fonts
+from sphere_track.report.collect import Run
+from sphere_track.report.series import relative_error_series
+from sphere_track.report.style import SCREEN, FigureStyle
+from sphere_track.report.tables import PAPER_PLANNERS, PLANNER_LABELS
+
+if TYPE_CHECKING:
+    import matplotlib.pyplot as plt
+
+
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend (files only, no display; safe in worker processes
+    and CI), imported when a figure is drawn: a process that only hands figures to a pool (the
+    parent of `paper`, `report --jobs N`) never pays its import (~0.7 s)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 # One colour per planner across every figure of a report; the reference is always black dashed.
 COLORS = {"mpc": "#d62728", "anmpc_small": "#ff7f0e", "anmpc_large": "#9467bd", "vanmpc": "#1f77b4",
@@ -112,6 +124,7 @@ def path_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Fig
     """Real path vs reference (the paper's "Real Path" panels); the green arrow is the start pose
     and heading. Beside it, where the planners' paths overlap at full scale, a zoom on the stretch
     where they differ most (the box on the full path marks it)."""
+    plt = _pyplot()
     runs = one_per_planner(runs)
     first = runs[0].series
     ref = first.reference_path if first.reference_path.size else first.ref
@@ -137,6 +150,8 @@ def path_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Fig
     ax.annotate("", xy=(x0 + L * np.cos(phi0), y0 + L * np.sin(phi0)), xytext=(x0, y0),
                 arrowprops={"arrowstyle": "-|>", "color": START_COLOR, "lw": 1.6, "mutation_scale": 10})
     handles, labels = _handles(ax)
+    from matplotlib.lines import Line2D
+
     handles.append(Line2D([], [], color=START_COLOR, lw=1.6, marker=">", markersize=5, markevery=[1]))
     labels.append("start pose and heading")
     if axz is not None:
@@ -154,6 +169,7 @@ def path_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Fig
 
 def distance_figure(condition, runs: list[Run], threshold_m: float = 0.2, st: FigureStyle = SCREEN) -> plt.Figure:
     """Tracking distance d(t) of every planner (the paper's "Tracking distance" panels)."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=st.size())
     for r in one_per_planner(runs):
         ax.plot(r.series.t, r.series.distance, label=_label(r), **_style(r))
@@ -165,6 +181,7 @@ def distance_figure(condition, runs: list[Run], threshold_m: float = 0.2, st: Fi
 
 def relative_error_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Figure | None:
     """ε(t) = (Δv̂ − Δv)/|Δv| of the adaptive planners (Fig. 16); None without truth or estimate."""
+    plt = _pyplot()
     curves = [(r, relative_error_series(r.series, r.params)) for r in one_per_planner(runs)]
     curves = [(r, c) for r, c in curves if c is not None]
     if not curves:
@@ -180,6 +197,7 @@ def relative_error_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) 
 
 def gamma_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Figure | None:
     """VAN-MPC's variable step size Γ = (Γ_v, Γ_qr) over time (eq. 30); None without a VAN-MPC run."""
+    plt = _pyplot()
     van = [r for r in one_per_planner(runs) if r.labels["planner"] == "vanmpc"]
     if not van:
         return None
@@ -194,6 +212,7 @@ def gamma_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Fi
 
 def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle = SCREEN) -> plt.Figure | None:
     """Histogram of planner solve times per planner, over every run; the 10 Hz budget marked."""
+    plt = _pyplot()
     by_planner: dict[str, list[np.ndarray]] = {}
     for r in runs:
         if r.series.solve_ms.size:
@@ -217,6 +236,7 @@ def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle
 
 def save(fig: plt.Figure, out_dir: Path, stem: str, st: FigureStyle = SCREEN) -> Path:
     """PNG and PDF of one figure; returns the PNG's path."""
+    plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"
     fig.savefig(png, dpi=st.png_dpi)
@@ -230,6 +250,7 @@ def render(draw: Callable[[FigureStyle], plt.Figure | None], out_dir: Path, stem
     """Draw and save one figure in a style; None when there is nothing to draw.  The PDF's
     TrueType subsets are matplotlib's, made from a font cut down once per process
     (``report.pdf_fonts``: the same bytes in about a third of the time)."""
+    plt = _pyplot()
     with plt.rc_context(st.rc):
         fig = draw(st)
         if fig is None:

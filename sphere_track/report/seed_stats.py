@@ -14,8 +14,6 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from scipy import stats
-
 from sphere_track.metrics import INDICATORS
 
 Condition = tuple[str, str, str]   # terrain, trajectory, uncertainty
@@ -52,6 +50,8 @@ def t_interval(values: Sequence[float], level: float = LEVEL) -> Interval:
         return Interval(1, mean, None)
     if max(xs) == min(xs):  # identical seeds (no stochastic element): exactly 0, not rounding noise
         return Interval(n, xs[0], 0.0)
+    from scipy import stats  # here: scipy.stats takes ~0.9 s to import, and one seed never needs it
+
     sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1))
     return Interval(n, mean, float(stats.t.ppf(0.5 + level / 2, n - 1)) * sd / math.sqrt(n))
 
