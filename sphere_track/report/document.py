@@ -12,6 +12,8 @@ import base64
 import datetime as dt
 import html
 import re
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +21,7 @@ from pathlib import Path
 from sphere_track.report import claims as C
 from sphere_track.report import figures as F
 from sphere_track.report import seed_tables as S
-from sphere_track.report.collect import Collection, Mapper, Run, collect, serial_map
+from sphere_track.report.collect import Collection, Mapper, Preread, Run, collect, serial_map
 from sphere_track.report.style import SCREEN, FigureStyle
 from sphere_track.report.style import style as figure_style
 from sphere_track.report.tables import (
@@ -67,6 +69,7 @@ class Report:
     figures: list[Figure] = field(default_factory=list)
     seeds: S.SeedReport | None = None
     claims: list = field(default_factory=list)  # claims.Scoreboard per variant (robust default, paper-exact)
+    phases_s: dict[str, float] = field(default_factory=dict)  # wall time of each part of the build
 
 
 Progress = Callable[[str, int, int], None]  # (phase, done, total)
@@ -92,6 +95,11 @@ def _captions(c: tuple, title: str) -> dict[str, str]:
     }
 
 
+# The figure kinds by how long one takes to draw and save (measured, CPU s per figure on the
+# paper set: path 0.9, gamma 0.85, distance 0.6, solve_time 0.6, relerr 0.25).
+_RENDER_COST_RANK = {"path": 0, "gamma": 1, "distance": 2, "solve_time": 3, "relerr": 4}
+
+
 def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureStyle = SCREEN,
              mapper: Mapper = serial_map) -> list[Figure]:
     """Every figure of the report, rendered through ``mapper`` (each a ``figures.render_kind``
@@ -110,7 +118,13 @@ def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureSt
     specs.append(("solve_time", "solve_time", "Planner solve time per step of every run, one histogram per planner; "
                   "dashed: the 100 ms budget of the 10 Hz planner.", None, runs))
     on_each = (lambda i, n: progress("figures", i, n)) if progress else None
-    pngs = mapper(F.render_kind, [(kind, c, rs, out / "figures", stem, st) for kind, stem, _, c, rs in specs], on_each)
+    # handed out the costliest kinds first, so a pool's last tasks are short ones that even out
+    # its workers; the figures and their order in the report stay the same
+    order = sorted(range(len(specs)), key=lambda i: _RENDER_COST_RANK.get(specs[i][0], 0))
+    tasks = [(kind, c, rs, out / "figures", stem, st) for kind, stem, _, c, rs in (specs[i] for i in order)]
+    pngs: list = [None] * len(specs)
+    for i, png in zip(order, mapper(F.render_kind, tasks, on_each)):
+        pngs[i] = png
     return [Figure(stem, caption, png, _png_width_px(png) / st.png_dpi)
             for (_, stem, caption, _, _), png in zip(specs, pngs) if png is not None]
 
@@ -288,37 +302,79 @@ def _html(rep: Report, root: Path, when: str) -> str:
     return "\n".join(parts)
 
 
+def _tables(rep: Report) -> None:
+    """The tables, seed statistics and claims of a report's runs, into rep and out/tables."""
+    runs = rep.collection.runs
+    rep.tables = [build_table(spec, runs) for spec in TABLES]
+    tdir = rep.out / "tables"
+    tdir.mkdir(parents=True, exist_ok=True)
+    for t in rep.tables:
+        (tdir / f"{t.spec.name}.md").write_text(to_markdown(t))
+        (tdir / f"{t.spec.name}.tex").write_text(to_latex(t))
+        (tdir / f"{t.spec.name}.csv").write_text(to_csv(t))
+    rep.seeds = S.seed_report(runs)
+    (tdir / "seed_stats.md").write_text(S.to_markdown(rep.seeds))
+    (tdir / "seed_stats.csv").write_text(S.groups_csv(rep.seeds))
+    (tdir / "paired_d_m.csv").write_text(S.pairs_csv(rep.seeds))
+    rep.claims = C.scoreboards(C.table_from_groups(rep.seeds.groups))
+    (tdir / "claims.md").write_text(C.to_markdown(rep.claims))
+
+
 def build_report(root: Path, out: Path, progress: Progress | None = None, style: str = "screen",
-                 mapper: Mapper = serial_map) -> Report:
+                 mapper: Mapper = serial_map, preread: Preread | None = None) -> Report:
     """Read every run under root and write the whole report into out; ``style`` is the figures'
     style (``paper``: IEEE column widths for print; ``screen``: larger, for report.html).
 
     ``mapper`` (``collect.serial_map`` by default) runs the two costly parts, reading the logs
     and rendering the figures, one task per log or figure: `paper` passes its worker pool's, so
     they run in the processes that ran the jobs, imports done.  The tables, claims and documents
-    are built here from the runs read; the content is the same either way."""
+    are built here from the runs read; the content is the same either way.  ``preread``: logs
+    read already (``collect``)."""
     st = figure_style(style)
+    clock = [time.perf_counter()]
+    phases: dict[str, float] = {}
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        phases[name] = round(now - clock[0], 3)
+        clock[0] = now
+
     collection = collect(root, on_progress=(lambda i, n: progress("reading runs", i, n)) if progress else None,
-                         mapper=mapper)
+                         mapper=mapper, preread=preread)
     if not collection.runs:
         raise NoRuns(f"no readable runs (run.mcap) under {root}")
-    tables = [build_table(spec, collection.runs) for spec in TABLES]
-    tdir = out / "tables"
-    tdir.mkdir(parents=True, exist_ok=True)
-    for t in tables:
-        (tdir / f"{t.spec.name}.md").write_text(to_markdown(t))
-        (tdir / f"{t.spec.name}.tex").write_text(to_latex(t))
-        (tdir / f"{t.spec.name}.csv").write_text(to_csv(t))
-    rep = Report(out=out, collection=collection, tables=tables, seeds=S.seed_report(collection.runs))
-    (tdir / "seed_stats.md").write_text(S.to_markdown(rep.seeds))
-    (tdir / "seed_stats.csv").write_text(S.groups_csv(rep.seeds))
-    (tdir / "paired_d_m.csv").write_text(S.pairs_csv(rep.seeds))
-    rep.claims = C.scoreboards(C.table_from_groups(rep.seeds.groups))
-    (tdir / "claims.md").write_text(C.to_markdown(rep.claims))
-    rep.figures = _figures(collection.runs, out, progress, st, mapper)
+    lap("reading")
+    rep = Report(out=out, collection=collection, tables=[])
+    if mapper is serial_map:
+        _tables(rep)
+        lap("tables")
+        rep.figures = _figures(collection.runs, out, progress, st, mapper)
+        lap("figures")
+    else:
+        # The workers render while this process builds the tables: neither needs the other, and
+        # this process is otherwise idle, waiting on the pool (it stays in the main thread, which
+        # is where a Ctrl-C lands).
+        failed: list[BaseException] = []
+
+        def tables_aside() -> None:
+            try:
+                _tables(rep)
+            except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
+                failed.append(exc)
+
+        aside = threading.Thread(target=tables_aside, name="report-tables", daemon=True)
+        aside.start()
+        rep.figures = _figures(collection.runs, out, progress, st, mapper)
+        lap("figures")  # the tables were built meanwhile
+        aside.join()
+        if failed:
+            raise failed[0]
+        lap("tables")
     when = dt.datetime.now().strftime("%Y-%m-%d %H:%M")
     (out / "report.md").write_text(_markdown(rep, root, when))
     (out / "report.html").write_text(_html(rep, root, when))
+    lap("documents")
+    rep.phases_s = phases
     return rep
 
 
