@@ -176,6 +176,15 @@ def closed_loop_split(compose: ComposeFn, extra: list[str]) -> dict[str, Any]:
 ONE_RUN = ["planner=vanmpc", *LOOP]  # issue #13: one 37.7 s sine run from the command line
 
 
+def _wait_for_builds(folder: Path, timeout_s: float = 300.0) -> float:
+    """Seconds until no background build is left in ``folder`` (its ``.building`` markers gone),
+    at most ``timeout_s``."""
+    t0 = time.perf_counter()
+    while folder.is_dir() and any(folder.glob("*.building")) and time.perf_counter() - t0 < timeout_s:
+        time.sleep(0.5)
+    return time.perf_counter() - t0
+
+
 def one_run_cli(extra: list[str], cold: bool, repeats: int = 3) -> dict[str, Any]:
     """Wall seconds of `sphere-track run <ONE_RUN>` in a process of its own, as a user types it:
     warm (the compiled artefacts cached; the median of ``repeats`` after one priming run) or cold
@@ -204,7 +213,10 @@ def one_run_cli(extra: list[str], cold: bool, repeats: int = 3) -> dict[str, Any
             shutil.rmtree(run_dir, ignore_errors=True)
             if cold or i > 0:
                 walls.append(wall)
-    return {"wall_s": float(np.median(walls)), "walls_s": walls,
+        # A cold run leaves its libraries compiling in the background: wait for them, so they
+        # neither take the cores from the measurements after this one nor lose their cache dir.
+        builds_s = _wait_for_builds(Path(tmp) / "cache" / "compiled") if cold else None
+    return {"wall_s": float(np.median(walls)), "walls_s": walls, "background_builds_s": builds_s,
             "cache": ("cold (an empty cache: the run is interpreted while its libraries compile in the background, "
                       "$SPHERE_TRACK_COMPILE's default)") if cold else f"warm (median of {repeats})",
             "command": "sphere-track run " + " ".join([*ONE_RUN, *extra])}
