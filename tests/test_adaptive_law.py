@@ -23,7 +23,8 @@ from sphere_track.planners.adaptive import (
     variable_step_size,
     weight_rate,
 )
-from sphere_track.planners.adaptive_law import AdaptiveLaw
+from sphere_track.cache import key_of
+from sphere_track.planners.adaptive_law import AdaptiveLaw, law_key
 
 R, DT = 0.4, 0.1
 VAN = VariableStepSize(np.array([8.0, 0.3]), np.array([0.3, 0.06]), np.array([1.5, 0.15]))
@@ -155,3 +156,13 @@ def test_law_keeps_its_state_through_nonfinite_measurements():
     assert not law.W_hat.any() and not law.du_hat.any()
     np.testing.assert_array_equal(law.scale, a.norm_floor)
     np.testing.assert_array_equal(law.Gamma, Gamma0)
+
+
+def test_the_compiled_law_key_tells_apart_boxes_that_differ_in_the_ninth_digit():
+    """The box is a constant of the generated C: two boxes must never share a library."""
+    a = settings(True)
+    lo, hi = np.array([-1.0, -0.1]), np.array([0.2, 0.1])
+    one = key_of(law_key(a, VAN, R, DT, (lo, hi), 0))
+    assert one == key_of(law_key(a, VAN, R, DT, (lo.copy(), hi.copy()), 0))
+    assert one != key_of(law_key(a, VAN, R, DT, (lo, hi + np.array([1e-9, 0.0])), 0))
+    assert one != key_of(law_key(a, AN, R, DT, (lo, hi), 0))

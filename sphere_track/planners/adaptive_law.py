@@ -130,12 +130,23 @@ SOURCES = ("sphere_track.planners.adaptive_law", "sphere_track.planners.adaptive
 
 
 def _plain(v):
-    """A settings value as JSON-able numbers, for the cache key."""
+    """A settings value as JSON-able numbers, for the cache key (every number exact: the key's
+    JSON would print a numpy array through ``str``, to 8 digits)."""
     if isinstance(v, np.ndarray):
         return v.tolist()
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
     if hasattr(v, "__dataclass_fields__"):
         return {k: _plain(getattr(v, k)) for k in v.__dataclass_fields__}
     return v
+
+
+def law_key(adaptive, step_size, R: float, dt_s: float, du_box, window: int) -> dict:
+    """Every constant the law's expressions hold, exactly: the compiled library's cache key."""
+    return {"adaptive": _plain(adaptive), "step_size": {type(step_size).__name__: _plain(step_size)},
+            "R": float(R), "dt_s": float(dt_s), "du_box": _plain(du_box), "window": int(window)}
 
 
 class AdaptiveLaw:
@@ -144,14 +155,14 @@ class AdaptiveLaw:
 
     def __init__(self, adaptive, step_size, R: float, dt_s: float, du_box, window: int, Gamma0: np.ndarray,
                  compiled: bool = True) -> None:
-        built = lambda: law_function(adaptive, step_size, R, dt_s, du_box, window)  # noqa: E731
-        fn, lay = built()
+        # The SX function is cheap to build (~10 ms): it is also the interpreted fallback and the
+        # source the library is generated from.
+        fn, lay = law_function(adaptive, step_size, R, dt_s, du_box, window)
         if compiled:
             from sphere_track import compiled as cache
 
-            key = {"adaptive": _plain(adaptive), "step_size": {type(step_size).__name__: _plain(step_size)},
-                   "R": float(R), "dt_s": float(dt_s), "du_box": _plain(list(du_box)), "window": int(window)}
-            got = cache.load("adaptive_law", key, SOURCES, lambda: fn)
+            got = cache.load("adaptive_law", law_key(adaptive, step_size, R, dt_s, du_box, window), SOURCES,
+                             lambda: fn)
             fn = fn if got is None else got[0]
         self._fn = fn
         self._floor = np.asarray(adaptive.norm_floor, dtype=float)
