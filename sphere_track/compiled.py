@@ -36,8 +36,6 @@ leaves ``<name>-<key>.failed`` (the compiler's output) and is not retried.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import hashlib
 import logging
 import os
@@ -51,7 +49,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from sphere_track.cache import cache_dir, key_of
+from sphere_track.cache import cache_dir, file_lock, key_of
 
 if TYPE_CHECKING:
     import casadi as ca
@@ -102,17 +100,6 @@ def source_hash(modules: Iterable[str]) -> str:
 
 def library_path(name: str, key: str) -> Path:
     return cache_dir() / "compiled" / f"{name}-{key}.so"
-
-
-@contextlib.contextmanager
-def _locked(path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _release(path: str) -> None:
@@ -222,7 +209,7 @@ def build_library(
     if so.is_file():
         return so
     cc = _require_compiler(cc)
-    with _locked(so.with_suffix(".lock")):
+    with file_lock(so.with_suffix(".lock")):
         if so.is_file():  # another process compiled it while this one waited
             return so
         t0 = time.perf_counter()

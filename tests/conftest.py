@@ -3,8 +3,6 @@ point, and a guard that fails a test if anything heavy is built."""
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
 import os
 import shutil
@@ -13,6 +11,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from sphere_track.cache import file_lock
 
 # No test but tests/test_compiled.py is about compiling (the compiled and interpreted paths give the
 # same numbers: that module proves it, with `wait`, in the cache every run uses). Elsewhere a cache
@@ -119,16 +119,6 @@ def schema_error(plain: dict) -> str:
     return text
 
 
-@contextlib.contextmanager
-def _locked(path: Path):
-    with open(path, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
 def built_once(tmp_path_factory, name: str, build) -> tuple[Path, dict]:
     """``build(dir)`` once per session, whichever xdist worker asks first; the others wait for it
     and get the same dir: (dir, the JSON-able value build returned). For a costly artefact that
@@ -138,7 +128,7 @@ def built_once(tmp_path_factory, name: str, build) -> tuple[Path, dict]:
     if os.environ.get("PYTEST_XDIST_WORKER"):
         root = root.parent  # each worker's basetemp is <session basetemp>/popen-gwN
     out, done = root / f"shared-{name}", root / f"shared-{name}.json"
-    with _locked(root / f"shared-{name}.lock"):
+    with file_lock(root / f"shared-{name}.lock"):
         if not done.is_file():
             shutil.rmtree(out, ignore_errors=True)
             out.mkdir()
