@@ -147,18 +147,39 @@ def test_the_pools_report_is_the_one_built_in_one_process(varied, tmp_path: Path
         assert (ours / "figures" / png.name).read_bytes() == png.read_bytes(), png.name
 
 
+def _read_by_the_mcap_library(mcap: Path):
+    """Every topic of a closed log as the mcap package reads it (``iter_messages`` in log-time
+    order) into the log reader's collector: the reference for the reader's own chunk scan."""
+    from mcap.reader import make_reader
+
+    from sphere_track.log import reader
+
+    col = reader._Collector(None)
+    with open(mcap, "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        for schema, channel, message in r.iter_messages(log_time_order=True):
+            col.message(schema, channel, message)
+        for record in r.iter_metadata():
+            col.meta(record)
+    return col.result(complete=True)
+
+
 def test_report_reads_only_its_topics_and_the_same_frames(varied, tmp_path: Path):
     import pandas as pd
 
-    from sphere_track.log import read_run
-    from sphere_track.report import topics as T
+    from sphere_track.log import read_run, reader
     from sphere_track.report.topics import REPORT_TOPICS, read_report_log
 
     for name in (NAMES[0], NAMES[3]):
         mcap = varied[0] / "varied" / name / "run.mcap"
-        full = read_run(mcap)
-        # the scan itself (not its fallback, read_run) and the report's entry point
-        for ours in (T._read_wanted(mcap, REPORT_TOPICS), read_report_log(mcap)):
+        full = _read_by_the_mcap_library(mcap)
+        mine = read_run(mcap)
+        assert set(mine.topics) == set(full.topics) and mine.metadata == full.metadata
+        for topic, df in mine.topics.items():  # the reader's scan of every topic, frame for frame
+            if topic != "/reference/path":
+                pd.testing.assert_frame_equal(df, full.topics[topic], check_exact=True)
+        # the scan itself (not its fallback, the linear read) and the report's entry point
+        for ours in (reader._read_indexed(mcap, REPORT_TOPICS), read_report_log(mcap)):
             assert ours.complete_file and ours.metadata == full.metadata and ours.epoch_ns == full.epoch_ns
             assert set(ours.topics) == {t for t in REPORT_TOPICS if t in full.topics}
             assert len(full.topics) > len(ours.topics)
@@ -176,7 +197,7 @@ def test_report_reads_only_its_topics_and_the_same_frames(varied, tmp_path: Path
     bad = tmp_path / "bad_crc.mcap"
     bad.write_bytes(bytes(raw))
     with pytest.raises(Exception):
-        T._read_wanted(bad, REPORT_TOPICS)
+        reader._read_indexed(bad, REPORT_TOPICS)
     # a file cut short goes to the log's reader, which recovers its complete chunks
     cut = tmp_path / "cut.mcap"
     # (its footer and summary cut off: the run log's chunks are 256 KiB, so a cut through the

@@ -14,8 +14,18 @@ Layout of the frames (all sorted by ``t_s``, stable, index 0..n-1):
   ``sim_time_s`` (which ``t_s`` already is).  ``null``
   becomes NaN in numeric columns (the writer stores NaN/inf as null).
 
-Files cut short (process killed before ``close``) have no summary or footer.  The seeking
-reader then fails, and we re-read the file linearly, keeping every record up to the
+A file closed properly is read through its summary: each chunk the chunk indexes list is
+decompressed (CRC checked) and its records walked with ``struct``, a ``Message`` made only for a
+channel asked for and its JSON decoded by orjson.  The mcap package's ``iter_messages`` turns
+every record of every chunk into a Python object and merges the chunks through a heap in log-time
+order; on a run log that was two thirds of a read, spent mostly on topics nobody asked for.
+Messages are taken in file order here and each frame is sorted by time (stable), and mcap's
+log-time order breaks ties by file position, so the frames are the same
+(tests/test_paper_pool.py compares them on real runs).
+
+Files cut short (process killed before ``close``) have no summary or footer.  The summary read
+then fails (as does anything it does not expect: an unknown compression, a bad CRC, a record
+running past its chunk), and we re-read the file linearly, keeping every record up to the
 first unreadable one.  A chunk is decoded only once it has been read whole and its CRC
 checks out, so the result is exactly the messages of the complete chunks.
 """
@@ -24,11 +34,14 @@ from __future__ import annotations
 
 import json
 import math
+import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 import numpy as np
+import orjson
 import pandas as pd
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Metadata, Schema
@@ -111,7 +124,13 @@ def _frames(rows: dict[str, list[dict[str, Any]]]) -> dict[str, pd.DataFrame]:
 
 
 def _decode(message: Message) -> dict[str, Any]:
-    return json.loads(message.data)
+    """The message's JSON. orjson gives the same values (both parse a number to the nearest
+    double) in a fifth of the time; a NaN spelt out, which only the json module accepts (this
+    writer stores null), goes to the json module."""
+    try:
+        return orjson.loads(message.data)
+    except orjson.JSONDecodeError:
+        return json.loads(message.data)
 
 
 class _Collector:
@@ -153,17 +172,77 @@ class _Collector:
                       epoch_ns=self.epoch_ns)
 
 
+_MESSAGE_OP, _CHUNK_OP = 0x05, 0x06  # MCAP opcodes (mcap.opcode.Opcode)
+_RECORD_HEAD = struct.Struct("<BQ")        # opcode, record length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")     # channel id, sequence, log time, publish time
+_CHUNK_HEAD = struct.Struct("<BQQQQII")    # opcode, length, start, end, uncompressed size, crc, len(compression)
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.decompress(data, size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(data)
+    raise ValueError(f"chunk compression {compression!r}")
+
+
+def _chunk_records(f: Any, offset: int, length: int) -> bytes:
+    """The decompressed records of the chunk record at ``offset`` (``length`` bytes long), its
+    CRC checked."""
+    f.seek(offset)
+    raw = f.read(length)
+    if len(raw) < _CHUNK_HEAD.size:
+        raise ValueError("short chunk")
+    op, _, _, _, size, crc, n_comp = _CHUNK_HEAD.unpack_from(raw, 0)
+    if op != _CHUNK_OP:
+        raise ValueError("chunk index points at no chunk")
+    at = _CHUNK_HEAD.size
+    compression = raw[at:at + n_comp].decode("utf-8")
+    at += n_comp
+    (n_data,) = struct.unpack_from("<Q", raw, at)
+    at += 8
+    data = _decompress(compression, raw[at:at + n_data], size)
+    if len(data) != size or (crc != 0 and zlib.crc32(data) != crc):
+        raise ValueError("chunk CRC or size mismatch")
+    return data
+
+
 def _read_indexed(path: Path, topics: Iterable[str] | None) -> RunLog:
-    """Fast path for files closed properly: uses the summary and chunk indexes."""
+    """Fast path for files closed properly: the summary's chunk indexes, each chunk's messages
+    of the wanted channels only (module docstring)."""
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()  # raises on a missing/garbled footer
         if summary is None:
             raise ValueError("no summary")
         col = _Collector(topics)
-        wanted = None if topics is None else list(topics)
-        for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
-            col.message(schema, channel, message)
+        wanted = {cid: ch for cid, ch in summary.channels.items() if col.topics is None or ch.topic in col.topics}
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):  # file order
+            if ci.message_index_offsets and not any(cid in wanted for cid in ci.message_index_offsets):
+                continue  # the chunk index lists its channels: none of ours
+            data = _chunk_records(f, ci.chunk_start_offset, ci.chunk_length)
+            at, end = 0, len(data)
+            while at < end:
+                op, length = _RECORD_HEAD.unpack_from(data, at)
+                body = at + _RECORD_HEAD.size
+                at = body + length
+                if at > end:
+                    raise ValueError("record past its chunk")
+                if op != _MESSAGE_OP:
+                    continue  # schemas and channels: the summary has them all
+                cid, seq, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
+                channel = wanted.get(cid)
+                if channel is None:
+                    continue
+                col.message(summary.schemas.get(channel.schema_id), channel,
+                            Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
+                                    data=data[body + _MESSAGE_HEAD.size:at]))
         for record in reader.iter_metadata():
             col.meta(record)
     return col.result(complete=True)
