@@ -105,8 +105,9 @@ def _qp_options(qpsol: str) -> dict:
 # generated code keeps no statistics: it returns the last iterate whether the loop ended on
 # convergence, on the iteration cap or on a vanishing step. ``sqp_status_patch`` marks each of
 # those exits (and any QP that did not solve) in one exported array of three integers (status,
-# iterations, failed QPs; read in place through ctypes, no call per solve), so a compiled solve reports what the interpreted one reports in its ``stats()``: success,
-# iteration count and the same return status names. Each pattern must match exactly once, or the
+# iterations, failed QPs; read in place through ctypes, no call per solve), so a compiled solve
+# reports what the interpreted one reports in its ``stats()``: success, iteration count and the
+# same return status names. Each pattern must match exactly once, or the
 # patch refuses (CompileError) and the planner uses the interpreted solver.
 
 SQP_STATUS = {1: "Solve_Succeeded", 2: "Maximum_Iterations_Exceeded", 3: "Search_Direction_Becomes_Too_Small"}
@@ -135,8 +136,8 @@ def sqp_status_patch(source: str) -> str:
     # a QP that did not solve (qrqp returns nonzero) is counted: the solve is then not a success
     source = once(r"(\n\s*ret = casadi_f\d+\(d->arg, d->res, d->iw, d->w, 0\);\n)",
                   lambda m: m.group(1) + "    if (ret) st_qp_failures++;\n", source)
-    # the statics and their accessor just before the solver function (the one holding the main
-    # loop), which resets them on entry
+    # the exported array (and the three names the exits above write) just before the solver
+    # function (the one holding the main loop), which resets them on entry
     header = (
         f"\nCASADI_SYMBOL_EXPORT casadi_int {STATUS_SYMBOL}[3] = {{0, 0, 0}};\n"
         f"#define st_status {STATUS_SYMBOL}[0]\n#define st_iter {STATUS_SYMBOL}[1]\n"
