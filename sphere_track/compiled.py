@@ -136,7 +136,9 @@ def _write_source(path: Path, generate: Callable[[], "ca.Function"], patch: Call
     import casadi as ca
 
     gen = ca.CodeGenerator(path.name, {"with_header": False})
-    gen.add(generate())
+    made = generate()
+    for fn in made if isinstance(made, (list, tuple)) else [made]:  # several: one library, shared code once
+        gen.add(fn)
     gen.generate(str(path.parent) + os.sep)
     if patch is not None:
         path.write_text(patch(path.read_text()))
@@ -227,6 +229,26 @@ def build_library(
     return so
 
 
+def sibling(name: str, library: Path) -> "ca.Function | None":
+    """Another function of a library that :func:`load` returned (one whose ``generate`` made
+    several), or None (one warning) when it cannot be had: this process holds ``SLOTS`` of
+    the library's functions already, or CasADi cannot load it."""
+    import casadi as ca
+
+    if _live.get(str(library), 0) >= SLOTS:
+        _warn_once(f"{SLOTS} holders of {library.name} are alive in this process", f"loading {name}")
+        return None
+    try:
+        fn = ca.external(name, str(library))
+    except RuntimeError as exc:
+        _warn_once(f"{library.name} has no function {name} ({str(exc).splitlines()[0] if str(exc) else ''})",
+                   f"loading {name}")
+        return None
+    _live[str(library)] = _live.get(str(library), 0) + 1
+    weakref.finalize(fn, _release, str(library))
+    return fn
+
+
 def load(
     name: str,
     key_parts: object,
@@ -238,7 +260,9 @@ def load(
     library's path, or None when it is not available to this run: being compiled in the
     background (the default policy, module docstring), switched off, or impossible here (one
     warning naming why). ``name`` is the Function's name; ``key_parts`` describes everything its
-    expressions depend on besides the ``sources`` modules."""
+    expressions depend on besides the ``sources`` modules. ``generate`` may return several
+    Functions, ``name``'s first: they share one library (and the code they share is generated
+    once); :func:`sibling` loads the others."""
     import casadi as ca
 
     cc = compiler()

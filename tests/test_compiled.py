@@ -134,7 +134,7 @@ def runs(compiled_cache):
         for path, overrides in (("compiled", ()), ("interpreted", INTERPRETED)):
             c = build(config(f"planner={planner}", *overrides))
             c.planner = RecordingPlanner(c.planner)
-            how = {**kinds(c), "status": c.planner._rh.nlp._status}
+            how = {**kinds(c), "status": c.planner._rh.nlp._status, "fused": c.planner._fused is not None}
             res = run(c)
             out[planner, path] = (res.metrics, c.planner.stats, how, res.records)
     return out
@@ -147,6 +147,9 @@ def test_compiled_and_interpreted_paths_give_the_same_indicators_and_solver_stat
     # each path is what it says: every hot path compiled in one, none in the other
     assert how_c["planner"] == how_c["plant"] == how_c["controllers"] == "External" and how_c["status"] is not None
     assert "External" not in (how_i["planner"], how_i["plant"], how_i["controllers"]) and how_i["status"] is None
+    # the compiled planner's warm steps are its fused step (planners/horizon_step.py); the
+    # interpreted one keeps every step in Python: so the comparison below is fused against Python
+    assert how_c["fused"] and not how_i["fused"]
     assert m_c["complete"] and m_i["complete"]
     differ = {k: (m_c[k], m_i[k]) for k in INDICATORS if not same_indicator(m_c[k], m_i[k])}
     assert not differ, differ
@@ -167,6 +170,49 @@ def test_compiled_path_gives_the_indicators_of_main_before_it(runs, planner):
     m = runs[planner, "compiled"][0]
     differ = {k: (m[k], v) for k, v in BEFORE[planner].items() if not same_indicator(m[k], v)}
     assert not differ, differ
+
+
+@pytest.mark.timeout(600)  # the shared library of the fixture above (may compile on a cold cache)
+def test_a_fused_step_whose_solve_fails_goes_on_as_the_python_path_does(compiled_cache, monkeypatch):
+    """A warm step whose fused solve is not accepted is run again by the Python path (its fast
+    solve fails the same way, then IPOPT): the law must not advance twice, the multipliers of the
+    refused solve must not be kept, and the CLF terms must be the fused law's. Refusing the fast
+    solve at chosen steps (two in a row among them) in both paths, the runs are the same bits."""
+    from sphere_track.planners import horizon_step
+
+    refused, now = {12, 13, 25}, {"k": -1}
+    accepts = SolverSettings.accepts
+    monkeypatch.setattr(SolverSettings, "accepts",
+                        lambda self, converged, status: now["k"] not in refused and accepts(self, converged, status))
+    fused_calls = []
+    call = horizon_step.FusedStep.__call__
+
+    def counted(self, rh, k, *args, **kwargs):
+        fused_calls.append(k)
+        return call(self, rh, k, *args, **kwargs)
+
+    monkeypatch.setattr(horizon_step.FusedStep, "__call__", counted)
+    out = {}
+    for path, overrides in (("compiled", ()), ("interpreted", INTERPRETED)):
+        c = build(config("planner=vanmpc", "trajectory.t_end=4", *overrides))
+        c.planner = RecordingPlanner(c.planner)
+        step = c.planner.step
+
+        def at(obs, k, step=step):
+            now["k"] = k
+            return step(obs, k)
+
+        c.planner.step = at
+        fused_calls.clear()
+        res = run(c)
+        out[path] = (res.records, c.planner.stats, list(fused_calls))
+    (rec_c, st_c, calls_c), (rec_i, st_i, calls_i) = out["compiled"], out["interpreted"]
+    assert calls_i == [] and refused <= set(calls_c) and len(calls_c) >= 35
+    for k in refused:  # the refused solves went to IPOPT, in both paths alike
+        assert st_c[k][2].startswith("ipopt after sqpmethod") and st_c[k] == st_i[k], (k, st_c[k], st_i[k])
+    assert st_c == st_i
+    for series in ("command", "pose", "tau", "du_hat", "Gamma"):
+        np.testing.assert_array_equal(rec_c.array(series), rec_i.array(series), err_msg=series)
 
 
 # --- 2. no compiler: the interpreted fallback --------------------------------------------------
@@ -199,7 +245,7 @@ def test_without_a_compiler_a_run_builds_warns_once_and_gives_the_same_commands(
     # one warning for the three fallbacks (same reason), naming the reason and what was asked
     assert len(found) == 1, found
     assert "no C compiler" in found[0], found[0]
-    assert any(name in found[0] for name in ("tracking_nlp", "sphere_rhs", "bottom_controllers")), found[0]
+    assert any(name in found[0] for name in ("adaptive_law", "tracking_nlp", "sphere_rhs", "bottom_controllers")), found[0]
     assert "External" not in kinds(c).values() and c.planner._rh.nlp._status is None
     assert libraries(empty) == []
     same_loop(reference, fallback)

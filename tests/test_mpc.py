@@ -155,7 +155,9 @@ def test_fallback_uses_shifted_previous_plan(monkeypatch):
     first = planner.step(obs, 0)
     assert first.solver.success and not first.fallback
     assert first.prediction.shape == (planner._rh.N + 1, 3)
-    # force failures from now on: the command walks along the stored plan
+    # force failures from now on: the command walks along the stored plan (every step through
+    # nlp.solve: a compiled planner's fused warm step, its bit-for-bit twin, is set aside)
+    monkeypatch.setattr(planner, "_fused", None)
     monkeypatch.setattr(planner._rh.nlp, "solve", _failed_solve)
     out1 = planner.step(obs, 1)
     out2 = planner.step(obs, 2)

@@ -263,6 +263,11 @@ class AdaptivePlanner:
         rb = adaptive.robust
         self._phys = (rb.physical_u_min, rb.physical_u_max) if rb.clip_command else None
         self._du_box = du_bounds(settings.u_min, settings.u_max, rb.physical_u_min, rb.physical_u_max)
+        from sphere_track.planners.horizon_step import StepSpec
+
+        window = max(1, int(round(rb.normaliser_window_s / settings.dt_s))) if rb.normaliser_window_s > 0 else 0
+        self._law = AdaptiveLaw(adaptive, step_size, R, settings.dt_s, self._du_box, window, self._initial_gamma(),
+                                compiled=settings.solver.compiled)
         nlp = TrackingNLP(
             settings,
             R,
@@ -270,11 +275,10 @@ class AdaptivePlanner:
             clf_slack_weight=adaptive.clf_slack_weight,
             command_box=self._phys,
             clf_key={"H_clf": "eq. 27", "gamma": float(g), "K": [float(k) for k in K]},
+            step=StepSpec(np.zeros(2), 0.0, self._law, adaptive.clf),
         )
         self._rh = RecedingHorizon(nlp, trajectory)
-        window = max(1, int(round(rb.normaliser_window_s / settings.dt_s))) if rb.normaliser_window_s > 0 else 0
-        self._law = AdaptiveLaw(adaptive, step_size, R, settings.dt_s, self._du_box, window, self._initial_gamma(),
-                                compiled=settings.solver.compiled)
+        self._fused = nlp.fused  # None: every step in Python
         self.reset(None)
 
     def _initial_gamma(self) -> np.ndarray:
@@ -313,6 +317,12 @@ class AdaptivePlanner:
     def step(self, obs: Observation, k: int) -> PlannerOutput:
         x_i = np.asarray(obs.x, dtype=float)
         u_i = np.asarray(obs.u, dtype=float)
+        if self._fused is not None and self._prev is not None and self._rh.warm:
+            # 1.–4. as one compiled call (horizon_step.py); the same numbers as the path below
+            X, U, stats, fallback, clipped = self._rh.plan_fused(
+                self._fused, k, x_i, self._law.du_hat, 0.0, self.a.clf,
+                u_i=u_i, x_A=self._prev[0], xdot_ref=self._rh.table.xdot_at(k))
+            return self._output(x_i, X, U, stats, fallback, clipped, clf=True)
         clipped = 0
         clf_terms = None
         if self._prev is not None:
@@ -326,8 +336,12 @@ class AdaptivePlanner:
         # 4. solve
         du_hat = self._law.du_hat
         X, U, stats, fallback = self._rh.plan(x_i, k, du_hat, 0.0, clf_terms)
-        if clf_terms is None or not self.a.clf:
+        return self._output(x_i, X, U, stats, fallback, clipped, clf=clf_terms is not None)
+
+    def _output(self, x_i, X, U, stats, fallback: bool, clipped: int, clf: bool) -> PlannerOutput:
+        if not clf or not self.a.clf:
             stats.clf_slack = 0.0
+        du_hat = self._law.du_hat
         self._prev = (x_i.copy(), X, U)
         command = U[0].copy()
         if self._phys is not None:  # a fallback plan may predate the current box

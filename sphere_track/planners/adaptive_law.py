@@ -27,7 +27,8 @@ from sphere_track.model.kinematics import f_adaptive, f_hat_u
 from sphere_track.planners import rbfnn
 
 
-def _layout(names_sizes: list[tuple[str, int]]) -> dict[str, slice]:
+def slices(names_sizes) -> dict[str, slice]:
+    """Consecutive slices of one flat vector, by name, for (name, size) pairs in order."""
     out, at = {}, 0
     for name, n in names_sizes:
         out[name] = slice(at, at + n)
@@ -46,7 +47,7 @@ class LawLayout:
 
     @property
     def state(self) -> dict[str, slice]:
-        return _layout([("W", 2 * (2 * self.m + 1)), ("du", 2), ("Gamma", 2), ("zeta_bar", 2), ("scale", 4),
+        return slices([("W", 2 * (2 * self.m + 1)), ("du", 2), ("Gamma", 2), ("zeta_bar", 2), ("scale", 4),
                         ("recent", 4 * self.window), ("recent_n", 1), ("ring", 2 * self.buffer_length),
                         ("ring_n", 1)])
 
@@ -57,14 +58,14 @@ class LawLayout:
     @property
     def inputs(self) -> dict[str, slice]:
         n = self.n_state
-        rel = _layout([("x_A", 3), ("x_i", 3), ("x_C", 3), ("u_i", 2), ("u0", 2), ("u1", 2), ("x_ref", 3),
+        rel = slices([("x_A", 3), ("x_i", 3), ("x_C", 3), ("u_i", 2), ("u0", 2), ("u1", 2), ("x_ref", 3),
                        ("xdot_ref", 3)])
         return {k: slice(v.start + n, v.stop + n) for k, v in rel.items()}
 
     @property
     def outputs(self) -> dict[str, slice]:
         n = self.n_state
-        rel = _layout([("E_e", 3), ("E_r", 3), ("xdot_prev", 3), ("clipped", 1)])
+        rel = slices([("E_e", 3), ("E_r", 3), ("xdot_prev", 3), ("clipped", 1)])
         return {k: slice(v.start + n, v.stop + n) for k, v in rel.items()}
 
 
@@ -158,11 +159,12 @@ class AdaptiveLaw:
         # The SX function is cheap to build (~10 ms): it is also the interpreted fallback and the
         # source the library is generated from.
         fn, lay = law_function(adaptive, step_size, R, dt_s, du_box, window)
+        self._sx, self.layout = fn, lay
+        self.key = law_key(adaptive, step_size, R, dt_s, du_box, window)
         if compiled:
             from sphere_track import compiled as cache
 
-            got = cache.load("adaptive_law", law_key(adaptive, step_size, R, dt_s, du_box, window), SOURCES,
-                             lambda: fn)
+            got = cache.load("adaptive_law", self.key, SOURCES, lambda: fn)
             fn = fn if got is None else got[0]
         self._fn = fn
         self._floor = np.asarray(adaptive.norm_floor, dtype=float)
@@ -192,6 +194,18 @@ class AdaptiveLaw:
         self._eval()
         z[: self._ns] = self._y[: self._ns]
         return int(self._y[self._out["clipped"]][0])
+
+    def sx_function(self) -> tuple[ca.Function, LawLayout]:
+        """The law as an SX function and its layout (what a fused step is generated from)."""
+        return self._sx, self.layout
+
+    def state_buffer(self) -> np.ndarray:
+        """The state's part of the input buffer (a view: a fused step reads it in place)."""
+        return self._z[: self._ns]
+
+    def commit(self, state: np.ndarray) -> None:
+        """Take ``state`` (the law's new state, computed elsewhere: a fused step) as the state."""
+        self._z[: self._ns] = state
 
     def _state(self, name: str) -> np.ndarray:
         return self._z[self._st[name]]

@@ -117,9 +117,11 @@ class TrackingNLP:
         clf_slack_weight: float = 0.0,
         command_box: tuple[np.ndarray, np.ndarray] | None = None,
         clf_key: object = None,
+        step=None,
     ) -> None:
         """``clf_key`` describes what ``clf`` builds (its constants), for the compiled solver's cache
-        key; a CLF without one is never compiled."""
+        key; a CLF without one is never compiled. ``step`` (a ``horizon_step.StepSpec``): the
+        compiled library also holds the planner's fused warm step, then :attr:`fused`."""
         self.s = s
         self._R_sphere = float(R_sphere)
         self._clf = clf
@@ -130,6 +132,7 @@ class TrackingNLP:
         N = s.horizon
         self._N = N
         self._has_clf = clf is not None
+        self.clf_key = clf_key
         self._graph: dict | None = None  # the symbolic NLP, built only when something needs it
         n_eq = 3 * (N + 1)
         n_g = n_eq + (1 if clf is not None else 0)
@@ -164,7 +167,9 @@ class TrackingNLP:
                      "lam_x": np.zeros(nw), "lam_g": np.zeros(n_g), "lam_p": np.zeros(o)}
         self._dual_shift = self._shift_maps()
         self._status = None  # the compiled solver's exit status reader (None: interpreted)
-        self._solver = self._compiled_solver(clf_key) if s.solver.compiled and s.solver.name == "sqpmethod" else None
+        self.fused = None  # the fused warm step (planners/horizon_step.py), when compiled with one
+        self._solver = (self._compiled_solver(clf_key, step) if s.solver.compiled and s.solver.name == "sqpmethod"
+                        else None)
         if self._solver is None:
             self._solver = ca.nlpsol("tracking_nlp", s.solver.name, self._nlp(), nlpsol_options(s.solver))
         # A fast solver that fails (an SQP far from its last active set: a robot far off the
@@ -228,30 +233,47 @@ class TrackingNLP:
         self._graph = {"nlp": {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)}, "predict": predict}
         return self._graph["nlp"]
 
-    def _compiled_solver(self, clf_key: object):
+    def _compiled_solver(self, clf_key: object, step=None):
         """sqpmethod + qrqp generated as one C function, compiled once per NLP (cache key: every
-        setting and constant the NLP's expressions hold, and this module's source), or None."""
+        setting and constant the NLP's expressions hold, and this module's source), or None.
+        With ``step`` the library also holds the fused warm step (one compile for both), loaded
+        into :attr:`fused`."""
         from sphere_track import compiled
+        from sphere_track.planners import horizon_step
         from sphere_track.planners.solvers import CompiledSqpStatus, sqp_status_patch
 
         if self._has_clf and clf_key is None:
             return None
         s = self.s
-        key = {"N": s.horizon, "dt_s": s.dt_s, "substeps": s.substeps, "Q": list(map(float, s.Q)),
-               "R": list(map(float, s.R)), "R_sphere": self._R_sphere, "clf": clf_key,
-               "clf_slack_weight": self._clf_slack_weight if self._has_clf else None,
-               "solver": {"max_iter": s.solver.sqp_iterations, "tol": s.solver.tol, "qpsol": s.solver.qpsol}}
-        sources = ("sphere_track.planners.mpc", "sphere_track.planners.solvers", "sphere_track.planners.adaptive",
-                   "sphere_track.model.kinematics")
         plain = dataclasses.replace(s.solver, jit=False)
-        got = compiled.load("tracking_nlp", key, sources,
-                            lambda: ca.nlpsol("tracking_nlp", "sqpmethod", self._nlp(), nlpsol_options(plain)),
-                            patch=sqp_status_patch)
+
+        def generate():
+            solver = ca.nlpsol("tracking_nlp", "sqpmethod", self._nlp(), nlpsol_options(plain))
+            return solver if step is None else [solver, step.function(self, solver)]
+
+        if step is None:
+            key, sources = self.solver_key(), ("sphere_track.planners.mpc", "sphere_track.planners.solvers",
+                                               "sphere_track.planners.adaptive", "sphere_track.model.kinematics")
+        else:
+            key, sources = {"fused": step.key(self)}, horizon_step.SOURCES
+        got = compiled.load("tracking_nlp", key, sources, generate, patch=sqp_status_patch)
         if got is None:
             return None
         fn, library = got
         self._status = CompiledSqpStatus(str(library))
+        if step is not None:
+            fused = compiled.sibling("horizon_step", library)
+            self.fused = None if fused is None else horizon_step.FusedStep(fused, library, self, step.law)
         return fn
+
+    def solver_key(self) -> dict:
+        """Every setting and constant the NLP's expressions hold: the compiled solver's cache key
+        (and part of the fused step's, planners/horizon_step.py)."""
+        s = self.s
+        return {"N": s.horizon, "dt_s": s.dt_s, "substeps": s.substeps, "Q": list(map(float, s.Q)),
+                "R": list(map(float, s.R)), "R_sphere": self._R_sphere, "clf": self.clf_key,
+                "clf_slack_weight": self._clf_slack_weight if self._has_clf else None,
+                "solver": {"max_iter": s.solver.sqp_iterations, "tol": s.solver.tol, "qpsol": s.solver.qpsol}}
 
     def _backup_solver(self):
         if self._backup is None:
@@ -448,6 +470,30 @@ class RecedingHorizon:
             self._shift_index[n] = idx
         return self.X_plan[idx[0]], self.U_plan[idx[1]]
 
+    @property
+    def warm(self) -> bool:
+        """The last solve succeeded: the next step can be the fused one (planners/horizon_step.py)."""
+        return self.X_plan is not None and self.age == 0
+
+    def plan_fused(self, fused, k: int, x0: np.ndarray, du_hat: np.ndarray, xi: float,
+                   clf_enabled: bool | None = None, **law_inputs) -> tuple[np.ndarray, np.ndarray, SolverStats, bool, int]:
+        """:meth:`plan` of a warm step through ``fused`` (a ``horizon_step.FusedStep``; with a law,
+        ``law_inputs`` are its u_i, x_A, xdot_ref and ``du_hat`` is the law's estimate, a view
+        that the step updates). A solve that does not succeed is run again by :meth:`plan` with the
+        CLF terms the fused law computed: the same fast solve fails the same way, then IPOPT and
+        the fallback policy as always. Returns plan's tuple and the law's clip events."""
+        r = fused(self, k, x0, **law_inputs)
+        if r.ok:
+            self.nlp._shift_multipliers(*fused.multipliers())
+            self.X_plan, self.U_plan, self.age = r.X, r.U, 0
+            stats = SolverStats(status=r.status, success=True, iterations=r.iterations, solve_ms=r.solve_ms,
+                                clf_slack=r.slack if self.nlp._has_clf else 0.0)
+            return r.X, r.U, stats, False, r.clipped
+        c = r.clf
+        clf_terms = None if clf_enabled is None else ClfTerms(c[0:3].copy(), c[3:6].copy(), c[6:9].copy(),
+                                                               c[9:12].copy(), enabled=clf_enabled)
+        return (*self.plan(x0, k, du_hat, xi, clf_terms), r.clipped)
+
     def plan(
         self, x0: np.ndarray, k: int, du_hat: np.ndarray, xi: float, clf_terms: ClfTerms | None
     ) -> tuple[np.ndarray, np.ndarray, SolverStats, bool]:
@@ -487,17 +533,25 @@ class MPCPlanner:
         R: float,
         true_du: tuple[float, float] | None = None,
     ) -> None:
+        from sphere_track.planners.horizon_step import StepSpec
+
         self.dt_s = settings.dt_s
-        self._rh = RecedingHorizon(TrackingNLP(settings, R), trajectory)
         xi_v, dq_r = true_du if true_du is not None else (0.0, 0.0)
         self._xi = float(xi_v)
         self._du = np.array([0.0, float(dq_r)])
+        nlp = TrackingNLP(settings, R, step=StepSpec(self._du, self._xi))
+        self._rh = RecedingHorizon(nlp, trajectory)
+        self._fused = nlp.fused  # None: every step in Python
 
     def reset(self, obs: Observation) -> None:
         self._rh.reset()
 
     def step(self, obs: Observation, k: int) -> PlannerOutput:
-        X, U, stats, fallback = self._rh.plan(np.asarray(obs.x, dtype=float), k, self._du, self._xi, None)
+        x0 = np.asarray(obs.x, dtype=float)
+        if self._fused is not None and self._rh.warm:
+            X, U, stats, fallback, _ = self._rh.plan_fused(self._fused, k, x0, self._du, self._xi)
+        else:
+            X, U, stats, fallback = self._rh.plan(x0, k, self._du, self._xi, None)
         return PlannerOutput(
             command=U[0].copy(),
             prediction=X.copy(),

@@ -1,0 +1,249 @@
+"""One warm receding-horizon step as one compiled function: the adaptive law, the NLP's
+parameters, bounds and shifted guess, and the SQP solve (issue #13: the step's median).
+
+What a step computes in Python (``AdaptivePlanner.step`` → ``RecedingHorizon.plan`` →
+``TrackingNLP.solve``), once the previous solve succeeded:
+
+1. the reference window with its heading aligned to the robot's (``align_heading``);
+2. for AN-MPC / VAN-MPC the law of Algorithms 1–2 (``adaptive_law.law_function``: eq. 18–30),
+   giving Δû and the CLF's E_e, E_r, ẋ̂_[−1] (eq. 27);
+3. the parameter vector of eq. 24, the input box 16d (shifted by Δû, within the physical limits
+   when that robust option is on), and the guess: the last plan shifted one stage, translated to
+   start at the measured pose, its inputs clipped into the box;
+4. the SQP (sqpmethod + qrqp) from that guess and the shifted multipliers.
+
+Here those are one CasADi MX function, generated as C with the solver inside it, into the same
+library as the NLP's compiled solver (``TrackingNLP``: one compile gives both, their shared code
+once), keyed by the NLP's, the law's and the bounds' constants. A step then copies five small
+arrays in, makes one call and copies the state out: about 20 µs of Python where the three-level
+path above took about 0.15 ms. The arithmetic is the same, operation for operation (the same
+sums, the same min/max, the heading's multiple of 2π computed by the caller as before), so the
+iterates are the same bits as the Python path's (tests/test_horizon_step.py).
+
+Only the warm step is fused. The first step (no plan yet), a step after a failed solve, and the
+handling of a failure itself (IPOPT's re-solve, the fallback plan) stay in Python: when the fused
+solve does not succeed, the caller runs the same step through the Python path, whose fast solver
+then fails identically and hands the problem to IPOPT. ``planner.solver.compiled: false`` (or a
+library not compiled yet) leaves every step to the Python path.
+
+The Python path is kept as it was on purpose: it is the interpreted peer (``compiled: false``)
+the fused path is checked against, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from sphere_track.planners.adaptive_law import slices
+
+SOURCES = ("sphere_track.planners.horizon_step", "sphere_track.planners.mpc", "sphere_track.planners.solvers",
+           "sphere_track.planners.adaptive", "sphere_track.planners.adaptive_law", "sphere_track.planners.rbfnn",
+           "sphere_track.model.kinematics")
+
+# the per-step scalars and small vectors, in the order of the "step" input
+STEP_FIELDS = (("x_i", 3), ("u_i", 2), ("x_A", 3), ("xdot_ref", 3), ("turns", 1))
+STEP = slices(STEP_FIELDS)
+
+
+@dataclass(frozen=True)
+class StepLaw:
+    """The adaptive part of a fused step: the law's SX function and its layout, and whether the
+    CLF constraint 16g is on (``AdaptiveSettings.clf``)."""
+
+    fn: ca.Function
+    layout: object  # adaptive_law.LawLayout
+    clf_on: bool
+
+
+def step_function(nlp, solver: ca.Function, du: np.ndarray, xi: float, law: StepLaw | None) -> ca.Function:
+    """The MX function of one warm step around ``nlp`` (a ``TrackingNLP``) solved by ``solver``
+    (its sqpmethod nlpsol, symbolic, so that it is generated into the same C file).
+
+    Inputs: ``S`` the law's state (empty without a law), ``step`` (STEP_FIELDS), ``ref`` the raw
+    reference window [x_ref (N+1)×3 row-major, u_ref N×2], ``w_prev`` the last plan (the NLP's
+    decision vector), ``lam_x0``, ``lam_g0`` (already shifted). Outputs: ``w``, ``lam_x``,
+    ``lam_g``, ``S_new``, ``clf`` (E_e, E_r, ẋ̂_[−1], ẋ_ref: the CLF's parameters, for a failed
+    solve's re-run) and ``clipped`` (the law's clip events)."""
+    s, N = nlp.s, nlp.horizon
+    nX, nU = 3 * (N + 1), 2 * N
+    nw, ng = nlp._w0.size, nlp._lbg.size
+    ns = law.layout.n_state if law is not None else 0
+    st = STEP
+    S = ca.MX.sym("S", ns)
+    step = ca.MX.sym("step", st["turns"].stop)
+    ref = ca.MX.sym("ref", nX + nU)
+    w_prev = ca.MX.sym("w_prev", nw)
+    lam_x0, lam_g0 = ca.MX.sym("lam_x0", nw), ca.MX.sym("lam_g0", ng)
+    x0, turns = step[st["x_i"]], step[st["turns"]]
+
+    # 1. the heading aligned (align_heading: the heading column plus the caller's 2π·round(...))
+    x_ref = ca.vertcat(*[ref[i] + turns if i % 3 == 2 else ref[i] for i in range(nX)])
+    u_ref = ref[nX:]
+    # the last plan shifted one stage, tails held (RecedingHorizon._shifted(1))
+    X_prev, U_prev = w_prev[:nX], w_prev[nX : nX + nU]
+    Xs = X_prev[[3 * min(i + 1, N) + c for i in range(N + 1) for c in range(3)]]
+    Us = U_prev[[2 * min(i + 1, N - 1) + c for i in range(N) for c in range(2)]]
+
+    # 2. the law (AdaptivePlanner.step): x(1|k−1), u(0|k−1), u(1|k−1) from the last plan
+    if law is not None:
+        z = ca.vertcat(S, step[st["x_A"]], x0, X_prev[3:6], step[st["u_i"]], U_prev[0:2],
+                       U_prev[2:4] if N > 1 else U_prev[0:2], x_ref[0:3], step[st["xdot_ref"]])
+        y = law.fn(z)
+        out = law.layout.outputs
+        S_new, du_hat = y[:ns], y[law.layout.state["du"]]
+        clf = ca.vertcat(y[out["E_e"]], y[out["E_r"]], y[out["xdot_prev"]], step[st["xdot_ref"]])
+        clf_on, clipped = (1.0 if law.clf_on else 0.0), y[out["clipped"]]
+    else:
+        S_new, du_hat = S, ca.MX(ca.DM(np.asarray(du, dtype=float)))
+        clf, clf_on, clipped = ca.MX.zeros(12), 0.0, ca.MX.zeros(1)
+
+    # 3. eq. 24's parameters, the box 16d (TrackingNLP.input_box) and the guess (TrackingNLP.solve)
+    p = ca.vertcat(x0, x_ref, u_ref, du_hat, ca.MX(float(xi)), clf, ca.MX(clf_on))
+    lo, hi = ca.DM(s.u_min) + du_hat, ca.DM(s.u_max) + du_hat
+    if xi:
+        scale = ca.DM([1.0 / (1.0 - xi), 1.0])
+        lo, hi = lo * scale, hi * scale
+    box = nlp._command_box
+    if box is not None:
+        lo = ca.fmin(ca.fmax(lo, ca.DM(box[0])), ca.DM(box[1]))
+        hi = ca.fmax(ca.fmin(hi, ca.DM(box[1])), lo)
+    Xg = Xs + ca.repmat(x0 - Xs[0:3], N + 1, 1)
+    Ug = ca.fmin(ca.fmax(Us, ca.repmat(lo, N, 1)), ca.repmat(hi, N, 1))
+    lbx = ca.vertcat(ca.DM(nlp._lbx[:nX]), ca.repmat(lo, N, 1), ca.DM(nlp._lbx[-1:]))
+    ubx = ca.vertcat(ca.DM(nlp._ubx[:nX]), ca.repmat(hi, N, 1), ca.DM(nlp._ubx[-1:]))
+    w0 = ca.vertcat(Xg, Ug, ca.MX.zeros(1))
+
+    # 4. the solve
+    sol = solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ca.DM(nlp._lbg), ubg=ca.DM(nlp._ubg),
+                 lam_x0=lam_x0, lam_g0=lam_g0)
+    return ca.Function("horizon_step", [S, step, ref, w_prev, lam_x0, lam_g0],
+                       [sol["x"], sol["lam_x"], sol["lam_g"], S_new, clf, clipped], IN, OUT)
+
+
+IN = ("S", "step", "ref", "w_prev", "lam_x0", "lam_g0")
+OUT = ("w", "lam_x", "lam_g", "S_new", "clf", "clipped")
+
+
+def step_key(nlp, du, xi: float, law_key: dict | None, clf_on: bool) -> dict:
+    """Every constant a fused step holds besides its sources: the NLP's (``TrackingNLP.solver_key``),
+    the bounds and the box, Δû and ξ of a planner without a law, and the law's own key."""
+    s = nlp.s
+    box = nlp._command_box
+    return {"nlp": nlp.solver_key(), "x_min": s.x_min.tolist(), "x_max": s.x_max.tolist(),
+            "u_min": s.u_min.tolist(), "u_max": s.u_max.tolist(),
+            "command_box": None if box is None else [b.tolist() for b in box],
+            "du": np.asarray(du, dtype=float).tolist(), "xi": float(xi), "law": law_key, "clf_on": bool(clf_on)}
+
+
+class WarmStep(NamedTuple):
+    """What a fused step gives back: the plan (fresh arrays), the solver's report and the law's
+    clip events; ``clf`` holds the CLF's parameters (a view, valid until the next call)."""
+
+    X: np.ndarray
+    U: np.ndarray
+    ok: bool
+    iterations: int
+    status: str
+    solve_ms: float
+    slack: float
+    clipped: int
+    clf: np.ndarray
+
+
+class FusedStep:
+    """A compiled ``step_function`` bound once to preallocated arrays: the law's state (read in
+    place: ``S`` is bound to the law's own buffer), the NLP's shifted multipliers (its own
+    arrays), and the step's inputs and outputs, with (N+1, 3) and (N, 2) views of the blocks a
+    step fills, so that each block is one copy."""
+
+    def __init__(self, fn: ca.Function, library, nlp, law=None) -> None:
+        import time
+
+        from sphere_track.planners.mpc import _turns
+        from sphere_track.planners.solvers import CompiledSqpStatus
+
+        self._clock, self._turns = time.perf_counter, _turns
+        self._fn, self._nlp, self._law = fn, nlp, law
+        self._accepts = nlp.s.solver.accepts
+        self._status = CompiledSqpStatus(str(library))
+        N = nlp.horizon
+        nX, nU = 3 * (N + 1), 2 * N
+        self._N, self._nX, self._nU = N, nX, nU
+        st = STEP
+        self._step = np.zeros(st["turns"].stop)
+        self._ref = np.zeros(nX + nU)
+        self._w_prev = np.zeros(nlp._w0.size)
+        # the blocks a step writes, as views shaped like what is copied in
+        self._x_i, self._law_in = self._step[st["x_i"]], self._step[st["u_i"].start : st["xdot_ref"].stop]
+        self._t = st["turns"].start
+        self._ref_X, self._ref_U = self._ref[:nX].reshape(N + 1, 3), self._ref[nX:].reshape(N, 2)
+        self._prev_X, self._prev_U = self._w_prev[:nX].reshape(N + 1, 3), self._w_prev[nX : nX + nU].reshape(N, 2)
+        ns = fn.size1_in(0)
+        self._ns = ns
+        self._out = {name: np.zeros(fn.size1_out(i)) for i, name in enumerate(OUT)}
+        self._w, self._S_new, self._clf, self._clipped = (self._out[k] for k in ("w", "S_new", "clf", "clipped"))
+        self._buf, self._eval = fn.buffer()  # the buffer must outlive every call: an attribute
+        bound = {"step": self._step, "ref": self._ref, "w_prev": self._w_prev,
+                 "lam_x0": nlp._lam_x0, "lam_g0": nlp._lam_g0}
+        if ns:
+            bound["S"] = law.state_buffer()
+        for name, arr in bound.items():
+            self._buf.set_arg(IN.index(name), memoryview(arr))
+        for i, name in enumerate(OUT):
+            if self._out[name].size:
+                self._buf.set_res(i, memoryview(self._out[name]))
+
+    def __call__(self, rh, k: int, x_i: np.ndarray, u_i: np.ndarray | None = None, x_A: np.ndarray | None = None,
+                 xdot_ref: np.ndarray | None = None) -> WarmStep:
+        """One warm step of ``rh`` (a RecedingHorizon whose last solve succeeded) at step ``k``
+        from pose ``x_i``; for a planner with a law also u_i, x_A (the pose of the last step) and
+        ẋ_ref(k). The law's state moves on whatever the solve gives; the multipliers and the
+        plan are the caller's to adopt (``RecedingHorizon.plan_fused``)."""
+        x_ref, u_ref = rh.table.window(k)
+        step = self._step
+        self._x_i[:] = x_i
+        step[self._t] = self._turns(float(x_i[2]), float(x_ref[0, 2]))
+        if self._ns:
+            self._law_in[:] = np.concatenate((u_i, x_A, xdot_ref))
+        self._ref_X[:] = x_ref
+        self._ref_U[:] = u_ref
+        self._prev_X[:] = rh.X_plan
+        self._prev_U[:] = rh.U_plan
+        t0 = self._clock()
+        self._eval()
+        solve_ms = 1e3 * (self._clock() - t0)
+        converged, iterations, status = self._status()
+        w = self._w.copy()
+        ok = self._accepts(converged, status) and math.isfinite(w.sum())
+        if self._ns:
+            self._law.commit(self._S_new)
+        nX = self._nX
+        return WarmStep(w[:nX].reshape(self._N + 1, 3), w[nX : nX + self._nU].reshape(self._N, 2), ok, iterations,
+                        status, solve_ms, float(w[-1]), int(self._clipped[0]) if self._ns else 0, self._clf)
+
+    def multipliers(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last call's multipliers (views), for the NLP's shift."""
+        return self._out["lam_x"], self._out["lam_g"]
+
+
+@dataclass(frozen=True)
+class StepSpec:
+    """What a planner's fused step holds besides its NLP: Δû and ξ of a planner without a law
+    (the oracle's true Δu; zeros for MPC), or its ``AdaptiveLaw`` and whether 16g is on."""
+
+    du: np.ndarray
+    xi: float = 0.0
+    law: object = None  # adaptive_law.AdaptiveLaw
+    clf_on: bool = False
+
+    def key(self, nlp) -> dict:
+        return step_key(nlp, self.du, self.xi, None if self.law is None else self.law.key, self.clf_on)
+
+    def function(self, nlp, solver: ca.Function) -> ca.Function:
+        law = None if self.law is None else StepLaw(*self.law.sx_function(), self.clf_on)
+        return step_function(nlp, solver, self.du, self.xi, law)
