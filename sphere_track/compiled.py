@@ -23,6 +23,10 @@ When a library is not in the cache yet, ``$SPHERE_TRACK_COMPILE`` says what happ
   before it starts its workers);
 * ``off``: never compile; evaluate through the interpreter.
 
+The same cache and policy build one Python extension of our own (``load_extension``): the
+plant's right-hand side as a C callable for SciPy's DOPRI5 (``plant/rhs_shim.py``), compiled
+once per Python ABI against Python's headers.
+
 One library serves every holder in a process (a planner, a plant, ...) through its own memory
 slot, up to ``SLOTS`` at once; holders beyond that get the interpreter. Evaluations of one
 library are not meant to run from several threads at once (the compiled solver's exit status is
@@ -106,11 +110,11 @@ def _release(path: str) -> None:
     _live[path] = max(_live.get(path, 1) - 1, 0)
 
 
-def _warn_once(reason: str, what: str) -> None:
+def _warn_once(reason: str, what: str,
+               instead: str = "evaluating it through CasADi instead (slower, same numbers)") -> None:
     if reason not in _warned:
         _warned.add(reason)
-        warnings.warn(f"{what}: {reason}; evaluating it through CasADi instead (slower, same numbers)",
-                      RuntimeWarning, stacklevel=3)
+        warnings.warn(f"{what}: {reason}; {instead}", RuntimeWarning, stacklevel=3)
 
 
 def _require_compiler(cc: str | None) -> str:
@@ -120,9 +124,10 @@ def _require_compiler(cc: str | None) -> str:
     return cc
 
 
-def _compile_argv(cc: str, src: Path, out: Path) -> list[str]:
-    """The one compiler command line, for the foreground and the background build alike."""
-    return [cc, *FLAGS, str(src), "-o", str(out), "-lm"]
+def _compile_argv(cc: str, src: Path, out: Path, flags: tuple[str, ...] = ()) -> list[str]:
+    """The one compiler command line, for the foreground and the background build alike
+    (``flags``: a Python extension's include dir)."""
+    return [cc, *FLAGS, *flags, str(src), "-o", str(out), "-lm"]
 
 
 def policy() -> str:
@@ -135,8 +140,11 @@ def policy() -> str:
 def _write_source(path: Path, generate: Callable[[], "ca.Function"], patch: Callable[[str], str] | None) -> None:
     import casadi as ca
 
-    gen = ca.CodeGenerator(path.name, {"with_header": False})
     made = generate()
+    if isinstance(made, str):  # C source as it is (a Python extension: plant/rhs_shim.py)
+        path.write_text(made)
+        return
+    gen = ca.CodeGenerator(path.name, {"with_header": False})
     for fn in made if isinstance(made, (list, tuple)) else [made]:  # several: one library, shared code once
         gen.add(fn)
     gen.generate(str(path.parent) + os.sep)
@@ -150,6 +158,7 @@ def compile_in_background(
     generate: Callable[[], "ca.Function"],
     patch: Callable[[str], str] | None = None,
     cc: str | None = None,
+    flags: tuple[str, ...] = (),
 ) -> bool:
     """Generate the C code now and hand it to a detached compiler process that installs the
     library when done. False when nothing was started: another process is building this key, or
@@ -185,7 +194,7 @@ def compile_in_background(
         raise
     tmp = work / so.name
     q = shlex.quote
-    script = (f"if {shlex.join(_compile_argv(cc, src, tmp))} 2> {q(str(failed) + '.tmp')}; "
+    script = (f"if {shlex.join(_compile_argv(cc, src, tmp, flags))} 2> {q(str(failed) + '.tmp')}; "
               f"then mv -f {q(str(tmp))} {q(str(so))}; rm -f {q(str(failed) + '.tmp')}; "
               f"else mv -f {q(str(failed) + '.tmp')} {q(str(failed))}; rm -f {q(str(tmp))}; fi; "
               f"rm -rf {q(str(work))}; rm -f {q(str(marker))}")
@@ -204,6 +213,7 @@ def build_library(
     generate: Callable[[], "ca.Function"],
     patch: Callable[[str], str] | None = None,
     cc: str | None = None,
+    flags: tuple[str, ...] = (),
 ) -> Path:
     """The compiled library of ``generate()`` for this key: from the cache, or generated, patched
     (``patch(source) -> source``), compiled and cached now. Raises CompileError."""
@@ -220,13 +230,28 @@ def build_library(
             c_file = Path(tmp) / f"{name}.c"
             _write_source(c_file, generate, patch)
             out = Path(tmp) / so.name
-            proc = subprocess.run(_compile_argv(cc, c_file, out), capture_output=True, text=True)
+            proc = subprocess.run(_compile_argv(cc, c_file, out, flags), capture_output=True, text=True)
             if proc.returncode != 0:
                 first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
                 raise CompileError(f"{Path(cc).name} failed on {name}: {first}")
             os.replace(out, so)  # atomic: a reader sees no library or a whole one
         log.info("compiled %s in %.1f s", name, time.perf_counter() - t0)
     return so
+
+
+def _library_by_policy(name: str, key: str, generate, patch, cc: str | None, flags: tuple[str, ...] = ()) -> Path | None:
+    """The library of this key: cached, or built now (``wait``); None when it is being built in
+    the background or compiling is off (``$SPHERE_TRACK_COMPILE``). Raises CompileError."""
+    so = library_path(name, key)
+    if so.is_file():
+        return so
+    how = policy()
+    if how == "off":
+        return None
+    if how == "background":
+        compile_in_background(name, key, generate, patch, cc, flags)
+        return None
+    return build_library(name, key, generate, patch, cc, flags)
 
 
 def sibling(name: str, library: Path) -> "ca.Function | None":
@@ -275,14 +300,9 @@ def load(
         _warn_once(f"{SLOTS} holders of {so.name} are alive in this process", f"compiling {name}")
         return None
     try:
-        if not so.is_file():
-            how = policy()
-            if how == "off":
-                return None
-            if how == "background":
-                compile_in_background(name, key, generate, patch, cc)
-                return None
-        so = build_library(name, key, generate, patch, cc)
+        so = _library_by_policy(name, key, generate, patch, cc)
+        if so is None:
+            return None
         try:
             fn = ca.external(name, str(so))
         except RuntimeError:
@@ -297,4 +317,37 @@ def load(
         _warn_once(str(exc), f"compiling {name}")
     except (OSError, RuntimeError) as exc:  # unwritable cache, a library CasADi cannot load
         _warn_once(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", f"compiling {name}")
+    return None
+
+def load_extension(
+    name: str,
+    key_parts: object,
+    sources: Iterable[str],
+    generate: Callable[[], str],
+    flags: tuple[str, ...] = (),
+    instead: str = "using the Python code instead (slower, same numbers)",
+):
+    """A Python extension module of our own C (``generate()`` returns its source, whose init
+    function is ``PyInit_<name>``), compiled once and cached like the CasADi libraries, under the
+    same policy (``$SPHERE_TRACK_COMPILE``: built in the background on a miss, waited for, or
+    off). The module, or None when it is not available to this run (one warning naming why when
+    it cannot be had: no compiler, no Python headers, a failed compile)."""
+    import importlib.machinery
+    import importlib.util
+
+    key = key_of(name, key_parts, source_hash([*sources, __name__]), FLAGS, flags)
+    try:
+        so = _library_by_policy(name, key, generate, None, None, flags)
+        if so is None:
+            return None
+        loader = importlib.machinery.ExtensionFileLoader(name, str(so))
+        spec = importlib.util.spec_from_file_location(name, str(so), loader=loader)
+        module = importlib.util.module_from_spec(spec)
+        loader.exec_module(module)
+        return module
+    except CompileError as exc:
+        _warn_once(str(exc), f"compiling {name}", instead)
+    except (OSError, ImportError) as exc:  # unwritable cache, a library Python cannot load
+        _warn_once(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", f"compiling {name}",
+                   instead)
     return None

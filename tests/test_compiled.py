@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -268,6 +269,8 @@ def test_a_failed_compile_or_an_unwritable_cache_falls_back_with_one_warning(fre
         expected = "false failed on bottom_controllers"
     else:
         fresh_cache.parent.mkdir(parents=True, exist_ok=True)
+        # (composing the config above may have made the directory already: the config cache)
+        shutil.rmtree(fresh_cache, ignore_errors=True)
         fresh_cache.write_text("a file where the cache directory should be\n")
         monkeypatch.setenv("SPHERE_TRACK_CACHE", str(fresh_cache))
         expected = "Error"  # the OSError's class name

@@ -77,3 +77,62 @@ def test_a_plant_run_never_imports_scipy_integrate():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "False"
+
+
+# --- the right-hand side as a C callable (sphere_track/plant/rhs_shim.py) ----------------------
+
+
+@pytest.fixture
+def compiled_now(monkeypatch):
+    """The plant's compiled RHS and the shim, built now (the suite otherwise never compiles)."""
+    from sphere_track import compiled
+    from sphere_track.plant import rhs_shim
+
+    monkeypatch.setenv(compiled.POLICY_ENV, "wait")
+    monkeypatch.setattr(rhs_shim, "_tried", False)
+    monkeypatch.setattr(rhs_shim, "_module", None)
+    return monkeypatch
+
+
+def _plant(terrain: str | None = None, seed: int = 3) -> SpherePlant:
+    from sphere_track.compose import compose, to_plain
+    from sphere_track.terrain import make_terrain
+
+    robot = RobotParams()
+    model = None if terrain is None else make_terrain(to_plain(compose([f"terrain={terrain}"]))["terrain"], robot, seed)
+    return SpherePlant(robot, method="RK45", terrain=model, compiled=True)
+
+
+@pytest.mark.timeout(300)  # a cold cache compiles the plant's RHS and the shim (a few seconds each)
+@pytest.mark.parametrize("terrain", [None, "grass"])
+def test_the_c_callable_integrates_as_the_python_callback_bit_for_bit(compiled_now, terrain):
+    fast = _plant(terrain)
+    assert type(fast._ode._f).__name__ == "Rhs"  # the C callable, not the method
+    slow = _plant(terrain)
+    slow._ode._f = slow._derivative
+    # 84 s on grass: past the disturbance's first grid block (4096 × 20 ms), which the C reader
+    # must then have grown through Python, exactly as the Python reader grows it
+    n = 4200 if terrain else 200
+    got, want = _trajectory(fast, n), _trajectory(slow, n)
+    if terrain:
+        assert len(fast.terrain.disturbance.table) > 4097
+    assert np.abs(got[:, 8:10]).max() > 0.005
+    np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.timeout(300)
+def test_a_hook_a_foreign_disturbance_or_no_headers_keep_the_python_callback(compiled_now):
+    from sphere_track.plant import rhs_shim
+
+    hooked = SpherePlant(RobotParams(), method="RK45", compiled=True,
+                         generalized_force=lambda t, pose, q, qdot, tau: np.zeros(4))
+    assert hooked._ode._f == hooked._derivative  # the hook is Python: called per evaluation
+    foreign = _plant("grass")
+    foreign.terrain.disturbance = lambda t: (0.0, 0.0)  # a user's own disturbance: not the OU grid
+    assert foreign._fast_derivative() is None
+    compiled_now.setattr(rhs_shim, "_tried", False)
+    compiled_now.setattr(rhs_shim, "_module", None)
+    compiled_now.setattr(rhs_shim.sysconfig, "get_paths", lambda: {"include": "/nonexistent"})
+    headless = SpherePlant(RobotParams(), method="RK45", compiled=True)
+    assert headless._ode._f == headless._derivative
+    assert np.all(np.isfinite(_trajectory(headless, 5)))

@@ -105,6 +105,7 @@ class SpherePlant:
         self.rtol, self.atol, self.method = float(rtol), float(atol), method
         self.generalized_force = generalized_force
         self.terrain = terrain
+        self._library = None  # the compiled RHS's library, when there is one
         self._rhs = (self._compiled_rhs() if compiled else None) or rhs_function(self.model, terrain)
         self._z = np.zeros(_N_Z)  # input buffer [s, τ, Q_extra, n], bound to the Function below
         # the terrain's disturbance n(t), or None: without one n stays the zeros it starts as
@@ -120,7 +121,8 @@ class SpherePlant:
 
             runner = dopri5.load() if method == "RK45" else None
             if runner is not None:
-                self._ode = dopri5.Dopri5(runner, self._derivative, self.rtol, self.atol, _NSTEPS)
+                self._ode = dopri5.Dopri5(runner, self._fast_derivative() or self._derivative, self.rtol, self.atol,
+                                          _NSTEPS)
             else:
                 from scipy.integrate import ode
 
@@ -158,7 +160,25 @@ class SpherePlant:
                    "sphere_track.terrain.effects", "sphere_track.terrain.heightfield", "sphere_track.terrain.regions",
                    "sphere_track.terrain.surface")
         got = compiled.load("sphere_rhs", key, sources, lambda: rhs_function(self.model, terrain))
-        return None if got is None else got[0]
+        if got is None:
+            return None
+        self._library = got[1]
+        return got[0]
+
+    def _fast_derivative(self):
+        """``_derivative`` as a C callable (``rhs_shim.py``), where it would do nothing but copy the
+        state in, read the terrain's own disturbance and evaluate the compiled RHS. None otherwise
+        (a hook, a disturbance of another kind, an interpreted RHS)."""
+        from sphere_track.terrain.disturbance import OUDisturbance
+
+        noise = None if self._noise is None else self.terrain.disturbance
+        if self._library is None or self.generalized_force is not None or not (
+                noise is None or (type(noise) is OUDisturbance and noise.channels == _N_NOISE)):
+            return None
+        from sphere_track.plant import rhs_shim
+
+        return rhs_shim.callable_rhs(self._library, "sphere_rhs", self._z, _N_STATE, self._sdot, owner=self,
+                                     noise=noise, noise_at=_N_Z - _N_NOISE)
 
     # ---------------------------------------------------------------------------------------
     @property

@@ -30,21 +30,26 @@ class OUDisturbance:
         self._b = math.sqrt(1.0 - self._a * self._a)
         first = self._rng.standard_normal(self.channels)  # n_0 from the stationary law
         self._rows: list[list[float]] = [first.tolist()]
-        self._grow()
+        self.table = np.zeros((0, self.channels))
+        self.grow()
 
-    def _grow(self) -> None:
+    def grow(self) -> None:
+        """One more block of the grid (in order: the samples never depend on who asks)."""
         xi = self._rng.standard_normal((_BLOCK, self.channels))
         n = np.array(self._rows[-1])
         for k in range(_BLOCK):
             n = self._a * n + self._b * xi[k]
             self._rows.append(n.tolist())
+        # the grid as one (k, channels) array: what the plant's compiled right-hand side reads
+        # (plant/rhs_shim.py), with the interpolation below written out in C
+        self.table = np.array(self._rows)
 
     def __call__(self, t_s: float) -> tuple[float, ...]:
         """n(t) for t ≥ 0 (t < 0 reads n(0))."""
         x = max(t_s, 0.0) / self.dt_s
         k = int(x)
         while k + 1 >= len(self._rows):
-            self._grow()
+            self.grow()
         w = x - k
         r0, r1 = self._rows[k], self._rows[k + 1]
         return tuple(a + w * (b - a) for a, b in zip(r0, r1))
