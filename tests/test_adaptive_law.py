@@ -158,11 +158,16 @@ def test_law_keeps_its_state_through_nonfinite_measurements():
     np.testing.assert_array_equal(law.Gamma, Gamma0)
 
 
-def test_the_compiled_law_key_tells_apart_boxes_that_differ_in_the_ninth_digit():
-    """The box is a constant of the generated C: two boxes must never share a library."""
+def test_the_compiled_law_key_holds_every_constant_exactly_and_not_the_box():
+    """The settings are constants of the generated C: one differing in the ninth digit gets a
+    library of its own (a key printing numbers to 8 digits would have shared one). Δû's plausible
+    set is an input of the law (it moves with 16d's bounds, which a calibration varies): it is
+    not in the key, and the law reads the box it is given (test above: robust cases)."""
+    import dataclasses
+
     a = settings(True)
-    lo, hi = np.array([-1.0, -0.1]), np.array([0.2, 0.1])
-    one = key_of(law_key(a, VAN, R, DT, (lo, hi), 0))
-    assert one == key_of(law_key(a, VAN, R, DT, (lo.copy(), hi.copy()), 0))
-    assert one != key_of(law_key(a, VAN, R, DT, (lo, hi + np.array([1e-9, 0.0])), 0))
-    assert one != key_of(law_key(a, AN, R, DT, (lo, hi), 0))
+    one = key_of(law_key(a, VAN, R, DT, 0))
+    assert one == key_of(law_key(dataclasses.replace(a), VAN, R, DT, 0))
+    assert one != key_of(law_key(dataclasses.replace(a, gamma=a.gamma * (1 + 1e-9)), VAN, R, DT, 0))
+    assert one != key_of(law_key(a, AN, R, DT, 0))
+    assert one != key_of(law_key(a, VAN, R, DT, 5))

@@ -344,23 +344,26 @@ def test_a_second_planner_build_loads_the_cached_solver_without_compiling(compil
     assert time.perf_counter() - t0 < 10.0  # loading, not the ~20 s of generating and compiling
 
 
-def test_a_keyed_setting_changes_the_solver_key_and_a_runtime_bound_does_not(fresh_cache, monkeypatch):
+@pytest.mark.parametrize("fused", [False, True], ids=["solver", "solver+fused step"])
+def test_a_keyed_setting_changes_the_solver_key_and_a_runtime_bound_does_not(fresh_cache, monkeypatch, fused):
     """What the planner's key covers, without compiling: a spy stands in for the build step and
-    stops the planner's construction there (no fallback solver is built either)."""
+    stops the planner's construction there (no fallback solver is built either). With the fused
+    warm step in the library (planners/horizon_step.py), the bounds, Δu and ξ are its inputs too."""
     import copy
 
+    from sphere_track.planners.horizon_step import StepSpec
     from sphere_track.planners.mpc import MPCSettings, TrackingNLP
 
     class Captured(Exception):  # not one load() catches: it reaches the test
         pass
 
-    def spy(name, key, generate, patch=None, cc=None):
+    def spy(name, key, generate, patch=None, cc=None, flags=()):
         raise Captured(key)
 
     monkeypatch.setattr(compiled, "build_library", spy)
     base_cfg = config("planner=mpc")["planner"]
 
-    def key(R_sphere: float = 0.4, **changes) -> str:
+    def key(R_sphere: float = 0.4, du=(0.0, 0.0), xi=0.0, **changes) -> str:
         cfg = copy.deepcopy(base_cfg)
         for dotted, value in changes.items():
             *path, leaf = dotted.split("__")
@@ -369,7 +372,7 @@ def test_a_keyed_setting_changes_the_solver_key_and_a_runtime_bound_does_not(fre
                 node = node[part]
             node[leaf] = value
         with pytest.raises(Captured) as got:
-            TrackingNLP(MPCSettings.from_cfg(cfg), R_sphere)
+            TrackingNLP(MPCSettings.from_cfg(cfg), R_sphere, step=StepSpec(np.array(du), xi) if fused else None)
         return str(got.value)
 
     base = key()
@@ -377,8 +380,9 @@ def test_a_keyed_setting_changes_the_solver_key_and_a_runtime_bound_does_not(fre
     changed = {"horizon": key(horizon=10), "Q": key(Q=[10.0, 10.0, 4.0]), "dt_s": key(dt_s=0.05),
                "max_iter": key(solver__max_iter=50), "R_sphere": key(R_sphere=0.41)}
     assert base not in changed.values() and len(set(changed.values())) == len(changed), changed
-    # the bounds are the solver's inputs (lbx/ubx), not its code: no new library for them
-    assert key(u_max=[0.6, 0.35]) == base
+    # the bounds are the solver's inputs (lbx/ubx), not its code: no new library for them (a
+    # calibration varies u_max); nor for the oracle's Δu and ξ, inputs of the fused step
+    assert key(u_max=[0.6, 0.35]) == key(x_min=[-50.0, -50.0, -np.inf]) == key(du=(0.0, 0.05), xi=0.2) == base
 
 
 def test_a_changed_robot_parameter_makes_a_new_library_and_keeps_the_old(fresh_cache):

@@ -37,17 +37,17 @@ CASES = {
 }
 
 
+def spec_of(planner) -> StepSpec:
+    law = getattr(planner, "_law", None)
+    return StepSpec(planner._du, planner._xi) if law is None else StepSpec(np.zeros(2), 0.0, law, planner.a.clf)
+
+
 def interpreted_step(planner) -> ca.Function:
     """The planner's fused step with its solver symbolic, evaluated by CasADi's interpreter."""
     nlp = planner._rh.nlp
     solver = ca.nlpsol("tracking_nlp", "sqpmethod", nlp._nlp(),
                        nlpsol_options(dataclasses.replace(nlp.s.solver, jit=False)))
-    law = getattr(planner, "_law", None)
-    if law is None:
-        spec = StepSpec(planner._du, planner._xi)
-    else:
-        spec = StepSpec(np.zeros(2), 0.0, law, planner.a.clf)
-    return spec.function(nlp, solver)
+    return spec_of(planner).function(nlp, solver)
 
 
 @pytest.mark.timeout(120)
@@ -59,7 +59,7 @@ def test_the_fused_step_is_the_python_step_bit_for_bit(case):
     planner, rh = c.planner, c.planner._rh
     nlp, law = rh.nlp, getattr(c.planner, "_law", None)
     assert getattr(planner, "_fused", None) is None  # interpreted: every step takes the Python path
-    F = interpreted_step(planner)
+    F, spec = interpreted_step(planner), spec_of(planner)
     st = STEP
     python_step = planner.step
     compared, turns = [], []
@@ -77,7 +77,7 @@ def test_the_fused_step_is_the_python_step_bit_for_bit(case):
             S = law.state_buffer().copy() if law is not None else np.zeros(0)
             w_prev = np.concatenate([rh.X_plan.ravel(), rh.U_plan.ravel(), [0.0]])
             got = F(S, z, np.concatenate([x_ref.ravel(), u_ref.ravel()]), w_prev,
-                    nlp._lam_x0.copy(), nlp._lam_g0.copy())
+                    nlp._lam_x0.copy(), nlp._lam_g0.copy(), spec.par(nlp), nlp._lbx[: nlp._nX], nlp._ubx[: nlp._nX])
         out = python_step(obs, k)
         if warm and out.solver.success and not out.fallback:
             turns.append(z[st["turns"]])

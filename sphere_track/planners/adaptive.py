@@ -111,7 +111,8 @@ def project_with_anti_windup(
             held = held + outward
         W = ca.horzcat(*cols)
         du = rbfnn.du_hat(h, W, Gamma)
-        return W, ca.fmin(ca.fmax(du, ca.DM(lo)), ca.DM(hi)), held
+        lo, hi = (b if isinstance(b, (ca.SX, ca.MX)) else ca.DM(np.asarray(b, dtype=float)) for b in (lo, hi))
+        return W, ca.fmin(ca.fmax(du, lo), hi), held
     W = np.array(W_new, dtype=float, copy=True)
     du_new = rbfnn.du_hat(h, W, Gamma)
     old, new, lo_, hi_ = rbfnn.du_hat(h, W_old, Gamma).tolist(), du_new.tolist(), list(lo), list(hi)

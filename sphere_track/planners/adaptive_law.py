@@ -59,7 +59,7 @@ class LawLayout:
     def inputs(self) -> dict[str, slice]:
         n = self.n_state
         rel = slices([("x_A", 3), ("x_i", 3), ("x_C", 3), ("u_i", 2), ("u0", 2), ("u1", 2), ("x_ref", 3),
-                       ("xdot_ref", 3)])
+                      ("xdot_ref", 3), ("du_lo", 2), ("du_hi", 2)])
         return {k: slice(v.start + n, v.stop + n) for k, v in rel.items()}
 
     @property
@@ -69,10 +69,11 @@ class LawLayout:
         return {k: slice(v.start + n, v.stop + n) for k, v in rel.items()}
 
 
-def law_function(adaptive, step_size, R: float, dt_s: float, du_box: tuple[np.ndarray, np.ndarray],
-                 window: int) -> tuple[ca.Function, LawLayout]:
+def law_function(adaptive, step_size, R: float, dt_s: float, window: int) -> tuple[ca.Function, LawLayout]:
     """The SX function y = law(z) of one adaptive step (module docstring), for these settings
-    (``AdaptiveSettings``, ``ConstantStepSize`` or ``VariableStepSize``)."""
+    (``AdaptiveSettings``, ``ConstantStepSize`` or ``VariableStepSize``). Δû's plausible set
+    (``du_bounds``, the robust projection's box) is an input: it moves with the input bounds of
+    16d, which a calibration varies, and an input needs no new library."""
     from sphere_track.planners.adaptive import (VariableStepSize, composite_error, integrate_weights, pose_error,
                                                 project_with_anti_windup, variable_step_size, weight_rate)
 
@@ -109,7 +110,7 @@ def law_function(adaptive, step_size, R: float, dt_s: float, du_box: tuple[np.nd
     clipped += n
     # 3. the estimate (projected onto its plausible set, robust option)
     if adaptive.robust.project_du:
-        W_new, du, held = project_with_anti_windup(W, W_new, h, Gamma, *du_box)
+        W_new, du, held = project_with_anti_windup(W, W_new, h, Gamma, z[inp["du_lo"]], z[inp["du_hi"]])
         clipped += held
     else:
         du = rbfnn.du_hat(h, W_new, Gamma)
@@ -144,10 +145,10 @@ def _plain(v):
     return v
 
 
-def law_key(adaptive, step_size, R: float, dt_s: float, du_box, window: int) -> dict:
+def law_key(adaptive, step_size, R: float, dt_s: float, window: int) -> dict:
     """Every constant the law's expressions hold, exactly: the compiled library's cache key."""
     return {"adaptive": _plain(adaptive), "step_size": {type(step_size).__name__: _plain(step_size)},
-            "R": float(R), "dt_s": float(dt_s), "du_box": _plain(du_box), "window": int(window)}
+            "R": float(R), "dt_s": float(dt_s), "window": int(window)}
 
 
 class AdaptiveLaw:
@@ -158,9 +159,10 @@ class AdaptiveLaw:
                  compiled: bool = True) -> None:
         # The SX function is cheap to build (~10 ms): it is also the interpreted fallback and the
         # source the library is generated from.
-        fn, lay = law_function(adaptive, step_size, R, dt_s, du_box, window)
+        fn, lay = law_function(adaptive, step_size, R, dt_s, window)
         self._sx, self.layout = fn, lay
-        self.key = law_key(adaptive, step_size, R, dt_s, du_box, window)
+        self.key = law_key(adaptive, step_size, R, dt_s, window)
+        self.du_box = tuple(np.asarray(b, dtype=float) for b in du_box)
         if compiled:
             from sphere_track import compiled as cache
 
@@ -184,6 +186,7 @@ class AdaptiveLaw:
         self._z[:] = 0.0
         self._z[self._st["Gamma"]] = self._Gamma0
         self._z[self._st["scale"]] = self._floor
+        self._z[self._in["du_lo"]], self._z[self._in["du_hi"]] = self.du_box
 
     def advance(self, x_A, x_i, x_C, u_i, u0, u1, x_ref, xdot_ref) -> int:
         """One step of the law: the state moves on; returns the step's clip events."""

@@ -48,27 +48,33 @@ SOURCES = ("sphere_track.planners.horizon_step", "sphere_track.planners.mpc", "s
 # the per-step scalars and small vectors, in the order of the "step" input
 STEP_FIELDS = (("x_i", 3), ("u_i", 2), ("x_A", 3), ("xdot_ref", 3), ("turns", 1))
 STEP = slices(STEP_FIELDS)
+# the planner's numbers that are not code (set once per planner, the "par" input): 16d's bounds,
+# the physical command box, Δû and ξ of a planner without a law, Δû's plausible set of the law
+# (du_bounds), and whether 16g is on. As inputs they need no new library when a calibration or
+# an ablation varies them.
+PAR_FIELDS = (("u_min", 2), ("u_max", 2), ("box_lo", 2), ("box_hi", 2), ("du", 2), ("xi", 1), ("du_lo", 2),
+              ("du_hi", 2), ("clf_on", 1))
+PAR = slices(PAR_FIELDS)
 
 
 @dataclass(frozen=True)
 class StepLaw:
-    """The adaptive part of a fused step: the law's SX function and its layout, and whether the
-    CLF constraint 16g is on (``AdaptiveSettings.clf``)."""
+    """The adaptive part of a fused step: the law's SX function and its layout."""
 
     fn: ca.Function
     layout: object  # adaptive_law.LawLayout
-    clf_on: bool
 
 
-def step_function(nlp, solver: ca.Function, du: np.ndarray, xi: float, law: StepLaw | None) -> ca.Function:
+def step_function(nlp, solver: ca.Function, law: StepLaw | None) -> ca.Function:
     """The MX function of one warm step around ``nlp`` (a ``TrackingNLP``) solved by ``solver``
     (its sqpmethod nlpsol, symbolic, so that it is generated into the same C file).
 
     Inputs: ``S`` the law's state (empty without a law), ``step`` (STEP_FIELDS), ``ref`` the raw
     reference window [x_ref (N+1)×3 row-major, u_ref N×2], ``w_prev`` the last plan (the NLP's
-    decision vector), ``lam_x0``, ``lam_g0`` (already shifted). Outputs: ``w``, ``lam_x``,
-    ``lam_g``, ``S_new``, ``clf`` (E_e, E_r, ẋ̂_[−1], ẋ_ref: the CLF's parameters, for a failed
-    solve's re-run) and ``clipped`` (the law's clip events)."""
+    decision vector), ``lam_x0``, ``lam_g0`` (already shifted), ``par`` (PAR_FIELDS), ``x_lo``,
+    ``x_hi`` (16c's bounds on the poses, tiled). Outputs: ``w``, ``lam_x``, ``lam_g``, ``S_new``,
+    ``clf`` (E_e, E_r, ẋ̂_[−1], ẋ_ref: the CLF's parameters, for a failed solve's re-run) and
+    ``clipped`` (the law's clip events)."""
     s, N = nlp.s, nlp.horizon
     nX, nU = 3 * (N + 1), 2 * N
     nw, ng = nlp._w0.size, nlp._lbg.size
@@ -79,6 +85,8 @@ def step_function(nlp, solver: ca.Function, du: np.ndarray, xi: float, law: Step
     ref = ca.MX.sym("ref", nX + nU)
     w_prev = ca.MX.sym("w_prev", nw)
     lam_x0, lam_g0 = ca.MX.sym("lam_x0", nw), ca.MX.sym("lam_g0", ng)
+    par = ca.MX.sym("par", PAR["clf_on"].stop)
+    x_lo, x_hi = ca.MX.sym("x_lo", nX), ca.MX.sym("x_hi", nX)
     x0, turns = step[st["x_i"]], step[st["turns"]]
 
     # 1. the heading aligned (align_heading: the heading column plus the caller's 2π·round(...))
@@ -92,52 +100,63 @@ def step_function(nlp, solver: ca.Function, du: np.ndarray, xi: float, law: Step
     # 2. the law (AdaptivePlanner.step): x(1|k−1), u(0|k−1), u(1|k−1) from the last plan
     if law is not None:
         z = ca.vertcat(S, step[st["x_A"]], x0, X_prev[3:6], step[st["u_i"]], U_prev[0:2],
-                       U_prev[2:4] if N > 1 else U_prev[0:2], x_ref[0:3], step[st["xdot_ref"]])
+                       U_prev[2:4] if N > 1 else U_prev[0:2], x_ref[0:3], step[st["xdot_ref"]],
+                       par[PAR["du_lo"]], par[PAR["du_hi"]])
         y = law.fn(z)
         out = law.layout.outputs
         S_new, du_hat = y[:ns], y[law.layout.state["du"]]
         clf = ca.vertcat(y[out["E_e"]], y[out["E_r"]], y[out["xdot_prev"]], step[st["xdot_ref"]])
-        clf_on, clipped = (1.0 if law.clf_on else 0.0), y[out["clipped"]]
+        clipped = y[out["clipped"]]
     else:
-        S_new, du_hat = S, ca.MX(ca.DM(np.asarray(du, dtype=float)))
-        clf, clf_on, clipped = ca.MX.zeros(12), 0.0, ca.MX.zeros(1)
+        S_new, du_hat = S, par[PAR["du"]]
+        clf, clipped = ca.MX.zeros(12), ca.MX.zeros(1)
+    xi = par[PAR["xi"]]
 
     # 3. eq. 24's parameters, the box 16d (TrackingNLP.input_box) and the guess (TrackingNLP.solve)
-    p = ca.vertcat(x0, x_ref, u_ref, du_hat, ca.MX(float(xi)), clf, ca.MX(clf_on))
-    lo, hi = ca.DM(s.u_min) + du_hat, ca.DM(s.u_max) + du_hat
-    if xi:
-        scale = ca.DM([1.0 / (1.0 - xi), 1.0])
-        lo, hi = lo * scale, hi * scale
-    box = nlp._command_box
-    if box is not None:
-        lo = ca.fmin(ca.fmax(lo, ca.DM(box[0])), ca.DM(box[1]))
-        hi = ca.fmax(ca.fmin(hi, ca.DM(box[1])), lo)
+    p = ca.vertcat(x0, x_ref, u_ref, du_hat, xi, clf, par[PAR["clf_on"]])
+    lo, hi = par[PAR["u_min"]] + du_hat, par[PAR["u_max"]] + du_hat
+    # the Python path scales only when ξ ≠ 0; a scale of exactly 1.0 changes no bit
+    scale = ca.vertcat(1.0 / (1.0 - xi), 1.0)
+    lo, hi = lo * scale, hi * scale
+    if nlp._command_box is not None:
+        box_lo, box_hi = par[PAR["box_lo"]], par[PAR["box_hi"]]
+        lo = ca.fmin(ca.fmax(lo, box_lo), box_hi)
+        hi = ca.fmax(ca.fmin(hi, box_hi), lo)
     Xg = Xs + ca.repmat(x0 - Xs[0:3], N + 1, 1)
     Ug = ca.fmin(ca.fmax(Us, ca.repmat(lo, N, 1)), ca.repmat(hi, N, 1))
-    lbx = ca.vertcat(ca.DM(nlp._lbx[:nX]), ca.repmat(lo, N, 1), ca.DM(nlp._lbx[-1:]))
-    ubx = ca.vertcat(ca.DM(nlp._ubx[:nX]), ca.repmat(hi, N, 1), ca.DM(nlp._ubx[-1:]))
+    lbx = ca.vertcat(x_lo, ca.repmat(lo, N, 1), ca.DM(nlp._lbx[-1:]))
+    ubx = ca.vertcat(x_hi, ca.repmat(hi, N, 1), ca.DM(nlp._ubx[-1:]))
     w0 = ca.vertcat(Xg, Ug, ca.MX.zeros(1))
 
     # 4. the solve
     sol = solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ca.DM(nlp._lbg), ubg=ca.DM(nlp._ubg),
                  lam_x0=lam_x0, lam_g0=lam_g0)
-    return ca.Function("horizon_step", [S, step, ref, w_prev, lam_x0, lam_g0],
+    return ca.Function("horizon_step", [S, step, ref, w_prev, lam_x0, lam_g0, par, x_lo, x_hi],
                        [sol["x"], sol["lam_x"], sol["lam_g"], S_new, clf, clipped], IN, OUT)
 
 
-IN = ("S", "step", "ref", "w_prev", "lam_x0", "lam_g0")
+IN = ("S", "step", "ref", "w_prev", "lam_x0", "lam_g0", "par", "x_lo", "x_hi")
 OUT = ("w", "lam_x", "lam_g", "S_new", "clf", "clipped")
 
 
-def step_key(nlp, du, xi: float, law_key: dict | None, clf_on: bool) -> dict:
+def step_key(nlp, law_key: dict | None) -> dict:
     """Every constant a fused step holds besides its sources: the NLP's (``TrackingNLP.solver_key``),
-    the bounds and the box, Δû and ξ of a planner without a law, and the law's own key."""
-    s = nlp.s
-    box = nlp._command_box
-    return {"nlp": nlp.solver_key(), "x_min": s.x_min.tolist(), "x_max": s.x_max.tolist(),
-            "u_min": s.u_min.tolist(), "u_max": s.u_max.tolist(),
-            "command_box": None if box is None else [b.tolist() for b in box],
-            "du": np.asarray(du, dtype=float).tolist(), "xi": float(xi), "law": law_key, "clf_on": bool(clf_on)}
+    whether there is a command box, and the law's own key (the numbers are inputs: PAR_FIELDS)."""
+    return {"nlp": nlp.solver_key(), "command_box": nlp._command_box is not None, "law": law_key}
+
+
+def step_par(nlp, du, xi: float, law, clf_on: bool) -> np.ndarray:
+    """The ``par`` input of a planner's fused step (PAR_FIELDS)."""
+    s, box = nlp.s, nlp._command_box
+    par = np.zeros(PAR["clf_on"].stop)
+    par[PAR["u_min"]], par[PAR["u_max"]] = s.u_min, s.u_max
+    if box is not None:
+        par[PAR["box_lo"]], par[PAR["box_hi"]] = box
+    par[PAR["du"]], par[PAR["xi"]] = du, xi
+    if law is not None:
+        par[PAR["du_lo"]], par[PAR["du_hi"]] = law.du_box
+    par[PAR["clf_on"]] = 1.0 if clf_on else 0.0
+    return par
 
 
 class WarmStep(NamedTuple):
@@ -161,13 +180,14 @@ class FusedStep:
     arrays), and the step's inputs and outputs, with (N+1, 3) and (N, 2) views of the blocks a
     step fills, so that each block is one copy."""
 
-    def __init__(self, fn: ca.Function, library, nlp, law=None) -> None:
+    def __init__(self, fn: ca.Function, library, nlp, spec: "StepSpec") -> None:
         import time
 
         from sphere_track.planners.mpc import _turns
         from sphere_track.planners.solvers import CompiledSqpStatus
 
         self._clock, self._turns = time.perf_counter, _turns
+        law = spec.law
         self._fn, self._nlp, self._law = fn, nlp, law
         self._accepts = nlp.s.solver.accepts
         self._status = CompiledSqpStatus(str(library))
@@ -188,8 +208,10 @@ class FusedStep:
         self._out = {name: np.zeros(fn.size1_out(i)) for i, name in enumerate(OUT)}
         self._w, self._S_new, self._clf, self._clipped = (self._out[k] for k in ("w", "S_new", "clf", "clipped"))
         self._buf, self._eval = fn.buffer()  # the buffer must outlive every call: an attribute
+        self._par = spec.par(nlp)
         bound = {"step": self._step, "ref": self._ref, "w_prev": self._w_prev,
-                 "lam_x0": nlp._lam_x0, "lam_g0": nlp._lam_g0}
+                 "lam_x0": nlp._lam_x0, "lam_g0": nlp._lam_g0, "par": self._par,
+                 "x_lo": nlp._lbx[:nX], "x_hi": nlp._ubx[:nX]}  # 16c's bounds: the NLP's own arrays
         if ns:
             bound["S"] = law.state_buffer()
         for name, arr in bound.items():
@@ -242,8 +264,11 @@ class StepSpec:
     clf_on: bool = False
 
     def key(self, nlp) -> dict:
-        return step_key(nlp, self.du, self.xi, None if self.law is None else self.law.key, self.clf_on)
+        return step_key(nlp, None if self.law is None else self.law.key)
+
+    def par(self, nlp) -> np.ndarray:
+        return step_par(nlp, self.du, self.xi, self.law, self.clf_on)
 
     def function(self, nlp, solver: ca.Function) -> ca.Function:
-        law = None if self.law is None else StepLaw(*self.law.sx_function(), self.clf_on)
-        return step_function(nlp, solver, self.du, self.xi, law)
+        law = None if self.law is None else StepLaw(*self.law.sx_function())
+        return step_function(nlp, solver, law)

@@ -263,7 +263,7 @@ class TrackingNLP:
         self._status = CompiledSqpStatus(str(library))
         if step is not None:
             fused = compiled.sibling("horizon_step", library)
-            self.fused = None if fused is None else horizon_step.FusedStep(fused, library, self, step.law)
+            self.fused = None if fused is None else horizon_step.FusedStep(fused, library, self, step)
         return fn
 
     def solver_key(self) -> dict:
