@@ -231,6 +231,7 @@ class ClosedLoop:
         self.shapes: _Scene | None = None
         self.wall0 = time.perf_counter()  # realtime pacing counts from reset()
         self._tables = None  # (tick, plan) row layouts of the log, looked up once per run
+        self._refs: dict[float, np.ndarray] = {}  # x_ref by tick time (_tick_references)
         if not isinstance(self.log, _NullLog):
             from sphere_track.log.loop_topics import plan_table, tick_table
 
@@ -241,10 +242,27 @@ class ClosedLoop:
         """The trajectory's end is reached (n_plan planner periods applied)."""
         return self.k >= self.n_plan
 
+    def _tick_references(self) -> dict[float, np.ndarray]:
+        """x_ref at every control tick a simulated run will meet, by its time: one vectorised
+        evaluation instead of one scalar call per tick (``Trajectory.x_ref_ticks``: the scalar
+        call's arithmetic elementwise, so each row is its bits). The times are accumulated as
+        the plant accumulates its clock (t + dt per interval); a time not found (a robot's clock)
+        is evaluated as before, and so is every tick of a trajectory without ``x_ref_ticks`` (a
+        user's own)."""
+        ticks = getattr(self.c.trajectory, "x_ref_ticks", None)
+        if ticks is None:
+            return {}
+        dt, t, times = float(self.c.control_dt_s), 0.0, []
+        for _ in range(self.n_plan * self.n_sub + 1):
+            times.append(t)
+            t = t + dt
+        return dict(zip(times, ticks(np.array(times))))
+
     def reset(self) -> Observation:
         """Fresh records, the reference path logged, the backend at the initial pose."""
         self.records = Records()
         self.k = 0
+        self._refs = self._tick_references()
         path = self.c.trajectory.x_ref(np.arange(0.0, self.c.trajectory.t_end, 0.1))
         if not isinstance(self.log, _NullLog):
             from sphere_track.log.loop_topics import path_table
@@ -269,9 +287,12 @@ class ClosedLoop:
         tables = self._tables
         if tables is not None:
             _log_plan(log, tables[1], obs, out, du_true, step_ms)
+        refs = self._refs
         for _ in range(self.n_sub):                         # HSMC + HTSMC, 50 Hz
             tau = c.controllers.torque(obs.q, obs.qdot, command)
-            ref = c.trajectory.x_ref(obs.t_s)
+            ref = refs.get(obs.t_s)
+            if ref is None:
+                ref = c.trajectory.x_ref(obs.t_s)
             if tables is not None:
                 _log_sample(log, tables[0], obs, ref, tau, rec.region[-1] if rec.region else None)
             rec.sample(obs, ref, tau, out, du_true)

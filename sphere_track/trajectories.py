@@ -60,6 +60,17 @@ class Trajectory:
         phi = self._interp(t, self.phi)
         return np.concatenate([xy, np.asarray(phi)[..., None]], axis=-1)
 
+    def x_ref_ticks(self, t: np.ndarray) -> np.ndarray:
+        """``x_ref(float(t_j))`` for every t_j of ``t`` (n, 3): the scalar query's arithmetic
+        (clamp, grid index, linear blend) elementwise, so each row is that call's bits (the
+        vectorised ``x_ref`` interpolates with np.interp, equal to ~1e-14 m)."""
+        u = np.minimum(np.maximum(np.asarray(t, dtype=float), 0.0), self.t_end) / _GRID_DT_S
+        i = np.minimum(u.astype(np.int64), self.t.size - 2)
+        w = u - i
+        g = self._pose_grid
+        a = g[i]
+        return a + w[:, None] * (g[i + 1] - a)
+
     def xdot_ref(self, t) -> np.ndarray:
         """ẋ_ref = [Ẋ, Ẏ, φ̇] (zero after t_end)."""
         vel = self._interp(t, self.vel)

@@ -51,3 +51,16 @@ def test_after_end_reference_holds_still():
     tr = sine(0.5, 2.0, 0.25, 10.0, R)
     np.testing.assert_allclose(tr.x_ref(12.0), tr.x_ref(10.0))
     np.testing.assert_allclose(tr.u_ref(12.0), [0.0, 0.0])
+
+
+@pytest.mark.parametrize("traj", [sine(0.5, 2.0, 0.25, 12 * np.pi, 0.4), gerono(8.0, 1 / 16, 32 * np.pi, 0.4)],
+                         ids=["sine", "gerono"])
+def test_tick_rows_are_the_scalar_query_bit_for_bit(traj):
+    """The closed loop reads x_ref at its ticks from one vectorised evaluation (experiment.py):
+    each row must be what the 50 Hz scalar call gives at that time, past t_end too."""
+    t, times = 0.0, []
+    while t <= traj.t_end + 1.0:  # the plant's clock: t + dt per 20 ms interval
+        times.append(t)
+        t = t + 0.02
+    rows = traj.x_ref_ticks(np.array(times))
+    np.testing.assert_array_equal(rows, np.array([traj.x_ref(s) for s in times]))

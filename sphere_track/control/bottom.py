@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 
 import casadi as ca
@@ -59,7 +60,7 @@ class BottomControllers:
         z[0:4] = q
         z[4:8] = qdot
         z[8:10] = command
-        if not np.isfinite(z).all():
+        if not math.isfinite(z @ z):  # any NaN/inf makes it non-finite (|z| ≪ 1e150): one cheap reduction
             raise FloatingPointError("bottom controllers got a non-finite state or command")
         self._eval()
         return self._tau.copy()

@@ -102,6 +102,7 @@ class SpherePlant:
         if not (np.isfinite(rtol) and rtol > 0 and np.isfinite(atol) and atol > 0):
             raise ValueError(f"rtol and atol must be finite and > 0 (got rtol={rtol!r}, atol={atol!r})")
         self.params = params
+        self._R = params.R
         self.rtol, self.atol, self.method = float(rtol), float(atol), method
         self.generalized_force = generalized_force
         self.terrain = terrain
@@ -183,8 +184,9 @@ class SpherePlant:
     # ---------------------------------------------------------------------------------------
     @property
     def state(self) -> PlantState:
+        # views, not copies: every step and reset makes a new state array, and none is written after
         s = self._s
-        return PlantState(self._t, s[8:11].copy(), s[0:4].copy(), s[4:8].copy(), self.params.R)
+        return PlantState(self._t, s[8:11], s[0:4], s[4:8], self._R)
 
     def reset(self, pose: np.ndarray, q0: np.ndarray | None = None, qdot0: np.ndarray | None = None) -> PlantState:
         """Start at ``pose`` = [X, Y, φ]; joints default to the pendulum-down rest state."""
@@ -231,7 +233,7 @@ class SpherePlant:
                 raise FloatingPointError(f"plant integration failed at t = {t0:.3f} s: {sol.message}")
             s = sol.y[:, -1]
         # One check per interval: a non-finite derivative makes the end state non-finite too.
-        if not math.isfinite(s.sum()):  # any NaN/inf makes the sum non-finite (|s| ≪ 1e300 here)
+        if not math.isfinite(s @ s):  # any NaN/inf makes it non-finite (|s| ≪ 1e150 here); cheaper than a sum
             raise FloatingPointError(f"plant state became non-finite at t = {t0 + dt_s:.3f} s")
         self._t, self._s = t0 + float(dt_s), s
         return self.state
