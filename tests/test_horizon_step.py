@@ -84,10 +84,9 @@ def test_the_fused_step_is_the_python_step_bit_for_bit(case):
             w, lam_x, lam_g, S_new = (np.asarray(got[i]).ravel() for i in range(4))
             np.testing.assert_array_equal(w[: nlp._nX], out.prediction.ravel())
             np.testing.assert_array_equal(w[nlp._iu], rh.U_plan.ravel())
-            # the multipliers the fused step returns, shifted as the NLP shifts them, are the next guess
-            lam_x0, lam_g0 = np.take(lam_x, nlp._dual_shift[0]), np.take(lam_g, nlp._dual_shift[1])
-            np.testing.assert_array_equal(lam_x0, nlp._lam_x0)
-            np.testing.assert_array_equal(lam_g0, nlp._lam_g0)
+            # the multipliers the fused step returns are shifted as the NLP shifts them: the next guess
+            np.testing.assert_array_equal(lam_x, nlp._lam_x0)
+            np.testing.assert_array_equal(lam_g, nlp._lam_g0)
             if law is not None:
                 np.testing.assert_array_equal(S_new, law.state_buffer())
             compared.append(k)

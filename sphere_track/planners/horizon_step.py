@@ -72,7 +72,8 @@ def step_function(nlp, solver: ca.Function, law: StepLaw | None) -> ca.Function:
     Inputs: ``S`` the law's state (empty without a law), ``step`` (STEP_FIELDS), ``ref`` the raw
     reference window [x_ref (N+1)×3 row-major, u_ref N×2], ``w_prev`` the last plan (the NLP's
     decision vector), ``lam_x0``, ``lam_g0`` (already shifted), ``par`` (PAR_FIELDS), ``x_lo``,
-    ``x_hi`` (16c's bounds on the poses, tiled). Outputs: ``w``, ``lam_x``, ``lam_g``, ``S_new``,
+    ``x_hi`` (16c's bounds on the poses, tiled). Outputs: ``w``, ``lam_x``, ``lam_g`` (shifted:
+    the next solve's guess, as ``TrackingNLP._shift_multipliers`` shifts them), ``S_new``,
     ``clf`` (E_e, E_r, ẋ̂_[−1], ẋ_ref: the CLF's parameters, for a failed solve's re-run) and
     ``clipped`` (the law's clip events)."""
     s, N = nlp.s, nlp.horizon
@@ -128,11 +129,13 @@ def step_function(nlp, solver: ca.Function, law: StepLaw | None) -> ca.Function:
     ubx = ca.vertcat(x_hi, ca.repmat(hi, N, 1), ca.DM(nlp._ubx[-1:]))
     w0 = ca.vertcat(Xg, Ug, ca.MX.zeros(1))
 
-    # 4. the solve
+    # 4. the solve, and its multipliers shifted one stage for the next (TrackingNLP._shift_multipliers)
     sol = solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ca.DM(nlp._lbg), ubg=ca.DM(nlp._ubg),
                  lam_x0=lam_x0, lam_g0=lam_g0)
+    ix, ig = nlp._dual_shift
     return ca.Function("horizon_step", [S, step, ref, w_prev, lam_x0, lam_g0, par, x_lo, x_hi],
-                       [sol["x"], sol["lam_x"], sol["lam_g"], S_new, clf, clipped], IN, OUT)
+                       [sol["x"], sol["lam_x"][ix.tolist()], sol["lam_g"][ig.tolist()], S_new, clf, clipped],
+                       IN, OUT)
 
 
 IN = ("S", "step", "ref", "w_prev", "lam_x0", "lam_g0", "par", "x_lo", "x_hi")
@@ -241,16 +244,17 @@ class FusedStep:
         solve_ms = 1e3 * (self._clock() - t0)
         converged, iterations, status = self._status()
         w = self._w.copy()
-        ok = self._accepts(converged, status) and math.isfinite(w.sum())
+        ok = self._accepts(converged, status) and math.isfinite(w @ w)  # NaN/inf anywhere: non-finite
         if self._ns:
             self._law.commit(self._S_new)
         nX = self._nX
         return WarmStep(w[:nX].reshape(self._N + 1, 3), w[nX : nX + self._nU].reshape(self._N, 2), ok, iterations,
                         status, solve_ms, float(w[-1]), int(self._clipped[0]) if self._ns else 0, self._clf)
 
-    def multipliers(self) -> tuple[np.ndarray, np.ndarray]:
-        """The last call's multipliers (views), for the NLP's shift."""
-        return self._out["lam_x"], self._out["lam_g"]
+    def adopt_multipliers(self) -> None:
+        """The last call's multipliers, shifted, as the NLP's guess for its next solve."""
+        np.copyto(self._nlp._lam_x0, self._out["lam_x"])
+        np.copyto(self._nlp._lam_g0, self._out["lam_g"])
 
 
 @dataclass(frozen=True)

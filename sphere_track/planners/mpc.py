@@ -484,7 +484,7 @@ class RecedingHorizon:
         the fallback policy as always. Returns plan's tuple and the law's clip events."""
         r = fused(self, k, x0, **law_inputs)
         if r.ok:
-            self.nlp._shift_multipliers(*fused.multipliers())
+            fused.adopt_multipliers()
             self.X_plan, self.U_plan, self.age = r.X, r.U, 0
             stats = SolverStats(status=r.status, success=True, iterations=r.iterations, solve_ms=r.solve_ms,
                                 clf_slack=r.slack if self.nlp._has_clf else 0.0)
