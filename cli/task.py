@@ -15,9 +15,15 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from sphere_track import yaml_dump
 from sphere_track.compose import to_plain
 
 log = logging.getLogger("sphere_track")
+
+# Hydra writes each job's .hydra/*.yaml and the task its run.mcap copy of the config: the same YAML
+# from libyaml's emitter, ~3x sooner (sphere_track/yaml_dump.py). Here, where every way a job runs
+# (the CLI, the pool, a launcher's worker) imports the task, and not in the library.
+yaml_dump.install()
 
 STOP = threading.Event()
 
@@ -43,16 +49,43 @@ def _git_commit() -> str:
         return "unknown"
 
 
+# distribution -> the module whose __version__ it is (every one of them is imported by a run)
+_VERSION_MODULES = {"sphere-track": "sphere_track", "casadi": "casadi", "numpy": "numpy", "scipy": None,
+                    "hydra-core": "hydra", "mcap": "mcap"}
+
+
 @functools.cache
 def _versions() -> dict[str, str]:
-    names = ("sphere-track", "casadi", "numpy", "scipy", "hydra-core", "mcap")
+    """The versions a run records: the imported modules' own ``__version__`` (looking each
+    distribution up in the installed metadata cost ~40 ms a run), SciPy's from its version file
+    (a run never imports SciPy itself: plant/dopri5.py), the metadata for anything else."""
+    import sys
+
     out = {"python": platform.python_version()}
-    for n in names:
-        try:
-            out[n] = metadata.version(n)
-        except metadata.PackageNotFoundError:
-            out[n] = "not installed"
+    for dist, module in _VERSION_MODULES.items():
+        version = getattr(sys.modules.get(module or ""), "__version__", None) or (
+            _scipy_version() if dist == "scipy" else None)
+        if not isinstance(version, str):
+            try:
+                version = metadata.version(dist)
+            except metadata.PackageNotFoundError:
+                version = "not installed"
+        out[dist] = version
     return out
+
+
+def _scipy_version() -> str | None:
+    """``scipy.version.version`` read from SciPy's install without importing the package."""
+    import re
+    from importlib.util import find_spec
+
+    try:
+        spec = find_spec("scipy")
+        text = Path(spec.origin).with_name("version.py").read_text() if spec and spec.origin else ""
+    except (OSError, ValueError, ImportError):
+        return None
+    found = re.search(r'^version\s*=\s*["\']([^"\']+)["\']', text, re.M)
+    return found.group(1) if found else None
 
 
 class LinkLostExit(BaseException):

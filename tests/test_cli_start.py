@@ -4,6 +4,7 @@ it is, and one run composed once by the CLI runs as hydra.main would run it."""
 from __future__ import annotations
 
 import json
+import platform
 import subprocess
 import sys
 
@@ -117,3 +118,20 @@ def test_a_job_that_raises_exits_1_with_failed_json(cli, tmp_path, monkeypatch):
     assert "the solver exploded" in err
     failed = json.loads((run_dir / "failed.json").read_text())
     assert failed["type"] == "RuntimeError" and failed["error"] == "the solver exploded"
+
+
+def test_the_recorded_versions_are_the_installed_distributions():
+    """run.mcap's version.* metadata comes from the modules' own __version__ (and SciPy's
+    version file), not a metadata lookup per run: it must say what the metadata says."""
+    from importlib import metadata
+
+    import casadi  # noqa: F401 - a run has imported every module it reads the version of
+    import hydra  # noqa: F401
+    import mcap  # noqa: F401
+
+    from sphere_track.cli import task
+
+    got = task._versions()
+    assert got.pop("python") == platform.python_version()
+    assert got == {dist: metadata.version(dist) for dist in task._VERSION_MODULES}
+    assert task._scipy_version() == metadata.version("scipy")
