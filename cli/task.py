@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
@@ -175,21 +176,10 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
             **{f"version.{k}": v for k, v in _versions().items()},
         })
     show = bool(plain.get("progress", True)) and os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
-    t_end = components.trajectory.t_end
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
     label = " ".join(str(components.labels[k]) for k in ("planner", "terrain", "trajectory", "uncertainty"))
-    with Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(),
-        TextColumn("{task.completed:5.1f}/{task.total:.1f} s sim"), TimeRemainingColumn(),
-        disable=not show, transient=True,
-    ) as bar:
-        task = bar.add_task(label, total=t_end)
+    with _progress_bar(show, label, components.trajectory.t_end) as progress:
         try:
-            result = run(
-                components, log=writer, should_stop=STOP.is_set,
-                progress=lambda t: bar.update(task, completed=min(t, t_end)),
-            )
+            result = run(components, log=writer, should_stop=STOP.is_set, progress=progress)
         except (KeyboardInterrupt, LinkLost) as exc:
             partial = getattr(exc, "result", None)
             if partial is not None:
@@ -203,3 +193,21 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
     write_metrics(out_dir / "metrics.json", result.metrics)
     log.info("metrics: %s", result.metrics)
     return result.metrics
+
+
+@contextlib.contextmanager
+def _progress_bar(show: bool, label: str, t_end: float):
+    """The run's progress bar (rich, transient) as a ``progress(t_s)`` callable; None when it is
+    not shown (rich's progress module is not even imported then: ~20 ms of a run's start)."""
+    if not show:
+        yield None
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(),
+        TextColumn("{task.completed:5.1f}/{task.total:.1f} s sim"), TimeRemainingColumn(),
+        transient=True,
+    ) as bar:
+        task = bar.add_task(label, total=t_end)
+        yield lambda t: bar.update(task, completed=min(t, t_end))

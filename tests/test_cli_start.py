@@ -135,3 +135,13 @@ def test_the_recorded_versions_are_the_installed_distributions():
     assert got.pop("python") == platform.python_version()
     assert got == {dist: metadata.version(dist) for dist in task._VERSION_MODULES}
     assert task._scipy_version() == metadata.version("scipy")
+
+
+def test_the_progress_bar_reports_sim_time_when_shown_and_is_absent_otherwise(capsys):
+    from sphere_track.cli import task
+
+    with task._progress_bar(False, "vanmpc flat sine dv02", 2.0) as progress:
+        assert progress is None  # the loop then calls nothing per step
+    with task._progress_bar(True, "vanmpc flat sine dv02", 2.0) as progress:
+        for t in (0.5, 1.0, 5.0):  # past t_end is shown as t_end
+            progress(t)
