@@ -287,16 +287,18 @@ class ClosedLoop:
         tables = self._tables
         if tables is not None:
             _log_plan(log, tables[1], obs, out, du_true, step_ms)
-        refs = self._refs
+        # looked up once per period, not once per tick (attribute lookups are a fair share of a tick)
+        refs, torque, apply, sample, dt_s = self._refs, c.controllers.torque, c.backend.apply, rec.sample, c.control_dt_s
+        tick_table = tables[0] if tables is not None else None
         for _ in range(self.n_sub):                         # HSMC + HTSMC, 50 Hz
-            tau = c.controllers.torque(obs.q, obs.qdot, command)
+            tau = torque(obs.q, obs.qdot, command)
             ref = refs.get(obs.t_s)
             if ref is None:
                 ref = c.trajectory.x_ref(obs.t_s)
-            if tables is not None:
-                _log_sample(log, tables[0], obs, ref, tau, rec.region[-1] if rec.region else None)
-            rec.sample(obs, ref, tau, out, du_true)
-            obs = c.backend.apply(tau, c.control_dt_s)      # plant (or robot) over 20 ms
+            if tick_table is not None:
+                _log_sample(log, tick_table, obs, ref, tau, rec.region[-1] if rec.region else None)
+            sample(obs, ref, tau, out, du_true)
+            obs = apply(tau, dt_s)                          # plant (or robot) over 20 ms
             if c.realtime:
                 _pace(self.wall0, obs.t_s)
         link = c.backend.stats()
