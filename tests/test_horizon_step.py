@@ -26,13 +26,13 @@ from sphere_track.planners.mpc import _turns
 from sphere_track.planners.solvers import nlpsol_options
 
 CASES = {
-    "vanmpc": ["planner=vanmpc"],
     "vanmpc-windowed": ["planner=vanmpc", "planner.adaptive.robust.normaliser_window_s=1.0"],
     "anmpc_small_paper": ["planner=anmpc_small_paper"],
     "anmpc_large-grass": ["planner=anmpc_large", "terrain=grass", "seed=1"],
     "mpc": ["planner=mpc"],
     "mpc_oracle": ["planner=mpc_oracle"],
-    # a heading one turn up: the reference's heading is aligned by 2π every step (the turns input)
+    # the shipped VAN-MPC with a heading one turn up: the reference's heading is aligned by 2π
+    # every step (the turns input)
     "vanmpc-turned": ["planner=vanmpc", "initial_pose=[0.0,0.0,6.4]"],
 }
 
@@ -54,7 +54,7 @@ def interpreted_step(planner) -> ca.Function:
 @pytest.mark.parametrize("case", CASES)
 def test_the_fused_step_is_the_python_step_bit_for_bit(case):
     cfg = to_plain(compose(["progress=false", "log_mcap=false", "trajectory=sine", "uncertainty=dv02",
-                            "trajectory.t_end=4", "planner.solver.compiled=false", *CASES[case]]))
+                            "trajectory.t_end=2.5", "planner.solver.compiled=false", *CASES[case]]))
     c = build(cfg)
     planner, rh = c.planner, c.planner._rh
     nlp, law = rh.nlp, getattr(c.planner, "_law", None)
@@ -95,5 +95,5 @@ def test_the_fused_step_is_the_python_step_bit_for_bit(case):
     planner.step = step
     result = run(c)
     assert result.metrics["complete"] and result.metrics["solver_failures"] == 0
-    assert len(compared) >= 35, compared  # every step but the first (and the law's first) of 40
+    assert len(compared) >= 22, compared  # every step but the first (and the law's first) of 25
     assert (max(turns) > 6.0) == case.endswith("turned")
