@@ -157,17 +157,20 @@ class AdaptiveLaw:
 
     def __init__(self, adaptive, step_size, R: float, dt_s: float, du_box, window: int, Gamma0: np.ndarray,
                  compiled: bool = True) -> None:
-        # The SX function is cheap to build (~10 ms): it is also the interpreted fallback and the
-        # source the library is generated from.
-        fn, lay = law_function(adaptive, step_size, R, dt_s, window)
-        self._sx, self.layout = fn, lay
+        # The SX function (~25 ms to build) is the interpreted fallback and the source the
+        # libraries are generated from: built only when one of those is needed (sx_function).
+        self._settings = (adaptive, step_size, R, dt_s, window)
+        self._sx = None
+        lay = LawLayout(adaptive.m, window, adaptive.buffer_length)
+        self.layout = lay
         self.key = law_key(adaptive, step_size, R, dt_s, window)
         self.du_box = tuple(np.asarray(b, dtype=float) for b in du_box)
+        got = None
         if compiled:
             from sphere_track import compiled as cache
 
-            got = cache.load("adaptive_law", self.key, SOURCES, lambda: fn)
-            fn = fn if got is None else got[0]
+            got = cache.load("adaptive_law", self.key, SOURCES, lambda: self.sx_function()[0])
+        fn = self.sx_function()[0] if got is None else got[0]
         self._fn = fn
         self._floor = np.asarray(adaptive.norm_floor, dtype=float)
         self._Gamma0 = np.asarray(Gamma0, dtype=float)
@@ -200,6 +203,8 @@ class AdaptiveLaw:
 
     def sx_function(self) -> tuple[ca.Function, LawLayout]:
         """The law as an SX function and its layout (what a fused step is generated from)."""
+        if self._sx is None:
+            self._sx, _ = law_function(*self._settings)
         return self._sx, self.layout
 
     def state_buffer(self) -> np.ndarray:
