@@ -361,21 +361,19 @@ def validate_composed(cfg: DictConfig, cached: bool = False) -> dict:
     """A composed config checked against the typed schema; its plain form. ``cached``: a config
     that passed before (same config, same code; sphere_track.config_cache) is not checked again."""
     plain = to_plain(cfg)
-    key = None
-    if cached:
-        from sphere_track import config_cache
-
-        key = config_cache.check_key(plain)
-        if config_cache.passed_before(key):
-            return plain
-    from sphere_track.schema import ConfigError, check
+    from sphere_track.schema.errors import ConfigError
 
     try:
-        check(plain)
+        if cached:
+            from sphere_track import config_cache
+
+            config_cache.checked(plain)
+        else:
+            from sphere_track.schema import check
+
+            check(plain)
     except ConfigError as exc:
         raise UserError(str(exc)) from None
-    if key is not None:
-        config_cache.mark_passed(key)
     return plain
 
 

@@ -30,7 +30,7 @@ import sys
 from importlib.util import find_spec
 from pathlib import Path
 
-_FORMAT = 1  # bump when what is stored changes
+_FORMAT = 2  # bump when what is stored changes (2: a passed check keeps the schema's dump)
 
 
 def enabled() -> bool:
@@ -190,6 +190,34 @@ def passed_before(key: str | None) -> bool:
     return key is not None and _path("checked", key).is_file()
 
 
-def mark_passed(key: str | None) -> None:
+def mark_passed(key: str | None, dump: dict | None = None) -> None:
+    """Remember that the config of ``key`` passed, with what the schema made of it (``dump``:
+    ``RunConfig.model_dump(by_alias=True)``, the form ``experiment.build`` reads)."""
     if key is not None:
-        _write(_path("checked", key), b"")
+        _write(_path("checked", key), pickle.dumps(dump, protocol=pickle.HIGHEST_PROTOCOL) if dump is not None else b"")
+
+
+def checked_dump(key: str | None) -> dict | None:
+    """The schema's dump of a config that passed before (None: not remembered, or no dump)."""
+    if key is None:
+        return None
+    try:
+        data = _path("checked", key).read_bytes()
+        dump = pickle.loads(data) if data else None
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+        return None
+    return dump if isinstance(dump, dict) else None
+
+
+def checked(plain: dict) -> dict:
+    """``sphere_track.schema.check(plain)``'s dump (by alias), remembered: a config that passed
+    before with the same code is not validated again, and its run needs no pydantic model (the
+    schema's ~60 ms of model building at a run's start). Raises ``ConfigError`` as ``check`` does."""
+    key = check_key(plain)
+    dump = checked_dump(key)
+    if dump is None:
+        from sphere_track.schema import check
+
+        dump = check(plain).model_dump(by_alias=True)
+        mark_passed(key, dump)
+    return dump

@@ -54,15 +54,20 @@ class Components:
 def build(cfg) -> Components:
     """Every component of a run, built once, from the composed config (a plain mapping, or a
     RunConfig already checked). A mapping is checked against the typed schema first: a bad value
-    raises :class:`sphere_track.schema.ConfigError` (a ValueError) with one line naming the key."""
-    from sphere_track.schema import ConfigError, RunConfig, check
-    from sphere_track.schema.run import planner_period_error
+    raises :class:`sphere_track.schema.ConfigError` (a ValueError) with one line naming the key.
+    What the schema made of a mapping that passed before (same config, same code) is reused
+    (``config_cache.checked``): the run then builds no pydantic model at all."""
+    from sphere_track.rates import planner_period_error
     from sphere_track.targets import instantiate
 
-    rc = cfg if isinstance(cfg, RunConfig) else check(cfg)
-    d = rc.model_dump(by_alias=True)
+    if hasattr(cfg, "model_dump"):  # a RunConfig
+        d = cfg.model_dump(by_alias=True)
+    else:
+        from sphere_track import config_cache
+
+        d = config_cache.checked(dict(cfg))
     user = {g for g in ("planner", "trajectory", "uncertainty", "backend") if "_target_" in d[g]}
-    robot = rc.robot.params()
+    robot = RobotParams(**{k: v for k, v in d["robot"].items() if k != "name"})  # Robot.params()
     trajectory = (instantiate(d["trajectory"], "trajectory", robot=robot) if "trajectory" in user
                   else make_trajectory(d["trajectory"], robot.R))
     du_module = (instantiate(d["uncertainty"], "uncertainty") if "uncertainty" in user
@@ -71,26 +76,25 @@ def build(cfg) -> Components:
         planner = instantiate(d["planner"], "planner", trajectory=trajectory, robot=robot, uncertainty=d["uncertainty"])
     else:
         planner = make_planner(d["planner"], trajectory, robot.R, uncertainty=d["uncertainty"])
-    error = planner_period_error(float(planner.dt_s), rc.controller.dt_s)  # a user's planner says its dt_s now
+    control_dt_s = float(d["controller"]["dt_s"])
+    error = planner_period_error(float(planner.dt_s), control_dt_s)  # a user's planner says its dt_s now
     if error:
+        from sphere_track.schema.errors import ConfigError
+
         raise ConfigError(error)
     controllers = make_bottom_controllers(robot, d["controller"])
+    seed = d["seed"]
     if "backend" in user:
-        backend = instantiate(d["backend"], "backend", robot=robot, terrain=d["terrain"], seed=rc.seed)
+        backend = instantiate(d["backend"], "backend", robot=robot, terrain=d["terrain"], seed=seed)
     else:
-        backend = make_backend(d["backend"], robot, terrain=d["terrain"], seed=rc.seed)
-    if rc.initial_pose is None:
+        backend = make_backend(d["backend"], robot, terrain=d["terrain"], seed=seed)
+    if d["initial_pose"] is None:
         start = trajectory.x_ref(0.0)
         initial_pose = np.array([start[0], start[1], 0.0])  # at the reference's start, heading 0 (paper figures)
     else:
-        initial_pose = np.asarray(rc.initial_pose, dtype=float)
-    labels = {
-        "planner": rc.planner.name,
-        "terrain": rc.terrain.name,
-        "trajectory": rc.trajectory.name,
-        "uncertainty": rc.uncertainty.name,
-        "seed": rc.seed,
-    }
+        initial_pose = np.asarray(d["initial_pose"], dtype=float)
+    labels = {g: d[g]["name"] for g in ("planner", "terrain", "trajectory", "uncertainty")}
+    labels["seed"] = seed
     return Components(
         robot=robot,
         trajectory=trajectory,
@@ -99,11 +103,11 @@ def build(cfg) -> Components:
         du_module=du_module,
         backend=backend,
         metric_params=metrics.MetricParams.from_config(d["metrics"]),
-        control_dt_s=rc.controller.dt_s,
+        control_dt_s=control_dt_s,
         initial_pose=initial_pose,
         labels=labels,
         terrain_cfg=d["terrain"],
-        realtime=rc.realtime,
+        realtime=bool(d["realtime"]),
     )
 
 

@@ -133,3 +133,43 @@ def test_values_copied_from_the_environment_are_not_cached(cache, monkeypatch):
     assert compose_run(overrides, cached=True).hydra.job.env_set.ST_TEST_VALUE == "two"
     assert compose(overrides, with_hydra=True, cached=True).hydra.job.env_set.ST_TEST_VALUE == "two"
     assert _stored(cache, "composed") == []
+
+
+@pytest.mark.parametrize("overrides", [["planner=vanmpc"], ["planner=mpc_oracle", "terrain=grass", "seed=3"],
+                                       ["trajectory=gerono", "initial_pose=[1.0,2.0,0.5]", "realtime=true"]])
+def test_a_run_built_from_a_remembered_check_is_the_run_built_from_the_schema(cache, overrides):
+    """build() reads the schema's dump kept with a passed check (config_cache.checked): the
+    components it makes from it are those it makes from the RunConfig itself."""
+    from sphere_track.experiment import build
+    from sphere_track.schema import check
+
+    plain = to_plain(compose(["progress=false", "log_mcap=false", *overrides]))
+    validate_composed(compose(["progress=false", "log_mcap=false", *overrides]), cached=True)
+    assert config_cache.checked_dump(config_cache.check_key(plain)) == check(plain).model_dump(by_alias=True)
+    ours, theirs = build(plain), build(check(plain))
+    for field in ("robot", "control_dt_s", "labels", "terrain_cfg", "realtime", "metric_params"):
+        assert getattr(ours, field) == getattr(theirs, field), field
+    assert (ours.initial_pose == theirs.initial_pose).all()
+    assert ours.trajectory.name == theirs.trajectory.name and ours.trajectory.t_end == theirs.trajectory.t_end
+
+
+def test_a_run_of_a_config_checked_before_imports_no_schema(cache, tmp_path):
+    """The schema's pydantic models (~60 ms to build at a run's start) are not built for a config
+    that passed before: checked once in one process, built in a fresh one."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from sphere_track.compose import compose, to_plain, validate_composed\n"
+            "cfg = compose(['progress=false', 'log_mcap=false', 'trajectory.t_end=0.3'])\n"
+            "if sys.argv[1] == 'check':\n"
+            "    validate_composed(cfg, cached=True)\n"
+            "else:\n"
+            "    from sphere_track.experiment import build, run\n"
+            "    run(build(to_plain(cfg)))\n"
+            "    print('schema' if 'sphere_track.schema' in sys.modules else 'no schema')\n")
+    env = {**os.environ, "SPHERE_TRACK_CACHE": str(cache.parent)}
+    subprocess.run([sys.executable, "-c", code, "check"], env=env, check=True, timeout=60)
+    out = subprocess.run([sys.executable, "-c", code, "run"], env=env, check=True, timeout=60,
+                         capture_output=True, text=True)
+    assert out.stdout.strip() == "no schema"

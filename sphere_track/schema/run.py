@@ -15,15 +15,8 @@ from sphere_track.schema.robot import Robot
 from sphere_track.schema.terrain import Terrain
 from sphere_track.schema.trajectory import Trajectory
 from sphere_track.schema.types import Finite, NonNegativeInt, Schema, vec
+from sphere_track.rates import planner_period_error
 from sphere_track.schema.uncertainty import Uncertainty
-
-
-def planner_period_error(planner_dt_s: float, control_dt_s: float) -> str | None:
-    """The loop runs a whole number of bottom-controller steps per planner step."""
-    ratio = planner_dt_s / control_dt_s
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        return f"planner.dt_s ({planner_dt_s}) must be a whole multiple of controller.dt_s ({control_dt_s})"
-    return None
 
 
 class RunConfig(Schema):
