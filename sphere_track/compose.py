@@ -361,8 +361,6 @@ def validate_composed(cfg: DictConfig, cached: bool = False) -> dict:
     """A composed config checked against the typed schema; its plain form. ``cached``: a config
     that passed before (same config, same code; sphere_track.config_cache) is not checked again."""
     plain = to_plain(cfg)
-    from sphere_track.schema.errors import ConfigError
-
     try:
         if cached:
             from sphere_track import config_cache
@@ -372,8 +370,13 @@ def validate_composed(cfg: DictConfig, cached: bool = False) -> dict:
             from sphere_track.schema import check
 
             check(plain)
-    except ConfigError as exc:
-        raise UserError(str(exc)) from None
+    except Exception as exc:
+        # the schema's error class imported only now: importing it builds every model (~60 ms)
+        from sphere_track.schema.errors import ConfigError
+
+        if isinstance(exc, ConfigError):
+            raise UserError(str(exc)) from None
+        raise
     return plain
 
 
