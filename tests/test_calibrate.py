@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -17,8 +14,6 @@ from sphere_track.calibration.provenance import MARK, set_yaml_value
 from sphere_track.calibration.spec import STAGES
 
 ROOT = Path(__file__).resolve().parents[1]
-EXE = str(Path(sys.executable).with_name("sphere-track"))
-ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
 
 
 def test_residual_is_log_ratio_plus_t_r_penalty():
@@ -56,14 +51,17 @@ def test_set_yaml_value_keeps_layout_and_marks_the_line():
 
 
 @pytest.mark.timeout(240)
-def test_calibrate_tiny_budget_writes_provenance_and_applies_to_a_conf_copy(tmp_path):
+def test_calibrate_tiny_budget_writes_provenance_and_applies_to_a_conf_copy(cli, tmp_path):
+    """The command end to end, in this process (conftest.run_cli: the console script's own exit
+    codes are tests/test_cli.py's) and with --jobs 1, joblib's in-process path: the same
+    evaluations, records and files as on worker processes, without two workers' imports (~4 s of
+    CPU); the stage fit's pool is joblib's, not ours to test."""
     conf = tmp_path / "conf"
     shutil.copytree(ROOT / "conf", conf)
-    env = ENV
     out = tmp_path / "cal"
-    res = subprocess.run([EXE, "calibrate", "--stages", "rubber", "--budget", "3", "--seeds", "2", "--jobs", "2",
-                          "--out", str(out), "trajectory.t_end=4"], capture_output=True, text=True, env=env, timeout=200)
-    assert res.returncode == 0, res.stderr
+    code, _, err = cli("calibrate", "--stages", "rubber", "--budget", "3", "--seeds", "2", "--jobs", "1",
+                       "--out", str(out), "trajectory.t_end=4")
+    assert code == 0, err
     prov = json.loads((out / "calibration.json").read_text())
     assert prov["commit"] and prov["date"] and prov["seeds"] == [0, 1]
     (stage,) = prov["stages"]
@@ -76,9 +74,8 @@ def test_calibrate_tiny_budget_writes_provenance_and_applies_to_a_conf_copy(tmp_
     assert "Table II, rubber" in (out / "calibration.md").read_text()
     assert (conf / "terrain" / "rubber.yaml").read_text() == (ROOT / "conf" / "terrain" / "rubber.yaml").read_text()
     # --from --apply writes the recorded values into conf/ (the copy), both rubber files alike
-    res = subprocess.run([EXE, "calibrate", "--from", str(out / "calibration.json"), "--apply", "--into", str(tmp_path)],
-                         capture_output=True, text=True, env=env, timeout=60)
-    assert res.returncode == 0, res.stderr
+    code, _, err = cli("calibrate", "--from", str(out / "calibration.json"), "--apply", "--into", str(tmp_path))
+    assert code == 0, err
     for p in stage["parameters"]:
         key = p["name"].split(".")[-1]
         assert f"{key}: {p['best']!r}" in (conf / "terrain" / "rubber.yaml").read_text()

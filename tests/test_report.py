@@ -32,11 +32,13 @@ def sphere_track(*args: str, timeout: float = 120.0) -> subprocess.CompletedProc
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory) -> Path:
-    """Six 3 s runs (3 planners × no Δu / 0.2v) through experiment=table1, 2 local processes."""
+    """Six 3 s runs (3 planners × no Δu / 0.2v) through experiment=table1, on Hydra's basic
+    launcher: one process runs the six jobs in turn. These tests read the runs; the launchers
+    that spread jobs over processes are tests/test_sweeps.py's, and two joblib workers here
+    cost ~3 s of CPU (their imports) for no wall time saved on two cores."""
     out = tmp_path_factory.mktemp("sweep") / "s"
     res = sphere_track("run", "-m", "experiment=table1", f"planner={','.join(PLANNERS)}",
-                       "uncertainty=none,dv02", "trajectory.t_end=3", f"hydra.sweep.dir={out}",
-                       "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+                       "uncertainty=none,dv02", "trajectory.t_end=3", f"hydra.sweep.dir={out}")
     assert res.returncode == 0, res.stderr[-2000:]
     assert len(list(out.glob("*/run.mcap"))) == 6
     # the multirun ends with its results, one row per job, and the next command
@@ -331,7 +333,15 @@ def _pdffonts(pdf: Path) -> list[str]:
 @pytest.mark.parametrize("style_name", ["paper", "screen"])
 def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monkeypatch, style_name: str) -> None:
     """report.pdf_fonts (each figure's TrueType subset made from a font cut down once, the same
-    subset reused) writes the PDFs matplotlib's own subsetting writes, byte for byte."""
+    subset reused) writes the PDFs matplotlib's own subsetting writes, byte for byte.
+
+    Two of the report's figures, PDF only (the PNG does not embed fonts): Fig. 16's relative
+    error (mathtext: a wide accent over Δ, the en-dash) and VAN-MPC's Γ (Greek subscripts), the
+    report's widest glyph sets, in three font faces; then Γ again, whose subsets must be reused.
+    The figures the report also draws (path, distance, solve time) use a subset of these glyphs
+    and faces, so rendering them as well (as this test once did, 18 s for the two styles) proves
+    nothing more about the subsetting; every figure's fonts are checked in the paper-style report
+    by test_paper_style_pdfs_embed_only_truetype_fonts."""
     import contextlib
 
     from sphere_track.report import figures as F
@@ -343,24 +353,34 @@ def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monke
     cond = next(r.condition for r in runs if r.labels["uncertainty"] == "dv02")
     rs = F.one_per_planner([r for r in runs if r.condition == cond])
     st = style(style_name)
+    plt = F._pyplot()
+
+    def pdf(kind: str, out: Path, stem: str) -> None:
+        """F.render's drawing and PDF saving, without its PNG."""
+        out.mkdir(parents=True, exist_ok=True)
+        with plt.rc_context(st.rc):
+            fig = F.DRAW[kind](cond, rs, st=st)
+            assert fig is not None, kind
+            with pdf_fonts.subsets_from_a_smaller_font():
+                fig.savefig(out / f"{stem}.pdf")
+            plt.close(fig)
 
     def render_all(out: Path) -> tuple[list[Path], int]:
-        for kind in ("path", "distance", "relerr", "gamma"):
-            F.render_kind(kind, cond, rs, out, kind, st)
-        F.render_kind("solve_time", None, runs, out, "solve_time", st)
+        for kind in ("relerr", "gamma"):
+            pdf(kind, out, kind)
         made = len(pdf_fonts._DONE)
-        F.render_kind("gamma", cond, rs, out, "gamma_again", st)  # the same glyphs: reused subsets
+        pdf("gamma", out, "gamma_again")  # the same glyphs: reused subsets
         assert len(pdf_fonts._DONE) == made
         return sorted(out.glob("*.pdf")), made
 
     monkeypatch.setattr(pdf_fonts, "_SMALL", {})
     monkeypatch.setattr(pdf_fonts, "_DONE", {})
     ours, made = render_all(tmp_path / "ours")
-    assert made >= 5 and any(v is not None for v in pdf_fonts._SMALL.values())  # the cut-down font was used
+    assert made >= 3 and any(v is not None for v in pdf_fonts._SMALL.values())  # the cut-down font was used
     with monkeypatch.context() as m:  # matplotlib's own subsetting
         m.setattr(pdf_fonts, "subsets_from_a_smaller_font", contextlib.nullcontext)
         theirs, _ = render_all(tmp_path / "theirs")
-    assert [p.name for p in ours] == [p.name for p in theirs] and len(ours) == 6
+    assert [p.name for p in ours] == [p.name for p in theirs] and len(ours) == 3
     for a, b in zip(ours, theirs):
         assert a.read_bytes() == b.read_bytes(), a.name
         assert _pdffonts(a) == _pdffonts(b)
