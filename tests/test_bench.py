@@ -6,18 +6,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
+from conftest import run_cli
 
 from sphere_track.bench import peer_dompc
 from sphere_track.bench.timing import percentiles_ms
-
-EXE = str(Path(sys.executable).with_name("sphere-track"))
-ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
 
 
 def _positive(v) -> bool:
@@ -31,11 +25,12 @@ def test_percentiles_ms():
 
 @pytest.fixture(scope="module")
 def quick_bench(tmp_path_factory) -> tuple[dict, str]:
+    """`bench --quick` in this process (conftest.run_cli): the bench starts the processes it
+    measures itself (its command-line run); one of its own would only add ~2 s of imports."""
     out = tmp_path_factory.mktemp("bench") / "bench.json"
-    res = subprocess.run([EXE, "bench", "--quick", "--out", str(out)], capture_output=True, text=True,
-                         timeout=280, env=ENV)
-    assert res.returncode == 0, res.stderr
-    return json.loads(out.read_text()), res.stdout
+    code, stdout, stderr = run_cli("bench", "--quick", "--out", str(out))
+    assert code == 0, stderr
+    return json.loads(out.read_text()), stdout
 
 
 def test_quick_bench_writes_every_key(quick_bench):
