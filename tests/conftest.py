@@ -136,20 +136,58 @@ def built_once(tmp_path_factory, name: str, build) -> tuple[Path, dict]:
         return out, json.loads(done.read_text())
 
 
-GRID_2x2 = ["planner=mpc,vanmpc", "seed=0,1", "trajectory.t_end=3"]  # local_grid's, and test_slurm's
+# --- the tutorial's sweep: the suite's one joblib grid ------------------------------------------
+
+TUTORIAL = REPO / "docs" / "tutorial-own-planner.md"
+
+
+def tutorial_parts() -> tuple[dict[str, str], list[str]]:
+    """The tutorial's files (a ``File: NAME`` line, then a fenced block) and its Run: commands."""
+    import re
+
+    text = TUTORIAL.read_text()
+    files = dict(re.findall(r"^File: (\S+)\n```[a-z]*\n(.*?)^```", text, flags=re.M | re.S))
+    run = re.search(r"^Run:\n```[a-z]*\n(.*?)^```", text, flags=re.M | re.S)
+    return files, [line for line in run.group(1).splitlines() if line.strip()]
+
+
+def tutorial_grid() -> list[str]:
+    """The tutorial's sweep restricted to the paper's planners in it (mpc, vanmpc): the overrides
+    test_slurm runs on the cluster to compare with the tutorial's runs. Fails with a message when
+    the tutorial's sweep no longer holds what the tests that read it rely on."""
+    _, commands = tutorial_parts()
+    words = dict(w.split("=", 1) for w in commands[0].split() if "=" in w and not w.startswith("PYTHONPATH"))
+    assert words.get("planner", "").split(",")[:2] == ["mpc", "vanmpc"] and words.get("seed") == "0,1" \
+        and "terrain" in words and "trajectory.t_end" in words and "--jobs 2" in commands[0], (
+        f"tests/conftest.py's tutorial_sweep reads {TUTORIAL.name}'s sweep as a joblib grid of "
+        f"planner=mpc,vanmpc,... x seed=0,1 with a terrain and a t_end: update it with the tutorial ({commands[0]})")
+    return ["planner=mpc,vanmpc", "seed=0,1", f"terrain={words['terrain']}", f"trajectory.t_end={words['trajectory.t_end']}"]
 
 
 @pytest.fixture(scope="session")
-def local_grid(tmp_path_factory) -> tuple[Path, dict]:
-    """planner mpc, vanmpc × seed 0, 1 (3 s runs, grass) through the joblib launcher on two
-    processes: (its sweep dir, {"returncode", "stderr"}). test_sweeps checks the sweep itself,
-    test_slurm compares the cluster's runs of the same grid with it."""
+def tutorial_sweep(tmp_path_factory) -> tuple[Path, dict]:
+    """The tutorial's files written to a dir outside the repository and its Run: commands run
+    there by bash, in order (a sweep of mpc, vanmpc and the user's my_pursuit × seeds 0, 1 on two
+    joblib processes, then its report), once per session: (that dir, {"commands": [{"cmd",
+    "returncode", "stderr"}, ...]}). test_extension checks the tutorial's outcome, test_sweeps
+    reads the sweep as its joblib grid and the report's seed statistics, test_slurm compares the
+    cluster's runs of the same grid (``tutorial_grid``) with it: one sweep and one report where
+    there were two of each (~13 s of CPU)."""
     def build(d: Path) -> dict:
-        res = sphere_track("run", "--jobs", "2", *GRID_2x2, f"hydra.sweep.dir={d / 's'}")
-        return {"returncode": res.returncode, "stderr": res.stderr}
+        files, commands = tutorial_parts()
+        for name, body in files.items():
+            (d / name).parent.mkdir(parents=True, exist_ok=True)
+            (d / name).write_text(body)
+        env = {**ENV, "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
+        done = []
+        for cmd in commands:
+            res = subprocess.run(["bash", "-c", cmd], cwd=d, env=env, capture_output=True, text=True, timeout=400)
+            done.append({"cmd": cmd, "returncode": res.returncode, "stderr": res.stderr})
+            if res.returncode != 0:
+                break
+        return {"commands": done}
 
-    d, info = built_once(tmp_path_factory, "local_grid", build)
-    return d / "s", info
+    return built_once(tmp_path_factory, "tutorial", build)
 
 
 # --- running on several workers (pytest-xdist, `make test`: -n N --dist loadgroup) -------------

@@ -3,24 +3,8 @@ the loop, and the tutorial's files run from outside the repository."""
 
 from __future__ import annotations
 
-import os
-import re
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
-from conftest import REPO, plain_config, schema_error
-
-TUTORIAL = REPO / "docs" / "tutorial-own-planner.md"
-
-
-def tutorial_parts() -> tuple[dict[str, str], list[str]]:
-    """The tutorial's files (a ``File: NAME`` line, then a fenced block) and its Run: commands."""
-    text = TUTORIAL.read_text()
-    files = dict(re.findall(r"^File: (\S+)\n```[a-z]*\n(.*?)^```", text, flags=re.M | re.S))
-    run = re.search(r"^Run:\n```[a-z]*\n(.*?)^```", text, flags=re.M | re.S)
-    return files, [line for line in run.group(1).splitlines() if line.strip()]
+from conftest import REPO, plain_config, schema_error, tutorial_parts
 
 
 def test_tutorial_code_is_the_shipped_baseline_and_short():
@@ -29,16 +13,17 @@ def test_tutorial_code_is_the_shipped_baseline_and_short():
     assert sum(len(body.splitlines()) for body in files.values()) <= 60
 
 
-def test_tutorial_runs_outside_the_repo(tmp_path):
-    files, commands = tutorial_parts()
-    for name, body in files.items():
-        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
-        (tmp_path / name).write_text(body)
-    env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
-    for cmd in commands:
-        res = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=400)
-        assert res.returncode == 0, (cmd, res.stderr[-3000:])
-    table = (tmp_path / "report" / "tables" / "table2.md").read_text()
+def test_tutorial_runs_outside_the_repo(tutorial_sweep):
+    """The tutorial's files and Run: commands in a dir outside the repository (conftest's
+    tutorial_sweep, which test_sweeps and test_slurm read too): every command exits 0, and the
+    report has the user's planner beside the paper's, never bolded as the paper's best."""
+    work, info = tutorial_sweep
+    assert REPO not in work.resolve().parents
+    _, commands = tutorial_parts()
+    assert [c["cmd"] for c in info["commands"]] == commands
+    for c in info["commands"]:
+        assert c["returncode"] == 0, (c["cmd"], c["stderr"][-3000:])
+    table = (work / "report" / "tables" / "table2.md").read_text()
     rows = [line for line in table.splitlines() if line.startswith("| Grass |")]
     assert any("| my_pursuit |" in r for r in rows) and any("| MPC |" in r for r in rows), table
     assert not any("**" in r for r in rows if "my_pursuit" in r), "a user's row is never bolded as the paper's best"

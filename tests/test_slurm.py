@@ -5,7 +5,8 @@ indicators as the local launcher.
 The cluster is the single-node one of ``scripts/slurm-local up`` (or any cluster whose default
 partition takes 1-CPU jobs).  Without one these tests skip, with the reason; under CI (CI=true)
 they fail instead, since CI brings the cluster up first (.ci/run).  The pure parts of the
-cluster's view (array ids, states, counts) are tested without a cluster.  Runs are 3 s long."""
+cluster's view (array ids, states, counts) are tested without a cluster.  Runs are 2 to 6 s long;
+the 4-job grid's are the tutorial's 10 s, to compare them with the tutorial's own runs."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import GRID_2x2, run_report
+from conftest import run_report, tutorial_grid
 
 from sphere_track.cli.sweep import Counts, expand_task_ids, fill_vanished, merge, parse_states, status_line, tally
 from sphere_track.metrics import INDICATORS
@@ -29,7 +30,7 @@ EXE = str(Path(sys.executable).with_name("sphere-track"))
 ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
 SHORT = "trajectory.t_end=3"
 SLURM = ["hydra/launcher=slurm", "hydra.launcher.timeout_min=5"]  # a stuck job ends in minutes, not 20
-GRID = GRID_2x2  # planner=mpc,vanmpc seed=0,1 trajectory.t_end=3: the grid of conftest's local_grid
+GRID = tutorial_grid()  # planner=mpc,vanmpc seed=0,1 on grass, 10 s: the paper planners of the tutorial's sweep
 NAMES = ["0_mpc_grass_sine_none_s0", "1_mpc_grass_sine_none_s1",
          "2_vanmpc_grass_sine_none_s0", "3_vanmpc_grass_sine_none_s1"]
 RUN_FILES = {".hydra", "run.log", "metrics.json", "run.mcap"}
@@ -204,10 +205,12 @@ def test_progress_line_counts_pending_and_running_from_the_cluster(slurm_grid):
     assert [d for d, _, _ in counts] == sorted(d for d, _, _ in counts)  # done never goes back
 
 
-def test_same_indicators_as_the_local_launcher(slurm_grid, local_grid):
-    # the local launcher's run of the same GRID (conftest's local_grid, shared with test_sweeps)
+def test_same_indicators_as_the_local_launcher(slurm_grid, tutorial_sweep):
+    # the joblib launcher's runs of the same GRID: the tutorial's sweep (conftest's tutorial_sweep,
+    # shared with test_sweeps and test_extension), whose jobs 0-3 are GRID's
     _, sweep, _ = slurm_grid
-    local, res = local_grid
+    work, info = tutorial_sweep
+    local, res = work / "sweep", info["commands"][0]
     assert res["returncode"] == 0, res["stderr"][-3000:]
     for name in NAMES:
         a = json.loads((sweep / name / "metrics.json").read_text())

@@ -1,5 +1,6 @@
 """Sweeps at scale: joblib and submitit_local multiruns, failure isolation, --resume, and the seed
-statistics of the report (t-intervals, paired VAN-MPC comparison).  Runs are 3 s long."""
+statistics of the report (t-intervals, paired VAN-MPC comparison).  Runs are 3 s long, but for
+the joblib grid: the tutorial's sweep, 10 s runs (conftest's tutorial_sweep)."""
 
 from __future__ import annotations
 
@@ -104,43 +105,52 @@ def test_bad_sweep_flags_exit_2(cli, tmp_path):
     assert not (tmp_path / "s").exists()
 
 
-# --- joblib: a 2 × 2 sweep and its report -------------------------------------------------
+# --- joblib: the tutorial's 3 × 2 sweep and its report -------------------------------------
+
+GRID_NAMES = ["0_mpc_grass_sine_none_s0", "1_mpc_grass_sine_none_s1", "2_vanmpc_grass_sine_none_s0",
+              "3_vanmpc_grass_sine_none_s1", "4_my_pursuit_grass_sine_none_s0", "5_my_pursuit_grass_sine_none_s1"]
 
 
 @pytest.fixture(scope="module")
-def grid(local_grid) -> Path:
-    """planner mpc, vanmpc × seed 0, 1 on grass, two joblib processes (conftest's local_grid, which
-    test_slurm compares the cluster's runs with)."""
-    out, res = local_grid
+def grid(tutorial_sweep) -> Path:
+    """planner mpc, vanmpc and a user's my_pursuit × seed 0, 1 on grass, two joblib processes:
+    the tutorial's sweep (conftest's tutorial_sweep; test_slurm compares the cluster's runs of its
+    mpc and vanmpc jobs with these), run from outside the repository."""
+    work, info = tutorial_sweep
+    res = info["commands"][0]
     assert res["returncode"] == 0, res["stderr"][-3000:]
-    assert "sweep: 4 done, 0 skipped, 0 failed of 4" in res["stderr"]
-    return out
+    assert "sweep: 6 done, 0 skipped, 0 failed of 6" in res["stderr"]
+    return work / "sweep"
 
 
-def test_joblib_grid_gives_four_complete_runs(grid: Path):
+def test_joblib_grid_gives_six_complete_runs(grid: Path):
     dirs = sorted(p for p in grid.iterdir() if p.is_dir() and (p / ".hydra").is_dir())
-    assert [d.name for d in dirs] == [
-        "0_mpc_grass_sine_none_s0", "1_mpc_grass_sine_none_s1",
-        "2_vanmpc_grass_sine_none_s0", "3_vanmpc_grass_sine_none_s1"]
+    assert [d.name for d in dirs] == GRID_NAMES
     assert all(_complete(d) and (d / "run.mcap").is_file() for d in dirs)
     s = _sweep_json(grid)
-    assert s["counts"] == {"total": 4, "done": 4, "skipped": 0, "failed": 0} and s["launcher"] == "joblib"
+    assert s["counts"] == {"total": 6, "done": 6, "skipped": 0, "failed": 0} and s["launcher"] == "joblib"
 
 
-def test_report_has_confidence_intervals(grid: Path, tmp_path: Path):
-    res = run_report(str(grid), "--out", str(tmp_path / "rep"))
-    assert res.returncode == 0, res.stderr
-    tables = tmp_path / "rep" / "tables"
+def test_report_has_confidence_intervals(grid: Path, tutorial_sweep):
+    """The seed statistics of the tutorial's report (`sphere-track report sweep --out report`, the
+    tutorial's second command) of the grid: each planner's t-intervals over its two seeds, and
+    VAN-MPC paired with each other planner by seed."""
+    work, info = tutorial_sweep
+    assert [c["returncode"] for c in info["commands"]] == [0, 0], info["commands"][-1]["stderr"][-3000:]
+    rep = work / "report"
+    tables = rep / "tables"
     rows = list(csv.DictReader((tables / "seed_stats.csv").open()))
-    assert {(r["planner"], r["seeds"]) for r in rows} == {("mpc", "2"), ("vanmpc", "2")}
+    assert {(r["planner"], r["seeds"]) for r in rows} == {("mpc", "2"), ("vanmpc", "2"), ("my_pursuit", "2")}
     for r in rows:
         assert r["d_m_n"] == "2" and float(r["d_m_ci_half"]) >= 0.0 and math.isfinite(float(r["d_m_mean"]))
-    [pair] = list(csv.DictReader((tables / "paired_d_m.csv").open()))
-    assert pair["other"] == "mpc" and pair["n_pairs"] == "2"
-    assert float(pair["ci_low"]) <= float(pair["d_m_diff_mean"]) <= float(pair["ci_high"])
-    md = (tmp_path / "rep" / "report.md").read_text()
+    pairs = list(csv.DictReader((tables / "paired_d_m.csv").open()))
+    assert sorted(p["other"] for p in pairs) == ["mpc", "my_pursuit"]
+    for pair in pairs:
+        assert pair["reference"] == "vanmpc" and pair["n_pairs"] == "2"
+        assert float(pair["ci_low"]) <= float(pair["d_m_diff_mean"]) <= float(pair["ci_high"])
+    md = (rep / "report.md").read_text()
     assert "## Seed statistics" in md and " ± " in md and "VAN-MPC wins" in md
-    assert "Seed statistics" in (tmp_path / "rep" / "report.html").read_text()
+    assert "Seed statistics" in (rep / "report.html").read_text()
 
 
 # --- failure isolation, then --resume -----------------------------------------------------
