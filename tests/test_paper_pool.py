@@ -217,11 +217,14 @@ def test_add_planner_from_a_user_config_dir_runs_in_the_pool(varied):
 
 
 def test_resume_skips_the_complete_and_reruns_the_failed(varied):
+    """--resume into the sweep of ``varied`` (run on a pool of 2), here on a pool of 1: the one
+    job to rerun needs no second worker, whose start (~2.5 s of CPU: a spawned process's imports)
+    is all a second one would add; many jobs per worker are test_a_failing_job_...'s."""
     out, _ = varied
     done = out / "varied" / NAMES[0]
     files = [done / n for n in ("metrics.json", "run.mcap", "run.log")]
     before = {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files}
-    res = sphere_track("paper", *_user_planner_args(out.parent), "--only", "varied", "--jobs", "2", "--resume",
+    res = sphere_track("paper", *_user_planner_args(out.parent), "--only", "varied", "--jobs", "1", "--resume",
                        "--out", str(out), SHORT)
     assert res.returncode == 0, res.stderr[-2000:]
     assert {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files} == before
@@ -240,7 +243,7 @@ def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path, sig):
     out = tmp_path / "p"
     code, stderr = interrupt_once_started(
         ["paper", "--only", "varied", "--jobs", "2", "--out", str(out), "trajectory.t_end=60"],
-        lambda: bool(list(out.glob("varied/*/run.mcap"))), sig, settle_s=1.0)
+        lambda: bool(list(out.glob("varied/*/run.mcap"))), sig, settle_s=0.5)
     assert code == 130, stderr[-2000:]
     assert "interrupted: partial runs in" in stderr
     stopped = [d for d in (out / "varied").iterdir() if (d / "metrics.json").is_file()]

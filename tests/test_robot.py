@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from conftest import run_cli
 
 from sphere_track.backends import protocol as p
 from sphere_track.backends.robot import LinkConfig, RobotBackend
@@ -364,8 +365,9 @@ def test_sine_run_on_the_emulator_tracks_like_the_simulator(tmp_path, emulators)
                          f"hydra.run.dir={tmp_path / 'robot'}")
     assert robot.returncode == 0, robot.stderr
     # after, not alongside: on a small machine a concurrent run steals the robot run's ticks
-    sim = sphere_track("run", *RUN_ARGS, "trajectory.t_end=5", f"hydra.run.dir={tmp_path / 'sim'}")
-    assert sim.returncode == 0, sim.stderr
+    # the simulator's run in this process (conftest.run_cli): its process is not the point
+    code, _, err = run_cli("run", *RUN_ARGS, "trajectory.t_end=5", f"hydra.run.dir={tmp_path / 'sim'}")
+    assert code == 0, err
     m_robot, m_sim = _metrics(tmp_path / "robot"), _metrics(tmp_path / "sim")
     assert m_robot["complete"] is True and m_robot["sim_time_s"] == pytest.approx(5.0, abs=0.05)
     assert m_robot["wall_time_s"] >= 4.9  # paced by the wall clock

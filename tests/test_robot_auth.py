@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from conftest import run_cli
 
 from sphere_track.backends import auth
 from sphere_track.backends import protocol as p
@@ -582,8 +583,9 @@ def test_keyed_emulator_run_tracks_like_the_simulator_and_leaks_no_key(tmp_path,
     robot = sphere_track("run", *RUN_ARGS, "trajectory.t_end=5", *emu.backend_args(),
                          f"backend.key_file={key}", f"hydra.run.dir={run_dir}")
     assert robot.returncode == 0, robot.stderr
-    sim = sphere_track("run", *RUN_ARGS, "trajectory.t_end=5", f"hydra.run.dir={tmp_path / 'sim'}")
-    assert sim.returncode == 0, sim.stderr
+    # the simulator's run in this process (conftest.run_cli): its process is not the point
+    code, _, err = run_cli("run", *RUN_ARGS, "trajectory.t_end=5", f"hydra.run.dir={tmp_path / 'sim'}")
+    assert code == 0, err
     m_robot, m_sim = _metrics(run_dir), _metrics(tmp_path / "sim")
     print(f"keyed run: d_m robot {m_robot['d_m']:.4f} m, sim {m_sim['d_m']:.4f} m")
     assert m_robot["complete"] is True and abs(m_robot["d_m"] - m_sim["d_m"]) <= D_M_TOLERANCE
