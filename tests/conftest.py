@@ -215,7 +215,22 @@ SHARED_FIXTURES = {
 }
 
 
+# The modules whose tests hold the suite's longest chains (a shared fixture and the tests after it
+# on one worker, or runs that wait on the wall clock: the SLURM queue, emulator runs, Ctrl-C),
+# handed out first, longest first: a worker that draws one at the end keeps the others waiting.
+# Every other module keeps its place after them. Rough wall seconds of each chain on 3 workers.
+FIRST = ["test_slurm.py",        # ~90: the cluster's queue, 2 CPUs for every job
+         "test_paper_pool.py",   # ~60: `varied`, then its report, --resume, Ctrl-C
+         "test_sweeps.py",       # ~50: the tutorial's sweep (others wait for it), the failed sweep
+         "test_extension.py",    # the tutorial's test: waits for that sweep
+         "test_report.py",       # ~45: the 6-run sweep, then three reports
+         "test_compiled.py",     # ~30: compiled and interpreted runs (compiles on an empty cache)
+         "test_bench.py", "test_robot.py", "test_robot_auth.py", "test_live.py"]
+
+
 def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(FIRST)))  # stable: file order within
     for item in items:
         module = item.path.name
         used = sorted(SHARED_FIXTURES.get(module, set()) & set(item.fixturenames))

@@ -236,13 +236,16 @@ def test_resume_skips_the_complete_and_reruns_the_failed(varied):
 
 # --- Ctrl-C ---------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path, sig):
+@pytest.mark.parametrize("sig,jobs", [(signal.SIGINT, 2), (signal.SIGTERM, 1)], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path, sig, jobs):
+    """Ctrl-C (SIGINT) on a pool of 2: both runs in flight stopped, their logs closed, the rest
+    never started, no report. SIGTERM, which `paper` turns into the same interrupt, on a pool of
+    1: the same path with one worker's start (~2.5 s of CPU) less."""
     from sphere_track.log import read_run
 
     out = tmp_path / "p"
     code, stderr = interrupt_once_started(
-        ["paper", "--only", "varied", "--jobs", "2", "--out", str(out), "trajectory.t_end=60"],
+        ["paper", "--only", "varied", "--jobs", str(jobs), "--out", str(out), "trajectory.t_end=60"],
         lambda: bool(list(out.glob("varied/*/run.mcap"))), sig, settle_s=0.5)
     assert code == 130, stderr[-2000:]
     assert "interrupted: partial runs in" in stderr

@@ -184,11 +184,14 @@ def test_failing_job_is_recorded_and_others_finish(failed_sweep, tmp_path: Path)
 
 
 def test_resume_skips_complete_jobs_and_reruns_the_failed(failed_sweep):
+    """--resume of the joblib sweep above, on Hydra's basic launcher (``-m``, no --jobs): what is
+    skipped and what is rerun is decided by our sweep callback whatever the launcher, and two
+    joblib workers for the one job left would only add their imports (~3 s of CPU)."""
     out, _ = failed_sweep
     done = out / "1_vanmpc_grass_sine_none_s0"
     files = [done / n for n in ("metrics.json", "run.mcap", "run.log")]
     before = {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files}
-    res = sphere_track("run", "--jobs", "2", "--resume", "planner=mpc,vanmpc", SHORT, f"hydra.sweep.dir={out}")
+    res = sphere_track("run", "-m", "--resume", "planner=mpc,vanmpc", SHORT, f"hydra.sweep.dir={out}")
     assert res.returncode == 0, res.stderr[-3000:]
     assert {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files} == before
     assert _complete(out / "0_mpc_grass_sine_none_s0")
