@@ -220,11 +220,11 @@ SHARED_FIXTURES = {
 # handed out first, longest first: a worker that draws one at the end keeps the others waiting.
 # Every other module keeps its place after them. Rough wall seconds of each chain on 3 workers.
 FIRST = ["test_slurm.py",        # ~90: the cluster's queue, 2 CPUs for every job
+         "test_compiled.py",     # ~30 on a warm cache; on an empty one it compiles two solvers first
          "test_paper_pool.py",   # ~60: `varied`, then its report, --resume, Ctrl-C
          "test_sweeps.py",       # ~50: the tutorial's sweep (others wait for it), the failed sweep
          "test_extension.py",    # the tutorial's test: waits for that sweep
          "test_report.py",       # ~45: the 6-run sweep, then three reports
-         "test_compiled.py",     # ~30: compiled and interpreted runs (compiles on an empty cache)
          "test_bench.py", "test_robot.py", "test_robot_auth.py", "test_live.py"]
 
 
