@@ -92,13 +92,21 @@ def _sweep_json(d: Path) -> dict:
     return json.loads((d / "sweep.json").read_text())
 
 
-def _task_states(job_id: str) -> dict[str, tuple[str, str]]:
-    """sacct's word on an array's tasks: task id → (job name, state)."""
-    out = {}
-    for line in _out(["sacct", "-n", "-X", "-P", "-j", job_id, "-o", "JobID,JobName,State"]).splitlines():
-        task, name, state = line.split("|")
-        out[task] = (name, state.split()[0])
-    return out
+def _task_states(job_id: str, tasks: int = 0, timeout_s: float = 20.0) -> dict[str, tuple[str, str]]:
+    """sacct's word on an array's tasks: task id → (job name, state). With ``tasks``, asked again
+    (up to ``timeout_s``) until tasks 0..tasks-1 are there in an ended state: slurmdbd records a
+    task's end a moment after slurmctld has it, so a sweep can be over before sacct says so."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        out = {}
+        for line in _out(["sacct", "-n", "-X", "-P", "-j", job_id, "-o", "JobID,JobName,State"]).splitlines():
+            task, name, state = line.split("|")
+            out[task] = (name, state.split()[0])
+        ended = all(out.get(f"{job_id}_{i}", ("", "PENDING"))[1] not in ("PENDING", "RUNNING", "COMPLETING")
+                    for i in range(tasks))
+        if ended or time.monotonic() > deadline:
+            return out
+        time.sleep(0.5)
 
 
 def _progress(stderr: str) -> list[tuple[int, int, int]]:
@@ -183,7 +191,7 @@ def test_four_job_sweep_runs_as_one_array_on_the_cluster(slurm_grid):
     assert s["launcher"] == "slurm" and s["done"] == NAMES
     [job] = s["cluster"]["jobs"]
     assert s["cluster"]["states"] == {"COMPLETED": 4}
-    tasks = _task_states(job)
+    tasks = _task_states(job, tasks=4)
     assert tasks == {f"{job}_{i}": ("sphere-track", "COMPLETED") for i in range(4)}
     # the jobs wrote into their own run dirs and nowhere else
     assert sorted(p.name for p in work.iterdir()) == ["sweep"]
@@ -271,7 +279,7 @@ def test_resume_after_scancel_of_half_the_array_skips_the_finished(cluster, tmp_
             if job:
                 subprocess.run(["scancel", job], timeout=30)
     assert proc.returncode == 1, stderr[-3000:]
-    tasks = _task_states(job)
+    tasks = _task_states(job, tasks=3)
     assert [tasks[f"{job}_{i}"][1] for i in range(3)] == ["COMPLETED", "CANCELLED", "COMPLETED"]
     # task 3, cancelled while queued, has no accounting line of its own (see fill_vanished)
     assert tasks.get(f"{job}_3", ("", "CANCELLED"))[1] == "CANCELLED", tasks
