@@ -237,3 +237,34 @@ def pytest_collection_modifyitems(config, items):
         if used:
             # one group per module: a test using two of its fixtures joins both to one worker
             item.add_marker(pytest.mark.xdist_group(f"{module}:shared"))
+
+
+# --- CPU per test (`pytest --cpu-log DIR`): the honest measure on a machine others share ---------
+
+def pytest_addoption(parser):
+    parser.addoption("--cpu-log", metavar="DIR", default=None,
+                     help="append each test's CPU seconds (setup, call and teardown: this process and the "
+                          "child processes it waited for) and wall seconds to DIR/<worker>.tsv (tests/README.md)")
+
+
+def _cpu_s() -> float:
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    out = item.config.getoption("--cpu-log")
+    if not out:
+        yield
+        return
+    import time
+
+    t = (_cpu_s(), time.monotonic())
+    yield
+    c, w = _cpu_s() - t[0], time.monotonic() - t[1]
+    Path(out).mkdir(parents=True, exist_ok=True)
+    with open(Path(out) / f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}.tsv", "a") as f:
+        f.write(f"{item.nodeid}\t{c:.2f}\t{w:.2f}\n")
