@@ -337,7 +337,8 @@ def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monke
 
     Two of the report's figures, PDF only (the PNG does not embed fonts): Fig. 16's relative
     error (mathtext: a wide accent over Δ, the en-dash) and VAN-MPC's Γ (Greek subscripts), the
-    report's widest glyph sets, in three font faces; then Γ again, whose subsets must be reused.
+    report's widest glyph sets, over mathtext's faces besides the text's (DejaVu Sans Oblique and
+    Display, STIX's size-3 symbols for the wide accent); then Γ again, whose subsets must be reused.
     The figures the report also draws (path, distance, solve time) use a subset of these glyphs
     and faces, so rendering them as well (as this test once did, 18 s for the two styles) proves
     nothing more about the subsetting; every figure's fonts are checked in the paper-style report
