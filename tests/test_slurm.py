@@ -5,7 +5,8 @@ indicators as the local launcher.
 The cluster is the single-node one of ``scripts/slurm-local up`` (or any cluster whose default
 partition takes 1-CPU jobs).  Without one these tests skip, with the reason; under CI (CI=true)
 they fail instead, since CI brings the cluster up first (.ci/run).  The pure parts of the
-cluster's view (array ids, states, counts) are tested without a cluster.  Runs are 3 s long."""
+cluster's view (array ids, states, counts) are tested without a cluster.  Runs are 2 to 6 s long;
+the 4-job grid's are the tutorial's 10 s, to compare them with the tutorial's own runs."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import GRID_2x2, run_report
+from conftest import run_report, tutorial_grid
 
 from sphere_track.cli.sweep import Counts, expand_task_ids, fill_vanished, merge, parse_states, status_line, tally
 from sphere_track.metrics import INDICATORS
@@ -29,7 +30,7 @@ EXE = str(Path(sys.executable).with_name("sphere-track"))
 ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
 SHORT = "trajectory.t_end=3"
 SLURM = ["hydra/launcher=slurm", "hydra.launcher.timeout_min=5"]  # a stuck job ends in minutes, not 20
-GRID = GRID_2x2  # planner=mpc,vanmpc seed=0,1 trajectory.t_end=3: the grid of conftest's local_grid
+GRID = tutorial_grid()  # planner=mpc,vanmpc seed=0,1 on grass, 10 s: the paper planners of the tutorial's sweep
 NAMES = ["0_mpc_grass_sine_none_s0", "1_mpc_grass_sine_none_s1",
          "2_vanmpc_grass_sine_none_s0", "3_vanmpc_grass_sine_none_s1"]
 RUN_FILES = {".hydra", "run.log", "metrics.json", "run.mcap"}
@@ -91,13 +92,21 @@ def _sweep_json(d: Path) -> dict:
     return json.loads((d / "sweep.json").read_text())
 
 
-def _task_states(job_id: str) -> dict[str, tuple[str, str]]:
-    """sacct's word on an array's tasks: task id → (job name, state)."""
-    out = {}
-    for line in _out(["sacct", "-n", "-X", "-P", "-j", job_id, "-o", "JobID,JobName,State"]).splitlines():
-        task, name, state = line.split("|")
-        out[task] = (name, state.split()[0])
-    return out
+def _task_states(job_id: str, tasks: int = 0, timeout_s: float = 20.0) -> dict[str, tuple[str, str]]:
+    """sacct's word on an array's tasks: task id → (job name, state). With ``tasks``, asked again
+    (up to ``timeout_s``) until tasks 0..tasks-1 are there in an ended state: slurmdbd records a
+    task's end a moment after slurmctld has it, so a sweep can be over before sacct says so."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        out = {}
+        for line in _out(["sacct", "-n", "-X", "-P", "-j", job_id, "-o", "JobID,JobName,State"]).splitlines():
+            task, name, state = line.split("|")
+            out[task] = (name, state.split()[0])
+        ended = all(out.get(f"{job_id}_{i}", ("", "PENDING"))[1] not in ("PENDING", "RUNNING", "COMPLETING")
+                    for i in range(tasks))
+        if ended or time.monotonic() > deadline:
+            return out
+        time.sleep(0.5)
 
 
 def _progress(stderr: str) -> list[tuple[int, int, int]]:
@@ -182,7 +191,7 @@ def test_four_job_sweep_runs_as_one_array_on_the_cluster(slurm_grid):
     assert s["launcher"] == "slurm" and s["done"] == NAMES
     [job] = s["cluster"]["jobs"]
     assert s["cluster"]["states"] == {"COMPLETED": 4}
-    tasks = _task_states(job)
+    tasks = _task_states(job, tasks=4)
     assert tasks == {f"{job}_{i}": ("sphere-track", "COMPLETED") for i in range(4)}
     # the jobs wrote into their own run dirs and nowhere else
     assert sorted(p.name for p in work.iterdir()) == ["sweep"]
@@ -204,10 +213,12 @@ def test_progress_line_counts_pending_and_running_from_the_cluster(slurm_grid):
     assert [d for d, _, _ in counts] == sorted(d for d, _, _ in counts)  # done never goes back
 
 
-def test_same_indicators_as_the_local_launcher(slurm_grid, local_grid):
-    # the local launcher's run of the same GRID (conftest's local_grid, shared with test_sweeps)
+def test_same_indicators_as_the_local_launcher(slurm_grid, tutorial_sweep):
+    # the joblib launcher's runs of the same GRID: the tutorial's sweep (conftest's tutorial_sweep,
+    # shared with test_sweeps and test_extension), whose jobs 0-3 are GRID's
     _, sweep, _ = slurm_grid
-    local, res = local_grid
+    work, info = tutorial_sweep
+    local, res = work / "sweep", info["commands"][0]
     assert res["returncode"] == 0, res["stderr"][-3000:]
     for name in NAMES:
         a = json.loads((sweep / name / "metrics.json").read_text())
@@ -268,7 +279,7 @@ def test_resume_after_scancel_of_half_the_array_skips_the_finished(cluster, tmp_
             if job:
                 subprocess.run(["scancel", job], timeout=30)
     assert proc.returncode == 1, stderr[-3000:]
-    tasks = _task_states(job)
+    tasks = _task_states(job, tasks=3)
     assert [tasks[f"{job}_{i}"][1] for i in range(3)] == ["COMPLETED", "CANCELLED", "COMPLETED"]
     # task 3, cancelled while queued, has no accounting line of its own (see fill_vanished)
     assert tasks.get(f"{job}_3", ("", "CANCELLED"))[1] == "CANCELLED", tasks
