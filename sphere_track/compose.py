@@ -312,21 +312,43 @@ def _with_run_dir(cfg: DictConfig, full: list[str], line: str) -> DictConfig:
     """``cfg`` (composed without the override ``line``, ``hydra.run.dir=...``) as composed with
     it: the value set as Hydra's override parser reads it, and the line recorded among the hydra
     overrides in the order given. Anything but a plain string value is composed afresh."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-    from hydra.errors import HydraException
+    simple = _simple_hydra_lines(full, line)
+    if simple is not None:
+        value, hydra_lines = simple
+    else:
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+        from hydra.errors import HydraException
 
-    try:
-        parser = OverridesParser.create()
-        override = parser.parse_override(line)
-        value = override.value()
-        if override.is_sweep_override() or not isinstance(value, str):
-            return _compose_run(full)
-        hydra_lines = [o.input_line for o in parser.parse_overrides(full) if o.is_hydra_override()]
-    except HydraException:
-        return _compose_run(full)  # reports the mistake as a compose would
+        try:
+            parser = OverridesParser.create()
+            override = parser.parse_override(line)
+            value = override.value()
+            if override.is_sweep_override() or not isinstance(value, str):
+                return _compose_run(full)
+            hydra_lines = [o.input_line for o in parser.parse_overrides(full) if o.is_hydra_override()]
+        except HydraException:
+            return _compose_run(full)  # reports the mistake as a compose would
     OmegaConf.update(cfg, "hydra.run.dir", value, merge=True)
     cfg.hydra.overrides.hydra = hydra_lines
     return cfg
+
+
+# What Hydra's override grammar reads as the same text without its parser: a key of plain
+# characters, and a run dir that is a plain path (letters, digits, ``_ . / -``, at least one ``/``:
+# never a number, a bool, null, a list, a sweep or an interpolation). Anything else goes through
+# the parser (~50 ms for a run's overrides, most of it ANTLR's set-up), as before.
+_SIMPLE_KEY = re.compile(r"[~+]{0,2}[A-Za-z_][A-Za-z0-9_.@/\-]*(=|$)")  # ``~key`` deletes: no value
+_SIMPLE_PATH = re.compile(r"[A-Za-z0-9_./\-]*/[A-Za-z0-9_./\-]*")
+
+
+def _simple_hydra_lines(full: list[str], line: str) -> tuple[str, list[str]] | None:
+    """(the run dir's value, the hydra overrides of ``full`` in order) as the parser would give
+    them, when every line is simple enough to read without it; else None."""
+    value = line.partition("=")[2]
+    if not _SIMPLE_PATH.fullmatch(value) or not all(_SIMPLE_KEY.match(o) for o in full):
+        return None
+    keys = [o.lstrip("~+").partition("=")[0] for o in full]
+    return value, [o for o, k in zip(full, keys) if k.startswith(("hydra.", "hydra/"))]
 
 
 def to_plain(cfg: DictConfig) -> dict:

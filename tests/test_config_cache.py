@@ -173,3 +173,29 @@ def test_a_run_of_a_config_checked_before_imports_no_schema(cache, tmp_path):
     out = subprocess.run([sys.executable, "-c", code, "run"], env=env, check=True, timeout=60,
                          capture_output=True, text=True)
     assert out.stdout.strip() == "no schema"
+
+
+@pytest.mark.parametrize("overrides, run_dir", [
+    (["planner=vanmpc", "terrain=flat", "hydra/launcher=joblib", "+hydra.job.env_set.X=1", "seed=2"], "/tmp/r1"),
+    (["~metrics", "++trajectory.t_end=3", "hydra.verbose=false", "planner.Q=[1,2,3]"], "runs/a-b/c_d.e"),
+    (["hydra=x", "hydras.key=1", "planner@foo=mpc"], "rel/dir"),
+])
+def test_the_run_dir_shortcut_reads_overrides_as_hydras_parser_does(overrides, run_dir):
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from sphere_track.compose import _simple_hydra_lines, run_overrides
+
+    full = run_overrides([*overrides, f"hydra.run.dir={run_dir}"])
+    line = f"hydra.run.dir={run_dir}"
+    got = _simple_hydra_lines(full, line)
+    parser = OverridesParser.create()
+    assert got == (parser.parse_override(line).value(),
+                   [o.input_line for o in parser.parse_overrides(full) if o.is_hydra_override()])
+
+
+@pytest.mark.parametrize("run_dir", ["1234", "true", "null", "'/quoted/dir'", "/tmp/${now:%H}", "/tmp/a b",
+                                     "/tmp/a,b", "[/tmp/a]"])
+def test_anything_but_a_plain_path_goes_through_hydras_parser(run_dir):
+    from sphere_track.compose import _simple_hydra_lines
+
+    assert _simple_hydra_lines([f"hydra.run.dir={run_dir}"], f"hydra.run.dir={run_dir}") is None
