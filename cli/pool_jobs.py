@@ -58,10 +58,11 @@ def hydra_instance(config_dirs: tuple[str, ...] = ()):
 def prepare_sweep(name: str, overrides: list[str], sweep_dir: Path, config_dirs: tuple[str, ...] = (),
                   config_name: str = "config") -> SweepSpec:
     """The master config of ``run -m OVERRIDES hydra.sweep.dir=SWEEP_DIR`` and its jobs: Hydra's
-    multirun compose, then the basic sweeper's product of the experiment's ``hydra.sweeper.params``
-    and the command line; ``multirun.yaml`` written into the sweep dir as the sweeper does."""
+    multirun compose, then the basic sweeper's product of the experiment's ``hydra.sweeper.params`` and the command line;
+    ``multirun.yaml`` written into the sweep dir as the sweeper does."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
+
     from hydra.types import RunMode
 
     h = hydra_instance(config_dirs)
@@ -78,6 +79,89 @@ def prepare_sweep(name: str, overrides: list[str], sweep_dir: Path, config_dirs:
     return SweepSpec(name, sweep_dir, master, jobs, tuple(config_dirs), config_name)
 
 
+# --- composed configs from the on-disk cache ------------------------------------------------
+#
+# A job's compose is ~0.27 s of CPU (Hydra reads and merges ~20 YAML files in pure Python) and a
+# job's config is a pure function of what went in, so it is kept on disk (sphere_track.config_cache,
+# the store `run` uses) and a sweep composed before is read back (~5 ms).  The one input that
+# differs between two `paper` runs of the same set is the sweep dir, so the config is cached
+# without it and the ``hydra.sweep.dir=`` line applied as Hydra applies it
+# (``compose.with_hydra_value``).  What the stored config's resolver cache holds does not matter:
+# ``load_sweep_config`` replaces it by the master's (``${now:...}`` values resolved when the
+# master was composed), and so does ``sweep_config``.  The master itself is composed afresh by
+# every `paper` (its resolver cache is the time of that compose).  ``SPHERE_TRACK_CONFIG_CACHE=0``
+# composes every job afresh (Hydra's own ``load_sweep_config``); tests/test_paper_pool.py checks
+# the two agree for every job of the paper's sweeps, the ``hydra`` node included.
+
+_SWEEP_DIR = "hydra.sweep.dir="
+
+
+def _without_sweep_dir(lines: list[str]) -> tuple[list[str], str | None]:
+    """``lines`` less its one ``hydra.sweep.dir=`` line, and that line (None: not exactly one)."""
+    found = [o for o in lines if o.startswith(_SWEEP_DIR)]
+    if len(found) != 1:
+        return lines, None
+    return [o for o in lines if o is not found[0]], found[0]
+
+
+def _key(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[str]) -> str | None:
+    """The cache key of one compose in a worker's Hydra (``hydra_instance``): the ``-cd`` dirs
+    enter as the search-path entries they are (their files are stamped like conf/'s), and the
+    job name this process's Hydra gives."""
+    import os
+
+    from sphere_track import config_cache
+    from sphere_track.compose import RUN_TASK_NAME, conf_root
+
+    search = ([f"hydra.searchpath=[{','.join('file://' + os.path.abspath(d) for d in config_dirs)}]"]
+              if config_dirs else [])
+    return config_cache.compose_key(conf_root(), f"{kind}:{config_name}",
+                                    [*search, f"<job name {RUN_TASK_NAME}>", "<hydra.sweep.dir applied>", *lines],
+                                    True)
+
+
+def _cached_compose(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[str], compose) -> DictConfig:
+    """``compose(lines)`` (Hydra's compose of these overrides), through the cache: composed and
+    stored without the sweep-dir line, which is then applied.  Not cached: no single sweep-dir
+    line, or values copied from the environment (``hydra.job.env_copy``)."""
+    from sphere_track import config_cache
+    from sphere_track.compose import with_hydra_value
+
+    base, line = _without_sweep_dir(lines)
+    key = _key(kind, config_dirs, config_name, base) if line is not None else None
+    if key is None:
+        return compose(lines)
+    cfg = config_cache.load_composed(key)
+    if cfg is None:
+        cfg = compose(base)
+        if cfg.hydra.job.env_copy:
+            return compose(lines)
+        config_cache.store_composed(key, cfg)
+    return with_hydra_value(cfg, lines, line, lambda: compose(lines))
+
+
+def sweep_config(h, master: DictConfig, config_dirs: tuple[str, ...], overrides: list[str]) -> DictConfig:
+    """Hydra's ``load_sweep_config(master, overrides)``: the job's config as the joblib launcher
+    composes it, from the on-disk cache when composed before.  What that method does, and this
+    mirrors on a miss: ``load_configuration`` of the master's config name with the master's
+    hydra overrides then the job's, in RUN mode, then the master's resolver cache copied in."""
+    from hydra.types import RunMode
+
+    from sphere_track import config_cache
+
+    if not config_cache.enabled():
+        return h.config_loader.load_sweep_config(master, list(overrides))
+    name = master.hydra.job.config_name
+    lines = [*OmegaConf.to_container(master.hydra.overrides.hydra), *overrides]
+
+    def compose(lines: list[str]) -> DictConfig:
+        return h.config_loader.load_configuration(config_name=name, overrides=lines, run_mode=RunMode.RUN)
+
+    cfg = _cached_compose("sweep-job", config_dirs, name, lines, compose)
+    OmegaConf.copy_cache(from_config=master, to_config=cfg)
+    return cfg
+
+
 def run_hydra_job(master: DictConfig, config_dirs: tuple[str, ...], idx: int, overrides: list[str]) -> dict:
     """Job ``idx`` of a sweep, in this (worker) process; returns where it ran and how it ended
     (``status``: COMPLETED or FAILED, ``error``: "Type: message" of a failed job)."""
@@ -91,7 +175,7 @@ def run_hydra_job(master: DictConfig, config_dirs: tuple[str, ...], idx: int, ov
 
     h = hydra_instance(tuple(config_dirs))
     setup_globals()
-    cfg = h.config_loader.load_sweep_config(master, list(overrides))
+    cfg = sweep_config(h, master, tuple(config_dirs), list(overrides))
     with open_dict(cfg):
         cfg.hydra.job.id = f"{cfg.hydra.job.name}_{idx}"
         cfg.hydra.job.num = idx

@@ -23,6 +23,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -190,6 +191,37 @@ def _plan(name: str, extra: list[str], add_planners: list[str] | None = None) ->
     return overrides, n_jobs, missing
 
 
+def _plans(names: list[str], extra: list[str], seed_override: list[str], add_planner: list[str],
+           hydra_args) -> tuple[list, dict[str, float]]:
+    """Each sweep's overrides and number of jobs, one job per sweep (and per added planner)
+    composed and checked against the schema (through the config cache `run` uses: a config
+    composed and checked before is not again); each sweep's run length, so the pool starts the
+    longest runs first.  Exits 2 on a bad input."""
+    from sphere_track.compose import UserError, validate
+
+    plans = []
+    t_end: dict[str, float] = {}
+    try:
+        for name in names:
+            overrides, n, missing = _plan(name, extra + seed_override, add_planner)
+            if missing:
+                err.print(f"[yellow]warning:[/] {name}: terrain {', '.join(missing)} not in conf/terrain, "
+                          f"{'sweep skipped' if n == 0 else 'those rows left out'}")
+            if n == 0:
+                continue
+            fixed = [o for o in extra if "=" in o and "," not in o]
+            plain = validate([f"experiment={name}", *fixed], hydra_args, cached=True)
+            t_end[name] = float((plain.get("trajectory") or {}).get("t_end") or 0.0)
+            for p in add_planner:
+                validate([f"experiment={name}", *fixed, f"planner={p}"], hydra_args, cached=True)
+            plans.append((name, overrides, n))
+    except UserError as exc:
+        _bad(str(exc))
+    if not plans:
+        _bad("nothing to run (no sweep has its terrains in conf/terrain)")
+    return plans, t_end
+
+
 def paper(
     ctx: typer.Context,
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default runs/paper-<date-time>)."),
@@ -208,7 +240,7 @@ def paper(
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
 
     Extra arguments are Hydra overrides applied to every run, e.g. `trajectory.t_end=10`."""
-    from sphere_track.compose import UserError, split_hydra_flags, validate
+    from sphere_track.compose import UserError, split_hydra_flags
 
     from sphere_track.report.style import STYLES
 
@@ -228,26 +260,33 @@ def paper(
         _bad("the pool runs the jobs itself: leave hydra/launcher out, or choose --launcher joblib|slurm|local")
     dest = out_dir or Path("runs") / f"paper-{dt.datetime.now():%Y-%m-%d_%H-%M-%S}"
     seed_override = [f"seed=range(0,{seeds})"] if seeds > 1 else ["seed=0"]
-    plans = []
-    t_end: dict[str, float] = {}  # each sweep's run length: the pool starts the longest runs first
+    pool = None
+    on_term = signal.getsignal(signal.SIGTERM)
+    made_dest = not dest.exists()
+    if launcher == "pool":
+        from sphere_track.cli.pool import WorkerPool
+        from sphere_track.cli.pool_jobs import worker_init
+        from sphere_track.cli.task import RESUME_ENV
+
+        # SIGTERM (a batch system's stop) means what Ctrl-C does: the runs in flight stop, exit 130
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
+        # The workers start first: their interpreter and imports (~1.6 s of CPU each) then overlap
+        # this process's checks and multirun composes instead of following them.
+        dest.mkdir(parents=True, exist_ok=True)
+        env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
+        pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=worker_init)
     try:
-        for name in names:
-            overrides, n, missing = _plan(name, extra + seed_override, add_planner)
-            if missing:
-                err.print(f"[yellow]warning:[/] {name}: terrain {', '.join(missing)} not in conf/terrain, "
-                          f"{'sweep skipped' if n == 0 else 'those rows left out'}")
-            if n == 0:
-                continue
-            fixed = [o for o in extra if "=" in o and "," not in o]
-            plain = validate([f"experiment={name}", *fixed], hydra_args)
-            t_end[name] = float((plain.get("trajectory") or {}).get("t_end") or 0.0)
-            for p in add_planner:
-                validate([f"experiment={name}", *fixed, f"planner={p}"], hydra_args)
-            plans.append((name, overrides, n))
-    except UserError as exc:
-        _bad(str(exc))
-    if not plans:
-        _bad("nothing to run (no sweep has its terrains in conf/terrain)")
+        plans, t_end = _plans(names, extra, seed_override, add_planner, hydra_args)
+    except BaseException as exc:  # a bad input (typer.Exit), or Ctrl-C before any run started
+        if pool is not None:
+            pool.close()
+            signal.signal(signal.SIGTERM, on_term)
+            if made_dest:  # nothing ran: no output dir left behind
+                shutil.rmtree(dest, ignore_errors=True)
+        if isinstance(exc, KeyboardInterrupt):
+            err.print("interrupted before any run started")
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+        raise
     dest.mkdir(parents=True, exist_ok=True)
     total = sum(n for _, _, n in plans)
     where = {"pool": f"a pool of {jobs} processes", "joblib": f"{jobs} processes per sweep (joblib)"}.get(
@@ -255,21 +294,9 @@ def paper(
     out.print(f"paper: {total} runs on {where} into {dest}")
     t0 = time.perf_counter()
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
-    pool = None
     stats: dict = {}
     preread: dict = {}  # the logs the pool's jobs read right after their runs
-    on_term = signal.getsignal(signal.SIGTERM)
     try:
-        if launcher == "pool":
-            from sphere_track.cli.pool import WorkerPool
-            from sphere_track.cli.pool_jobs import worker_init
-            from sphere_track.cli.task import RESUME_ENV
-
-            # SIGTERM (a batch system's stop) means what Ctrl-C does: the runs in flight stop, exit 130
-            signal.signal(signal.SIGTERM, signal.default_int_handler)
-            # the workers start (and import) while the parent composes the sweeps
-            env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
-            pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=worker_init)
         if pool is not None:
             failed = _run_pool(pool, plans, dest, seed_override + extra, hydra_args, resume, t_end, total, show, stats,
                                preread)

@@ -312,6 +312,16 @@ def _with_run_dir(cfg: DictConfig, full: list[str], line: str) -> DictConfig:
     """``cfg`` (composed without the override ``line``, ``hydra.run.dir=...``) as composed with
     it: the value set as Hydra's override parser reads it, and the line recorded among the hydra
     overrides in the order given. Anything but a plain string value is composed afresh."""
+    return with_hydra_value(cfg, full, line, lambda: _compose_run(full))
+
+
+def with_hydra_value(cfg: DictConfig, full: list[str], line: str, recompose) -> DictConfig:
+    """``cfg``, composed from ``full`` less the one hydra override ``line`` (a plain value such
+    as ``hydra.run.dir=DIR`` or ``hydra.sweep.dir=DIR``), as Hydra composes it from ``full``:
+    the value set where the line sets it (Hydra applies value overrides after merging, the same
+    ``OmegaConf.update``) and the line recorded among ``hydra.overrides.hydra`` in the order
+    given. A value that is not a plain string (a sweep, a list, a dict) goes to ``recompose()``,
+    the compose of ``full`` itself."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
 
@@ -319,12 +329,14 @@ def _with_run_dir(cfg: DictConfig, full: list[str], line: str) -> DictConfig:
         parser = OverridesParser.create()
         override = parser.parse_override(line)
         value = override.value()
-        if override.is_sweep_override() or not isinstance(value, str):
-            return _compose_run(full)
+        if (override.is_sweep_override() or not isinstance(value, str) or not override.is_hydra_override()
+                or override.package is not None or override.is_delete() or override.is_add()
+                or override.is_force_add()):
+            return recompose()
         hydra_lines = [o.input_line for o in parser.parse_overrides(full) if o.is_hydra_override()]
     except HydraException:
-        return _compose_run(full)  # reports the mistake as a compose would
-    OmegaConf.update(cfg, "hydra.run.dir", value, merge=True)
+        return recompose()  # reports the mistake as a compose would
+    OmegaConf.update(cfg, override.key_or_group, value, merge=True)
     cfg.hydra.overrides.hydra = hydra_lines
     return cfg
 

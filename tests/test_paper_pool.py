@@ -73,6 +73,90 @@ def test_pool_runs_many_tasks_per_worker_and_isolates_failures():
         assert pool.starmap(_pid, [(1,), (2,)])[1][0] == 2
 
 
+# --- a job's config: Hydra's own, from the cache too ---------------------------------------
+
+def _same_config(ours, hydras) -> None:
+    """Two composed configs alike in everything a job or its .hydra files can see."""
+    from omegaconf import OmegaConf
+
+    assert OmegaConf.to_container(ours, resolve=False) == OmegaConf.to_container(hydras, resolve=False)
+    assert OmegaConf.to_yaml(ours) == OmegaConf.to_yaml(hydras)             # what .hydra/*.yaml hold
+    assert OmegaConf.to_yaml(ours.hydra) == OmegaConf.to_yaml(hydras.hydra)
+    assert OmegaConf.get_type(ours, "hydra") is OmegaConf.get_type(hydras, "hydra")
+    assert (OmegaConf.is_struct(ours), OmegaConf.is_readonly(ours.hydra)) == (
+        OmegaConf.is_struct(hydras), OmegaConf.is_readonly(hydras.hydra))
+    assert OmegaConf.get_cache(ours) == OmegaConf.get_cache(hydras)
+
+
+def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypatch):
+    """For every job of the paper's three sweeps: the config a pool job gets (``sweep_config``:
+    composed once, then read from the on-disk cache with another sweep dir applied) equals
+    Hydra's own ``load_sweep_config``, ``hydra`` node and resolver cache included.  On the
+    second pass nothing is composed.  This pins the one Hydra internal
+    the cache mirrors (what ``load_sweep_config`` does): a Hydra that changes it fails here."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.types import RunMode
+    from omegaconf import OmegaConf
+
+    from sphere_track.cli import pool_jobs as PJ
+
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "1")
+    GlobalHydra.instance().clear()
+    PJ._HYDRA.clear()
+    h = PJ.hydra_instance(())
+
+    def lines(name: str, root: Path) -> list[str]:
+        return [f"experiment={name}", "seed=0", SHORT, f"hydra.sweep.dir={root / name}", "hydra.mode=MULTIRUN"]
+
+    def hydras_master(name: str, root: Path):
+        return h.compose_config(config_name="config", overrides=lines(name, root), run_mode=RunMode.MULTIRUN)
+
+    def jobs(master) -> list[list[str]]:
+        swept = [f"{k}={v}" for k, v in master.hydra.sweeper.params.items()]
+        task = list(OmegaConf.to_container(master.hydra.overrides.task))
+        parsed = OverridesParser.create(config_loader=h.config_loader).parse_overrides(swept + task)
+        return [j for batch in BasicSweeper.split_arguments(parsed, None) for j in batch]
+
+    try:
+        sweeps = ("table1", "table2", "varied")
+        first = {n: hydras_master(n, tmp_path / "first") for n in sweeps}
+        for job in jobs(first["varied"]):                       # misses: composed without the dir, dir applied
+            _same_config(PJ.sweep_config(h, first["varied"], (), job),
+                         h.config_loader.load_sweep_config(first["varied"], job))
+        for n in sweeps[:2]:
+            for job in jobs(first[n]):
+                PJ.sweep_config(h, first[n], (), job)
+        n_jobs = sum(len(jobs(m)) for m in first.values())
+        assert n_jobs == 31 and len(list((tmp_path / "cache" / "config").glob("composed-*"))) == n_jobs
+
+        second = {n: hydras_master(n, tmp_path / "second") for n in sweeps}  # another paper, another dir
+        reference = {n: [h.config_loader.load_sweep_config(second[n], j) for j in jobs(second[n])] for n in sweeps}
+
+        def no_compose(*a, **k):
+            raise AssertionError("composed although the cache holds it")
+
+        monkeypatch.setattr(h.config_loader, "load_configuration", no_compose)
+        for n in sweeps:                                        # hits: nothing composed
+            for job, ref in zip(jobs(second[n]), reference[n]):
+                ours = PJ.sweep_config(h, second[n], (), job)
+                _same_config(ours, ref)
+                assert ours.hydra.sweep.dir == str(tmp_path / "second" / n)
+        monkeypatch.undo()
+        monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "0")        # the switch back: Hydra's own call
+        calls = []
+        real = h.config_loader.load_sweep_config
+        monkeypatch.setattr(h.config_loader, "load_sweep_config", lambda m, o: calls.append(o) or real(m, o))
+        job = jobs(second["varied"])[0]
+        _same_config(PJ.sweep_config(h, second["varied"], (), job), reference["varied"][0])
+        assert calls == [job]
+    finally:
+        GlobalHydra.instance().clear()
+        PJ._HYDRA.clear()
+
+
 # --- paper on the pool: one sweep, a job that fails -----------------------------------------
 
 def _user_planner_args(root: Path) -> list[str]:
