@@ -75,7 +75,7 @@ def test_pool_runs_many_tasks_per_worker_and_isolates_failures():
 
 # --- a job's config: Hydra's own, from the cache too ---------------------------------------
 
-def _same_config(ours, hydras) -> None:
+def _same_config(ours, hydras, cache: bool = True) -> None:
     """Two composed configs alike in everything a job or its .hydra files can see."""
     from omegaconf import OmegaConf
 
@@ -85,7 +85,8 @@ def _same_config(ours, hydras) -> None:
     assert OmegaConf.get_type(ours, "hydra") is OmegaConf.get_type(hydras, "hydra")
     assert (OmegaConf.is_struct(ours), OmegaConf.is_readonly(ours.hydra)) == (
         OmegaConf.is_struct(hydras), OmegaConf.is_readonly(hydras.hydra))
-    assert OmegaConf.get_cache(ours) == OmegaConf.get_cache(hydras)
+    if cache:  # the resolver cache: ${now:...} as resolved when the master was composed
+        assert OmegaConf.get_cache(ours) == OmegaConf.get_cache(hydras)
 
 
 def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypatch):
@@ -106,6 +107,7 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
     monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "1")
     GlobalHydra.instance().clear()
     PJ._HYDRA.clear()
+    PJ._YAML.clear()
     h = PJ.hydra_instance(())
 
     def lines(name: str, root: Path) -> list[str]:
@@ -131,6 +133,10 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
                 PJ.sweep_config(h, first[n], (), job)
         n_jobs = sum(len(jobs(m)) for m in first.values())
         assert n_jobs == 31 and len(list((tmp_path / "cache" / "config").glob("composed-*"))) == n_jobs
+        assert len(PJ._YAML) >= 10  # the misses parsed each YAML file once (yaml_memo): Hydra still reads them so
+        spec = PJ.prepare_sweep("table2", lines("table2", tmp_path / "first")[:3], tmp_path / "first" / "table2")
+        _same_config(spec.master, first["table2"], cache=False)  # through the memo; ${now:} maybe another second
+        assert spec.jobs == jobs(first["table2"]) and (tmp_path / "first" / "table2" / "multirun.yaml").is_file()
 
         second = {n: hydras_master(n, tmp_path / "second") for n in sweeps}  # another paper, another dir
         reference = {n: [h.config_loader.load_sweep_config(second[n], j) for j in jobs(second[n])] for n in sweeps}
@@ -289,6 +295,18 @@ def test_report_reads_only_its_topics_and_the_same_frames(varied, tmp_path: Path
     cut.write_bytes(mcap.read_bytes()[:-64])
     recovered = read_report_log(cut)
     assert not recovered.complete_file and len(recovered.topics["/robot/pose"]) > 0
+
+
+def test_the_reports_config_reader_is_yaml_safe_load(varied):
+    """The report reads each log's resolved config with libyaml's parser (report.collect.config_of):
+    the same values as ``yaml.safe_load``, for every run of the sweep."""
+    from sphere_track.log import read_run
+    from sphere_track.report.collect import config_of
+
+    texts = [read_run(m).metadata["run"]["config"] for m in sorted((varied[0] / "varied").glob("*/run.mcap"))]
+    assert len(texts) >= 4
+    for text in texts:
+        assert config_of(text) == yaml.safe_load(text) and "planner" in config_of(text)
 
 
 def test_add_planner_from_a_user_config_dir_runs_in_the_pool(varied):

@@ -99,6 +99,17 @@ def _completion(run_dir: Path, complete_file: bool) -> tuple[bool, str]:
     return (True, "") if done else (False, "stopped before the trajectory's end")
 
 
+# The resolved config in a log's metadata is YAML written by OmegaConf; libyaml's parser under
+# PyYAML's own safe constructor and resolver reads it to the same values ~8x faster than the
+# pure-Python parser (17 -> 2 ms a run: the report reads one per run, twice).
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def config_of(text: str):
+    """A run's resolved config (YAML text) as ``yaml.safe_load`` reads it."""
+    return yaml.load(text, Loader=_SAFE_LOADER)
+
+
 def read_one(mcap: Path) -> tuple[Run, str | None]:
     """One run from its log; the second value is a warning to show (None if clean).
     Raises ValueError (one line) if nothing usable can be read."""
@@ -107,7 +118,7 @@ def read_one(mcap: Path) -> tuple[Run, str | None]:
     except Exception as exc:  # noqa: BLE001 - any failure to read means: skip this file
         raise ValueError(f"unreadable MCAP ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
     meta = log.metadata.get("run", {})
-    cfg = yaml.safe_load(meta.get("config", "")) or {}
+    cfg = config_of(meta.get("config", "")) or {}
     if not isinstance(cfg, dict) or "planner" not in cfg:
         raise ValueError("no run metadata (resolved config) in the log")
     try:

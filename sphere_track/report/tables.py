@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from sphere_track.metrics import INDICATORS
-from sphere_track.report.collect import Run
+from sphere_track.report.collect import Run, config_of
 from sphere_track.report.published import Condition, published
 
 MISSING = object()  # no run in the directory (distinct from None: "does not exist for the run")
@@ -123,7 +123,7 @@ class Table:
 def _t_end(r: Run) -> float | None:
     """The run's configured trajectory length, from the resolved config in its log."""
     try:
-        cfg = yaml.safe_load(r.config_yaml) or {}
+        cfg = config_of(r.config_yaml) or {}
         t_end = cfg["trajectory"]["t_end"]
         return float(t_end) if isinstance(t_end, (int, float)) and not isinstance(t_end, bool) else None
     except (yaml.YAMLError, KeyError, TypeError):
