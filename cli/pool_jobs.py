@@ -61,18 +61,15 @@ def hydra_instance(config_dirs: tuple[str, ...] = ()):
 def prepare_sweep(name: str, overrides: list[str], sweep_dir: Path, config_dirs: tuple[str, ...] = (),
                   config_name: str = "config") -> SweepSpec:
     """The master config of ``run -m OVERRIDES hydra.sweep.dir=SWEEP_DIR`` and its jobs: Hydra's
-    multirun compose, then the basic sweeper's product of the experiment's ``hydra.sweeper.params`` and the command line;
+    multirun compose (``master_config``), then the basic sweeper's product of the experiment's
+    ``hydra.sweeper.params`` and the command line;
     ``multirun.yaml`` written into the sweep dir as the sweeper does."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from hydra.types import RunMode
-
     h = hydra_instance(config_dirs)
-    with yaml_memo():
-        master = h.compose_config(config_name=config_name, overrides=[*overrides, f"hydra.sweep.dir={sweep_dir}",
-                                                                          "hydra.mode=MULTIRUN"],
-                                  run_mode=RunMode.MULTIRUN, with_log_configuration=False)
+    master = master_config(h, config_dirs, config_name, [*overrides, f"hydra.sweep.dir={sweep_dir}",
+                                                         "hydra.mode=MULTIRUN"])
     params = OmegaConf.select(master, "hydra.sweeper.params") or {}
     swept = [f"{k}={v}" for k, v in params.items()]
     task = list(OmegaConf.to_container(master.hydra.overrides.task, resolve=False))
@@ -92,8 +89,8 @@ def prepare_sweep(name: str, overrides: list[str], sweep_dir: Path, config_dirs:
 # without it and the ``hydra.sweep.dir=`` line applied as Hydra applies it
 # (``compose.with_hydra_value``).  What the stored config's resolver cache holds does not matter:
 # ``load_sweep_config`` replaces it by the master's (``${now:...}`` values resolved when the
-# master was composed), and so does ``sweep_config``.  The master itself is composed afresh by
-# every `paper` (its resolver cache is the time of that compose).  ``SPHERE_TRACK_CONFIG_CACHE=0``
+# master was composed), and so does ``sweep_config``.  A master read back has its ``${now:...}``
+# values resolved again (``_now_again``): they are the time of this `paper`, as a compose gives.  ``SPHERE_TRACK_CONFIG_CACHE=0``
 # composes every job afresh (Hydra's own ``load_sweep_config``); tests/test_paper_pool.py checks
 # the two agree for every job of the paper's sweeps, the ``hydra`` node included.
 
@@ -124,10 +121,12 @@ def _key(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[
                                     True)
 
 
-def _cached_compose(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[str], compose) -> DictConfig:
+def _cached_compose(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[str], compose,
+                    resolve_again: bool = False) -> DictConfig:
     """``compose(lines)`` (Hydra's compose of these overrides), through the cache: composed and
     stored without the sweep-dir line, which is then applied.  Not cached: no single sweep-dir
-    line, or values copied from the environment (``hydra.job.env_copy``)."""
+    line, or values copied from the environment (``hydra.job.env_copy``).  ``resolve_again``: a
+    config read back gets the resolver cache a compose now would leave (``_now_again``)."""
     from sphere_track import config_cache
     from sphere_track.compose import with_hydra_value
 
@@ -136,12 +135,52 @@ def _cached_compose(kind: str, config_dirs: tuple[str, ...], config_name: str, l
     if key is None:
         return compose(lines)
     cfg = config_cache.load_composed(key)
+    if cfg is not None and resolve_again and not _now_again(cfg):
+        cfg = None
     if cfg is None:
         cfg = compose(base)
         if cfg.hydra.job.env_copy:
             return compose(lines)
         config_cache.store_composed(key, cfg)
     return with_hydra_value(cfg, lines, line, lambda: compose(lines))
+
+
+def _now_again(cfg: DictConfig) -> bool:
+    """A stored config's resolver cache as composing it now leaves it: Hydra's merges resolve
+    some ``${now:FORMAT}`` values while composing (OmegaConf caches ``now``), so a config read
+    back holds the time it was first composed; each is resolved again now, through OmegaConf
+    (the same resolver and argument parsing).  False (compose it afresh) when the cache holds any
+    other resolver's values, or an argument that does not read back as itself."""
+    from collections import defaultdict
+
+    cache = OmegaConf.get_cache(cfg)
+    if set(cache) - {"now"}:
+        return False
+    fresh: dict = defaultdict(dict)
+    for args in cache.get("now", {}):
+        if len(args) != 1 or not isinstance(args[0], str) or "}" in args[0]:
+            return False
+        probe = OmegaConf.create({"v": "${now:" + args[0] + "}"})
+        value = probe.v
+        if set(OmegaConf.get_cache(probe)["now"]) != {args}:
+            return False
+        fresh["now"][args] = value
+    OmegaConf.set_cache(cfg, fresh)
+    return True
+
+
+def master_config(h, config_dirs: tuple[str, ...], config_name: str, overrides: list[str]) -> DictConfig:
+    """Hydra's multirun compose of a sweep's master config (``Hydra.compose_config`` in MULTIRUN
+    mode, logging left alone), from the on-disk cache when composed before, its ``${now:...}``
+    values resolved at this call (``_now_again``)."""
+    from hydra.types import RunMode
+
+    def compose(lines: list[str]) -> DictConfig:
+        with yaml_memo():
+            return h.compose_config(config_name=config_name, overrides=lines, run_mode=RunMode.MULTIRUN,
+                                    with_log_configuration=False)
+
+    return _cached_compose("multirun", config_dirs, config_name, overrides, compose, resolve_again=True)
 
 
 def sweep_config(h, master: DictConfig, config_dirs: tuple[str, ...], overrides: list[str]) -> DictConfig:

@@ -92,12 +92,15 @@ def _same_config(ours, hydras, cache: bool = True) -> None:
 def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypatch):
     """For every job of the paper's three sweeps: the config a pool job gets (``sweep_config``:
     composed once, then read from the on-disk cache with another sweep dir applied) equals
-    Hydra's own ``load_sweep_config``, ``hydra`` node and resolver cache included.  On the
-    second pass nothing is composed.  This pins the one Hydra internal
-    the cache mirrors (what ``load_sweep_config`` does): a Hydra that changes it fails here."""
+    Hydra's own ``load_sweep_config``, ``hydra`` node and resolver cache included; so do the
+    masters (``master_config``), whose ``${now:...}`` values are those of the second compose, not
+    the stored ones.  On the second pass nothing is composed.  This pins the Hydra internals the
+    cache mirrors (what ``load_sweep_config`` does, the resolver cache a compose leaves): a Hydra
+    that changes them fails here."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.utils import setup_globals
     from hydra.types import RunMode
     from omegaconf import OmegaConf
 
@@ -109,6 +112,8 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
     PJ._HYDRA.clear()
     PJ._YAML.clear()
     h = PJ.hydra_instance(())
+    clock = ["first-"]  # Hydra's ${now:FORMAT}, on a clock the test sets
+    OmegaConf.register_new_resolver("now", lambda fmt: clock[0] + fmt, use_cache=True, replace=True)
 
     def lines(name: str, root: Path) -> list[str]:
         return [f"experiment={name}", "seed=0", SHORT, f"hydra.sweep.dir={root / name}", "hydra.mode=MULTIRUN"]
@@ -124,30 +129,38 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
 
     try:
         sweeps = ("table1", "table2", "varied")
-        first = {n: hydras_master(n, tmp_path / "first") for n in sweeps}
-        for job in jobs(first["varied"]):                       # misses: composed without the dir, dir applied
+        first = {n: PJ.master_config(h, (), "config", lines(n, tmp_path / "first")) for n in sweeps}
+        for n in sweeps:                                        # misses: composed without the dir, dir applied
+            _same_config(first[n], hydras_master(n, tmp_path / "first"))
+        assert OmegaConf.get_cache(first["varied"])["now"]  # Hydra's compose resolves some ${now:}
+        for job in jobs(first["varied"]):
             _same_config(PJ.sweep_config(h, first["varied"], (), job),
                          h.config_loader.load_sweep_config(first["varied"], job))
         for n in sweeps[:2]:
             for job in jobs(first[n]):
                 PJ.sweep_config(h, first[n], (), job)
         n_jobs = sum(len(jobs(m)) for m in first.values())
-        assert n_jobs == 31 and len(list((tmp_path / "cache" / "config").glob("composed-*"))) == n_jobs
+        assert n_jobs == 31 and len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + n_jobs
         assert len(PJ._YAML) >= 10  # the misses parsed each YAML file once (yaml_memo): Hydra still reads them so
         spec = PJ.prepare_sweep("table2", lines("table2", tmp_path / "first")[:3], tmp_path / "first" / "table2")
-        _same_config(spec.master, first["table2"], cache=False)  # through the memo; ${now:} maybe another second
+        _same_config(spec.master, first["table2"])
         assert spec.jobs == jobs(first["table2"]) and (tmp_path / "first" / "table2" / "multirun.yaml").is_file()
 
-        second = {n: hydras_master(n, tmp_path / "second") for n in sweeps}  # another paper, another dir
-        reference = {n: [h.config_loader.load_sweep_config(second[n], j) for j in jobs(second[n])] for n in sweeps}
+        clock[0] = "second-"                                    # another paper, later, another dir
+        hydra_masters = {n: hydras_master(n, tmp_path / "second") for n in sweeps}
+        reference = {n: [h.config_loader.load_sweep_config(hydra_masters[n], j) for j in jobs(hydra_masters[n])]
+                     for n in sweeps}
 
         def no_compose(*a, **k):
             raise AssertionError("composed although the cache holds it")
 
         monkeypatch.setattr(h.config_loader, "load_configuration", no_compose)
         for n in sweeps:                                        # hits: nothing composed
-            for job, ref in zip(jobs(second[n]), reference[n]):
-                ours = PJ.sweep_config(h, second[n], (), job)
+            master = PJ.master_config(h, (), "config", lines(n, tmp_path / "second"))
+            _same_config(master, hydra_masters[n])
+            assert all(v.startswith("second-") for v in OmegaConf.get_cache(master)["now"].values())
+            for job, ref in zip(jobs(master), reference[n]):
+                ours = PJ.sweep_config(h, master, (), job)
                 _same_config(ours, ref)
                 assert ours.hydra.sweep.dir == str(tmp_path / "second" / n)
         monkeypatch.undo()
@@ -155,10 +168,11 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
         calls = []
         real = h.config_loader.load_sweep_config
         monkeypatch.setattr(h.config_loader, "load_sweep_config", lambda m, o: calls.append(o) or real(m, o))
-        job = jobs(second["varied"])[0]
-        _same_config(PJ.sweep_config(h, second["varied"], (), job), reference["varied"][0])
+        job = jobs(hydra_masters["varied"])[0]
+        _same_config(PJ.sweep_config(h, hydra_masters["varied"], (), job), reference["varied"][0])
         assert calls == [job]
     finally:
+        setup_globals()  # Hydra's own resolvers back
         GlobalHydra.instance().clear()
         PJ._HYDRA.clear()
 
