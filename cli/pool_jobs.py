@@ -303,6 +303,78 @@ def run_hydra_job_and_read(master: DictConfig, config_dirs: tuple[str, ...], idx
     return out
 
 
+# --- the order a set's jobs are handed out in -----------------------------------------------
+#
+# Two workers finish together when the longest jobs go first and the short ones fill the end.
+# A job's length is not its simulated time: a 37.7 s sine run on grass (terrain noise in every
+# right-hand side, more SQP iterations) takes longer than a 100 s Gerono run on the varied
+# ground, and the grass runs were last.  So each job's wall time is kept (the cache dir's
+# ``pool/paper-durations.json``, keyed by sweep, config dirs and overrides: never by output
+# dir) and the next set with the same jobs is ordered by it, longest first; a job never timed
+# is estimated from its run length at the rate of the timed ones.  The order changes nothing
+# but the order: job numbers, run dirs and results are the sweep's own.
+
+_DURATIONS = "paper-durations.json"
+_MAX_DURATIONS = 4096
+
+
+def duration_key(sweep: str, config_dirs: tuple[str, ...], overrides: list[str]) -> str:
+    import json
+
+    return json.dumps([sweep, list(config_dirs), sorted(overrides)])
+
+
+def _durations_path() -> Path:
+    from sphere_track.cache import cache_dir
+
+    return cache_dir() / "pool" / _DURATIONS
+
+
+def known_durations() -> dict[str, float]:
+    """The wall time of each job timed before (seconds), or nothing: only speed depends on it."""
+    import json
+
+    try:
+        data = json.loads(_durations_path().read_text())
+        return {str(k): float(v) for k, v in data.items()} if isinstance(data, dict) else {}
+    except (OSError, ValueError, TypeError):
+        return {}
+
+
+def remember_durations(timed: dict[str, float]) -> None:
+    """Add these jobs' wall times to the store (the newest kept; a failed write is skipped)."""
+    import json
+    import os
+
+    if not timed:
+        return
+    merged = known_durations()
+    for k in timed:
+        merged.pop(k, None)  # re-inserted last: the dict's order is the age
+    merged.update(timed)
+    merged = dict(list(merged.items())[-_MAX_DURATIONS:])
+    path = _durations_path()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(merged))
+        tmp.replace(path)
+    except OSError:
+        pass
+
+
+def longest_first(keys: list[str], run_lengths: list[float], known: dict[str, float]) -> list[int]:
+    """Indices of the jobs, the longest expected first; ties (and a store that knows nothing)
+    keep the given order.  Expected: the job's last wall time, else its run length times the
+    median wall time per simulated second of the jobs that have one."""
+    import statistics
+
+    rates = [known[k] / t for k, t in zip(keys, run_lengths) if k in known and t > 0]
+    rate = statistics.median(rates) if rates else 1.0
+    expected = [known.get(k, t * rate) for k, t in zip(keys, run_lengths)]
+    return sorted(range(len(keys)), key=lambda i: -expected[i])
+
+
 def worker_init() -> None:
     """A `paper` worker's set-up, once, before its first task: SIGTERM asks the run in progress
     to stop at its next planner step (``cli.task.request_stop``: metrics.json says complete:

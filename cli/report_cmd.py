@@ -345,14 +345,22 @@ def _import_report() -> None:
 
 def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume: bool, t_end: dict[str, float],
               total: int, show: bool, stats: dict, preread: dict | None = None) -> list[str]:
-    """Every job of every sweep on the pool, the longest runs first (the tail of the set then
-    holds short runs, which balance the workers); per sweep its sweep.json, and <sweep>.log with
+    """Every job of every sweep on the pool, the longest first (by the jobs' wall times in earlier
+    sets when known: ``cli.pool_jobs.longest_first``; the tail of the set then holds short runs,
+    which balance the workers); per sweep its sweep.json, and <sweep>.log with
     the summary and the results table (what the sweep's own process used to print).  Returns the
     sweeps with a failed job; exits 130 on Ctrl-C once the runs in flight have stopped.  ``stats``
     gets how many jobs each worker process ran (paper.json's ``pool``); ``preread`` the logs the
     jobs read after their runs (``cli.pool_jobs.run_hydra_job_and_read``), for the report."""
     from sphere_track.cli import pool as P
-    from sphere_track.cli.pool_jobs import prepare_sweep, run_hydra_job_and_read
+    from sphere_track.cli.pool_jobs import (
+        duration_key,
+        known_durations,
+        longest_first,
+        prepare_sweep,
+        remember_durations,
+        run_hydra_job_and_read,
+    )
     from sphere_track.cli.sweep import SweepMonitor, print_results, summarize, write_summary
 
     from hydra.core.global_hydra import GlobalHydra
@@ -370,11 +378,16 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
         _bad(one_line(exc, hydra_args.config_dirs))
     finally:
         GlobalHydra.instance().clear()  # the parent composes nothing more; the workers have their own
-    tasks, owner = [], []
-    for s in sorted(specs, key=lambda s: -t_end.get(s.name, 0.0)):
-        for idx, job in enumerate(s.jobs):
-            tasks.append((run_hydra_job_and_read, (s.master, s.config_dirs, idx, job)))
-            owner.append((s, idx))
+    # the longest jobs first (by their wall times in earlier sets, else their run lengths), so the
+    # two workers finish together (cli.pool_jobs.longest_first)
+    entries = [(s, idx, job) for s in sorted(specs, key=lambda s: -t_end.get(s.name, 0.0))
+               for idx, job in enumerate(s.jobs)]
+    keys = [duration_key(s.name, s.config_dirs, job) for s, _, job in entries]
+    order = longest_first(keys, [t_end.get(s.name, 0.0) for s, _, _ in entries], known_durations())
+    tasks = [(run_hydra_job_and_read, (entries[i][0].master, entries[i][0].config_dirs, entries[i][1], entries[i][2]))
+             for i in order]
+    owner = [(entries[i][0], entries[i][1]) for i in order]
+    timed: dict[str, float] = {}
     lost: dict[str, list[str]] = {}
     by_worker: dict[int, int] = {}
 
@@ -387,6 +400,9 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
         elif o.status == P.OK and preread is not None and isinstance(o.value, dict) and "read" in o.value:
             key, entry = o.value.pop("read")
             preread[key] = entry
+        if (o.status == P.OK and not resume and isinstance(o.value, dict)
+                and o.value.get("status") == "COMPLETED"):  # a resumed job's time is not its run's
+            timed[keys[order[i]]] = round(o.wall_s, 3)
 
     t0 = time.time()
     # this process's imports for the report (pandas, the report's modules) while the workers run
@@ -394,6 +410,8 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
     with SweepMonitor([s.sweep_dir for s in specs], total, resume, err, label="paper", enabled=show) as monitor:
         pool.run(tasks, on_done=on_done)
     wall = time.time() - t0
+    if not pool.interrupted:
+        remember_durations(timed)
     stats["pool"] = {"workers": pool.size, "jobs_per_worker": sorted(by_worker.values(), reverse=True)}
     failed = []
     for s in specs:

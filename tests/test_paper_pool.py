@@ -177,6 +177,25 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
         PJ._HYDRA.clear()
 
 
+def test_jobs_go_longest_first_by_their_last_wall_times(tmp_path: Path, monkeypatch):
+    """The pool's order: the jobs' wall times from an earlier set when known (a 37.7 s grass run
+    may take longer than a 100 s Gerono run), a job never timed estimated from its run length at
+    the timed jobs' rate; the given order where nothing is known.  The store round-trips."""
+    from sphere_track.cli import pool_jobs as PJ
+
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))
+    keys = [PJ.duration_key("varied", (), ["planner=mpc"]), PJ.duration_key("table2", (), ["terrain=grass"]),
+            PJ.duration_key("table1", (), ["terrain=flat"]), PJ.duration_key("table2", (), ["terrain=rubber"])]
+    lengths = [100.0, 37.7, 37.7, 37.7]
+    assert PJ.known_durations() == {} and PJ.longest_first(keys, lengths, {}) == [0, 1, 2, 3]
+    PJ.remember_durations({keys[0]: 2.6, keys[1]: 3.4, keys[2]: 1.0})
+    known = PJ.known_durations()
+    assert known == {keys[0]: 2.6, keys[1]: 3.4, keys[2]: 1.0}
+    # rubber never timed: 37.7 s at the median rate (2.6/100, 3.4/37.7, 1.0/37.7 s per s) = 1.0 s, after flat's tie
+    assert PJ.longest_first(keys, lengths, known) == [1, 0, 2, 3]
+    assert PJ.duration_key("t", (), ["b=1", "a=2"]) == PJ.duration_key("t", (), ["a=2", "b=1"])
+
+
 # --- paper on the pool: one sweep, a job that fails -----------------------------------------
 
 def _user_planner_args(root: Path) -> list[str]:
