@@ -344,7 +344,8 @@ def known_durations() -> dict[str, float]:
 def remember_durations(timed: dict[str, float]) -> None:
     """Add these jobs' wall times to the store (the newest kept; a failed write is skipped)."""
     import json
-    import os
+
+    from sphere_track.config_cache import write_atomic
 
     if not timed:
         return
@@ -353,14 +354,7 @@ def remember_durations(timed: dict[str, float]) -> None:
         merged.pop(k, None)  # re-inserted last: the dict's order is the age
     merged.update(timed)
     merged = dict(list(merged.items())[-_MAX_DURATIONS:])
-    path = _durations_path()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(merged))
-        tmp.replace(path)
-    except OSError:
-        pass
+    write_atomic(_durations_path(), json.dumps(merged).encode())
 
 
 def longest_first(keys: list[str], run_lengths: list[float], known: dict[str, float]) -> list[int]:
