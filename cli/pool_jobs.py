@@ -306,9 +306,9 @@ def run_hydra_job_and_read(master: DictConfig, config_dirs: tuple[str, ...], idx
 # --- the order a set's jobs are handed out in -----------------------------------------------
 #
 # Two workers finish together when the longest jobs go first and the short ones fill the end.
-# A job's length is not its simulated time: a 37.7 s sine run on grass (terrain noise in every
-# right-hand side, more SQP iterations) takes longer than a 100 s Gerono run on the varied
-# ground, and the grass runs were last.  So each job's wall time is kept (the cache dir's
+# A job's length is not its simulated time alone: a 37.7 s sine run on grass or hollow tiles
+# (terrain noise in every right-hand side, more SQP iterations) takes up to twice a flat one of
+# the same length, and by run length alone the rough-terrain sweep (table2) went last.  So each job's wall time is kept (the cache dir's
 # ``pool/paper-durations.json``, keyed by sweep, config dirs and overrides: never by output
 # dir) and the next set with the same jobs is ordered by it, longest first; a job never timed
 # is estimated from its run length at the rate of the timed ones.  The order changes nothing

@@ -178,8 +178,8 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
 
 
 def test_jobs_go_longest_first_by_their_last_wall_times(tmp_path: Path, monkeypatch):
-    """The pool's order: the jobs' wall times from an earlier set when known (a 37.7 s grass run
-    may take longer than a 100 s Gerono run), a job never timed estimated from its run length at
+    """The pool's order: the jobs' wall times from an earlier set when known (a run's length is not
+    its cost: terrain noise, solver iterations), a job never timed estimated from its run length at
     the timed jobs' rate; the given order where nothing is known.  The store round-trips."""
     from sphere_track.cli import pool_jobs as PJ
 
