@@ -366,6 +366,16 @@ def test_resume_skips_the_complete_and_reruns_the_failed(varied):
     assert s["counts"] == {"total": 5, "done": 1, "skipped": 4, "failed": 0}
 
 
+def test_a_bad_override_exits_2_and_leaves_no_output_dir(tmp_path: Path):
+    """The pool starts before the checks (its imports overlap them): a mistake still exits 2 with
+    one line, the workers are stopped, and the output dir it made is gone again."""
+    out = tmp_path / "p"
+    res = sphere_track("paper", "--out", str(out), "planner=nope", timeout=120)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "unknown planner 'nope'" in res.stderr and "Traceback" not in res.stderr
+    assert not out.exists()
+
+
 # --- Ctrl-C ---------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
