@@ -384,12 +384,12 @@ def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path, sig):
 
     out = tmp_path / "p"
     code, stderr = interrupt_once_started(
-        ["paper", "--only", "varied", "--jobs", "2", "--out", str(out), "trajectory.t_end=60"],
+        ["paper", "--only", "varied", "--jobs", "2", "--out", str(out), "trajectory.t_end=600"],
         lambda: bool(list(out.glob("varied/*/run.mcap"))), sig, settle_s=1.0)
     assert code == 130, stderr[-2000:]
     assert "interrupted: partial runs in" in stderr
     stopped = [d for d in (out / "varied").iterdir() if (d / "metrics.json").is_file()]
-    assert stopped and all(_metrics(d)["complete"] is False for d in stopped)  # 60 s runs: none got to the end
+    assert stopped and all(_metrics(d)["complete"] is False for d in stopped)  # 600 s runs (~8 s each now): none got to the end
     assert all(read_run(d / "run.mcap").complete_file for d in stopped)      # each log closed properly
     assert len([d for d in (out / "varied").iterdir() if (d / ".hydra").is_dir()]) < 4  # the rest never started
     s = json.loads((out / "varied" / "sweep.json").read_text())
