@@ -17,6 +17,9 @@ job per override value (``cli.sweep.covering``), which catches the same mistakes
 
 from __future__ import annotations
 
+import contextlib
+import pickle
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,16 +61,15 @@ def hydra_instance(config_dirs: tuple[str, ...] = ()):
 def prepare_sweep(name: str, overrides: list[str], sweep_dir: Path, config_dirs: tuple[str, ...] = (),
                   config_name: str = "config") -> SweepSpec:
     """The master config of ``run -m OVERRIDES hydra.sweep.dir=SWEEP_DIR`` and its jobs: Hydra's
-    multirun compose, then the basic sweeper's product of the experiment's ``hydra.sweeper.params``
-    and the command line; ``multirun.yaml`` written into the sweep dir as the sweeper does."""
+    multirun compose (``master_config``), then the basic sweeper's product of the experiment's
+    ``hydra.sweeper.params`` and the command line;
+    ``multirun.yaml`` written into the sweep dir as the sweeper does."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
-    from hydra.types import RunMode
 
     h = hydra_instance(config_dirs)
-    master = h.compose_config(config_name=config_name, overrides=[*overrides, f"hydra.sweep.dir={sweep_dir}",
-                                                                      "hydra.mode=MULTIRUN"],
-                              run_mode=RunMode.MULTIRUN, with_log_configuration=False)
+    master = master_config(h, config_dirs, config_name, [*overrides, f"hydra.sweep.dir={sweep_dir}",
+                                                         "hydra.mode=MULTIRUN"])
     params = OmegaConf.select(master, "hydra.sweeper.params") or {}
     swept = [f"{k}={v}" for k, v in params.items()]
     task = list(OmegaConf.to_container(master.hydra.overrides.task, resolve=False))
@@ -76,6 +78,181 @@ def prepare_sweep(name: str, overrides: list[str], sweep_dir: Path, config_dirs:
     sweep_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(master, sweep_dir / "multirun.yaml")
     return SweepSpec(name, sweep_dir, master, jobs, tuple(config_dirs), config_name)
+
+
+# --- composed configs from the on-disk cache ------------------------------------------------
+#
+# A job's compose is ~0.27 s of CPU (Hydra reads and merges ~20 YAML files in pure Python) and a
+# job's config is a pure function of what went in, so it is kept on disk (sphere_track.config_cache,
+# the store `run` uses) and a sweep composed before is read back (~5 ms).  The one input that
+# differs between two `paper` runs of the same set is the sweep dir, so the config is cached
+# without it and the ``hydra.sweep.dir=`` line applied as Hydra applies it
+# (``compose.with_hydra_value``).  What the stored config's resolver cache holds does not matter:
+# ``load_sweep_config`` replaces it by the master's (``${now:...}`` values resolved when the
+# master was composed), and so does ``sweep_config``.  A master read back has its ``${now:...}``
+# values resolved again (``_now_again``): they are the time of this `paper`, as a compose gives.  ``SPHERE_TRACK_CONFIG_CACHE=0``
+# composes every job afresh (Hydra's own ``load_sweep_config``); tests/test_paper_pool.py checks
+# the two agree for every job of the paper's sweeps, the ``hydra`` node included.
+
+_SWEEP_DIR = "hydra.sweep.dir="
+
+
+def _without_sweep_dir(lines: list[str]) -> tuple[list[str], str | None]:
+    """``lines`` less its one ``hydra.sweep.dir=`` line, and that line (None: not exactly one)."""
+    found = [o for o in lines if o.startswith(_SWEEP_DIR)]
+    if len(found) != 1:
+        return lines, None
+    return [o for o in lines if o is not found[0]], found[0]
+
+
+def _key(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[str]) -> str | None:
+    """The cache key of one compose in a worker's Hydra (``hydra_instance``): the ``-cd`` dirs
+    enter as the search-path entries they are (their files are stamped like conf/'s), and the
+    job name this process's Hydra gives."""
+    import os
+
+    from sphere_track import config_cache
+    from sphere_track.compose import RUN_TASK_NAME, conf_root
+
+    search = ([f"hydra.searchpath=[{','.join('file://' + os.path.abspath(d) for d in config_dirs)}]"]
+              if config_dirs else [])
+    return config_cache.compose_key(conf_root(), f"{kind}:{config_name}",
+                                    [*search, f"<job name {RUN_TASK_NAME}>", "<hydra.sweep.dir applied>", *lines],
+                                    True)
+
+
+def _cached_compose(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[str], compose,
+                    resolve_again: bool = False) -> DictConfig:
+    """``compose(lines)`` (Hydra's compose of these overrides), through the cache: composed and
+    stored without the sweep-dir line, which is then applied.  Not cached: no single sweep-dir
+    line, or values copied from the environment (``hydra.job.env_copy``).  ``resolve_again``: a
+    config read back gets the resolver cache a compose now would leave (``_now_again``)."""
+    from sphere_track import config_cache
+    from sphere_track.compose import with_hydra_value
+
+    base, line = _without_sweep_dir(lines)
+    key = _key(kind, config_dirs, config_name, base) if line is not None else None
+    if key is None:
+        return compose(lines)
+    cfg = config_cache.load_composed(key)
+    if cfg is not None and resolve_again and not _now_again(cfg):
+        cfg = None
+    if cfg is None:
+        cfg = compose(base)
+        if cfg.hydra.job.env_copy:
+            return compose(lines)
+        config_cache.store_composed(key, cfg)
+    return with_hydra_value(cfg, lines, line, lambda: compose(lines))
+
+
+def _now_again(cfg: DictConfig) -> bool:
+    """A stored config's resolver cache as composing it now leaves it: Hydra's merges resolve
+    some ``${now:FORMAT}`` values while composing (OmegaConf caches ``now``), so a config read
+    back holds the time it was first composed; each is resolved again now, through OmegaConf
+    (the same resolver and argument parsing).  False (compose it afresh) when the cache holds any
+    other resolver's values, or an argument that does not read back as itself."""
+    from collections import defaultdict
+
+    cache = OmegaConf.get_cache(cfg)
+    if set(cache) - {"now"}:
+        return False
+    fresh: dict = defaultdict(dict)
+    for args in cache.get("now", {}):
+        if len(args) != 1 or not isinstance(args[0], str) or "}" in args[0]:
+            return False
+        probe = OmegaConf.create({"v": "${now:" + args[0] + "}"})
+        value = probe.v
+        if set(OmegaConf.get_cache(probe)["now"]) != {args}:
+            return False
+        fresh["now"][args] = value
+    OmegaConf.set_cache(cfg, fresh)
+    return True
+
+
+def master_config(h, config_dirs: tuple[str, ...], config_name: str, overrides: list[str]) -> DictConfig:
+    """Hydra's multirun compose of a sweep's master config (``Hydra.compose_config`` in MULTIRUN
+    mode, logging left alone), from the on-disk cache when composed before, its ``${now:...}``
+    values resolved at this call (``_now_again``)."""
+    from hydra.types import RunMode
+
+    def compose(lines: list[str]) -> DictConfig:
+        with yaml_memo():
+            return h.compose_config(config_name=config_name, overrides=lines, run_mode=RunMode.MULTIRUN,
+                                    with_log_configuration=False)
+
+    return _cached_compose("multirun", config_dirs, config_name, overrides, compose, resolve_again=True)
+
+
+def sweep_config(h, master: DictConfig, config_dirs: tuple[str, ...], overrides: list[str]) -> DictConfig:
+    """Hydra's ``load_sweep_config(master, overrides)``: the job's config as the joblib launcher
+    composes it, from the on-disk cache when composed before.  What that method does, and this
+    mirrors on a miss: ``load_configuration`` of the master's config name with the master's
+    hydra overrides then the job's, in RUN mode, then the master's resolver cache copied in."""
+    from hydra.types import RunMode
+
+    from sphere_track import config_cache
+
+    if not config_cache.enabled():
+        return h.config_loader.load_sweep_config(master, list(overrides))
+    name = master.hydra.job.config_name
+    lines = [*OmegaConf.to_container(master.hydra.overrides.hydra), *overrides]
+
+    def compose(lines: list[str]) -> DictConfig:
+        with yaml_memo():
+            return h.config_loader.load_configuration(config_name=name, overrides=lines, run_mode=RunMode.RUN)
+
+    cfg = _cached_compose("sweep-job", config_dirs, name, lines, compose)
+    OmegaConf.copy_cache(from_config=master, to_config=cfg)
+    return cfg
+
+
+# --- a compose that is not in the cache: each YAML file parsed once per process ---------------
+#
+# A third of a compose is PyYAML parsing the ~20 files it reads, the same files for every job of
+# a sweep.  Hydra's config sources read every file with ``OmegaConf.load(f)`` on the open file, and
+# what that returns is a function of the file's text alone; so inside ``yaml_memo`` the result
+# for a text seen before in this process is a copy (a pickle round trip, ~50 us for a config:
+# every node, flag and parent link as OmegaConf's own pickling keeps them) instead of a parse.
+# Hydra then goes on with it as with its own (it mutates it: the ``defaults`` list is popped, the
+# nodes merged into the composed config), which is why each load gets a fresh copy.  A file whose
+# text does not parse is passed to OmegaConf as it is (its error unchanged); nothing else is
+# changed.  Off with the config cache (``SPHERE_TRACK_CONFIG_CACHE=0``).
+
+_YAML: dict[tuple[type, object], bytes] = {}  # per process: a config file's text → its OmegaConf.load, pickled
+
+
+@contextlib.contextmanager
+def yaml_memo() -> Iterator[None]:
+    """``OmegaConf.load`` of an open file, as described above, inside the context (this process
+    only; restored on leaving; nested contexts are one)."""
+    from sphere_track import config_cache
+
+    desc = OmegaConf.__dict__["load"]
+    original = desc.__func__ if isinstance(desc, staticmethod) else desc
+    if getattr(original, "_sphere_track", False) or not config_cache.enabled():
+        yield
+        return
+
+    def load(file_):
+        read = getattr(file_, "read", None)
+        if read is None or isinstance(file_, (str, Path)):
+            return original(file_)
+        text = read()
+        file_.seek(0)  # on a miss OmegaConf reads the very file (its name in any error)
+        key = (type(text), text)
+        hit = _YAML.get(key)
+        if hit is not None:
+            return pickle.loads(hit)
+        cfg = original(file_)
+        _YAML[key] = pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL)
+        return cfg
+
+    load._sphere_track = True  # type: ignore[attr-defined]
+    OmegaConf.load = staticmethod(load)  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        OmegaConf.load = desc  # type: ignore[method-assign]
 
 
 def run_hydra_job(master: DictConfig, config_dirs: tuple[str, ...], idx: int, overrides: list[str]) -> dict:
@@ -91,7 +268,7 @@ def run_hydra_job(master: DictConfig, config_dirs: tuple[str, ...], idx: int, ov
 
     h = hydra_instance(tuple(config_dirs))
     setup_globals()
-    cfg = h.config_loader.load_sweep_config(master, list(overrides))
+    cfg = sweep_config(h, master, tuple(config_dirs), list(overrides))
     with open_dict(cfg):
         cfg.hydra.job.id = f"{cfg.hydra.job.name}_{idx}"
         cfg.hydra.job.num = idx
@@ -124,6 +301,72 @@ def run_hydra_job_and_read(master: DictConfig, config_dirs: tuple[str, ...], idx
     except Exception:  # noqa: BLE001 - the run is done; the report reads the log again
         pass
     return out
+
+
+# --- the order a set's jobs are handed out in -----------------------------------------------
+#
+# Two workers finish together when the longest jobs go first and the short ones fill the end.
+# A job's length is not its simulated time alone: a 37.7 s sine run on grass or hollow tiles
+# (terrain noise in every right-hand side, more SQP iterations) takes up to twice a flat one of
+# the same length, and by run length alone the rough-terrain sweep (table2) went last.  So each job's wall time is kept (the cache dir's
+# ``pool/paper-durations.json``, keyed by sweep, config dirs and overrides: never by output
+# dir) and the next set with the same jobs is ordered by it, longest first; a job never timed
+# is estimated from its run length at the rate of the timed ones.  The order changes nothing
+# but the order: job numbers, run dirs and results are the sweep's own.
+
+_DURATIONS = "paper-durations.json"
+_MAX_DURATIONS = 4096
+
+
+def duration_key(sweep: str, config_dirs: tuple[str, ...], overrides: list[str]) -> str:
+    import json
+
+    return json.dumps([sweep, list(config_dirs), sorted(overrides)])
+
+
+def _durations_path() -> Path:
+    from sphere_track.cache import cache_dir
+
+    return cache_dir() / "pool" / _DURATIONS
+
+
+def known_durations() -> dict[str, float]:
+    """The wall time of each job timed before (seconds), or nothing: only speed depends on it."""
+    import json
+
+    try:
+        data = json.loads(_durations_path().read_text())
+        return {str(k): float(v) for k, v in data.items()} if isinstance(data, dict) else {}
+    except (OSError, ValueError, TypeError):
+        return {}
+
+
+def remember_durations(timed: dict[str, float]) -> None:
+    """Add these jobs' wall times to the store (the newest kept; a failed write is skipped)."""
+    import json
+
+    from sphere_track.config_cache import write_atomic
+
+    if not timed:
+        return
+    merged = known_durations()
+    for k in timed:
+        merged.pop(k, None)  # re-inserted last: the dict's order is the age
+    merged.update(timed)
+    merged = dict(list(merged.items())[-_MAX_DURATIONS:])
+    write_atomic(_durations_path(), json.dumps(merged).encode())
+
+
+def longest_first(keys: list[str], run_lengths: list[float], known: dict[str, float]) -> list[int]:
+    """Indices of the jobs, the longest expected first; ties (and a store that knows nothing)
+    keep the given order.  Expected: the job's last wall time, else its run length times the
+    median wall time per simulated second of the jobs that have one."""
+    import statistics
+
+    rates = [known[k] / t for k, t in zip(keys, run_lengths) if k in known and t > 0]
+    rate = statistics.median(rates) if rates else 1.0
+    expected = [known.get(k, t * rate) for k, t in zip(keys, run_lengths)]
+    return sorted(range(len(keys)), key=lambda i: -expected[i])
 
 
 def worker_init() -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -190,6 +191,37 @@ def _plan(name: str, extra: list[str], add_planners: list[str] | None = None) ->
     return overrides, n_jobs, missing
 
 
+def _plans(names: list[str], extra: list[str], seed_override: list[str], add_planner: list[str],
+           hydra_args) -> tuple[list, dict[str, float]]:
+    """Each sweep's overrides and number of jobs, one job per sweep (and per added planner)
+    composed and checked against the schema (through the config cache `run` uses: a config
+    composed and checked before is not again); each sweep's run length, so the pool starts the
+    longest runs first.  Exits 2 on a bad input."""
+    from sphere_track.compose import UserError, validate
+
+    plans = []
+    t_end: dict[str, float] = {}
+    try:
+        for name in names:
+            overrides, n, missing = _plan(name, extra + seed_override, add_planner)
+            if missing:
+                err.print(f"[yellow]warning:[/] {name}: terrain {', '.join(missing)} not in conf/terrain, "
+                          f"{'sweep skipped' if n == 0 else 'those rows left out'}")
+            if n == 0:
+                continue
+            fixed = [o for o in extra if "=" in o and "," not in o]
+            plain = validate([f"experiment={name}", *fixed], hydra_args, cached=True)
+            t_end[name] = float((plain.get("trajectory") or {}).get("t_end") or 0.0)
+            for p in add_planner:
+                validate([f"experiment={name}", *fixed, f"planner={p}"], hydra_args, cached=True)
+            plans.append((name, overrides, n))
+    except UserError as exc:
+        _bad(str(exc))
+    if not plans:
+        _bad("nothing to run (no sweep has its terrains in conf/terrain)")
+    return plans, t_end
+
+
 def paper(
     ctx: typer.Context,
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Output dir (default runs/paper-<date-time>)."),
@@ -208,7 +240,7 @@ def paper(
     """Run the paper's whole experiment set (Table I, Table II, varied terrain) in parallel, then build its report.
 
     Extra arguments are Hydra overrides applied to every run, e.g. `trajectory.t_end=10`."""
-    from sphere_track.compose import UserError, split_hydra_flags, validate
+    from sphere_track.compose import UserError, split_hydra_flags
 
     from sphere_track.report.style import STYLES
 
@@ -228,26 +260,33 @@ def paper(
         _bad("the pool runs the jobs itself: leave hydra/launcher out, or choose --launcher joblib|slurm|local")
     dest = out_dir or Path("runs") / f"paper-{dt.datetime.now():%Y-%m-%d_%H-%M-%S}"
     seed_override = [f"seed=range(0,{seeds})"] if seeds > 1 else ["seed=0"]
-    plans = []
-    t_end: dict[str, float] = {}  # each sweep's run length: the pool starts the longest runs first
+    pool = None
+    on_term = signal.getsignal(signal.SIGTERM)
+    made_dest = not dest.exists()
+    if launcher == "pool":
+        from sphere_track.cli.pool import WorkerPool
+        from sphere_track.cli.pool_jobs import worker_init
+        from sphere_track.cli.task import RESUME_ENV
+
+        # SIGTERM (a batch system's stop) means what Ctrl-C does: the runs in flight stop, exit 130
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
+        # The workers start first: their interpreter and imports (~1.6 s of CPU each) then overlap
+        # this process's checks and multirun composes instead of following them.
+        dest.mkdir(parents=True, exist_ok=True)
+        env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
+        pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=worker_init)
     try:
-        for name in names:
-            overrides, n, missing = _plan(name, extra + seed_override, add_planner)
-            if missing:
-                err.print(f"[yellow]warning:[/] {name}: terrain {', '.join(missing)} not in conf/terrain, "
-                          f"{'sweep skipped' if n == 0 else 'those rows left out'}")
-            if n == 0:
-                continue
-            fixed = [o for o in extra if "=" in o and "," not in o]
-            plain = validate([f"experiment={name}", *fixed], hydra_args)
-            t_end[name] = float((plain.get("trajectory") or {}).get("t_end") or 0.0)
-            for p in add_planner:
-                validate([f"experiment={name}", *fixed, f"planner={p}"], hydra_args)
-            plans.append((name, overrides, n))
-    except UserError as exc:
-        _bad(str(exc))
-    if not plans:
-        _bad("nothing to run (no sweep has its terrains in conf/terrain)")
+        plans, t_end = _plans(names, extra, seed_override, add_planner, hydra_args)
+    except BaseException as exc:  # a bad input (typer.Exit), or Ctrl-C before any run started
+        if pool is not None:
+            pool.close()
+            signal.signal(signal.SIGTERM, on_term)
+            if made_dest:  # nothing ran: no output dir left behind
+                shutil.rmtree(dest, ignore_errors=True)
+        if isinstance(exc, KeyboardInterrupt):
+            err.print("interrupted before any run started")
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+        raise
     dest.mkdir(parents=True, exist_ok=True)
     total = sum(n for _, _, n in plans)
     where = {"pool": f"a pool of {jobs} processes", "joblib": f"{jobs} processes per sweep (joblib)"}.get(
@@ -255,21 +294,9 @@ def paper(
     out.print(f"paper: {total} runs on {where} into {dest}")
     t0 = time.perf_counter()
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
-    pool = None
     stats: dict = {}
     preread: dict = {}  # the logs the pool's jobs read right after their runs
-    on_term = signal.getsignal(signal.SIGTERM)
     try:
-        if launcher == "pool":
-            from sphere_track.cli.pool import WorkerPool
-            from sphere_track.cli.pool_jobs import worker_init
-            from sphere_track.cli.task import RESUME_ENV
-
-            # SIGTERM (a batch system's stop) means what Ctrl-C does: the runs in flight stop, exit 130
-            signal.signal(signal.SIGTERM, signal.default_int_handler)
-            # the workers start (and import) while the parent composes the sweeps
-            env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
-            pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=worker_init)
         if pool is not None:
             failed = _run_pool(pool, plans, dest, seed_override + extra, hydra_args, resume, t_end, total, show, stats,
                                preread)
@@ -318,14 +345,22 @@ def _import_report() -> None:
 
 def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume: bool, t_end: dict[str, float],
               total: int, show: bool, stats: dict, preread: dict | None = None) -> list[str]:
-    """Every job of every sweep on the pool, the longest runs first (the tail of the set then
-    holds short runs, which balance the workers); per sweep its sweep.json, and <sweep>.log with
+    """Every job of every sweep on the pool, the longest first (by the jobs' wall times in earlier
+    sets when known: ``cli.pool_jobs.longest_first``; the tail of the set then holds short runs,
+    which balance the workers); per sweep its sweep.json, and <sweep>.log with
     the summary and the results table (what the sweep's own process used to print).  Returns the
     sweeps with a failed job; exits 130 on Ctrl-C once the runs in flight have stopped.  ``stats``
     gets how many jobs each worker process ran (paper.json's ``pool``); ``preread`` the logs the
     jobs read after their runs (``cli.pool_jobs.run_hydra_job_and_read``), for the report."""
     from sphere_track.cli import pool as P
-    from sphere_track.cli.pool_jobs import prepare_sweep, run_hydra_job_and_read
+    from sphere_track.cli.pool_jobs import (
+        duration_key,
+        known_durations,
+        longest_first,
+        prepare_sweep,
+        remember_durations,
+        run_hydra_job_and_read,
+    )
     from sphere_track.cli.sweep import SweepMonitor, print_results, summarize, write_summary
 
     from hydra.core.global_hydra import GlobalHydra
@@ -343,11 +378,16 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
         _bad(one_line(exc, hydra_args.config_dirs))
     finally:
         GlobalHydra.instance().clear()  # the parent composes nothing more; the workers have their own
-    tasks, owner = [], []
-    for s in sorted(specs, key=lambda s: -t_end.get(s.name, 0.0)):
-        for idx, job in enumerate(s.jobs):
-            tasks.append((run_hydra_job_and_read, (s.master, s.config_dirs, idx, job)))
-            owner.append((s, idx))
+    # the longest jobs first (by their wall times in earlier sets, else their run lengths), so the
+    # two workers finish together (cli.pool_jobs.longest_first)
+    entries = [(s, idx, job) for s in sorted(specs, key=lambda s: -t_end.get(s.name, 0.0))
+               for idx, job in enumerate(s.jobs)]
+    keys = [duration_key(s.name, s.config_dirs, job) for s, _, job in entries]
+    order = longest_first(keys, [t_end.get(s.name, 0.0) for s, _, _ in entries], known_durations())
+    tasks = [(run_hydra_job_and_read, (entries[i][0].master, entries[i][0].config_dirs, entries[i][1], entries[i][2]))
+             for i in order]
+    owner = [(entries[i][0], entries[i][1]) for i in order]
+    timed: dict[str, float] = {}
     lost: dict[str, list[str]] = {}
     by_worker: dict[int, int] = {}
 
@@ -360,6 +400,9 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
         elif o.status == P.OK and preread is not None and isinstance(o.value, dict) and "read" in o.value:
             key, entry = o.value.pop("read")
             preread[key] = entry
+        if (o.status == P.OK and not resume and isinstance(o.value, dict)
+                and o.value.get("status") == "COMPLETED"):  # a resumed job's time is not its run's
+            timed[keys[order[i]]] = round(o.wall_s, 3)
 
     t0 = time.time()
     # this process's imports for the report (pandas, the report's modules) while the workers run
@@ -367,6 +410,8 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
     with SweepMonitor([s.sweep_dir for s in specs], total, resume, err, label="paper", enabled=show) as monitor:
         pool.run(tasks, on_done=on_done)
     wall = time.time() - t0
+    if not pool.interrupted:
+        remember_durations(timed)
     stats["pool"] = {"workers": pool.size, "jobs_per_worker": sorted(by_worker.values(), reverse=True)}
     failed = []
     for s in specs:

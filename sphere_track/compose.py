@@ -312,9 +312,20 @@ def _with_run_dir(cfg: DictConfig, full: list[str], line: str) -> DictConfig:
     """``cfg`` (composed without the override ``line``, ``hydra.run.dir=...``) as composed with
     it: the value set as Hydra's override parser reads it, and the line recorded among the hydra
     overrides in the order given. Anything but a plain string value is composed afresh."""
+    return with_hydra_value(cfg, full, line, lambda: _compose_run(full))
+
+
+def with_hydra_value(cfg: DictConfig, full: list[str], line: str, recompose) -> DictConfig:
+    """``cfg``, composed from ``full`` less the one hydra override ``line`` (a plain value such
+    as ``hydra.run.dir=DIR`` or ``hydra.sweep.dir=DIR``), as Hydra composes it from ``full``:
+    the value set where the line sets it (Hydra applies value overrides after merging, the same
+    ``OmegaConf.update``) and the line recorded among ``hydra.overrides.hydra`` in the order
+    given. A value that is not a plain string (a sweep, a list, a dict) goes to ``recompose()``,
+    the compose of ``full`` itself. Plain lines are read without Hydra's parser
+    (``_simple_hydra_lines``), anything else with it."""
     simple = _simple_hydra_lines(full, line)
     if simple is not None:
-        value, hydra_lines = simple
+        key, value, hydra_lines = simple
     else:
         from hydra.core.override_parser.overrides_parser import OverridesParser
         from hydra.errors import HydraException
@@ -323,32 +334,38 @@ def _with_run_dir(cfg: DictConfig, full: list[str], line: str) -> DictConfig:
             parser = OverridesParser.create()
             override = parser.parse_override(line)
             value = override.value()
-            if override.is_sweep_override() or not isinstance(value, str):
-                return _compose_run(full)
+            if (override.is_sweep_override() or not isinstance(value, str) or not override.is_hydra_override()
+                    or override.package is not None or override.is_delete() or override.is_add()
+                    or override.is_force_add()):
+                return recompose()
             hydra_lines = [o.input_line for o in parser.parse_overrides(full) if o.is_hydra_override()]
         except HydraException:
-            return _compose_run(full)  # reports the mistake as a compose would
-    OmegaConf.update(cfg, "hydra.run.dir", value, merge=True)
+            return recompose()  # reports the mistake as a compose would
+        key = override.key_or_group
+    OmegaConf.update(cfg, key, value, merge=True)
     cfg.hydra.overrides.hydra = hydra_lines
     return cfg
 
 
-# What Hydra's override grammar reads as the same text without its parser: a key of plain
-# characters, and a run dir that is a plain path (letters, digits, ``_ . / -``, at least one ``/``:
-# never a number, a bool, null, a list, a sweep or an interpolation). Anything else goes through
-# the parser (~50 ms for a run's overrides, most of it ANTLR's set-up), as before.
+# What Hydra's override grammar reads as the same text without its parser: keys of plain
+# characters, and a line ``hydra.<key>=<value>`` (no prefix, no package) whose value is a plain
+# path (letters, digits, ``_ . / -``, at least one ``/``: never a number, a bool, null, a list, a
+# sweep or an interpolation). Anything else goes through the parser (~50 ms for a run's
+# overrides, most of it ANTLR's set-up), as before.
 _SIMPLE_KEY = re.compile(r"[~+]{0,2}[A-Za-z_][A-Za-z0-9_.@/\-]*(=|$)")  # ``~key`` deletes: no value
+_SIMPLE_HYDRA_KEY = re.compile(r"hydra(\.[A-Za-z_][A-Za-z0-9_]*)+")
 _SIMPLE_PATH = re.compile(r"[A-Za-z0-9_./\-]*/[A-Za-z0-9_./\-]*")
 
 
-def _simple_hydra_lines(full: list[str], line: str) -> tuple[str, list[str]] | None:
-    """(the run dir's value, the hydra overrides of ``full`` in order) as the parser would give
-    them, when every line is simple enough to read without it; else None."""
-    value = line.partition("=")[2]
-    if not _SIMPLE_PATH.fullmatch(value) or not all(_SIMPLE_KEY.match(o) for o in full):
+def _simple_hydra_lines(full: list[str], line: str) -> tuple[str, str, list[str]] | None:
+    """(the line's key and value, the hydra overrides of ``full`` in order) as the parser would
+    give them, when every line is simple enough to read without it; else None."""
+    key, _, value = line.partition("=")
+    if (not _SIMPLE_HYDRA_KEY.fullmatch(key) or not _SIMPLE_PATH.fullmatch(value)
+            or not all(_SIMPLE_KEY.match(o) for o in full)):
         return None
     keys = [o.lstrip("~+").partition("=")[0] for o in full]
-    return value, [o for o, k in zip(full, keys) if k.startswith(("hydra.", "hydra/"))]
+    return key, value, [o for o, k in zip(full, keys) if k.startswith(("hydra.", "hydra/"))]
 
 
 def to_plain(cfg: DictConfig) -> dict:

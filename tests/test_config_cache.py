@@ -189,13 +189,15 @@ def test_the_run_dir_shortcut_reads_overrides_as_hydras_parser_does(overrides, r
     line = f"hydra.run.dir={run_dir}"
     got = _simple_hydra_lines(full, line)
     parser = OverridesParser.create()
-    assert got == (parser.parse_override(line).value(),
+    override = parser.parse_override(line)
+    assert got == (override.key_or_group, override.value(),
                    [o.input_line for o in parser.parse_overrides(full) if o.is_hydra_override()])
 
 
-@pytest.mark.parametrize("run_dir", ["1234", "true", "null", "'/quoted/dir'", "/tmp/${now:%H}", "/tmp/a b",
-                                     "/tmp/a,b", "[/tmp/a]"])
-def test_anything_but_a_plain_path_goes_through_hydras_parser(run_dir):
+@pytest.mark.parametrize("line", [f"hydra.run.dir={d}" for d in
+                                  ("1234", "true", "null", "'/quoted/dir'", "/tmp/${now:%H}", "/tmp/a b", "/tmp/a,b",
+                                   "[/tmp/a]")] + ["+hydra.run.dir=/tmp/a", "hydra.run.dir@x=/tmp/a", "planner.x=/tmp/a"])
+def test_anything_but_a_plain_hydra_path_goes_through_hydras_parser(line):
     from sphere_track.compose import _simple_hydra_lines
 
-    assert _simple_hydra_lines([f"hydra.run.dir={run_dir}"], f"hydra.run.dir={run_dir}") is None
+    assert _simple_hydra_lines([line], line) is None

@@ -73,6 +73,129 @@ def test_pool_runs_many_tasks_per_worker_and_isolates_failures():
         assert pool.starmap(_pid, [(1,), (2,)])[1][0] == 2
 
 
+# --- a job's config: Hydra's own, from the cache too ---------------------------------------
+
+def _same_config(ours, hydras, cache: bool = True) -> None:
+    """Two composed configs alike in everything a job or its .hydra files can see."""
+    from omegaconf import OmegaConf
+
+    assert OmegaConf.to_container(ours, resolve=False) == OmegaConf.to_container(hydras, resolve=False)
+    assert OmegaConf.to_yaml(ours) == OmegaConf.to_yaml(hydras)             # what .hydra/*.yaml hold
+    assert OmegaConf.to_yaml(ours.hydra) == OmegaConf.to_yaml(hydras.hydra)
+    assert OmegaConf.get_type(ours, "hydra") is OmegaConf.get_type(hydras, "hydra")
+    assert (OmegaConf.is_struct(ours), OmegaConf.is_readonly(ours.hydra)) == (
+        OmegaConf.is_struct(hydras), OmegaConf.is_readonly(hydras.hydra))
+    if cache:  # the resolver cache: ${now:...} as resolved when the master was composed
+        assert OmegaConf.get_cache(ours) == OmegaConf.get_cache(hydras)
+
+
+def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypatch):
+    """For every job of the paper's three sweeps: the config a pool job gets (``sweep_config``:
+    composed once, then read from the on-disk cache with another sweep dir applied) equals
+    Hydra's own ``load_sweep_config``, ``hydra`` node and resolver cache included; so do the
+    masters (``master_config``), whose ``${now:...}`` values are those of the second compose, not
+    the stored ones.  On the second pass nothing is composed.  This pins the Hydra internals the
+    cache mirrors (what ``load_sweep_config`` does, the resolver cache a compose leaves): a Hydra
+    that changes them fails here."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.utils import setup_globals
+    from hydra.types import RunMode
+    from omegaconf import OmegaConf
+
+    from sphere_track.cli import pool_jobs as PJ
+
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "1")
+    GlobalHydra.instance().clear()
+    PJ._HYDRA.clear()
+    PJ._YAML.clear()
+    h = PJ.hydra_instance(())
+    clock = ["first-"]  # Hydra's ${now:FORMAT}, on a clock the test sets
+    OmegaConf.register_new_resolver("now", lambda fmt: clock[0] + fmt, use_cache=True, replace=True)
+
+    def lines(name: str, root: Path) -> list[str]:
+        return [f"experiment={name}", "seed=0", SHORT, f"hydra.sweep.dir={root / name}", "hydra.mode=MULTIRUN"]
+
+    def hydras_master(name: str, root: Path):
+        return h.compose_config(config_name="config", overrides=lines(name, root), run_mode=RunMode.MULTIRUN)
+
+    def jobs(master) -> list[list[str]]:
+        swept = [f"{k}={v}" for k, v in master.hydra.sweeper.params.items()]
+        task = list(OmegaConf.to_container(master.hydra.overrides.task))
+        parsed = OverridesParser.create(config_loader=h.config_loader).parse_overrides(swept + task)
+        return [j for batch in BasicSweeper.split_arguments(parsed, None) for j in batch]
+
+    try:
+        sweeps = ("table1", "table2", "varied")
+        first = {n: PJ.master_config(h, (), "config", lines(n, tmp_path / "first")) for n in sweeps}
+        for n in sweeps:                                        # misses: composed without the dir, dir applied
+            _same_config(first[n], hydras_master(n, tmp_path / "first"))
+        assert OmegaConf.get_cache(first["varied"])["now"]  # Hydra's compose resolves some ${now:}
+        for job in jobs(first["varied"]):
+            _same_config(PJ.sweep_config(h, first["varied"], (), job),
+                         h.config_loader.load_sweep_config(first["varied"], job))
+        for n in sweeps[:2]:
+            for job in jobs(first[n]):
+                PJ.sweep_config(h, first[n], (), job)
+        n_jobs = sum(len(jobs(m)) for m in first.values())
+        assert n_jobs == 31 and len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + n_jobs
+        assert len(PJ._YAML) >= 10  # the misses parsed each YAML file once (yaml_memo): Hydra still reads them so
+        spec = PJ.prepare_sweep("table2", lines("table2", tmp_path / "first")[:3], tmp_path / "first" / "table2")
+        _same_config(spec.master, first["table2"])
+        assert spec.jobs == jobs(first["table2"]) and (tmp_path / "first" / "table2" / "multirun.yaml").is_file()
+
+        clock[0] = "second-"                                    # another paper, later, another dir
+        hydra_masters = {n: hydras_master(n, tmp_path / "second") for n in sweeps}
+        reference = {n: [h.config_loader.load_sweep_config(hydra_masters[n], j) for j in jobs(hydra_masters[n])]
+                     for n in sweeps}
+
+        def no_compose(*a, **k):
+            raise AssertionError("composed although the cache holds it")
+
+        monkeypatch.setattr(h.config_loader, "load_configuration", no_compose)
+        for n in sweeps:                                        # hits: nothing composed
+            master = PJ.master_config(h, (), "config", lines(n, tmp_path / "second"))
+            _same_config(master, hydra_masters[n])
+            assert all(v.startswith("second-") for v in OmegaConf.get_cache(master)["now"].values())
+            for job, ref in zip(jobs(master), reference[n]):
+                ours = PJ.sweep_config(h, master, (), job)
+                _same_config(ours, ref)
+                assert ours.hydra.sweep.dir == str(tmp_path / "second" / n)
+        monkeypatch.undo()
+        monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "0")        # the switch back: Hydra's own call
+        calls = []
+        real = h.config_loader.load_sweep_config
+        monkeypatch.setattr(h.config_loader, "load_sweep_config", lambda m, o: calls.append(o) or real(m, o))
+        job = jobs(hydra_masters["varied"])[0]
+        _same_config(PJ.sweep_config(h, hydra_masters["varied"], (), job), reference["varied"][0])
+        assert calls == [job]
+    finally:
+        setup_globals()  # Hydra's own resolvers back
+        GlobalHydra.instance().clear()
+        PJ._HYDRA.clear()
+
+
+def test_jobs_go_longest_first_by_their_last_wall_times(tmp_path: Path, monkeypatch):
+    """The pool's order: the jobs' wall times from an earlier set when known (a run's length is not
+    its cost: terrain noise, solver iterations), a job never timed estimated from its run length at
+    the timed jobs' rate; the given order where nothing is known.  The store round-trips."""
+    from sphere_track.cli import pool_jobs as PJ
+
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))
+    keys = [PJ.duration_key("varied", (), ["planner=mpc"]), PJ.duration_key("table2", (), ["terrain=grass"]),
+            PJ.duration_key("table1", (), ["terrain=flat"]), PJ.duration_key("table2", (), ["terrain=rubber"])]
+    lengths = [100.0, 37.7, 37.7, 37.7]
+    assert PJ.known_durations() == {} and PJ.longest_first(keys, lengths, {}) == [0, 1, 2, 3]
+    PJ.remember_durations({keys[0]: 2.6, keys[1]: 3.4, keys[2]: 1.0})
+    known = PJ.known_durations()
+    assert known == {keys[0]: 2.6, keys[1]: 3.4, keys[2]: 1.0}
+    # rubber never timed: 37.7 s at the median rate (2.6/100, 3.4/37.7, 1.0/37.7 s per s) = 1.0 s, after flat's tie
+    assert PJ.longest_first(keys, lengths, known) == [1, 0, 2, 3]
+    assert PJ.duration_key("t", (), ["b=1", "a=2"]) == PJ.duration_key("t", (), ["a=2", "b=1"])
+
+
 # --- paper on the pool: one sweep, a job that fails -----------------------------------------
 
 def _user_planner_args(root: Path) -> list[str]:
@@ -207,6 +330,18 @@ def test_report_reads_only_its_topics_and_the_same_frames(varied, tmp_path: Path
     assert not recovered.complete_file and len(recovered.topics["/robot/pose"]) > 0
 
 
+def test_the_reports_config_reader_is_yaml_safe_load(varied):
+    """The report reads each log's resolved config with libyaml's parser (report.collect.config_of):
+    the same values as ``yaml.safe_load``, for every run of the sweep."""
+    from sphere_track.log import read_run
+    from sphere_track.report.collect import config_of
+
+    texts = [read_run(m).metadata["run"]["config"] for m in sorted((varied[0] / "varied").glob("*/run.mcap"))]
+    assert len(texts) >= 4
+    for text in texts:
+        assert config_of(text) == yaml.safe_load(text) and "planner" in config_of(text)
+
+
 def test_add_planner_from_a_user_config_dir_runs_in_the_pool(varied):
     """-cd DIR and --add-planner reach the workers (the search path is rebuilt in each): the
     user's planner ran as the sweep's fifth job, on the pool, and has its row in Table III."""
@@ -234,6 +369,16 @@ def test_resume_skips_the_complete_and_reruns_the_failed(varied):
     assert s["counts"] == {"total": 5, "done": 1, "skipped": 4, "failed": 0}
 
 
+def test_a_bad_override_exits_2_and_leaves_no_output_dir(tmp_path: Path):
+    """The pool starts before the checks (its imports overlap them): a mistake still exits 2 with
+    one line, the workers are stopped, and the output dir it made is gone again."""
+    out = tmp_path / "p"
+    res = sphere_track("paper", "--out", str(out), "planner=nope", timeout=120)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "unknown planner 'nope'" in res.stderr and "Traceback" not in res.stderr
+    assert not out.exists()
+
+
 # --- Ctrl-C ---------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("sig,jobs", [(signal.SIGINT, 2), (signal.SIGTERM, 1)], ids=["SIGINT", "SIGTERM"])
@@ -245,12 +390,13 @@ def test_ctrl_c_stops_the_runs_in_flight_and_exits_130(tmp_path: Path, sig, jobs
 
     out = tmp_path / "p"
     code, stderr = interrupt_once_started(
-        ["paper", "--only", "varied", "--jobs", str(jobs), "--out", str(out), "trajectory.t_end=60"],
+        # 600 s runs: a job's config now comes from the cache, and a short run could end before the signal
+        ["paper", "--only", "varied", "--jobs", str(jobs), "--out", str(out), "trajectory.t_end=600"],
         lambda: bool(list(out.glob("varied/*/run.mcap"))), sig, settle_s=0.5)
     assert code == 130, stderr[-2000:]
     assert "interrupted: partial runs in" in stderr
     stopped = [d for d in (out / "varied").iterdir() if (d / "metrics.json").is_file()]
-    assert stopped and all(_metrics(d)["complete"] is False for d in stopped)  # 60 s runs: none got to the end
+    assert stopped and all(_metrics(d)["complete"] is False for d in stopped)  # 600 s runs (~8 s each now): none got to the end
     assert all(read_run(d / "run.mcap").complete_file for d in stopped)      # each log closed properly
     assert len([d for d in (out / "varied").iterdir() if (d / ".hydra").is_dir()]) < 4  # the rest never started
     s = json.loads((out / "varied" / "sweep.json").read_text())
