@@ -42,15 +42,19 @@ class TimedProxy:
         if not callable(attr) or (self._methods is not None and name not in self._methods):
             return attr
         watch = self._watch
+        clock = time.perf_counter
 
         def timed(*args: Any, **kwargs: Any) -> Any:
-            t0 = time.perf_counter()
+            t0 = clock()
             try:
                 return attr(*args, **kwargs)
             finally:
-                watch.total_s += time.perf_counter() - t0
+                watch.total_s += clock() - t0
                 watch.calls += 1
 
+        # Kept on the proxy: the next lookup finds it without __getattr__ and a new closure, so
+        # the proxy adds less of its own time to what it measures (a call, two clock reads).
+        object.__setattr__(self, name, timed)
         return timed
 
 
