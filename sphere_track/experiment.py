@@ -203,8 +203,8 @@ def summarize(c: Components, rec: Records, wall_s: float, complete: bool) -> dic
     out = dict(c.labels)
     out.update(ind)
     out.update({
-        "planner_ms_p50": float(np.percentile(step_ms, 50)),
-        "planner_ms_p95": float(np.percentile(step_ms, 95)),
+        "planner_ms_p50": metrics.percentile(step_ms, 50),
+        "planner_ms_p95": metrics.percentile(step_ms, 95),
         "planner_ms_max": float(np.max(step_ms)),
         "solver_failures": rec.solver_failures,
         "overruns": int(np.sum(step_ms > c.planner.dt_s * 1000.0)),

@@ -122,7 +122,7 @@ def fluctuation(t: np.ndarray, est: np.ndarray | None, window_s: float = 1.0) ->
     """
     if est is None or est.size < 2 or not np.all(np.isfinite(est)):
         return None
-    dt = float(np.median(np.diff(t)))
+    dt = median(np.diff(t))
     # The window never exceeds the series (np.convolve's "same" is as long as the longer input).
     half = max(1, min(int(round(window_s / dt / 2)), (est.size - 1) // 2))
     kernel = np.ones(2 * half + 1)
@@ -234,3 +234,44 @@ def run_indicators(
         du_true=du_true if has_truth(du_true) else None,
         params=params,
     )
+
+
+# -- order statistics -------------------------------------------------------------------------
+# numpy's np.median / np.percentile of a 1-D sample, written out: the same bits (tests/test_metrics.py),
+# without numpy's quantile machinery, whose first use in a process imports numpy.ma (~15 ms of a
+# run's start, for two numbers in metrics.json and one time step).
+
+
+def percentile(values, q: float) -> float:
+    """``np.percentile(values, q)`` (its default, linear interpolation) of a non-empty 1-D sample."""
+    a = np.sort(np.asarray(values, dtype=float).ravel())
+    n = a.size
+    if n == 0:
+        raise ValueError("percentile of an empty sample")
+    if np.isnan(a[-1]):  # sorting puts NaN last; numpy's answer is NaN
+        return float("nan")
+    v = (n - 1) * (q / 100)  # numpy's virtual index for the linear method, (n - 1)·q
+    if v >= n - 1:
+        i = j = n - 1
+        g = v + 1.0  # numpy's previous index is -1 there; lo == hi, so only the branch below matters
+    elif v < 0:
+        i = j = 0
+        g = v
+    else:
+        i = int(np.floor(v))
+        j, g = i + 1, v - i
+    lo, hi = a[i], a[j]
+    d = hi - lo
+    return float(hi - d * (1 - g)) if g >= 0.5 else float(lo + d * g)  # numpy's _lerp
+
+
+def median(values) -> float:
+    """``np.median(values)`` of a non-empty 1-D sample: the middle value, or the mean of the two."""
+    a = np.sort(np.asarray(values, dtype=float).ravel())
+    n = a.size
+    if n == 0:
+        raise ValueError("median of an empty sample")
+    if np.isnan(a[-1]):
+        return float("nan")
+    k = n // 2
+    return float(a[k]) if n % 2 else float((a[k - 1] + a[k]) / 2.0)

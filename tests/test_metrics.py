@@ -120,3 +120,18 @@ def test_a_run_does_not_import_scipy_signal():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def test_percentile_and_median_are_numpys_bit_for_bit():
+    """metrics.percentile / median (metrics.json's planner_ms_p50/p95, the fluctuation's time
+    step) against numpy's on samples of every parity and size, with ties, and at the edges."""
+    from sphere_track.metrics import median, percentile
+
+    rng = np.random.default_rng(7)
+    samples = [rng.exponential(0.3, n) for n in (1, 2, 3, 4, 5, 10, 376, 377, 1000)]
+    samples += [np.round(rng.normal(0.3, 0.1, 377), 2), np.full(9, 0.25), np.array([0.02] * 10 + [0.020000000000003])]
+    for a in samples:
+        assert median(a) == float(np.median(a))
+        for q in (0, 1, 5, 25, 50, 75, 90, 95, 99, 99.5, 100):
+            assert percentile(a, q) == float(np.percentile(a, q)), (a.size, q)
+    assert np.isnan(percentile([1.0, np.nan], 50)) and np.isnan(median([np.nan, 2.0]))
