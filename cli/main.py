@@ -7,13 +7,20 @@ metrics.json says ``complete: false``).
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from typing import Optional
 
-import typer
+# One BLAS thread per process, unless the user says otherwise, set before anything imports numpy:
+# our arrays have 2 to 80 entries, so OpenBLAS's thread pool never helps, and its threads spin
+# on the other core (~0.15 s of CPU in every run, taken from the other workers of a sweep, a
+# `paper` pool or the test suite). The pool's and launchers' workers inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from sphere_track.cli.lazy import LazyConsole, lazy_group
+import typer  # noqa: E402
+
+from sphere_track.cli.lazy import LazyConsole, lazy_group  # noqa: E402
 from sphere_track.compose import (
     PRIMARY_CONFIG,
     HydraArgs,

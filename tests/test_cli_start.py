@@ -145,3 +145,17 @@ def test_the_progress_bar_reports_sim_time_when_shown_and_is_absent_otherwise(ca
     with task._progress_bar(True, "vanmpc flat sine dv02", 2.0) as progress:
         for t in (0.5, 1.0, 5.0):  # past t_end is shown as t_end
             progress(t)
+
+
+@pytest.mark.parametrize("preset, expected", [(None, "1"), ("3", "3")])
+def test_the_cli_runs_one_blas_thread_unless_told_otherwise(preset, expected):
+    """OpenBLAS's spinning threads cost every run ~0.15 s of CPU on the other core (cli/main.py);
+    a user's own OPENBLAS_NUM_THREADS wins. Set before numpy is imported, so in a fresh process."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    code = "import os, sys; import sphere_track.cli.main; print(os.environ['OPENBLAS_NUM_THREADS'], 'numpy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.split()[0] == expected
