@@ -146,30 +146,40 @@ _INDICATOR_ROWS = (
 )
 
 
-def _print_indicators(metrics: dict, run_dir: str | None = None) -> None:
-    title = (f"{metrics['planner']} · {metrics['terrain']} · {metrics['trajectory']} · "
-             f"{metrics['uncertainty']} · seed {metrics['seed']}")
-    from rich.table import Table
-
+def _print_indicators(metrics: dict, run_dir: str | None = None, plain: bool | None = None) -> None:
+    """The run's indicators as a table (the paper's value beside ours on a paper cell): rich's
+    on a terminal, aligned plain text otherwise (``plain``; default: stdout is not a terminal), as
+    a pipe, a log or a script wants it, and without importing rich (~45 ms of a run)."""
     from sphere_track.report.published import published
 
+    title = (f"{metrics['planner']} · {metrics['terrain']} · {metrics['trajectory']} · "
+             f"{metrics['uncertainty']} · seed {metrics['seed']}")
     # the paper's value beside ours when this run is one of its cells (a *_paper planner is the
     # paper's planner with our robust options off: same published row)
     condition = (metrics["terrain"], metrics["trajectory"], metrics["uncertainty"])
     paper = published(condition, str(metrics["planner"]).removesuffix("_paper"))
-    table = Table(title=title, title_justify="left")
-    table.add_column("indicator")
-    table.add_column("value", justify="right")
-    if paper:
-        table.add_column("paper", justify="right", style="cyan")
-    table.add_column("unit")
-    table.add_column("meaning", style="dim")
     fmt = lambda v: "None" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))  # noqa: E731
-    for key, unit, meaning in _INDICATOR_ROWS:
-        cells = [key, fmt(metrics[key])]
-        if paper:
-            cells.append(fmt(paper[key]) if key in paper else "—")
-        table.add_row(*cells, unit, meaning)
+    header = ["indicator", "value", *(["paper"] if paper else []), "unit", "meaning"]
+    rows = [[key, fmt(metrics[key]), *([fmt(paper[key]) if key in paper else "—"] if paper else []), unit, meaning]
+            for key, unit, meaning in _INDICATOR_ROWS]
+    if plain if plain is not None else not sys.stdout.isatty():
+        right = {1, 2} if paper else {1}  # the numbers' columns, right-aligned as in the rich table
+        widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+        lines = [title] + ["  ".join(c.rjust(w) if i in right else c.ljust(w)
+                                     for i, (c, w) in enumerate(zip(r, widths))).rstrip() for r in [header, *rows]]
+        if run_dir:
+            lines.append(f"run dir: {run_dir}")
+        sys.stdout.write("\n".join(lines) + "\n")
+        sys.stdout.flush()
+        return
+    from rich.table import Table
+
+    table = Table(title=title, title_justify="left")
+    for name in header:
+        style = {"paper": "cyan", "meaning": "dim"}.get(name)
+        table.add_column(name, justify="right" if name in ("value", "paper") else "left", style=style)
+    for r in rows:
+        table.add_row(*r)
     out.print(table)
     if run_dir:
         out.print(f"run dir: {run_dir}", highlight=False)

@@ -4,15 +4,21 @@ from __future__ import annotations
 
 import io
 
+import pytest
+
 from rich.console import Console
 
 import cli.main as main
 
 
-def _table(metrics: dict, monkeypatch) -> str:
+def _table(metrics: dict, monkeypatch, plain: bool = False) -> str:
+    """The table as printed: rich's (a terminal) or the plain one (a pipe)."""
     buf = io.StringIO()
-    monkeypatch.setattr(main, "out", Console(file=buf, width=200, color_system=None))
-    main._print_indicators(metrics)
+    if plain:
+        monkeypatch.setattr(main.sys, "stdout", buf)
+    else:
+        monkeypatch.setattr(main, "out", Console(file=buf, width=200, color_system=None))
+    main._print_indicators(metrics, plain=plain)
     return buf.getvalue()
 
 
@@ -22,17 +28,19 @@ def _metrics(**labels) -> dict:
     return {**base, "trajectory": "sine", "uncertainty": "none", "seed": 0, **labels}
 
 
-def test_paper_cell_shows_published_values(monkeypatch):
-    text = _table(_metrics(planner="vanmpc", terrain="grass"), monkeypatch)
+@pytest.mark.parametrize("plain", [False, True], ids=["terminal", "pipe"])
+def test_paper_cell_shows_published_values(monkeypatch, plain):
+    text = _table(_metrics(planner="vanmpc", terrain="grass"), monkeypatch, plain)
     assert "paper" in text
-    row = next(line for line in text.splitlines() if " d_m " in line)
+    row = next(line for line in text.splitlines() if " d_m " in line or line.startswith("d_m "))
     assert "0.5" in row and "0.2701" in row  # ours beside Table II's VAN-MPC on grass
     # the paper-exact variant is the paper's planner: the same published row
-    row = next(line for line in _table(_metrics(planner="vanmpc_paper", terrain="grass"), monkeypatch).splitlines()
-               if " d_m " in line)
+    row = next(line for line in _table(_metrics(planner="vanmpc_paper", terrain="grass"), monkeypatch, plain).splitlines()
+               if " d_m " in line or line.startswith("d_m "))
     assert "0.2701" in row
 
 
-def test_other_conditions_have_no_paper_column(monkeypatch):
-    text = _table(_metrics(planner="vanmpc", terrain="grass", trajectory="gerono"), monkeypatch)
+@pytest.mark.parametrize("plain", [False, True], ids=["terminal", "pipe"])
+def test_other_conditions_have_no_paper_column(monkeypatch, plain):
+    text = _table(_metrics(planner="vanmpc", terrain="grass", trajectory="gerono"), monkeypatch, plain)
     assert "paper" not in text.split("\n", 2)[1] and "0.2701" not in text
