@@ -182,6 +182,7 @@ class AdaptiveLaw:
         self._buffer.set_arg(0, memoryview(self._z))
         self._buffer.set_res(0, memoryview(self._y))
         self._m = adaptive.m
+        self._du_view, self._Gamma_view, self._zeta_view = (self._z[self._st[k]] for k in ("du", "Gamma", "zeta_bar"))
         self.reset()
 
     def reset(self) -> None:
@@ -222,17 +223,19 @@ class AdaptiveLaw:
     def W_hat(self) -> np.ndarray:
         return self._state("W").reshape(2 * self._m + 1, 2)
 
+    # Δû, Γ and ζ̄ as views of the state buffer made once (the buffer is never reallocated): each
+    # planner step reads them, and a view a step costs more than the attribute
     @property
     def du_hat(self) -> np.ndarray:
-        return self._state("du")
+        return self._du_view
 
     @property
     def Gamma(self) -> np.ndarray:
-        return self._state("Gamma")
+        return self._Gamma_view
 
     @property
     def zeta_bar(self) -> np.ndarray:
-        return self._state("zeta_bar")
+        return self._zeta_view
 
     @property
     def scale(self) -> np.ndarray:

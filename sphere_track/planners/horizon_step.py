@@ -202,7 +202,7 @@ class FusedStep:
         self._ref = np.zeros(nX + nU)
         self._w_prev = np.zeros(nlp._w0.size)
         # the blocks a step writes, as views shaped like what is copied in
-        self._x_i, self._law_in = self._step[st["x_i"]], self._step[st["u_i"].start : st["xdot_ref"].stop]
+        self._x_i = self._step[st["x_i"]]
         self._t = st["turns"].start
         self._ref_X, self._ref_U = self._ref[:nX].reshape(N + 1, 3), self._ref[nX:].reshape(N, 2)
         self._prev_X, self._prev_U = self._w_prev[:nX].reshape(N + 1, 3), self._w_prev[nX : nX + nU].reshape(N, 2)
@@ -230,11 +230,12 @@ class FusedStep:
         ẋ_ref(k). The law's state moves on whatever the solve gives; the multipliers and the
         plan are the caller's to adopt (``RecedingHorizon.plan_fused``)."""
         x_ref, u_ref = rh.table.window(k)
-        step = self._step
-        self._x_i[:] = x_i
-        step[self._t] = self._turns(float(x_i[2]), float(x_ref[0, 2]))
-        if self._ns:
-            self._law_in[:] = np.concatenate((u_i, x_A, xdot_ref))
+        turns = self._turns(float(x_i[2]), float(x_ref[0, 2]))
+        if self._ns:  # the whole step input in one copy (STEP_FIELDS' order)
+            self._step[:] = np.concatenate((x_i, u_i, x_A, xdot_ref, (turns,)))
+        else:
+            self._x_i[:] = x_i
+            self._step[self._t] = turns
         self._ref_X[:] = x_ref
         self._ref_U[:] = u_ref
         self._prev_X[:] = rh.X_plan
