@@ -136,3 +136,19 @@ def test_a_hook_a_foreign_disturbance_or_no_headers_keep_the_python_callback(com
     headless = SpherePlant(RobotParams(), method="RK45", compiled=True)
     assert headless._ode._f == headless._derivative
     assert np.all(np.isfinite(_trajectory(headless, 5)))
+
+
+@pytest.mark.timeout(300)
+def test_a_process_picks_the_c_callable_up_once_its_background_build_lands(compiled_now):
+    """A pool worker's first plant may find the extension not built yet (being built in the
+    background: ``load_extension`` gives None): a later plant of the same process asks again."""
+    from sphere_track import compiled
+    from sphere_track.plant import rhs_shim
+
+    load = compiled.load_extension
+    compiled_now.setattr(compiled, "load_extension", lambda *args, **kwargs: None)  # still building
+    first = _plant()
+    assert first._ode._f == first._derivative and rhs_shim._module is None
+    compiled_now.setattr(compiled, "load_extension", load)  # the build has landed
+    later = _plant()
+    assert type(later._ode._f).__name__ == "Rhs"

@@ -217,11 +217,14 @@ PyMODINIT_FUNC PyInit_sphere_track_rhs_shim(void) {
 """
 
 _module = None
-_tried = False
+_tried = False  # True once the answer is final: the module loaded, or no Python headers here
 
 
 def module():
-    """The compiled extension (from the cache, or built per ``$SPHERE_TRACK_COMPILE``), or None."""
+    """The compiled extension (from the cache, or built per ``$SPHERE_TRACK_COMPILE``), or None.
+    A miss is asked again by the next plant: a pool worker or a long process picks the module up
+    once its background build has landed (the ask is a key hash and a file test; a build in
+    progress or one that failed is not started again, ``compiled.load_extension``)."""
     global _module, _tried
     if _tried:
         return _module
@@ -235,8 +238,7 @@ def module():
     _module = compiled.load_extension(NAME, key, [__name__], lambda: SOURCE, flags=(f"-I{include}",),
                                       instead="calling the plant's right-hand side through Python instead "
                                               "(slower, same numbers)")
-    # a background build is picked up by the next process; a miss is not retried in this one
-    _tried = True
+    _tried = _module is not None
     return _module
 
 
