@@ -67,7 +67,7 @@ def build(cfg) -> Components:
 
         d = config_cache.checked(dict(cfg))
     user = {g for g in ("planner", "trajectory", "uncertainty", "backend") if "_target_" in d[g]}
-    robot = RobotParams(**{k: v for k, v in d["robot"].items() if k != "name"})  # Robot.params()
+    robot = RobotParams.from_config(d["robot"])
     trajectory = (instantiate(d["trajectory"], "trajectory", robot=robot) if "trajectory" in user
                   else make_trajectory(d["trajectory"], robot.R))
     du_module = (instantiate(d["uncertainty"], "uncertainty") if "uncertainty" in user

@@ -33,4 +33,4 @@ class Robot(Schema):
     def params(self):
         from sphere_track.model.params import RobotParams
 
-        return RobotParams(**self.model_dump(exclude={"name"}))
+        return RobotParams.from_config(self.model_dump())
