@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 
 from sphere_track.planners.adaptive_law import slices
+from sphere_track.planners.mpc import _turns, input_box
 
 SOURCES = ("sphere_track.planners.horizon_step", "sphere_track.planners.mpc", "sphere_track.planners.solvers",
            "sphere_track.planners.adaptive", "sphere_track.planners.adaptive_law", "sphere_track.planners.rbfnn",
@@ -115,14 +116,8 @@ def step_function(nlp, solver: ca.Function, law: StepLaw | None) -> ca.Function:
 
     # 3. eq. 24's parameters, the box 16d (TrackingNLP.input_box) and the guess (TrackingNLP.solve)
     p = ca.vertcat(x0, x_ref, u_ref, du_hat, xi, clf, par[PAR["clf_on"]])
-    lo, hi = par[PAR["u_min"]] + du_hat, par[PAR["u_max"]] + du_hat
-    # the Python path scales only when ξ ≠ 0; a scale of exactly 1.0 changes no bit
-    scale = ca.vertcat(1.0 / (1.0 - xi), 1.0)
-    lo, hi = lo * scale, hi * scale
-    if nlp._command_box is not None:
-        box_lo, box_hi = par[PAR["box_lo"]], par[PAR["box_hi"]]
-        lo = ca.fmin(ca.fmax(lo, box_lo), box_hi)
-        hi = ca.fmax(ca.fmin(hi, box_hi), lo)
+    box = (par[PAR["box_lo"]], par[PAR["box_hi"]]) if nlp._command_box is not None else None
+    lo, hi = input_box(par[PAR["u_min"]], par[PAR["u_max"]], du_hat, xi, box)
     Xg = Xs + ca.repmat(x0 - Xs[0:3], N + 1, 1)
     Ug = ca.fmin(ca.fmax(Us, ca.repmat(lo, N, 1)), ca.repmat(hi, N, 1))
     lbx = ca.vertcat(x_lo, ca.repmat(lo, N, 1), ca.DM(nlp._lbx[-1:]))
@@ -186,7 +181,6 @@ class FusedStep:
     def __init__(self, fn: ca.Function, library, nlp, spec: "StepSpec") -> None:
         import time
 
-        from sphere_track.planners.mpc import _turns
         from sphere_track.planners.solvers import CompiledSqpStatus
 
         self._clock, self._turns = time.perf_counter, _turns

@@ -291,18 +291,8 @@ class TrackingNLP:
         self._lam_g0[:] = 0.0
 
     def input_box(self, du_hat: np.ndarray, xi: float) -> tuple[np.ndarray, np.ndarray]:
-        """16d: the effective input u − Δu(u) stays in [u_min, u_max].
-
-        With Δu(u) = Δû + [ξ v, 0] that is a box on u: v ∈ [(v_min + Δv̂), (v_max + Δv̂)]/(1 − ξ),
-        q_r ∈ [q_min + Δq̂_r, q_max + Δq̂_r] (ξ = 0 gives the paper's 16d)."""
-        lo, hi = self.s.u_min + du_hat, self.s.u_max + du_hat
-        if xi:  # (a scale of 1 changes nothing: skipped for the planners without ξ)
-            scale = np.array([1.0 / (1.0 - xi), 1.0])
-            lo, hi = lo * scale, hi * scale
-        if self._command_box is not None:  # within the physical limits too; never an empty box
-            lo = np.minimum(np.maximum(lo, self._command_box[0]), self._command_box[1])
-            hi = np.maximum(np.minimum(hi, self._command_box[1]), lo)
-        return lo, hi
+        """16d's box on u for this Δû and ξ (:func:`input_box`)."""
+        return input_box(self.s.u_min, self.s.u_max, du_hat, xi, self._command_box)
 
     def solve(
         self,
@@ -406,6 +396,26 @@ class TrackingNLP:
             self._nlp()
             self._predict = self._graph["predict"]
         return np.asarray(self._predict(x, u, du_hat, xi)).reshape(-1)
+
+
+def input_box(u_min, u_max, du_hat, xi, command_box=None):
+    """16d: the effective input u − Δu(u) stays in [u_min, u_max].
+
+    With Δu(u) = Δû + [ξ v, 0] that is a box on u: v ∈ [(v_min + Δv̂), (v_max + Δv̂)]/(1 − ξ),
+    q_r ∈ [q_min + Δq̂_r, q_max + Δq̂_r] (ξ = 0 gives the paper's 16d); with ``command_box``
+    (lo, hi) within the physical limits too, never an empty box. Numbers or CasADi symbols (the
+    fused step, planners/horizon_step.py: there ξ is an input, so the scale is always applied; a
+    scale of exactly 1.0 changes no bit)."""
+    symbolic = any(isinstance(v, (ca.SX, ca.MX)) for v in (u_min, du_hat, xi))
+    lo, hi = u_min + du_hat, u_max + du_hat
+    if symbolic or xi:  # (numbers: skipped for the planners without ξ)
+        scale = ca.vertcat(1.0 / (1.0 - xi), 1.0) if symbolic else np.array([1.0 / (1.0 - xi), 1.0])
+        lo, hi = lo * scale, hi * scale
+    if command_box is not None:
+        fmin, fmax = (ca.fmin, ca.fmax) if symbolic else (np.minimum, np.maximum)
+        lo = fmin(fmax(lo, command_box[0]), command_box[1])
+        hi = fmax(fmin(hi, command_box[1]), lo)
+    return lo, hi
 
 
 def _flat(v) -> np.ndarray:
