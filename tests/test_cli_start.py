@@ -137,14 +137,21 @@ def test_the_recorded_versions_are_the_installed_distributions():
     assert task._scipy_version() == metadata.version("scipy")
 
 
-def test_the_progress_bar_reports_sim_time_when_shown_and_is_absent_otherwise(capsys):
+def test_the_progress_bar_reports_sim_time_when_shown_and_is_absent_otherwise(monkeypatch):
+    from rich.progress import Progress
+
     from sphere_track.cli import task
 
     with task._progress_bar(False, "vanmpc flat sine dv02", 2.0) as progress:
         assert progress is None  # the loop then calls nothing per step
+    shown = []
+    update = Progress.update
+    monkeypatch.setattr(Progress, "update", lambda self, tid, **kw: (shown.append(kw["completed"]),
+                                                                     update(self, tid, **kw)))
     with task._progress_bar(True, "vanmpc flat sine dv02", 2.0) as progress:
-        for t in (0.5, 1.0, 5.0):  # past t_end is shown as t_end
+        for t in (0.5, 1.0, 5.0):
             progress(t)
+    assert shown == [0.5, 1.0, 2.0]  # simulated seconds, past t_end shown as t_end
 
 
 @pytest.mark.parametrize("preset, expected", [(None, "1"), ("3", "3")])
@@ -156,6 +163,6 @@ def test_the_cli_runs_one_blas_thread_unless_told_otherwise(preset, expected):
     env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
     if preset is not None:
         env["OPENBLAS_NUM_THREADS"] = preset
-    code = "import os, sys; import sphere_track.cli.main; print(os.environ['OPENBLAS_NUM_THREADS'], 'numpy' in sys.modules)"
+    code = "import os; import sphere_track.cli.main; print(os.environ['OPENBLAS_NUM_THREADS'])"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60, check=True)
-    assert out.stdout.split()[0] == expected
+    assert out.stdout.strip() == expected
