@@ -187,7 +187,8 @@ class FusedStep:
         law = spec.law
         self._fn, self._nlp, self._law = fn, nlp, law
         self._accepts = nlp.s.solver.accepts
-        self._status = CompiledSqpStatus(str(library))
+        # one library, one exported status array: the NLP's reader when it has one of this library
+        self._status = nlp._status if nlp._status is not None else CompiledSqpStatus(str(library))
         N = nlp.horizon
         nX, nU = 3 * (N + 1), 2 * N
         self._N, self._nX, self._nU = N, nX, nU
