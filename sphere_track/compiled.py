@@ -23,9 +23,10 @@ When a library is not in the cache yet, ``$SPHERE_TRACK_COMPILE`` says what happ
   before it starts its workers);
 * ``off``: never compile; evaluate through the interpreter.
 
-The same cache and policy build one Python extension of our own (``load_extension``): the
-plant's right-hand side as a C callable for SciPy's DOPRI5 (``plant/rhs_shim.py``), compiled
-once per Python ABI against Python's headers.
+The same cache and policy build Python extensions of our own (``load_extension``, ``Extension``),
+compiled once per Python ABI against Python's headers: the plant's right-hand side as a C
+callable for SciPy's DOPRI5 (``plant/rhs_shim.py``) and the planner's fused warm step called from
+C (``planners/step_call.py``).
 
 One library serves every holder in a process (a planner, a plant, ...) through its own memory
 slot, up to ``SLOTS`` at once; holders beyond that get the interpreter. Evaluations of one
@@ -51,12 +52,13 @@ import warnings
 import weakref
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from sphere_track.cache import cache_dir, file_lock, key_of
 
 if TYPE_CHECKING:
     import casadi as ca
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -318,6 +320,80 @@ def load(
     except (OSError, RuntimeError) as exc:  # unwritable cache, a library CasADi cannot load
         _warn_once(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", f"compiling {name}")
     return None
+
+class Entry(NamedTuple):
+    """A compiled CasADi function called by its address from our own C (``entry``): the address,
+    its argument and result slot counts, its work arrays and its memory slot."""
+
+    address: int
+    sz_arg: int
+    sz_res: int
+    iw: np.ndarray
+    w: np.ndarray
+    mem: int
+
+
+def entry(library: Path, name: str, owner: object) -> Entry | None:
+    """The function ``name`` of the compiled ``library``, to be called by its address, or None
+    when its work sizes cannot be read or no memory slot is free. The library stays loaded and the
+    work arrays alive as long as ``owner`` (the Python object holding the C caller), and the slot
+    goes back to the library then."""
+    import ctypes
+
+    import numpy as np
+
+    lib = ctypes.CDLL(str(library))
+    work = getattr(lib, f"{name}_work")
+    work.restype = ctypes.c_int
+    sizes = [ctypes.c_longlong(0) for _ in range(4)]
+    if work(*(ctypes.byref(s) for s in sizes)):
+        return None
+    sz_arg, sz_res, sz_iw, sz_w = (max(int(s.value), 1) for s in sizes)
+    checkout, release = getattr(lib, f"{name}_checkout", None), getattr(lib, f"{name}_release", None)
+    if checkout is not None:
+        checkout.restype = ctypes.c_int
+    mem = int(checkout()) if checkout is not None else 0
+    if mem < 0:  # every slot of this library is held in this process
+        return None
+    e = Entry(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value, sz_arg, sz_res,
+              np.zeros(sz_iw, dtype=np.int64), np.zeros(sz_w), mem)
+    weakref.finalize(owner, _give_back, release, mem, (lib, e))
+    return e
+
+
+def _give_back(release, mem: int, _keep: tuple) -> None:
+    if release is not None:
+        release(mem)
+
+
+class Extension:
+    """One Python extension of our own C (``load_extension``), asked for per process: ``module()``
+    gives it, or None. A miss is asked again by the next caller (a pool worker or a long process
+    picks the module up once its background build has landed: the ask is a key hash and a file
+    test, and a build in progress or one that failed is not started again); only a loaded module,
+    or a Python without its headers (nothing the user must fix: the caller stays in Python,
+    quietly), is final. Keyed by the Python ABI and the headers' path."""
+
+    def __init__(self, name: str, sources: Iterable[str], generate: Callable[[], str], instead: str) -> None:
+        self.name, self.sources, self.generate, self.instead = name, list(sources), generate, instead
+        self._module = None
+        self._final = False
+
+    def module(self):
+        if self._final:
+            return self._module
+        import sysconfig
+
+        include = sysconfig.get_paths().get("include")
+        if not include or not (Path(include) / "Python.h").is_file():
+            self._final = True
+            return None
+        key = {"python": sysconfig.get_python_version(), "soabi": sysconfig.get_config_var("SOABI"), "include": include}
+        self._module = load_extension(self.name, key, self.sources, self.generate, flags=(f"-I{include}",),
+                                      instead=self.instead)
+        self._final = self._module is not None
+        return self._module
+
 
 def load_extension(
     name: str,

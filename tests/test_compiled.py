@@ -216,6 +216,32 @@ def test_a_fused_step_whose_solve_fails_goes_on_as_the_python_path_does(compiled
         np.testing.assert_array_equal(rec_c.array(series), rec_i.array(series), err_msg=series)
 
 
+@pytest.mark.timeout(600)  # the planners' libraries (may compile on a cold cache)
+@pytest.mark.parametrize("planner", ["vanmpc", "mpc"])
+def test_the_fused_steps_c_call_and_its_python_glue_give_the_same_run(compiled_cache, monkeypatch, planner):
+    """The fused step is called from C (planners/step_call.py) where the extension builds, and
+    through CasADi's buffer with the copies in Python where it does not: the same run, bit for
+    bit, and the same solver stats at every step."""
+    from sphere_track.planners import step_call
+
+    out = {}
+    for glue in ("C", "python"):
+        if glue == "python":
+            monkeypatch.setattr(step_call, "module", lambda: None)  # no Python headers, say
+        c = build(config(f"planner={planner}", "trajectory.t_end=12"))
+        fused = c.planner._rh.nlp.fused
+        assert fused is not None and (fused._c is not None) == (glue == "C"), glue
+        c.planner = RecordingPlanner(c.planner)
+        res = run(c)
+        out[glue] = (res, c.planner.stats)
+    (res_c, st_c), (res_p, st_p) = out["C"], out["python"]
+    assert st_c == st_p and len(st_c) == 120 and all(ok for ok, _, _ in st_c)
+    untimed = lambda m: {k: v for k, v in m.items() if not k.startswith("planner_ms") and k != "wall_time_s"}  # noqa: E731
+    assert untimed(res_c.metrics) == untimed(res_p.metrics)
+    for series in ("command", "pose", "tau", "du_hat", "Gamma"):
+        np.testing.assert_array_equal(res_c.records.array(series), res_p.records.array(series), err_msg=series)
+
+
 # --- 2. no compiler: the interpreted fallback --------------------------------------------------
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import sysconfig
 import types
 
 import numpy as np
@@ -89,8 +90,7 @@ def compiled_now(monkeypatch):
     from sphere_track.plant import rhs_shim
 
     monkeypatch.setenv(compiled.POLICY_ENV, "wait")
-    monkeypatch.setattr(rhs_shim, "_tried", False)
-    monkeypatch.setattr(rhs_shim, "_module", None)
+    monkeypatch.setattr(rhs_shim, "EXTENSION", None)  # asked afresh
     return monkeypatch
 
 
@@ -130,9 +130,8 @@ def test_a_hook_a_foreign_disturbance_or_no_headers_keep_the_python_callback(com
     foreign = _plant("grass")
     foreign.terrain.disturbance = lambda t: (0.0, 0.0)  # a user's own disturbance: not the OU grid
     assert foreign._fast_derivative() is None
-    compiled_now.setattr(rhs_shim, "_tried", False)
-    compiled_now.setattr(rhs_shim, "_module", None)
-    compiled_now.setattr(rhs_shim.sysconfig, "get_paths", lambda: {"include": "/nonexistent"})
+    compiled_now.setattr(rhs_shim, "EXTENSION", None)
+    compiled_now.setattr(sysconfig, "get_paths", lambda: {"include": "/nonexistent"})
     headless = SpherePlant(RobotParams(), method="RK45", compiled=True)
     assert headless._ode._f == headless._derivative
     assert np.all(np.isfinite(_trajectory(headless, 5)))
@@ -148,7 +147,7 @@ def test_a_process_picks_the_c_callable_up_once_its_background_build_lands(compi
     load = compiled.load_extension
     compiled_now.setattr(compiled, "load_extension", lambda *args, **kwargs: None)  # still building
     first = _plant()
-    assert first._ode._f == first._derivative and rhs_shim._module is None
+    assert first._ode._f == first._derivative and rhs_shim.EXTENSION._module is None
     compiled_now.setattr(compiled, "load_extension", load)  # the build has landed
     later = _plant()
     assert type(later._ode._f).__name__ == "Rhs"

@@ -322,7 +322,7 @@ class AdaptivePlanner:
             # 1.–4. as one compiled call (horizon_step.py); the same numbers as the path below
             X, U, stats, fallback, clipped = self._rh.plan_fused(
                 self._fused, k, x_i, self._law.du_hat, 0.0, self.a.clf,
-                u_i=u_i, x_A=self._prev[0], xdot_ref=self._rh.table.xdot_at(k))
+                u_i=u_i, x_A=self._prev[0])
             return self._output(x_i, X, U, stats, fallback, clipped, clf=True)
         clipped = 0
         clf_terms = None
@@ -342,21 +342,13 @@ class AdaptivePlanner:
     def _output(self, x_i, X, U, stats, fallback: bool, clipped: int, clf: bool) -> PlannerOutput:
         if not clf or not self.a.clf:
             stats.clf_slack = 0.0
-        du_hat = self._law.du_hat
         self._prev = (x_i.copy(), X, U)
-        command = U[0].copy()
         if self._phys is not None:  # a fallback plan may predate the current box
-            command = np.minimum(np.maximum(command, self._phys[0]), self._phys[1])  # np.clip's result
-        return PlannerOutput(
-            command=command,
-            prediction=X.copy(),
-            du_hat=du_hat.copy(),
-            Gamma=self._law.Gamma.copy(),
-            zeta_bar=self._law.zeta_bar.copy(),
-            solver=stats,
-            fallback=fallback,
-            clipped=clipped,
-        )
+            command = np.minimum(np.maximum(U[0], self._phys[0]), self._phys[1])  # np.clip's result, fresh
+        else:
+            command = U[0].copy()
+        du_hat, Gamma, zeta_bar = self._law.reported()
+        return PlannerOutput(command, X.copy(), du_hat, Gamma, zeta_bar, stats, fallback, clipped)
 
 
 def pose_error(x: np.ndarray, x_target: np.ndarray) -> np.ndarray:

@@ -183,6 +183,9 @@ class AdaptiveLaw:
         self._buffer.set_res(0, memoryview(self._y))
         self._m = adaptive.m
         self._du_view, self._Gamma_view, self._zeta_view = (self._z[self._st[k]] for k in ("du", "Gamma", "zeta_bar"))
+        du, zeta = self._st["du"], self._st["zeta_bar"]
+        assert self._st["Gamma"].start == du.stop and zeta.start == self._st["Gamma"].stop  # one block
+        self._reported = self._z[du.start : zeta.stop]
         self.reset()
 
     def reset(self) -> None:
@@ -215,6 +218,11 @@ class AdaptiveLaw:
     def commit(self, state: np.ndarray) -> None:
         """Take ``state`` (the law's new state, computed elsewhere: a fused step) as the state."""
         self._z[: self._ns] = state
+
+    def reported(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Δû, Γ, ζ̄) now, as copies (one copy of their block: views of one fresh array)."""
+        r = self._reported.copy()
+        return r[0:2], r[2:4], r[4:6]
 
     def _state(self, name: str) -> np.ndarray:
         return self._z[self._st[name]]

@@ -15,8 +15,9 @@ What a step computes in Python (``AdaptivePlanner.step`` → ``RecedingHorizon.p
 Here those are one CasADi MX function, generated as C with the solver inside it, into the same
 library as the NLP's compiled solver (``TrackingNLP``: one compile gives both, their shared code
 once), keyed by the NLP's, the law's and the bounds' constants. A step then copies five small
-arrays in, makes one call and copies the state out: about 20 µs of Python where the three-level
-path above took about 0.15 ms. The arithmetic is the same, operation for operation (the same
+arrays in, makes one call and copies the state out, where the three-level path above took about
+0.15 ms of Python; the copies themselves are done in C where our small extension builds
+(``step_call.py``), otherwise in Python through CasADi's buffer. The arithmetic is the same, operation for operation (the same
 sums, the same min/max, the heading's multiple of 2π computed by the caller as before), so the
 iterates are the same bits as the Python path's (tests/test_horizon_step.py).
 
@@ -77,7 +78,7 @@ def step_function(nlp, solver: ca.Function, law: StepLaw | None) -> ca.Function:
     the next solve's guess, as ``TrackingNLP._shift_multipliers`` shifts them), ``S_new``,
     ``clf`` (E_e, E_r, ẋ̂_[−1], ẋ_ref: the CLF's parameters, for a failed solve's re-run) and
     ``clipped`` (the law's clip events)."""
-    s, N = nlp.s, nlp.horizon
+    N = nlp.horizon
     nX, nU = 3 * (N + 1), 2 * N
     nw, ng = nlp._w0.size, nlp._lbg.size
     ns = law.layout.n_state if law is not None else 0
@@ -175,13 +176,16 @@ class WarmStep(NamedTuple):
 class FusedStep:
     """A compiled ``step_function`` bound once to preallocated arrays: the law's state (read in
     place: ``S`` is bound to the law's own buffer), the NLP's shifted multipliers (its own
-    arrays), and the step's inputs and outputs, with (N+1, 3) and (N, 2) views of the blocks a
-    step fills, so that each block is one copy."""
+    arrays), and the step's inputs and outputs. A call is one C call (``step_call.py``: the copies
+    in, the compiled function, the status, the law's state committed) where the extension can be
+    built; otherwise the same copies in Python through CasADi's buffer, with (N+1, 3) and (N, 2)
+    views of the blocks a step fills, so that each block is one copy."""
 
     def __init__(self, fn: ca.Function, library, nlp, spec: "StepSpec") -> None:
         import time
 
-        from sphere_track.planners.solvers import CompiledSqpStatus
+        from sphere_track.planners import step_call
+        from sphere_track.planners.solvers import STATUS_SYMBOL, CompiledSqpStatus
 
         self._clock, self._turns = time.perf_counter, _turns
         law = spec.law
@@ -191,7 +195,7 @@ class FusedStep:
         self._status = nlp._status if nlp._status is not None else CompiledSqpStatus(str(library))
         N = nlp.horizon
         nX, nU = 3 * (N + 1), 2 * N
-        self._N, self._nX, self._nU = N, nX, nU
+        self._N, self._nX, self._nU, self._nw = N, nX, nU, nlp._w0.size
         st = STEP
         self._step = np.zeros(st["turns"].stop)
         self._ref = np.zeros(nX + nU)
@@ -205,50 +209,68 @@ class FusedStep:
         self._ns = ns
         self._out = {name: np.zeros(fn.size1_out(i)) for i, name in enumerate(OUT)}
         self._w, self._S_new, self._clf, self._clipped = (self._out[k] for k in ("w", "S_new", "clf", "clipped"))
-        self._buf, self._eval = fn.buffer()  # the buffer must outlive every call: an attribute
         self._par = spec.par(nlp)
-        bound = {"step": self._step, "ref": self._ref, "w_prev": self._w_prev,
-                 "lam_x0": nlp._lam_x0, "lam_g0": nlp._lam_g0, "par": self._par,
+        bound = {"S": law.state_buffer() if ns else np.zeros(0), "step": self._step, "ref": self._ref,
+                 "w_prev": self._w_prev, "lam_x0": nlp._lam_x0, "lam_g0": nlp._lam_g0, "par": self._par,
                  "x_lo": nlp._lbx[:nX], "x_hi": nlp._ubx[:nX]}  # 16c's bounds: the NLP's own arrays
-        if ns:
-            bound["S"] = law.state_buffer()
+        self._c = step_call.warm_call(
+            fn, library, "horizon_step", STATUS_SYMBOL, tuple(bound[name] for name in IN),
+            tuple(self._out[name] for name in OUT), (N, ns, nlp._w0.size, nlp._lbg.size),
+            tuple(st[f].start for f in ("x_i", "u_i", "x_A", "xdot_ref", "turns")), self)
+        self._decode = self._status.decode
+        if self._c is not None:
+            return
+        self._buf, self._eval = fn.buffer()  # the buffer must outlive every call: an attribute
         for name, arr in bound.items():
-            self._buf.set_arg(IN.index(name), memoryview(arr))
+            if arr.size:
+                self._buf.set_arg(IN.index(name), memoryview(arr))
         for i, name in enumerate(OUT):
             if self._out[name].size:
                 self._buf.set_res(i, memoryview(self._out[name]))
 
-    def __call__(self, rh, k: int, x_i: np.ndarray, u_i: np.ndarray | None = None, x_A: np.ndarray | None = None,
-                 xdot_ref: np.ndarray | None = None) -> WarmStep:
+    def __call__(self, rh, k: int, x_i: np.ndarray, u_i: np.ndarray | None = None,
+                 x_A: np.ndarray | None = None) -> WarmStep:
         """One warm step of ``rh`` (a RecedingHorizon whose last solve succeeded) at step ``k``
-        from pose ``x_i``; for a planner with a law also u_i, x_A (the pose of the last step) and
-        ẋ_ref(k). The law's state moves on whatever the solve gives; the multipliers and the
-        plan are the caller's to adopt (``RecedingHorizon.plan_fused``)."""
-        x_ref, u_ref = rh.table.window(k)
-        turns = self._turns(float(x_i[2]), float(x_ref[0, 2]))
-        if self._ns:  # the whole step input in one copy (STEP_FIELDS' order)
-            self._step[:] = np.concatenate((x_i, u_i, x_A, xdot_ref, (turns,)))
+        from pose ``x_i``; for a planner with a law also u_i and x_A (the pose of the last step).
+        The law's state moves on whatever the solve gives; the multipliers and the plan are the
+        caller's to adopt (``RecedingHorizon.plan_fused``)."""
+        table = rh.table
+        table._ensure(k + self._N + 1)  # the window and ẋ_ref(k) are in the table
+        if self._c is not None:
+            w = np.empty(self._nw)
+            code, iterations, qp_failures, solve_ms, finite = self._c(
+                k, x_i, u_i, x_A, table.x_ref, table.u_ref, table.xdot_ref, rh.X_plan, rh.U_plan, w)
+            converged, status = self._decode(code, qp_failures)
         else:
-            self._x_i[:] = x_i
-            self._step[self._t] = turns
-        self._ref_X[:] = x_ref
-        self._ref_U[:] = u_ref
-        self._prev_X[:] = rh.X_plan
-        self._prev_U[:] = rh.U_plan
-        t0 = self._clock()
-        self._eval()
-        solve_ms = 1e3 * (self._clock() - t0)
-        converged, iterations, status = self._status()
-        w = self._w.copy()
-        ok = self._accepts(converged, status) and math.isfinite(w @ w)  # NaN/inf anywhere: non-finite
-        if self._ns:
-            self._law.commit(self._S_new)
+            x_ref, u_ref = table.window(k)
+            turns = self._turns(float(x_i[2]), float(x_ref[0, 2]))
+            if self._ns:  # the whole step input in one copy (STEP_FIELDS' order)
+                self._step[:] = np.concatenate((x_i, u_i, x_A, table.xdot_ref[k], (turns,)))
+            else:
+                self._x_i[:] = x_i
+                self._step[self._t] = turns
+            self._ref_X[:] = x_ref
+            self._ref_U[:] = u_ref
+            self._prev_X[:] = rh.X_plan
+            self._prev_U[:] = rh.U_plan
+            t0 = self._clock()
+            self._eval()
+            solve_ms = 1e3 * (self._clock() - t0)
+            converged, iterations, status = self._status()
+            w = self._w.copy()
+            finite = math.isfinite(w @ w)  # NaN/inf anywhere: non-finite
+            if self._ns:
+                self._law.commit(self._S_new)
+        ok = finite and self._accepts(converged, status)
         nX = self._nX
         return WarmStep(w[:nX].reshape(self._N + 1, 3), w[nX : nX + self._nU].reshape(self._N, 2), ok, iterations,
                         status, solve_ms, float(w[-1]), int(self._clipped[0]) if self._ns else 0, self._clf)
 
     def adopt_multipliers(self) -> None:
         """The last call's multipliers, shifted, as the NLP's guess for its next solve."""
+        if self._c is not None:
+            self._c.adopt()
+            return
         np.copyto(self._nlp._lam_x0, self._out["lam_x"])
         np.copyto(self._nlp._lam_g0, self._out["lam_g"])
 

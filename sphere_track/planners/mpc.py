@@ -496,8 +496,7 @@ class RecedingHorizon:
         if r.ok:
             fused.adopt_multipliers()
             self.X_plan, self.U_plan, self.age = r.X, r.U, 0
-            stats = SolverStats(status=r.status, success=True, iterations=r.iterations, solve_ms=r.solve_ms,
-                                clf_slack=r.slack if self.nlp._has_clf else 0.0)
+            stats = SolverStats(r.status, True, r.iterations, r.solve_ms, r.slack if self.nlp._has_clf else 0.0)
             return r.X, r.U, stats, False, r.clipped
         c = r.clf
         clf_terms = None if clf_enabled is None else ClfTerms(c[0:3].copy(), c[3:6].copy(), c[6:9].copy(),

@@ -165,6 +165,12 @@ class CompiledSqpStatus:
 
     def __call__(self) -> tuple[bool, int, str]:
         code, iterations, qp_failures = self._cells.tolist()
-        # the exit's name as the interpreted solver gives it (a QP that failed leaves no step, so
-        # its loop ends on the vanishing step as the interpreted one does); never a success then
-        return code == 1 and not qp_failures, iterations, SQP_STATUS.get(code, "unknown")
+        converged, status = self.decode(code, qp_failures)
+        return converged, iterations, status
+
+    @staticmethod
+    def decode(code: int, qp_failures: int) -> tuple[bool, str]:
+        """(success, status name) of the cells' exit code and failed-QP count: the exit's name as
+        the interpreted solver gives it (a QP that failed leaves no step, so its loop ends on the
+        vanishing step as the interpreted one does); never a success then."""
+        return code == 1 and not qp_failures, SQP_STATUS.get(code, "unknown")

@@ -19,9 +19,6 @@ keeps ``_derivative`` (one warning says why when it cannot be built).
 
 from __future__ import annotations
 
-import ctypes
-import sysconfig
-import weakref
 from pathlib import Path
 
 import numpy as np
@@ -216,30 +213,19 @@ PyMODINIT_FUNC PyInit_sphere_track_rhs_shim(void) {
 }
 """
 
-_module = None
-_tried = False  # True once the answer is final: the module loaded, or no Python headers here
+EXTENSION = None  # compiled.Extension, made on first use (importing compiled costs nothing before)
 
 
 def module():
-    """The compiled extension (from the cache, or built per ``$SPHERE_TRACK_COMPILE``), or None.
-    A miss is asked again by the next plant: a pool worker or a long process picks the module up
-    once its background build has landed (the ask is a key hash and a file test; a build in
-    progress or one that failed is not started again, ``compiled.load_extension``)."""
-    global _module, _tried
-    if _tried:
-        return _module
-    include = sysconfig.get_paths().get("include")
-    if not include or not (Path(include) / "Python.h").is_file():
-        _tried = True  # no headers: stay with the Python callback, quietly (nothing the user must fix)
-        return None
-    from sphere_track import compiled
+    """The compiled extension (from the cache, or built per ``$SPHERE_TRACK_COMPILE``), or None
+    (``compiled.Extension``: a miss is asked again by the next plant)."""
+    global EXTENSION
+    if EXTENSION is None:
+        from sphere_track import compiled
 
-    key = {"python": sysconfig.get_python_version(), "soabi": sysconfig.get_config_var("SOABI"), "include": include}
-    _module = compiled.load_extension(NAME, key, [__name__], lambda: SOURCE, flags=(f"-I{include}",),
-                                      instead="calling the plant's right-hand side through Python instead "
-                                              "(slower, same numbers)")
-    _tried = _module is not None
-    return _module
+        EXTENSION = compiled.Extension(NAME, [__name__], lambda: SOURCE,
+                                       "calling the plant's right-hand side through Python instead (slower, same numbers)")
+    return EXTENSION.module()
 
 
 def callable_rhs(library: Path, name: str, z: np.ndarray, n_state: int, out: np.ndarray, owner: object,
@@ -253,26 +239,10 @@ def callable_rhs(library: Path, name: str, z: np.ndarray, n_state: int, out: np.
     mod = module()
     if mod is None:
         return None
-    lib = ctypes.CDLL(str(library))
-    work = getattr(lib, f"{name}_work")
-    work.restype = ctypes.c_int
-    sizes = [ctypes.c_longlong(0) for _ in range(4)]
-    if work(*(ctypes.byref(s) for s in sizes)):
+    from sphere_track import compiled
+
+    e = compiled.entry(library, name, owner)
+    if e is None:
         return None
-    sz_arg, sz_res, sz_iw, sz_w = (max(int(s.value), 1) for s in sizes)
-    checkout, release = getattr(lib, f"{name}_checkout", None), getattr(lib, f"{name}_release", None)
-    if checkout is not None:
-        checkout.restype = ctypes.c_int
-    mem = int(checkout()) if checkout is not None else 0
-    iw, w = np.zeros(sz_iw, dtype=np.int64), np.zeros(sz_w)
-    rhs = mod.Rhs(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value, z, n_state, out, iw, w,
-                  sz_arg, sz_res, mem, noise, noise_at)
-    # the callable holds the buffers; the library and the work arrays go with the owner, and the
-    # memory slot back to the library then
-    weakref.finalize(owner, _let_go, release, mem, (lib, iw, w, rhs))
-    return rhs
-
-
-def _let_go(release, mem: int, _keep: tuple) -> None:
-    if release is not None:
-        release(mem)
+    # the library, the work arrays and the memory slot go with the owner (the plant)
+    return mod.Rhs(e.address, z, n_state, out, e.iw, e.w, e.sz_arg, e.sz_res, e.mem, noise, noise_at)
