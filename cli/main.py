@@ -20,6 +20,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import typer  # noqa: E402
 
+from sphere_track.cli import unset_options  # noqa: E402
 from sphere_track.cli.lazy import LazyConsole, lazy_group  # noqa: E402
 from sphere_track.compose import (
     PRIMARY_CONFIG,
@@ -214,7 +215,8 @@ def _sweep_of(cfg) -> dict:
 def run(
     ctx: typer.Context,
     multirun: bool = typer.Option(False, "-m", "--multirun", help="Hydra multirun sweep."),
-    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Parallel local processes (joblib launcher); N > 1 implies -m."),
+    # None, not 1: an option not given costs no coercion (cli/unset_options.py); None means 1
+    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1, help="Parallel local processes (joblib launcher); N > 1 implies -m."),
     resume: bool = typer.Option(False, "--resume", help="Sweep: skip jobs whose run dir already holds a complete run."),
     show_help: bool = typer.Option(False, "-h", "--help", help="Groups, keys and examples."),
     live: bool = typer.Option(False, "--live", help="Serve the run to Foxglove live (live=true)."),
@@ -224,6 +226,7 @@ def run(
         raise typer.Exit(0)
     plan = None
     try:
+        jobs = jobs or 1
         overrides, hydra_args = split_hydra_flags(list(ctx.args))
         overrides += ["live=true"] if live else []
         multirun = multirun or jobs > 1
@@ -381,6 +384,7 @@ LAZY_COMMANDS = {
     "cache": "sphere_track.cli.cache_cmd",
 }
 app.info.cls = lazy_group(app, LAZY_COMMANDS)
+unset_options.install()  # options not given build no pydantic adapters (cli/unset_options.py)
 
 
 def main(argv: Optional[list[str]] = None) -> None:

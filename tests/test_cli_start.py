@@ -60,13 +60,36 @@ def _config_imports(*heavy: str) -> tuple[str, list[str]]:
 
 def test_config_imports_no_other_command_nor_rich():
     heavy = ("rich", "sphere_track.cli.report_cmd", "sphere_track.cli.bench_cmd", "sphere_track.cli.robot_cmd",
-             "scipy", "casadi", "pandas", "hydra")
+             "scipy", "casadi", "pandas", "hydra", "pydantic")  # pydantic: Typer's options (cli/unset_options.py)
     out, cold = _config_imports(*heavy)  # a cold cache: Hydra composes, the schema check may use the model
     assert "horizon:" in out
     assert "rich" not in cold and "cli" not in cold, cold
     out_warm, warm = _config_imports(*heavy)  # warm: the composed config and its passed check
     assert out_warm == out
     assert warm == "[]", warm
+
+
+def test_options_not_given_build_no_coercion_and_given_ones_keep_typers():
+    """cli/unset_options.py: the options a `run` command line does not give (Typer's --help and
+    completion flags, -j/--jobs) build no pydantic adapter, and a given --jobs is still checked
+    by Typer as before (exit 2 below 1, the value reaching the command)."""
+    from typer.testing import CliRunner
+
+    from sphere_track.cli import main
+
+    cmd = typer.main.get_command(main.app)
+    with cmd.make_context("sphere-track", ["run", "planner=mpc"]) as ctx:
+        run = cmd.get_command(ctx, "run")
+        with run.make_context("run", ["planner=mpc"], parent=ctx) as sub:
+            assert sub.params["jobs"] is None and sub.args == ["planner=mpc"]
+            unset = [p for p in [*cmd.get_params(ctx), *run.get_params(sub)] if hasattr(p, "_runtime_param")]
+            assert {p.name for p in unset} >= {"install_completion", "show_completion", "help", "jobs", "multirun"}
+            assert all(p._runtime_param is None for p in unset)
+        with run.make_context("run", ["-j", "3", "planner=mpc"], parent=ctx) as sub:
+            assert sub.params["jobs"] == 3
+    res = CliRunner().invoke(main.app, ["run", "--jobs", "0", "planner=mpc"])
+    said = "".join(c for c in res.output if c.isalnum() or c in "-'")  # rich's box and line folds out
+    assert res.exit_code == 2 and "Invalidvaluefor'--jobs''-j'Inputshouldbegreaterthanorequalto1" in said
 
 
 def test_config_prints_long_values_on_one_line(cli):
