@@ -90,13 +90,15 @@ def _same_config(ours, hydras, cache: bool = True) -> None:
 
 
 def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypatch):
-    """For every job of the paper's three sweeps: the config a pool job gets (``sweep_config``:
-    composed once, then read from the on-disk cache with another sweep dir applied) equals
-    Hydra's own ``load_sweep_config``, ``hydra`` node and resolver cache included; so do the
-    masters (``master_config``), whose ``${now:...}`` values are those of the second compose, not
-    the stored ones.  On the second pass nothing is composed.  This pins the Hydra internals the
-    cache mirrors (what ``load_sweep_config`` does, the resolver cache a compose leaves): a Hydra
-    that changes them fails here."""
+    """The config a pool job gets (``sweep_config``: composed once, then read from the on-disk
+    cache with another sweep dir applied) equals Hydra's own ``load_sweep_config``, ``hydra`` node
+    and resolver cache included, for every job of the varied set and the first and the last job
+    of Table I and of Table II (their other jobs differ from those only in the swept terrain and
+    uncertainty values, and each job costs three composes of ~0.3 s of CPU); so do the masters
+    (``master_config``), whose ``${now:...}`` values are those of the second compose, not the
+    stored ones.  On the second pass nothing is composed and each job gets its sweep dir.  This
+    pins the Hydra internals the cache mirrors (what ``load_sweep_config`` does, the resolver
+    cache a compose leaves): a Hydra that changes them fails here."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -127,20 +129,24 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
         parsed = OverridesParser.create(config_loader=h.config_loader).parse_overrides(swept + task)
         return [j for batch in BasicSweeper.split_arguments(parsed, None) for j in batch]
 
+    def picked(name: str, master) -> list[list[str]]:  # composed, cached and compared with Hydra's
+        every = jobs(master)
+        return every if name == "varied" else [every[0], every[-1]]
+
     try:
         sweeps = ("table1", "table2", "varied")
         first = {n: PJ.master_config(h, (), "config", lines(n, tmp_path / "first")) for n in sweeps}
         for n in sweeps:                                        # misses: composed without the dir, dir applied
             _same_config(first[n], hydras_master(n, tmp_path / "first"))
         assert OmegaConf.get_cache(first["varied"])["now"]  # Hydra's compose resolves some ${now:}
-        for job in jobs(first["varied"]):
+        for job in picked("varied", first["varied"]):
             _same_config(PJ.sweep_config(h, first["varied"], (), job),
                          h.config_loader.load_sweep_config(first["varied"], job))
         for n in sweeps[:2]:
-            for job in jobs(first[n]):
+            for job in picked(n, first[n]):
                 PJ.sweep_config(h, first[n], (), job)
-        n_jobs = sum(len(jobs(m)) for m in first.values())
-        assert n_jobs == 31 and len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + n_jobs
+        assert sum(len(jobs(m)) for m in first.values()) == 31  # 15 + 12 + 4 jobs, 8 of them picked
+        assert len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + 8
         assert len(PJ._YAML) >= 10  # the misses parsed each YAML file once (yaml_memo): Hydra still reads them so
         spec = PJ.prepare_sweep("table2", lines("table2", tmp_path / "first")[:3], tmp_path / "first" / "table2")
         _same_config(spec.master, first["table2"])
@@ -148,7 +154,7 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
 
         clock[0] = "second-"                                    # another paper, later, another dir
         hydra_masters = {n: hydras_master(n, tmp_path / "second") for n in sweeps}
-        reference = {n: [h.config_loader.load_sweep_config(hydra_masters[n], j) for j in jobs(hydra_masters[n])]
+        reference = {n: [h.config_loader.load_sweep_config(hydra_masters[n], j) for j in picked(n, hydra_masters[n])]
                      for n in sweeps}
 
         def no_compose(*a, **k):
@@ -159,7 +165,7 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
             master = PJ.master_config(h, (), "config", lines(n, tmp_path / "second"))
             _same_config(master, hydra_masters[n])
             assert all(v.startswith("second-") for v in OmegaConf.get_cache(master)["now"].values())
-            for job, ref in zip(jobs(master), reference[n]):
+            for job, ref in zip(picked(n, master), reference[n], strict=True):
                 ours = PJ.sweep_config(h, master, (), job)
                 _same_config(ours, ref)
                 assert ours.hydra.sweep.dir == str(tmp_path / "second" / n)
