@@ -21,6 +21,12 @@ Why a pool of our own rather than Hydra's joblib launcher, or joblib's reusable 
 
 Workers are started with the ``spawn`` method: no state of the parent (threads, open files, a
 half-built Rich display) is copied into them, and the behaviour is the same on Linux and macOS.
+A pool given ``preload`` modules uses ``forkserver`` instead where the platform has it: one
+spawned server process imports those modules (CasADi, SciPy, Hydra, matplotlib: ~2 s of CPU)
+once, and each worker is forked from it, with the imports done and none of the parent's state,
+instead of paying the interpreter's start and the imports itself.  A worker gets the parent's
+environment as it is when the worker starts, as a spawned one does (a forked one would
+otherwise have the server's).
 A task is a module-level function and its arguments (pickled by reference and by value).
 """
 
@@ -75,9 +81,12 @@ def _exit_at_once() -> None:
 
 def _worker_main(conn: Connection, env: dict[str, str], log_path: str | None,
                  init: Callable[[], None] | None) -> None:
-    """A worker's life: set up once, then run tasks until told to stop (None) or the parent goes."""
+    """A worker's life: set up once, then run tasks until told to stop (None) or the parent goes.
+    ``env`` is the whole environment the worker runs with (the parent's and the pool's own)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what a Ctrl-C means
-    os.environ.update(env)
+    if os.environ != env:  # a forked worker has its server's environment, not the parent's now
+        os.environ.clear()
+        os.environ.update(env)
     if log_path:
         # Solvers print to the C-level stdout (IPOPT's banner): both fds go to the pool's log so
         # nothing interleaves with the parent's progress line.
@@ -115,6 +124,19 @@ def _worker_main(conn: Connection, env: dict[str, str], log_path: str | None,
             conn.send((tid, ERROR, f"result not sent: {_first_line(exc)}", reply[3]))
 
 
+def _stop_fork_server() -> None:
+    """Stop this process's fork server once its workers are gone, and wait for it: its imports
+    (~200 MB) are not kept for the rest of the process, and the CPU its workers used is counted
+    in this process's children (they are the server's children, which it waited for), as a
+    spawned worker's is.  A later pool starts a new one.  (multiprocessing's own stop, which its
+    tests use; left alone where it has none.)"""
+    from multiprocessing import forkserver
+
+    stop = getattr(getattr(forkserver, "_forkserver", None), "_stop", None)
+    if stop is not None:
+        stop()
+
+
 class _Worker:
     def __init__(self, ctx, env: dict[str, str], log_path: str | None, init) -> None:
         self.conn, child = ctx.Pipe()
@@ -126,26 +148,45 @@ class _Worker:
 
 
 class WorkerPool:
-    """``jobs`` spawned worker processes, kept for the pool's life (use as a context manager).
+    """``jobs`` worker processes, kept for the pool's life (use as a context manager).
 
     ``env`` is set in each worker before ``init`` runs (e.g. imports that warm it up); their
-    stdout and stderr go to ``log_path`` when given."""
+    stdout and stderr go to ``log_path`` when given.  ``preload``: modules to import once in a
+    fork server that the workers are forked from (the module docstring); the server is this
+    process's, started with the first pool that asks for it, and later pools reuse it with the
+    modules it imported then."""
 
     def __init__(self, jobs: int, env: dict[str, str] | None = None, log_path: Path | None = None,
-                 init: Callable[[], None] | None = None) -> None:
-        self._ctx = mp.get_context("spawn")
+                 init: Callable[[], None] | None = None, preload: Sequence[str] = ()) -> None:
         self._env = dict(env or {})
         self._log = str(log_path) if log_path else None
         self._init = init
-        self.workers = [self._start() for _ in range(max(1, jobs))]
+        self._jobs = max(1, jobs)
+        self.workers: list[_Worker] = []
         self.interrupted = False
+        if preload and "forkserver" in mp.get_all_start_methods():
+            from multiprocessing import forkserver
+
+            self._ctx = mp.get_context("forkserver")
+            self._ctx.set_forkserver_preload(list(preload))
+            # The server starts now and imports while this process goes on (a `paper`'s checks
+            # and composes); a worker's start waits for the server's imports, so the workers
+            # start when the first tasks are handed out.
+            forkserver.ensure_running()
+        else:
+            self._ctx = mp.get_context("spawn")
+            self._start_workers()  # their interpreters and imports overlap what this process does next
+
+    def _start_workers(self) -> None:
+        if not self.workers:
+            self.workers = [self._start() for _ in range(self._jobs)]
 
     def _start(self) -> _Worker:
-        return _Worker(self._ctx, self._env, self._log, self._init)
+        return _Worker(self._ctx, {**os.environ, **self._env}, self._log, self._init)
 
     @property
     def size(self) -> int:
-        return len(self.workers)
+        return len(self.workers) or self._jobs
 
     def run(self, tasks: Sequence[tuple[Callable, tuple]],
             on_done: Callable[[int, Outcome], None] | None = None) -> list[Outcome]:
@@ -154,6 +195,8 @@ class WorkerPool:
         A Ctrl-C (KeyboardInterrupt in this process) stops the hand-out: busy workers get one
         SIGTERM each and are waited for, the rest is CANCELLED and ``interrupted`` is set; a second
         Ctrl-C kills the busy workers (their tasks LOST) and returns at once."""
+        if tasks:
+            self._start_workers()
         out: list[Outcome | None] = [None] * len(tasks)
         queue = list(range(len(tasks)))
         queue.reverse()  # pop() from the end = the first task first
@@ -270,6 +313,8 @@ class WorkerPool:
                 w.proc.join(timeout=5)
             w.conn.close()
         self.workers = []
+        if self._ctx.get_start_method() == "forkserver":
+            _stop_fork_server()
 
     def __enter__(self) -> "WorkerPool":
         return self

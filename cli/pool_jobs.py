@@ -382,6 +382,11 @@ def worker_init() -> None:
     warm_up()
 
 
+# What the pool's fork server imports once for all workers (cli/pool.py): this module's
+# warm_up, as a module to import (cli/pool_preload.py).
+PRELOAD = ("sphere_track.cli.pool_preload",)
+
+
 def warm_up() -> None:
     """The imports a worker's tasks need: the run's stack and the report's."""
     import hydra.core.utils  # noqa: F401

@@ -131,9 +131,9 @@ def report(
     try:
         if jobs > 1:
             from sphere_track.cli.pool import WorkerPool
-            from sphere_track.cli.pool_jobs import worker_init
+            from sphere_track.cli.pool_jobs import PRELOAD, worker_init
 
-            pool = WorkerPool(jobs, init=worker_init)
+            pool = WorkerPool(jobs, init=worker_init, preload=PRELOAD)
         rep = build(directory, dest, style, pool.starmap if pool is not None else None)
     except NoRuns as exc:
         _bad(str(exc))
@@ -265,16 +265,17 @@ def paper(
     made_dest = not dest.exists()
     if launcher == "pool":
         from sphere_track.cli.pool import WorkerPool
-        from sphere_track.cli.pool_jobs import worker_init
+        from sphere_track.cli.pool_jobs import PRELOAD, worker_init
         from sphere_track.cli.task import RESUME_ENV
 
         # SIGTERM (a batch system's stop) means what Ctrl-C does: the runs in flight stop, exit 130
         signal.signal(signal.SIGTERM, signal.default_int_handler)
-        # The workers start first: their interpreter and imports (~1.6 s of CPU each) then overlap
-        # this process's checks and multirun composes instead of following them.
+        # The pool starts first: its fork server's imports (~2 s of CPU, once for all workers:
+        # cli/pool.py) then overlap this process's checks and multirun composes instead of
+        # following them.
         dest.mkdir(parents=True, exist_ok=True)
         env = {"SPHERE_TRACK_NO_PROGRESS": "1", RESUME_ENV: "1" if resume else "0"}
-        pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=worker_init)
+        pool = WorkerPool(jobs, env=env, log_path=dest / "pool.log", init=worker_init, preload=PRELOAD)
     try:
         plans, t_end = _plans(names, extra, seed_override, add_planner, hydra_args)
     except BaseException as exc:  # a bad input (typer.Exit), or Ctrl-C before any run started

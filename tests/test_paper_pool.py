@@ -73,6 +73,33 @@ def test_pool_runs_many_tasks_per_worker_and_isolates_failures():
         assert pool.starmap(_pid, [(1,), (2,)])[1][0] == 2
 
 
+def _env_and_parent(name: str) -> tuple[str | None, int, bool]:
+    import sys
+
+    return os.environ.get(name), os.getppid(), "colorsys" in sys.modules
+
+
+def test_a_preloading_pool_forks_its_workers_from_a_server_with_the_parents_environment(monkeypatch):
+    """``preload``: the workers are forked from one fork server that imported the modules (here
+    the stdlib's colorsys, which nothing else here imports), not spawned by this process; each
+    still gets this process's environment as it is when the worker starts, as a spawned one does
+    (the server's is from before); closing the pool stops the server (and waits for it)."""
+    from multiprocessing import forkserver
+
+    monkeypatch.setenv("ST_POOL_PROBE", "before")
+    pool = P.WorkerPool(2, preload=["colorsys"], env={"ST_POOL_OWN": "1"})
+    try:
+        monkeypatch.setenv("ST_POOL_PROBE", "after")  # the server runs already, with "before"
+        out = pool.run([(_env_and_parent, ("ST_POOL_PROBE",)), (_env_and_parent, ("ST_POOL_OWN",))])
+        assert [o.status for o in out] == [P.OK, P.OK], out
+        (probe, parent, preloaded), (own, _, _) = (o.value for o in out)
+        assert (probe, own, preloaded) == ("after", "1", True)
+        assert parent != os.getpid() and parent == forkserver._forkserver._forkserver_pid
+    finally:
+        pool.close()
+    assert forkserver._forkserver._forkserver_pid is None
+
+
 # --- a job's config: Hydra's own, from the cache too ---------------------------------------
 
 def _same_config(ours, hydras, cache: bool = True) -> None:
