@@ -333,7 +333,8 @@ def _pdffonts(pdf: Path) -> list[str]:
 @pytest.mark.parametrize("style_name", ["paper", "screen"])
 def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monkeypatch, style_name: str) -> None:
     """report.pdf_fonts (each figure's TrueType subset made from a font cut down once, the same
-    subset reused) writes the PDFs matplotlib's own subsetting writes, byte for byte.
+    subset reused, both kept on disk for the next process) writes the PDFs matplotlib's own
+    subsetting writes, byte for byte, also when every subset is read from the disk.
 
     Two of the report's figures, PDF only (the PNG does not embed fonts): Fig. 16's relative
     error (mathtext: a wide accent over Δ, the en-dash) and VAN-MPC's Γ (Greek subscripts), the
@@ -374,18 +375,31 @@ def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monke
         assert len(pdf_fonts._DONE) == made
         return sorted(out.glob("*.pdf")), made
 
+    from matplotlib.backends import _backend_pdf_ps
+
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))  # an empty on-disk cache
     monkeypatch.setattr(pdf_fonts, "_SMALL", {})
     monkeypatch.setattr(pdf_fonts, "_DONE", {})
     ours, made = render_all(tmp_path / "ours")
     assert made >= 3 and any(v is not None for v in pdf_fonts._SMALL.values())  # the cut-down font was used
+    stored = sorted((tmp_path / "cache" / "fonts").glob("subset-*.bin"))
+    assert len(stored) >= made + 1  # each subset and the cut-down font, kept for the next process
+    with monkeypatch.context() as m:  # another process: nothing in memory, no subsetting at all
+        m.setattr(pdf_fonts, "_SMALL", {})
+        m.setattr(pdf_fonts, "_DONE", {})
+
+        def no_subsetting(*a, **k):
+            raise AssertionError("subset again although the disk holds it")
+
+        m.setattr(_backend_pdf_ps, "get_glyphs_subset", no_subsetting)
+        from_disk, _ = render_all(tmp_path / "from_disk")
     with monkeypatch.context() as m:  # matplotlib's own subsetting
         m.setattr(pdf_fonts, "subsets_from_a_smaller_font", contextlib.nullcontext)
         theirs, _ = render_all(tmp_path / "theirs")
-    assert [p.name for p in ours] == [p.name for p in theirs] and len(ours) == 3
-    for a, b in zip(ours, theirs):
-        assert a.read_bytes() == b.read_bytes(), a.name
+    assert [p.name for p in ours] == [p.name for p in from_disk] == [p.name for p in theirs] and len(ours) == 3
+    for a, d, b in zip(ours, from_disk, theirs):
+        assert a.read_bytes() == d.read_bytes() == b.read_bytes(), a.name
         assert _pdffonts(a) == _pdffonts(b)
-    from matplotlib.backends import _backend_pdf_ps
 
     assert not getattr(_backend_pdf_ps.get_glyphs_subset, "_sphere_track", False)  # put back after saving
 

@@ -22,6 +22,13 @@ to what is embedded:
 2. **The same subset once.**  Figures of a kind share their glyphs (the same labels, the same
    digits), so a subset made once in a process is reused: half of a paper report's subsets.
 
+3. **Kept on disk.**  Both (the cut-down font, each figure's subset) are also kept in the
+   on-disk cache (``sphere_track.cache``: ``fonts/``), keyed by the font file (path, size,
+   modification time, face), the glyphs, and the matplotlib and fontTools versions that made
+   them, so a later process (another report, each `paper` worker) reads the bytes it would
+   make instead of making them again: ~0.8 s of CPU a report.  What is read is what was made,
+   byte for byte; a file that cannot be read or written is made afresh.
+
 matplotlib's function is swapped only inside the context, and only in this process.
 """
 
@@ -29,13 +36,56 @@ from __future__ import annotations
 
 import contextlib
 import io
-from collections.abc import Iterator
+import json
+import os
+from collections.abc import Callable, Iterator
+from pathlib import Path
 
 REPERTOIRE = (*range(0x20, 0x7F), *range(0xA0, 0x100), *range(0x391, 0x3CA),
               *range(0x2010, 0x2028), 0x2212)  # code points, mapped to glyphs through each font's cmap
 
 _SMALL: dict[tuple[str, int], tuple[bytes, dict[int, int]] | None] = {}  # font → cut-down font, gid map
 _DONE: dict[tuple[str, int, frozenset], tuple[bytes, dict[int, int]]] = {}  # one figure's subset
+
+
+_DISK_FORMAT = 1  # bump when what a stored entry holds changes
+
+
+def _disk_path(fontfile, what: object) -> Path | None:
+    """Where the cut-down font (``what="repertoire"``) or one glyph set's subset of ``fontfile``
+    is kept on disk; None for a font that is not a file here."""
+    try:
+        st = os.stat(str(fontfile))
+    except (OSError, TypeError, ValueError):
+        return None
+    import fontTools
+    import matplotlib
+
+    from sphere_track.cache import cache_dir, key_of
+
+    key = key_of("pdf-font-subset", _DISK_FORMAT, str(fontfile), int(getattr(fontfile, "face_index", 0)),
+                 st.st_size, st.st_mtime_ns, matplotlib.__version__, fontTools.version, what)
+    return cache_dir() / "fonts" / f"subset-{key}.bin"
+
+
+def _stored(path: Path | None, make: Callable[[], tuple[bytes, dict[int, int]]]) -> tuple[bytes, dict[int, int]]:
+    """``make()``'s (font bytes, glyph index map), read from ``path`` when a process made it
+    before, else made and written there (4-byte length, the map as JSON, the font's bytes)."""
+    if path is not None:
+        try:
+            raw = path.read_bytes()
+            n = int.from_bytes(raw[:4], "big")
+            index = json.loads(raw[4:4 + n])
+            return raw[4 + n:], {int(k): int(v) for k, v in index.items()}
+        except (OSError, ValueError):
+            pass
+    data, index = make()
+    if path is not None:
+        from sphere_track.config_cache import write_atomic
+
+        head = json.dumps({str(k): v for k, v in index.items()}).encode()
+        write_atomic(path, len(head).to_bytes(4, "big") + head + data)
+    return data, index
 
 
 class _FontBytes(io.BytesIO):
@@ -65,8 +115,11 @@ def _small(original, fontfile) -> tuple[bytes, dict[int, int]] | None:
             if not gids:
                 _SMALL[key] = None
             else:
-                with original(fontfile, gids) as sub:
-                    _SMALL[key] = (_font_bytes(sub.font), dict(sub.glyph_index_map))
+                def make() -> tuple[bytes, dict[int, int]]:
+                    with original(fontfile, gids) as sub:
+                        return _font_bytes(sub.font), dict(sub.glyph_index_map)
+
+                _SMALL[key] = _stored(_disk_path(fontfile, ["repertoire", sorted(gids)]), make)
         except Exception:  # noqa: BLE001 - no small font: every subset from the whole font
             _SMALL[key] = None
     return _SMALL[key]
@@ -79,14 +132,17 @@ def _subset(original, fontfile, glyphs) -> tuple[bytes, dict[int, int]]:
     done = _DONE.get(key)
     if done is not None:
         return done
-    small = _small(original, fontfile)
-    if small is not None and glyphs <= small[1].keys():
-        data, to_small = small
-        with original(_FontBytes(data), {to_small[g] for g in glyphs}) as sub:
-            out = (_font_bytes(sub.font), {g: sub.glyph_index_map[to_small[g]] for g in glyphs})
-    else:
+
+    def make() -> tuple[bytes, dict[int, int]]:
+        small = _small(original, fontfile)
+        if small is not None and glyphs <= small[1].keys():
+            data, to_small = small
+            with original(_FontBytes(data), {to_small[g] for g in glyphs}) as sub:
+                return _font_bytes(sub.font), {g: sub.glyph_index_map[to_small[g]] for g in glyphs}
         with original(fontfile, set(glyphs)) as sub:
-            out = (_font_bytes(sub.font), dict(sub.glyph_index_map))
+            return _font_bytes(sub.font), dict(sub.glyph_index_map)
+
+    out = _stored(_disk_path(fontfile, ["glyphs", sorted(glyphs)]), make)
     _DONE[key] = out
     return out
 
