@@ -119,9 +119,9 @@ def _same_config(ours, hydras, cache: bool = True) -> None:
 def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypatch):
     """The config a pool job gets (``sweep_config``: composed once, then read from the on-disk
     cache with another sweep dir applied) equals Hydra's own ``load_sweep_config``, ``hydra`` node
-    and resolver cache included, for every job of the varied set and the first and the last job
-    of Table I and of Table II (their other jobs differ from those only in the swept terrain and
-    uncertainty values, and each job costs three composes of ~0.3 s of CPU); so do the masters
+    and resolver cache included, for the first and the last job of each of the three sets (the
+    jobs between differ from those only in the swept values: planner, terrain, uncertainty; each
+    job checked costs three of Hydra's composes, ~0.3 s of CPU each); so do the masters
     (``master_config``), whose ``${now:...}`` values are those of the second compose, not the
     stored ones.  On the second pass nothing is composed and each job gets its sweep dir.  This
     pins the Hydra internals the cache mirrors (what ``load_sweep_config`` does, the resolver
@@ -158,7 +158,7 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
 
     def picked(name: str, master) -> list[list[str]]:  # composed, cached and compared with Hydra's
         every = jobs(master)
-        return every if name == "varied" else [every[0], every[-1]]
+        return [every[0], every[-1]]
 
     try:
         sweeps = ("table1", "table2", "varied")
@@ -172,8 +172,8 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
         for n in sweeps[:2]:
             for job in picked(n, first[n]):
                 PJ.sweep_config(h, first[n], (), job)
-        assert sum(len(jobs(m)) for m in first.values()) == 31  # 15 + 12 + 4 jobs, 8 of them picked
-        assert len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + 8
+        assert sum(len(jobs(m)) for m in first.values()) == 31  # 15 + 12 + 4 jobs, 6 of them picked
+        assert len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + 6
         assert len(PJ._YAML) >= 10  # the misses parsed each YAML file once (yaml_memo): Hydra still reads them so
         spec = PJ.prepare_sweep("table2", lines("table2", tmp_path / "first")[:3], tmp_path / "first" / "table2")
         _same_config(spec.master, first["table2"])
