@@ -227,9 +227,13 @@ def _hydra_compose(h: HydraArgs, overrides: list[str], with_hydra: bool) -> Dict
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    from sphere_track.yaml_memo import yaml_memo
+
     GlobalHydra.instance().clear()
     try:
-        with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"):
+        # each config file parsed once per process (sphere_track.yaml_memo): a process composing
+        # many configs (tests, the Gymnasium environment, calibrate) reads the YAML once
+        with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"), yaml_memo():
             return hydra_compose(config_name=h.config_name, overrides=overrides,
                                  return_hydra_config=with_hydra)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
@@ -300,8 +304,11 @@ def _compose_run(overrides: list[str]) -> DictConfig:
     from hydra.types import RunMode
     from omegaconf.errors import OmegaConfBaseException
 
+    from sphere_track.yaml_memo import yaml_memo
+
     try:
-        return run_hydra().compose_config(config_name="config", overrides=overrides, run_mode=RunMode.RUN)
+        with yaml_memo():
+            return run_hydra().compose_config(config_name="config", overrides=overrides, run_mode=RunMode.RUN)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
         raise UserError(one_line(exc)) from None
     finally:
