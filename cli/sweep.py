@@ -290,7 +290,12 @@ def install_array_aware_watcher() -> None:
     never return).  Its SLURM jobs share one watcher object (``SlurmJob.watcher``): this swaps in
     a subclass that, after submitit's own reading of sacct, asks ``squeue -t all`` about the
     tasks sacct did not list.  A task it marks done that did produce a result still returns that
-    result: submitit reads the result file before it believes a state."""
+    result: submitit reads the result file before it believes a state.
+
+    Such a task never ran, so it will never write a result: submitit's wait for the result file
+    of a job that ended without one (``_results_timeout_s``, 15 s, for a shared filesystem's lag)
+    is skipped for it, and the sweep reports it 15 s sooner (per task, in order); a job that ran
+    keeps the wait."""
     from submitit.slurm import slurm
 
     class ArrayAwareWatcher(slurm.SlurmInfoWatcher):
@@ -303,12 +308,19 @@ def install_array_aware_watcher() -> None:
             states = {k: v["State"].split()[0] for k, v in info.items() if v.get("State")}
             states.update(queue)
             filled = fill_vanished(states, missing)
+            _NEVER_STARTED.update(j for j in missing if j not in states)  # neither lists it: dropped
             for j in missing:
                 info[j] = {"JobID": j, "State": filled[j], "NodeList": ""}
             return info
 
     if type(slurm.SlurmJob.watcher).__name__ != ArrayAwareWatcher.__name__:
         slurm.SlurmJob.watcher = ArrayAwareWatcher(delay_s=slurm.SlurmJob.watcher._delay_s)
+    if not isinstance(slurm.SlurmJob.__dict__.get("_results_timeout_s"), property):
+        wait_s = slurm.SlurmJob._results_timeout_s
+        slurm.SlurmJob._results_timeout_s = property(lambda job: 0 if job.job_id in _NEVER_STARTED else wait_s)
+
+
+_NEVER_STARTED: set[str] = set()  # array tasks SLURM dropped before they ran (install_array_aware_watcher)
 
 
 # --- reading run dirs -----------------------------------------------------------------------

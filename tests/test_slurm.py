@@ -145,6 +145,27 @@ def test_tasks_cancelled_while_queued_are_named():
     assert fill_vanished({"12": "PENDING"}, ["12_3"])["12_3"] == "CANCELLED"
 
 
+def test_a_task_dropped_before_it_ran_is_not_waited_for(tmp_path: Path, monkeypatch):
+    """submitit waits 15 s for the result file of a job that ended without one (a shared
+    filesystem's lag); a task the watcher found dropped before it ran (``fill_vanished``: in
+    neither squeue nor sacct) never writes one, so it is not waited for; a task that ran is.
+    Pure: the watcher's reading of sacct and squeue answers given here."""
+    from submitit.slurm import slurm
+
+    from sphere_track.cli import sweep as S
+
+    S.install_array_aware_watcher()
+    monkeypatch.setattr(S, "_NEVER_STARTED", set())
+    monkeypatch.setattr(S, "queue_states", lambda ids: {"12_1": "RUNNING", "12_2": "COMPLETED"})
+    watcher = type(slurm.SlurmJob.watcher)(delay_s=60)  # ours, not the process's shared one
+    monkeypatch.setattr(slurm.SlurmJob, "watcher", watcher)
+    jobs = {t: slurm.SlurmJob(folder=tmp_path, job_id=t) for t in ("12_0", "12_1", "12_2", "12_3")}
+    info = watcher.read_info("JobID|State\n12_0|COMPLETED\n")  # sacct knows 12_0 only
+    assert {k: v["State"] for k, v in info.items()} == {
+        "12_0": "COMPLETED", "12_1": "RUNNING", "12_2": "COMPLETED", "12_3": "CANCELLED"}
+    assert {t: j._results_timeout_s for t, j in jobs.items()} == {"12_0": 15, "12_1": 15, "12_2": 15, "12_3": 0}
+
+
 def test_merge_takes_pending_running_done_from_the_cluster():
     # 7 jobs: 1 not yet submitted, 2 queued, 1 running, 3 completed for SLURM, of which the run
     # dirs say one raised (failed.json) and one has not shown up yet (a shared filesystem's lag)
