@@ -19,11 +19,12 @@ install: $(STAMP)
 run: $(STAMP)  ## the default experiment; prints the indicators
 	$(BIN)/sphere-track run
 
-# Workers for the suite (pytest-xdist). One more than the 2 cores: some tests wait on the wall clock
-# (real-time emulator runs, the SLURM queue), and each worker more costs its start-up and imports
-# (~5-10 s of CPU) in a suite that is CPU-bound (tests/README.md). loadgroup keeps the tests sharing
-# a costly module fixture on one worker (tests/conftest.py: SHARED_FIXTURES).
-TEST_WORKERS ?= 3
+# Workers for the suite (pytest-xdist). Twice the 2 cores: with the suite's CPU down to ~265 s, its
+# wall-clock waits (real-time emulator runs, the SLURM queue, Ctrl-C tests) decide the rest, and 4
+# workers overlap them with work (151 s against 178 s with 3, 150 s with 5; tests/README.md).
+# loadgroup keeps the tests sharing a costly module fixture on one worker (tests/conftest.py:
+# SHARED_FIXTURES).
+TEST_WORKERS ?= 4
 
 # The suite starts ~200 sphere-track processes: with PYTHONDONTWRITEBYTECODE set (some CI images
 # set it) each one would compile the package's sources afresh (~0.15 s), so it is unset here.
