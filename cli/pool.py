@@ -153,8 +153,8 @@ class WorkerPool:
     ``env`` is set in each worker before ``init`` runs (e.g. imports that warm it up); their
     stdout and stderr go to ``log_path`` when given.  ``preload``: modules to import once in a
     fork server that the workers are forked from (the module docstring); the server is this
-    process's, started with the first pool that asks for it, and later pools reuse it with the
-    modules it imported then."""
+    process's (multiprocessing keeps one per process), started with the pool and stopped when
+    it closes, so one pool at a time uses it."""
 
     def __init__(self, jobs: int, env: dict[str, str] | None = None, log_path: Path | None = None,
                  init: Callable[[], None] | None = None, preload: Sequence[str] = ()) -> None:
