@@ -232,6 +232,9 @@ def run(
         multirun = multirun or jobs > 1
         if resume and not multirun:
             raise UserError("--resume applies to sweeps (-m): give the same overrides and hydra.sweep.dir as the first time")
+        shown = [f for f in ("--cfg", "--info", "--shell-completion") if f in hydra_args.flags]
+        if multirun and shown:  # Hydra would raise (a traceback): it does one of the two
+            raise UserError(f"{shown[0]} prints one job's config and runs nothing: leave out -m/--jobs")
         if multirun and "live=true" in (o.lower() for o in overrides) and "live_port=0" not in overrides:
             raise UserError("live=true in a sweep: its jobs cannot share one port; add live_port=0 (each job takes a free one)")
         single = None

@@ -99,6 +99,15 @@ def test_cfg_job_prints_the_config_and_runs_nothing(cli, tmp_path):
     assert code == 0 and "hydra:" in out and "sweeper:" in out
 
 
+def test_a_print_flag_with_a_sweep_is_one_line_exit_2(cli):
+    """--cfg/--info print one job's config; with -m or --jobs Hydra itself would raise a
+    ValueError (a traceback, exit 1): one line, exit 2."""
+    for args in (["-m", "--cfg", "job"], ["--jobs", "2", "--info"], ["-m", "--cfg", "hydra", "planner=mpc,vanmpc"]):
+        code, out, err = cli("run", *args)
+        assert code == 2 and out == "", (args, out)
+        assert err.strip().count("\n") == 0 and "prints one job's config" in err and "Traceback" not in err, (args, err)
+
+
 def test_info_and_hydra_help(cli):
     code, out, err = cli("run", "--info", "searchpath")
     assert code == 0, err
