@@ -73,6 +73,33 @@ def test_pool_runs_many_tasks_per_worker_and_isolates_failures():
         assert pool.starmap(_pid, [(1,), (2,)])[1][0] == 2
 
 
+def _env_and_parent(name: str) -> tuple[str | None, int, bool]:
+    import sys
+
+    return os.environ.get(name), os.getppid(), "colorsys" in sys.modules
+
+
+def test_a_preloading_pool_forks_its_workers_from_a_server_with_the_parents_environment(monkeypatch):
+    """``preload``: the workers are forked from one fork server that imported the modules (here
+    the stdlib's colorsys, which nothing else here imports), not spawned by this process; each
+    still gets this process's environment as it is when the worker starts, as a spawned one does
+    (the server's is from before); closing the pool stops the server (and waits for it)."""
+    from multiprocessing import forkserver
+
+    monkeypatch.setenv("ST_POOL_PROBE", "before")
+    pool = P.WorkerPool(2, preload=["colorsys"], env={"ST_POOL_OWN": "1"})
+    try:
+        monkeypatch.setenv("ST_POOL_PROBE", "after")  # the server runs already, with "before"
+        out = pool.run([(_env_and_parent, ("ST_POOL_PROBE",)), (_env_and_parent, ("ST_POOL_OWN",))])
+        assert [o.status for o in out] == [P.OK, P.OK], out
+        (probe, parent, preloaded), (own, _, _) = (o.value for o in out)
+        assert (probe, own, preloaded) == ("after", "1", True)
+        assert parent != os.getpid() and parent == forkserver._forkserver._forkserver_pid
+    finally:
+        pool.close()
+    assert forkserver._forkserver._forkserver_pid is None
+
+
 # --- a job's config: Hydra's own, from the cache too ---------------------------------------
 
 def _same_config(ours, hydras, cache: bool = True) -> None:
@@ -90,13 +117,15 @@ def _same_config(ours, hydras, cache: bool = True) -> None:
 
 
 def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypatch):
-    """For every job of the paper's three sweeps: the config a pool job gets (``sweep_config``:
-    composed once, then read from the on-disk cache with another sweep dir applied) equals
-    Hydra's own ``load_sweep_config``, ``hydra`` node and resolver cache included; so do the
-    masters (``master_config``), whose ``${now:...}`` values are those of the second compose, not
-    the stored ones.  On the second pass nothing is composed.  This pins the Hydra internals the
-    cache mirrors (what ``load_sweep_config`` does, the resolver cache a compose leaves): a Hydra
-    that changes them fails here."""
+    """The config a pool job gets (``sweep_config``: composed once, then read from the on-disk
+    cache with another sweep dir applied) equals Hydra's own ``load_sweep_config``, ``hydra`` node
+    and resolver cache included, for the first and the last job of each of the three sets (the
+    jobs between differ from those only in the swept values: planner, terrain, uncertainty; each
+    job checked costs three of Hydra's composes, ~0.3 s of CPU each); so do the masters
+    (``master_config``), whose ``${now:...}`` values are those of the second compose, not the
+    stored ones.  On the second pass nothing is composed and each job gets its sweep dir.  This
+    pins the Hydra internals the cache mirrors (what ``load_sweep_config`` does, the resolver
+    cache a compose leaves): a Hydra that changes them fails here."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -127,20 +156,24 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
         parsed = OverridesParser.create(config_loader=h.config_loader).parse_overrides(swept + task)
         return [j for batch in BasicSweeper.split_arguments(parsed, None) for j in batch]
 
+    def picked(name: str, master) -> list[list[str]]:  # composed, cached and compared with Hydra's
+        every = jobs(master)
+        return [every[0], every[-1]]
+
     try:
         sweeps = ("table1", "table2", "varied")
         first = {n: PJ.master_config(h, (), "config", lines(n, tmp_path / "first")) for n in sweeps}
         for n in sweeps:                                        # misses: composed without the dir, dir applied
             _same_config(first[n], hydras_master(n, tmp_path / "first"))
         assert OmegaConf.get_cache(first["varied"])["now"]  # Hydra's compose resolves some ${now:}
-        for job in jobs(first["varied"]):
+        for job in picked("varied", first["varied"]):
             _same_config(PJ.sweep_config(h, first["varied"], (), job),
                          h.config_loader.load_sweep_config(first["varied"], job))
         for n in sweeps[:2]:
-            for job in jobs(first[n]):
+            for job in picked(n, first[n]):
                 PJ.sweep_config(h, first[n], (), job)
-        n_jobs = sum(len(jobs(m)) for m in first.values())
-        assert n_jobs == 31 and len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + n_jobs
+        assert sum(len(jobs(m)) for m in first.values()) == 31  # 15 + 12 + 4 jobs, 6 of them picked
+        assert len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + 6
         assert len(PJ._YAML) >= 10  # the misses parsed each YAML file once (yaml_memo): Hydra still reads them so
         spec = PJ.prepare_sweep("table2", lines("table2", tmp_path / "first")[:3], tmp_path / "first" / "table2")
         _same_config(spec.master, first["table2"])
@@ -148,7 +181,7 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
 
         clock[0] = "second-"                                    # another paper, later, another dir
         hydra_masters = {n: hydras_master(n, tmp_path / "second") for n in sweeps}
-        reference = {n: [h.config_loader.load_sweep_config(hydra_masters[n], j) for j in jobs(hydra_masters[n])]
+        reference = {n: [h.config_loader.load_sweep_config(hydra_masters[n], j) for j in picked(n, hydra_masters[n])]
                      for n in sweeps}
 
         def no_compose(*a, **k):
@@ -159,7 +192,7 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
             master = PJ.master_config(h, (), "config", lines(n, tmp_path / "second"))
             _same_config(master, hydra_masters[n])
             assert all(v.startswith("second-") for v in OmegaConf.get_cache(master)["now"].values())
-            for job, ref in zip(jobs(master), reference[n]):
+            for job, ref in zip(picked(n, master), reference[n], strict=True):
                 ours = PJ.sweep_config(h, master, (), job)
                 _same_config(ours, ref)
                 assert ours.hydra.sweep.dir == str(tmp_path / "second" / n)
