@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +26,31 @@ os.environ.setdefault("SPHERE_TRACK_COMPILE", "off")
 REPO = Path(__file__).resolve().parents[1]
 EXE = str(Path(sys.executable).with_name("sphere-track"))
 ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
+
+
+# Ports for a peer that is not listening yet (an emulator streams to the port a run will bind
+# later): bind(0)-and-close hands out a kernel ephemeral port that nobody holds, so another test
+# may get the same one meanwhile and the two streams cross. These come from below the kernel's
+# ephemeral range (32768-60999 here), 1000 per xdist worker, never the same twice in a session.
+_PORT_BASE, _PORTS_PER_WORKER = 20000, 1000
+_ports_given = 0
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A loopback port of ``kind`` that is free now and that no other test of this session gets."""
+    global _ports_given
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    base = _PORT_BASE + _PORTS_PER_WORKER * (int(worker[2:]) if worker[2:].isdigit() else 0)
+    while _ports_given < _PORTS_PER_WORKER:
+        port = base + _ports_given
+        _ports_given += 1
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:  # held by something outside the suite: the next one
+                continue
+            return port
+    raise RuntimeError(f"no free port left in {base}..{base + _PORTS_PER_WORKER - 1}")
 
 
 def run_cli(*args: str) -> tuple[int, str, str]:

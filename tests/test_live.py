@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 from test_robot import Emulator
 import websockets
 from mcap.reader import make_reader
@@ -32,9 +33,7 @@ ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
 
 
 def _free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port(kind)  # one no other test of the session gets (conftest)
 
 
 class Client:

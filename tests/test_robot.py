@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from conftest import run_cli
+from conftest import free_port, run_cli
 
 from sphere_track.backends import protocol as p
 from sphere_track.backends.robot import LinkConfig, RobotBackend
@@ -284,9 +284,7 @@ def test_bad_backend_config_is_one_line():
 
 # --- whole runs against the emulator (CLI) ------------------------------------------------------------
 def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port(socket.SOCK_DGRAM)  # one no other test of the session gets (conftest)
 
 
 class Emulator:
