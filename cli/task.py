@@ -9,6 +9,7 @@ import logging
 import os
 import platform
 import subprocess
+import sys
 import threading
 import traceback
 from importlib import metadata
@@ -60,8 +61,6 @@ def _versions() -> dict[str, str]:
     """The versions a run records: the imported modules' own ``__version__`` (looking each
     distribution up in the installed metadata cost ~40 ms a run), SciPy's from its version file
     (a run never imports SciPy itself: plant/dopri5.py), the metadata for anything else."""
-    import sys
-
     out = {"python": platform.python_version()}
     for dist, module in _VERSION_MODULES.items():
         version = getattr(sys.modules.get(module or ""), "__version__", None) or (
@@ -165,8 +164,6 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
 
     writer = open_log(plain, out_dir / "run.mcap" if plain.get("log_mcap", True) else None)
     if writer is not None and writer.live_urls:
-        import sys
-
         print(f"live: Foxglove WebSocket at {', '.join(writer.live_urls)} (Open connection → Foxglove WebSocket)",
               file=sys.stderr, flush=True)
     if writer is not None:
@@ -175,7 +172,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
             "git_commit": _git_commit(),
             **{f"version.{k}": v for k, v in _versions().items()},
         })
-    show = bool(plain.get("progress", True)) and os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
+    show = shows_progress(plain)
     label = " ".join(str(components.labels[k]) for k in ("planner", "terrain", "trajectory", "uncertainty"))
     with _progress_bar(show, label, components.trajectory.t_end) as progress:
         try:
@@ -193,6 +190,14 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
     write_metrics(out_dir / "metrics.json", result.metrics)
     log.info("metrics: %s", result.metrics)
     return result.metrics
+
+
+def shows_progress(plain: dict) -> bool:
+    """Whether a run draws its progress bar: ``progress: true``, not switched off by
+    ``SPHERE_TRACK_NO_PROGRESS=1``, and a terminal to draw on (piped or captured, rich would only
+    leave an empty line where the transient bar was)."""
+    return (bool(plain.get("progress", True)) and os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
+            and sys.stdout.isatty())
 
 
 @contextlib.contextmanager

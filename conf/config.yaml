@@ -15,7 +15,7 @@ defaults:
 
 seed: 0                 # seeds every stochastic element of a run (terrain disturbances); recorded in metrics.json
 initial_pose: null      # [X, Y, phi]; null = the reference's start position with heading 0, as in the paper's figures
-progress: true          # Rich progress bar of simulated time (switched off in sweeps and tests)
+progress: true          # Rich progress bar of simulated time, on a terminal only (off in sweeps and tests)
 log_mcap: true          # write run.mcap (Foxglove) in the run dir
 live: false             # also serve the run's topics to Foxglove live (WebSocket, loopback only); `run --live` sets it
 live_port: 8765         # the live view's port on 127.0.0.1 (Foxglove's default); 0 = any free port

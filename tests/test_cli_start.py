@@ -177,6 +177,38 @@ def test_the_progress_bar_reports_sim_time_when_shown_and_is_absent_otherwise(mo
     assert shown == [0.5, 1.0, 2.0]  # simulated seconds, past t_end shown as t_end
 
 
+def test_the_progress_bar_is_drawn_only_on_a_terminal_and_when_asked(monkeypatch):
+    import io
+
+    from sphere_track.cli import task
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    monkeypatch.delenv("SPHERE_TRACK_NO_PROGRESS", raising=False)
+    monkeypatch.setattr(task.sys, "stdout", Terminal())
+    assert task.shows_progress({"progress": True})
+    assert not task.shows_progress({"progress": False})
+    monkeypatch.setenv("SPHERE_TRACK_NO_PROGRESS", "1")
+    assert not task.shows_progress({"progress": True})
+    monkeypatch.delenv("SPHERE_TRACK_NO_PROGRESS")
+    monkeypatch.setattr(task.sys, "stdout", io.StringIO())  # piped or captured
+    assert not task.shows_progress({"progress": True})
+
+
+def test_a_piped_run_prints_no_empty_line_where_the_bar_was(tmp_path):
+    """A real process with stdout on a pipe: its first line is the run's title, not the empty
+    line a transient bar leaves on a non-terminal."""
+    from conftest import ENV, sphere_track
+
+    env = {k: v for k, v in ENV.items() if k != "SPHERE_TRACK_NO_PROGRESS"}
+    out = sphere_track("run", "planner=mpc", "terrain=flat", "trajectory.t_end=0.2", "log_mcap=false",
+                       "progress=true", f"hydra.run.dir={tmp_path / 'run'}", timeout=120, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0].startswith("mpc · flat"), out.stdout[:200]
+
+
 @pytest.mark.parametrize("preset, expected", [(None, "1"), ("3", "3")])
 def test_the_cli_runs_one_blas_thread_unless_told_otherwise(preset, expected):
     """OpenBLAS's spinning threads cost every run ~0.15 s of CPU on the other core (cli/main.py);
