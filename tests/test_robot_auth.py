@@ -395,7 +395,7 @@ def test_forged_flipped_replayed_spoofed_and_cross_run_commands_never_reach_the_
     intruder.bind(("127.0.0.2", 0))  # another host on the "LAN": right frames, wrong address
     try:
         be.reset(np.zeros(3))
-        _drive(be, 70)  # > the 64-frame window, so the first commands are stale by now
+        _drive(be, 100)  # well past the 64-frame window (70 left a margin of a frame or two), so the first commands are stale by now
         commands = [f for f in be.sent if _kind(f) is p.MsgType.COMMAND]
         sid, bridge = be._keys.session_id, emu.address
         spoof = be._sock  # arrives from the backend's own address, as a spoofed datagram would
@@ -449,7 +449,10 @@ def test_forged_and_replayed_states_are_counted_and_never_observed(keyed_bridge)
     be = RobotBackend(_link(port, emu), R=0.4, psk=KEY)
     try:
         be.reset(np.zeros(3))
-        _drive(be, 70)
+        # the first five states must be older than the replay window (64) when they come back, by a
+        # margin: after 70 ticks the newest accepted seq was ~70, and a bridge a tick or two behind
+        # on a loaded machine left the fifth inside it (a replay, not stale: 6 and 4 where 5 and 5)
+        _drive(be, 100)
         states = [f for f in emu.sent if _kind(f) is p.MsgType.STATE]
         sid, me = be._keys.session_id, be.address
         spoof = emu._sock  # from the bridge's own address
