@@ -214,10 +214,86 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
         cfg = config_cache.load_composed(key)
         if cfg is not None:
             return cfg
+        cfg = None if with_hydra else _with_values(keep, h)
+        if cfg is not None:
+            config_cache.store_composed(key, cfg)
+            return cfg
     cfg = _hydra_compose(h, full, with_hydra)
     if key is not None and not (with_hydra and cfg.hydra.job.env_copy):  # env values are not the config's
         config_cache.store_composed(key, cfg)
     return cfg
+
+
+# A value override Hydra would read as a plain int, float, bool, null or identifier, of a key
+# path (never a config group: those change the defaults tree). Anything else, Hydra's parser reads.
+_VALUE_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*")
+_INT = re.compile(r"[+-]?(?:0|[1-9][0-9]*)")
+_FLOAT = re.compile(r"[+-]?(?:(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|[0-9]+[eE][+-]?[0-9]+)")
+_ID = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_NOT_PLAIN = object()
+
+
+def plain_value(text: str):
+    """The value Hydra's override grammar gives ``text`` when it is a plain INT, FLOAT (no ``_``,
+    ``inf`` or ``nan``), BOOL, NULL or ID; ``_NOT_PLAIN`` for anything else (quotes, lists,
+    interpolations, sweeps, other characters)."""
+    if _INT.fullmatch(text):
+        return int(text)
+    if _FLOAT.fullmatch(text):
+        return float(text)
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low == "null":
+        return None
+    if low in ("inf", "nan") or not _ID.fullmatch(text):
+        return _NOT_PLAIN
+    return text
+
+
+def _value_overrides(overrides: list[str], groups) -> tuple[list[str], list[tuple[str, object]]] | None:
+    """(the group overrides, the plain value overrides as (key, value)) when ``overrides`` are
+    only those two kinds, else None."""
+    rest, values = [], []
+    for line in overrides:
+        key, eq, text = line.partition("=")
+        if not eq or not _VALUE_KEY.fullmatch(key):
+            return None
+        if "." not in key and key in groups:
+            if plain_value(text) is _NOT_PLAIN:
+                return None
+            rest.append(line)  # a group's option: part of the defaults tree
+            continue
+        value = plain_value(text)
+        if value is _NOT_PLAIN or key.split(".", 1)[0] == "hydra":
+            return None
+        values.append((key, value))
+    return rest, values
+
+
+def _with_values(overrides: list[str], h: HydraArgs) -> DictConfig | None:
+    """The compose of ``overrides`` (no ``hydra`` node) as the compose of its group overrides alone
+    (from the disk cache, or composed and left there) with its plain value overrides applied as
+    Hydra applies a config override after composing the defaults (``OmegaConf.update(cfg, key,
+    value, merge=True)`` on the struct root, in the order given): a new seed or t_end of a config
+    composed before costs no compose. None when that does not apply (user config dirs, hydra or
+    ``+``/``~`` overrides, values Hydra's parser must read, no value override) or an update fails
+    (an unknown key, a type): the caller then composes, and Hydra gives its own error."""
+    if h.config_dirs or h.config_name != HydraArgs().config_name:
+        return None
+    split = _value_overrides(overrides, set(group_choices()) | {"hydra"})
+    if split is None or not split[1]:
+        return None
+    rest, values = split
+    base = compose(rest, h, cached=True)
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        for key, value in values:
+            OmegaConf.update(base, key, value, merge=True)
+    except OmegaConfBaseException:
+        return None
+    return base
 
 
 def _hydra_compose(h: HydraArgs, overrides: list[str], with_hydra: bool) -> DictConfig:

@@ -29,7 +29,8 @@ def test_a_cached_compose_is_the_composed_config(cache, with_hydra):
     overrides = ["planner=mpc", "trajectory=gerono", "seed=4"]
     fresh = compose(overrides, with_hydra=with_hydra)
     first = compose(overrides, with_hydra=with_hydra, cached=True)
-    assert len(_stored(cache, "composed")) == 1
+    # without the hydra node the groups' compose is kept too: seed=4 is applied to it (below)
+    assert len(_stored(cache, "composed")) == (1 if with_hydra else 2)
     again = compose(overrides, with_hydra=with_hydra, cached=True)  # from the file
     for cfg in (first, again):
         # unresolved: ${now:...} in the hydra node reads the clock when resolved
@@ -39,7 +40,8 @@ def test_a_cached_compose_is_the_composed_config(cache, with_hydra):
     if with_hydra:
         assert OmegaConf.get_type(again, "hydra") is OmegaConf.get_type(fresh, "hydra")
     compose(["planner=mpc", "seed=5"], cached=True)
-    assert len(_stored(cache, "composed")) == 2  # other overrides: another entry
+    # other overrides: another entry, and its groups' compose (["planner=mpc"]) another
+    assert len(_stored(cache, "composed")) == (3 if with_hydra else 4)
 
 
 def test_an_edited_config_file_is_composed_afresh(cache, tmp_path):
@@ -201,3 +203,72 @@ def test_anything_but_a_plain_hydra_path_goes_through_hydras_parser(line):
     from sphere_track.compose import _simple_hydra_lines
 
     assert _simple_hydra_lines([line], line) is None
+
+
+# --- value overrides applied to the groups' compose (compose._with_values) -----------------------
+
+VALUE_CASES = [
+    ["seed=3"], ["planner=vanmpc", "terrain=grass", "seed=7"], ["trajectory.t_end=1.5", "planner=mpc"],
+    ["planner=mpc", "planner.horizon=20", "planner.horizon=12"], ["planner.solver.name=ipopt"],
+    ["planner.solver.compiled=false", "progress=False"], ["robot.R=0.41", "backend.rtol=1e-7"],
+    ["experiment=table1", "seed=2"], ["terrain=rubber", "trajectory=gerono", "uncertainty=dv04", "trajectory.scale=2"],
+    ["seed=-0"], ["trajectory.t_end=.5"], ["trajectory.t_end=5."], ["trajectory.t_end=5e1"], ["log_mcap=NULL"],
+    ["trajectory.name=gerono"],
+]
+
+
+@pytest.mark.parametrize("overrides", VALUE_CASES, ids=" ".join)
+def test_plain_values_on_the_groups_compose_are_hydras_compose(cache, overrides):
+    """A config whose overrides are group options and plain values is the compose of the groups
+    alone with the values applied as Hydra applies a config override; it equals Hydra's own
+    compose of the whole line (text, contents, struct flag), from the cache too."""
+    from sphere_track.compose import _hydra_compose
+
+    want = _hydra_compose(HydraArgs(), overrides, False)
+    for _ in range(2):
+        got = compose(overrides, cached=True)
+        assert OmegaConf.to_yaml(got) == OmegaConf.to_yaml(want)
+        assert OmegaConf.to_container(got) == OmegaConf.to_container(want)
+        assert OmegaConf.is_struct(got)
+
+
+def test_a_new_value_of_a_composed_config_composes_nothing(cache, monkeypatch):
+    from sphere_track import compose as C
+
+    compose(["planner=mpc", "seed=1"], cached=True)  # the groups' compose is left in the cache
+    calls = []
+    hydra_compose = C._hydra_compose
+    monkeypatch.setattr(C, "_hydra_compose", lambda *a: calls.append(a) or hydra_compose(*a))
+    cfg = compose(["planner=mpc", "seed=99", "trajectory.t_end=2.5"], cached=True)
+    assert calls == [] and cfg.seed == 99 and cfg.trajectory.t_end == 2.5 and cfg.planner.name == "mpc"
+    compose(["planner=mpc", "seed='99'"], cached=True)  # quoted: Hydra's parser reads it
+    assert len(calls) == 1
+
+
+@pytest.mark.parametrize("line, value", [
+    ("7", 7), ("-0", 0), ("+3", 3), ("1.5", 1.5), (".5", 0.5), ("5.", 5.0), ("1e-3", 1e-3), ("2E+2", 200.0),
+    ("true", True), ("FALSE", False), ("Null", None), ("ipopt", "ipopt"), ("_x1", "_x1"),
+])
+def test_plain_values_read_as_hydras_grammar_reads_them(line, value):
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from sphere_track.compose import plain_value
+
+    hydra = OverridesParser.create().parse_override(f"k={line}").value()
+    assert plain_value(line) == hydra == value and type(plain_value(line)) is type(hydra)
+
+
+@pytest.mark.parametrize("line", ["inf", "nan", "-inf", "1_000", "007", "'a'", "a-b", "a.b", "[1,2]", "${seed}",
+                                  "1,2", "", "a b", "range(3)"])
+def test_anything_else_is_left_to_hydras_parser(line):
+    from sphere_track.compose import _NOT_PLAIN, plain_value
+
+    assert plain_value(line) is _NOT_PLAIN
+
+
+def test_a_bad_value_override_fails_as_hydra_fails_it(cache):
+    for _ in range(2):
+        with pytest.raises(UserError, match="unknown key 'trajectory.nope'"):
+            compose(["planner=mpc", "trajectory.nope=1"], cached=True)
+        with pytest.raises(UserError, match="unknown planner 'nope'"):
+            compose(["planner=nope", "seed=1"], cached=True)
