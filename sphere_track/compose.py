@@ -364,13 +364,65 @@ def compose_run(overrides: list[str], cached: bool = False) -> DictConfig:
     base = [o for o in full if o not in run_dirs] if len(run_dirs) == 1 else full
     applied = ["<hydra.run.dir applied>"] if base is not full else []
     key = config_cache.compose_key(conf_root(), "run:config", base + applied, True)
-    cfg = config_cache.load_composed(key)
-    if cfg is None:
-        cfg = _compose_run(base)
-        if not cfg.hydra.job.env_copy:  # values copied from the environment are not the config's
-            config_cache.store_composed(key, cfg)
+    cfg = _cached_run(base, key)
     if base is not full:
         cfg = _with_run_dir(cfg, full, run_dirs[0])
+    return cfg
+
+
+def _cached_run(lines: list[str], key: str | None) -> DictConfig:
+    """``_compose_run(lines)`` from the disk cache under ``key``, or composed (by ``_run_with_values``
+    where it applies) and left there."""
+    from sphere_track import config_cache
+
+    cfg = config_cache.load_composed(key)
+    if cfg is None:
+        cfg = _run_with_values(lines)
+        if cfg is None:
+            cfg = _compose_run(lines)
+        if not cfg.hydra.job.env_copy:  # values copied from the environment are not the config's
+            config_cache.store_composed(key, cfg)
+    return cfg
+
+
+def _is_hydra_line(line: str) -> bool:
+    key = line.lstrip("+~").partition("=")[0]
+    return key.startswith(("hydra.", "hydra/"))  # Override.is_hydra_override
+
+
+def _run_with_values(lines: list[str]) -> DictConfig | None:
+    """``_compose_run(lines)`` as the run compose of its group and hydra overrides alone (from the
+    disk cache, or composed and left there) with its plain value overrides applied as Hydra
+    applies them (``_with_values``), and the two things Hydra's run compose derives from the task
+    overrides set as it sets them: ``hydra.overrides.task`` (every task line, in order) and
+    ``hydra.job.override_dirname`` (``get_overrides_dirname``: the lines not excluded, sorted,
+    joined). None when that does not apply or an update fails."""
+    if any(line.lstrip("+~").startswith("hydra.searchpath") for line in lines):
+        return None  # groups of the user's config dirs: Hydra's to tell apart from keys
+    task = [line for line in lines if not _is_hydra_line(line)]
+    split = _value_overrides(task, set(group_choices()) | {"hydra"})
+    if split is None or not split[1]:
+        return None
+    groups = set(split[0])
+    base_lines = [line for line in lines if _is_hydra_line(line) or line in groups]
+    from sphere_track import config_cache
+
+    cfg = _cached_run(base_lines, config_cache.compose_key(conf_root(), "run:config", base_lines, True))
+    from omegaconf import open_dict
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        for key, value in split[1]:
+            OmegaConf.update(cfg, key, value, merge=True)
+    except OmegaConfBaseException:
+        return None
+    job = cfg.hydra.job
+    dirname = job.config.override_dirname
+    excluded = set(dirname.exclude_keys)
+    shown = sorted(line for line in task if line.partition("=")[0] not in excluded)
+    with open_dict(cfg.hydra):
+        cfg.hydra.overrides.task = task
+        job.override_dirname = re.sub("[=]", dirname.kv_sep, dirname.item_sep.join(shown))
     return cfg
 
 

@@ -123,7 +123,8 @@ def test_a_run_dir_of_its_own_shares_the_cached_config(cache, run_dir):
         fresh = compose_run(overrides)
         assert OmegaConf.to_container(cached) == OmegaConf.to_container(fresh)
         assert OmegaConf.to_container(cached.hydra.overrides.hydra) == [f"hydra.run.dir={d}", "hydra.mode=RUN"]
-    assert len(_stored(cache, "composed")) == 1
+    # one entry for both runs, and one for its groups' compose (planner=mpc: seed=2 applied to it)
+    assert len(_stored(cache, "composed")) == 2
 
 
 def test_values_copied_from_the_environment_are_not_cached(cache, monkeypatch):
@@ -272,3 +273,42 @@ def test_a_bad_value_override_fails_as_hydra_fails_it(cache):
             compose(["planner=mpc", "trajectory.nope=1"], cached=True)
         with pytest.raises(UserError, match="unknown planner 'nope'"):
             compose(["planner=nope", "seed=1"], cached=True)
+
+
+RUN_CASES = [
+    ["seed=3"], ["planner=vanmpc", "terrain=grass", "seed=7"],
+    ["trajectory.t_end=1.5", "planner=mpc", "hydra.run.dir=/tmp/x/y"],
+    ["planner=mpc", "planner.horizon=20", "hydra.job.chdir=False", "seed=2"], ["experiment=table1", "seed=2"],
+    ["log_mcap=false", "progress=false", "trajectory.t_end=0.5", "hydra.run.dir=/tmp/q"],
+]
+
+
+@pytest.mark.parametrize("overrides", RUN_CASES, ids=" ".join)
+def test_plain_values_on_the_groups_run_compose_are_hydras_run_compose(cache, overrides):
+    """The same for one run's config, hydra node and all: the values applied, and the task
+    overrides and the override dirname Hydra records, as Hydra's run compose of the whole line."""
+    from sphere_track.compose import _compose_run, run_overrides
+
+    want = _compose_run(run_overrides(overrides))
+    for _ in range(2):
+        got = compose_run(overrides, cached=True)
+        assert OmegaConf.to_yaml(got) == OmegaConf.to_yaml(want)
+        assert OmegaConf.to_container(got) == OmegaConf.to_container(want)
+        assert OmegaConf.get_type(got, "hydra") is OmegaConf.get_type(want, "hydra")
+
+
+def test_a_new_value_of_a_run_composed_before_composes_nothing(cache, monkeypatch):
+    from sphere_track import compose as C
+
+    compose_run(["planner=mpc", "seed=1"], cached=True)
+    calls = []
+    compose_run_ = C._compose_run
+    monkeypatch.setattr(C, "_compose_run", lambda lines: calls.append(lines) or compose_run_(lines))
+    cfg = compose_run(["seed=5", "planner=mpc", "trajectory.t_end=2", "hydra.run.dir=/tmp/r5"], cached=True)
+    assert calls == []
+    assert list(cfg.hydra.overrides.task) == ["seed=5", "planner=mpc", "trajectory.t_end=2"]
+    assert cfg.hydra.job.override_dirname == "planner=mpc,seed=5,trajectory.t_end=2"
+    assert cfg.seed == 5 and cfg.trajectory.t_end == 2 and cfg.hydra.run.dir == "/tmp/r5"
+    with pytest.raises(UserError, match="unknown key 'trajectory.nope'"):  # Hydra's compose, Hydra's error
+        compose_run(["planner=mpc", "trajectory.nope=1"], cached=True)
+    assert len(calls) == 1
