@@ -321,6 +321,38 @@ def load(
         _warn_once(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", f"compiling {name}")
     return None
 
+
+def one_type_module(module: str, type_name: str, doc: str, methods: bool = False) -> str:
+    """The C that ends a Python extension ``module`` holding one type ``type_name``: its type object
+    and the module's init. The source before it defines the struct ``type_name`` and its
+    ``<type_name>_init``, ``_dealloc`` and ``_call`` (and ``<type_name>_methods`` with ``methods``)."""
+    t = type_name
+    return f"""
+static PyTypeObject {t}Type = {{
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "{module}.{t}",
+    .tp_basicsize = sizeof({t}),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "{doc}",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc){t}_init,
+    .tp_dealloc = (destructor){t}_dealloc,
+    .tp_call = (ternaryfunc){t}_call,{f"{chr(10)}    .tp_methods = {t}_methods," if methods else ""}
+}};
+
+static struct PyModuleDef module = {{PyModuleDef_HEAD_INIT, "{module}", NULL, -1, NULL}};
+
+PyMODINIT_FUNC PyInit_{module}(void) {{
+    if (PyType_Ready(&{t}Type) < 0) return NULL;
+    PyObject* m = PyModule_Create(&module);
+    if (m == NULL) return NULL;
+    Py_INCREF(&{t}Type);
+    if (PyModule_AddObject(m, "{t}", (PyObject*)&{t}Type) < 0) {{ Py_DECREF(&{t}Type); Py_DECREF(m); return NULL; }}
+    return m;
+}}
+"""
+
+
 class Entry(NamedTuple):
     """A compiled CasADi function called by its address from our own C (``entry``): the address,
     its argument and result slot counts, its work arrays and its memory slot."""

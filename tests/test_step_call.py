@@ -60,11 +60,12 @@ class Bound:
         self.x_lo, self.x_hi = np.linspace(-1, 1, NX) + 0.25, np.ones(NX)
         self.out = {name: np.zeros(fn.nnz_out(i)) for i, name in enumerate(OUT)}
         ins = (self.S, self.step, self.ref, self.w_prev, self.lam_x0, self.lam_g0, self.par, self.x_lo, self.x_hi)
-        self.call = step_call.warm_call(fn, so, "toy_step", STATUS_SYMBOL, ins, tuple(self.out[n] for n in OUT),
+        self.cells = (ctypes.c_longlong * 3).in_dll(ctypes.CDLL(str(so)), STATUS_SYMBOL)
+        self.call = step_call.warm_call(fn, so, "toy_step", ctypes.addressof(self.cells), ins,
+                                        tuple(self.out[n] for n in OUT),
                                         (N, ns, NW, NG), tuple(STEP[f].start for f in ("x_i", "u_i", "x_A",
                                                                                       "xdot_ref", "turns")), self)
         assert self.call is not None
-        self.cells = (ctypes.c_longlong * 3).in_dll(ctypes.CDLL(str(so)), STATUS_SYMBOL)
 
 
 @pytest.fixture(scope="module", params=[3, 0], ids=["law", "no law"])

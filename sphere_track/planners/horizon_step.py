@@ -185,7 +185,7 @@ class FusedStep:
         import time
 
         from sphere_track.planners import step_call
-        from sphere_track.planners.solvers import STATUS_SYMBOL, CompiledSqpStatus
+        from sphere_track.planners.solvers import CompiledSqpStatus
 
         self._clock, self._turns = time.perf_counter, _turns
         law = spec.law
@@ -214,7 +214,7 @@ class FusedStep:
                  "w_prev": self._w_prev, "lam_x0": nlp._lam_x0, "lam_g0": nlp._lam_g0, "par": self._par,
                  "x_lo": nlp._lbx[:nX], "x_hi": nlp._ubx[:nX]}  # 16c's bounds: the NLP's own arrays
         self._c = step_call.warm_call(
-            fn, library, "horizon_step", STATUS_SYMBOL, tuple(bound[name] for name in IN),
+            fn, library, "horizon_step", self._status.address, tuple(bound[name] for name in IN),
             tuple(self._out[name] for name in OUT), (N, ns, nlp._w0.size, nlp._lbg.size),
             tuple(st[f].start for f in ("x_i", "u_i", "x_A", "xdot_ref", "turns")), self)
         self._decode = self._status.decode

@@ -488,7 +488,7 @@ class RecedingHorizon:
     def plan_fused(self, fused, k: int, x0: np.ndarray, du_hat: np.ndarray, xi: float,
                    clf_enabled: bool | None = None, **law_inputs) -> tuple[np.ndarray, np.ndarray, SolverStats, bool, int]:
         """:meth:`plan` of a warm step through ``fused`` (a ``horizon_step.FusedStep``; with a law,
-        ``law_inputs`` are its u_i, x_A, xdot_ref and ``du_hat`` is the law's estimate, a view
+        ``law_inputs`` are its u_i and x_A, and ``du_hat`` is the law's estimate, a view
         that the step updates). A solve that does not succeed is run again by :meth:`plan` with the
         CLF terms the fused law computed: the same fast solve fails the same way, then IPOPT and
         the fallback policy as always. Returns plan's tuple and the law's clip events."""

@@ -163,6 +163,11 @@ class CompiledSqpStatus:
         cells = (ctypes.c_longlong * 3).in_dll(self._lib, STATUS_SYMBOL)
         self._cells = np.frombuffer(cells, dtype=np.int64)  # a view: the solver writes, we read
 
+    @property
+    def address(self) -> int:
+        """Where the three cells are (for our own C that reads them: planners/step_call.py)."""
+        return int(self._cells.ctypes.data)
+
     def __call__(self) -> tuple[bool, int, str]:
         code, iterations, qp_failures = self._cells.tolist()
         converged, status = self.decode(code, qp_failures)

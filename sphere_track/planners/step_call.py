@@ -21,7 +21,6 @@ stays (``FusedStep``).
 
 from __future__ import annotations
 
-import ctypes
 from pathlib import Path
 
 NAME = "sphere_track_step_call"
@@ -167,7 +166,7 @@ static PyObject* Warm_call(Warm* self, PyObject* args, PyObject* kwds) {
     PyObject *x_i, *u_i, *x_A, *x_ref, *u_ref, *xdot_ref, *X_plan, *U_plan, *w_out;
     if (!PyArg_ParseTuple(args, "nOOOOOOOOO", &k, &x_i, &u_i, &x_A, &x_ref, &u_ref, &xdot_ref, &X_plan, &U_plan,
                           &w_out)) return NULL;
-    const Py_ssize_t N = self->N, nX = 3 * (N + 1), nU = 2 * N;
+    const Py_ssize_t N = self->N, nX = 3 * (N + 1);
     double* step = self->in[IN_STEP];
     double* ref = self->in[IN_REF];
     double* w_prev = self->in[IN_WPREV];
@@ -205,7 +204,6 @@ static PyObject* Warm_call(Warm* self, PyObject* args, PyObject* kwds) {
     PyBuffer_Release(&wo);
     /* the law's state moves on whatever the solve gives (AdaptiveLaw.commit) */
     if (self->ns) memcpy(self->in[IN_S], self->out[OUT_SNEW], (size_t)self->ns * sizeof(double));
-    (void)nU;
     return Py_BuildValue("(LLLdO)", self->status[0], self->status[1], self->status[2], solve_ms,
                          isfinite(sq) ? Py_True : Py_False);
 }
@@ -221,30 +219,6 @@ static PyMethodDef Warm_methods[] = {
     {"adopt", (PyCFunction)Warm_adopt, METH_NOARGS, "the last call's multipliers as the next guess"},
     {NULL, NULL, 0, NULL},
 };
-
-static PyTypeObject WarmType = {
-    PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "sphere_track_step_call.Warm",
-    .tp_basicsize = sizeof(Warm),
-    .tp_flags = Py_TPFLAGS_DEFAULT,
-    .tp_doc = "The compiled warm planner step, its inputs copied in and its state committed.",
-    .tp_new = PyType_GenericNew,
-    .tp_init = (initproc)Warm_init,
-    .tp_dealloc = (destructor)Warm_dealloc,
-    .tp_call = (ternaryfunc)Warm_call,
-    .tp_methods = Warm_methods,
-};
-
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "sphere_track_step_call", NULL, -1, NULL};
-
-PyMODINIT_FUNC PyInit_sphere_track_step_call(void) {
-    if (PyType_Ready(&WarmType) < 0) return NULL;
-    PyObject* m = PyModule_Create(&module);
-    if (m == NULL) return NULL;
-    Py_INCREF(&WarmType);
-    if (PyModule_AddObject(m, "Warm", (PyObject*)&WarmType) < 0) { Py_DECREF(&WarmType); Py_DECREF(m); return NULL; }
-    return m;
-}
 """
 
 EXTENSION = None  # compiled.Extension, made on first use
@@ -257,17 +231,20 @@ def module():
     if EXTENSION is None:
         from sphere_track import compiled
 
-        EXTENSION = compiled.Extension(NAME, [__name__], lambda: SOURCE,
+        source = SOURCE + compiled.one_type_module(
+            NAME, "Warm", "The compiled warm planner step, its inputs copied in and its state committed.", methods=True)
+        EXTENSION = compiled.Extension(NAME, [__name__], lambda: source,
                                        "copying the planner's fused step in and out in Python instead "
                                        "(slower, same numbers)")
     return EXTENSION.module()
 
 
-def warm_call(fn, library: Path, name: str, status_symbol: str, inputs: tuple, outputs: tuple,
+def warm_call(fn, library: Path, name: str, status_address: int, inputs: tuple, outputs: tuple,
               layout: tuple, step_at: tuple, owner: object):
     """The C call of the compiled function ``name`` (``fn``, its CasADi handle, for the sizes) of
     ``library`` on the arrays ``inputs``/``outputs`` (``horizon_step.IN``/``OUT``'s order;
-    empty ones are not passed), or None when the extension or a memory slot of the library is not
+    empty ones are not passed), reading the solver's three status cells at ``status_address``
+    (``CompiledSqpStatus.address``: the ones its Python reader sees), or None when the extension or a memory slot of the library is not
     to be had. ``layout`` is (N, n_state, n_w, n_g), ``step_at`` the offsets of x_i, u_i, x_A,
     ẋ_ref and the turns in the step input. The call, the library and its work arrays live as long
     as ``owner`` (the fused step), and the memory slot goes back to the library then."""
@@ -279,9 +256,8 @@ def warm_call(fn, library: Path, name: str, status_symbol: str, inputs: tuple, o
     e = compiled.entry(library, name, owner)
     if e is None:
         return None
-    status = ctypes.addressof((ctypes.c_longlong * 3).in_dll(ctypes.CDLL(str(library)), status_symbol))
     sizes_in = tuple(int(fn.nnz_in(i)) for i in range(fn.n_in()))
     sizes_out = tuple(int(fn.nnz_out(i)) for i in range(fn.n_out()))
     # the library, the work arrays and the memory slot go with the owner (the fused step)
-    return mod.Warm(e.address, e.mem, e.sz_arg, e.sz_res, e.iw, e.w, status, tuple(layout), tuple(step_at),
+    return mod.Warm(e.address, e.mem, e.sz_arg, e.sz_res, e.iw, e.w, status_address, tuple(layout), tuple(step_at),
                     tuple(inputs), tuple(outputs), sizes_in, sizes_out)

@@ -188,29 +188,6 @@ static PyObject* Rhs_call(Rhs* self, PyObject* args, PyObject* kwds) {
     Py_INCREF(self->out);
     return self->out;
 }
-
-static PyTypeObject RhsType = {
-    PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "sphere_track_rhs_shim.Rhs",
-    .tp_basicsize = sizeof(Rhs),
-    .tp_flags = Py_TPFLAGS_DEFAULT,
-    .tp_doc = "A compiled CasADi function of one input buffer, called as rhs(t, y).",
-    .tp_new = PyType_GenericNew,
-    .tp_init = (initproc)Rhs_init,
-    .tp_dealloc = (destructor)Rhs_dealloc,
-    .tp_call = (ternaryfunc)Rhs_call,
-};
-
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "sphere_track_rhs_shim", NULL, -1, NULL};
-
-PyMODINIT_FUNC PyInit_sphere_track_rhs_shim(void) {
-    if (PyType_Ready(&RhsType) < 0) return NULL;
-    PyObject* m = PyModule_Create(&module);
-    if (m == NULL) return NULL;
-    Py_INCREF(&RhsType);
-    if (PyModule_AddObject(m, "Rhs", (PyObject*)&RhsType) < 0) { Py_DECREF(&RhsType); Py_DECREF(m); return NULL; }
-    return m;
-}
 """
 
 EXTENSION = None  # compiled.Extension, made on first use (importing compiled costs nothing before)
@@ -223,7 +200,9 @@ def module():
     if EXTENSION is None:
         from sphere_track import compiled
 
-        EXTENSION = compiled.Extension(NAME, [__name__], lambda: SOURCE,
+        source = SOURCE + compiled.one_type_module(
+            NAME, "Rhs", "A compiled CasADi function of one input buffer, called as rhs(t, y).")
+        EXTENSION = compiled.Extension(NAME, [__name__], lambda: source,
                                        "calling the plant's right-hand side through Python instead (slower, same numbers)")
     return EXTENSION.module()
 
