@@ -214,7 +214,7 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
         cfg = config_cache.load_composed(key)
         if cfg is not None:
             return cfg
-        cfg = None if with_hydra else _with_values(keep, h)
+        cfg = None if with_hydra or key is None else _with_values(keep, h)
         if cfg is not None:
             config_cache.store_composed(key, cfg)
             return cfg
@@ -251,24 +251,34 @@ def plain_value(text: str):
     return text
 
 
-def _value_overrides(overrides: list[str], groups) -> tuple[list[str], list[tuple[str, object]]] | None:
+def _value_overrides(overrides: list[str]) -> tuple[list[str], list[tuple[str, object]]] | None:
     """(the group overrides, the plain value overrides as (key, value)) when ``overrides`` are
-    only those two kinds, else None."""
+    only those two kinds (no hydra override), else None."""
+    groups = group_choices()
     rest, values = [], []
     for line in overrides:
         key, eq, text = line.partition("=")
-        if not eq or not _VALUE_KEY.fullmatch(key):
+        value = plain_value(text)
+        if not eq or not _VALUE_KEY.fullmatch(key) or value is _NOT_PLAIN or key.split(".", 1)[0] == "hydra":
             return None
         if "." not in key and key in groups:
-            if plain_value(text) is _NOT_PLAIN:
-                return None
             rest.append(line)  # a group's option: part of the defaults tree
-            continue
-        value = plain_value(text)
-        if value is _NOT_PLAIN or key.split(".", 1)[0] == "hydra":
-            return None
-        values.append((key, value))
+        else:
+            values.append((key, value))
     return rest, values
+
+
+def _apply_values(cfg: DictConfig, values: list[tuple[str, object]]) -> bool:
+    """``values`` set in ``cfg`` in order, as Hydra applies config overrides (after the defaults
+    are composed, on the struct root); False when one cannot be (an unknown key, a type)."""
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        for key, value in values:
+            OmegaConf.update(cfg, key, value, merge=True)
+    except OmegaConfBaseException:
+        return False
+    return True
 
 
 def _with_values(overrides: list[str], h: HydraArgs) -> DictConfig | None:
@@ -281,19 +291,11 @@ def _with_values(overrides: list[str], h: HydraArgs) -> DictConfig | None:
     (an unknown key, a type): the caller then composes, and Hydra gives its own error."""
     if h.config_dirs or h.config_name != HydraArgs().config_name:
         return None
-    split = _value_overrides(overrides, set(group_choices()) | {"hydra"})
+    split = _value_overrides(overrides)
     if split is None or not split[1]:
         return None
-    rest, values = split
-    base = compose(rest, h, cached=True)
-    from omegaconf.errors import OmegaConfBaseException
-
-    try:
-        for key, value in values:
-            OmegaConf.update(base, key, value, merge=True)
-    except OmegaConfBaseException:
-        return None
-    return base
+    base = compose(split[0], h, cached=True)
+    return base if _apply_values(base, split[1]) else None
 
 
 def _hydra_compose(h: HydraArgs, overrides: list[str], with_hydra: bool) -> DictConfig:
@@ -377,7 +379,7 @@ def _cached_run(lines: list[str], key: str | None) -> DictConfig:
 
     cfg = config_cache.load_composed(key)
     if cfg is None:
-        cfg = _run_with_values(lines)
+        cfg = _run_with_values(lines) if key is not None else None  # the cache off: Hydra's own compose
         if cfg is None:
             cfg = _compose_run(lines)
         if not cfg.hydra.job.env_copy:  # values copied from the environment are not the config's
@@ -400,21 +402,17 @@ def _run_with_values(lines: list[str]) -> DictConfig | None:
     if any(line.lstrip("+~").startswith("hydra.searchpath") for line in lines):
         return None  # groups of the user's config dirs: Hydra's to tell apart from keys
     task = [line for line in lines if not _is_hydra_line(line)]
-    split = _value_overrides(task, set(group_choices()) | {"hydra"})
+    split = _value_overrides(task)
     if split is None or not split[1]:
         return None
     groups = set(split[0])
     base_lines = [line for line in lines if _is_hydra_line(line) or line in groups]
+    from omegaconf import open_dict
+
     from sphere_track import config_cache
 
     cfg = _cached_run(base_lines, config_cache.compose_key(conf_root(), "run:config", base_lines, True))
-    from omegaconf import open_dict
-    from omegaconf.errors import OmegaConfBaseException
-
-    try:
-        for key, value in split[1]:
-            OmegaConf.update(cfg, key, value, merge=True)
-    except OmegaConfBaseException:
+    if not _apply_values(cfg, split[1]):
         return None
     job = cfg.hydra.job
     dirname = job.config.override_dirname
@@ -499,8 +497,7 @@ def _simple_hydra_lines(full: list[str], line: str) -> tuple[str, str, list[str]
     if (not _SIMPLE_HYDRA_KEY.fullmatch(key) or not _SIMPLE_PATH.fullmatch(value)
             or not all(_SIMPLE_KEY.match(o) for o in full)):
         return None
-    keys = [o.lstrip("~+").partition("=")[0] for o in full]
-    return key, value, [o for o, k in zip(full, keys) if k.startswith(("hydra.", "hydra/"))]
+    return key, value, [o for o in full if _is_hydra_line(o)]
 
 
 def to_plain(cfg: DictConfig) -> dict:

@@ -312,3 +312,18 @@ def test_a_new_value_of_a_run_composed_before_composes_nothing(cache, monkeypatc
     with pytest.raises(UserError, match="unknown key 'trajectory.nope'"):  # Hydra's compose, Hydra's error
         compose_run(["planner=mpc", "trajectory.nope=1"], cached=True)
     assert len(calls) == 1
+
+
+def test_switched_off_every_compose_is_hydras_of_the_whole_line(cache, monkeypatch):
+    """SPHERE_TRACK_CONFIG_CACHE=0 is the switch back to Hydra's own compose: no compose of the
+    groups alone with the values applied."""
+    from sphere_track import compose as C
+
+    monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "0")
+    lines, runs = [], []
+    hydra_compose, compose_run_ = C._hydra_compose, C._compose_run
+    monkeypatch.setattr(C, "_hydra_compose", lambda h, o, w: lines.append(list(o)) or hydra_compose(h, o, w))
+    monkeypatch.setattr(C, "_compose_run", lambda o: runs.append(list(o)) or compose_run_(o))
+    compose(["planner=mpc", "seed=3"], cached=True)
+    compose_run(["planner=mpc", "seed=3"], cached=True)
+    assert lines == [["planner=mpc", "seed=3"]] and runs == [["planner=mpc", "seed=3", "hydra.mode=RUN"]]
