@@ -32,10 +32,6 @@ EXE = str(Path(sys.executable).with_name("sphere-track"))
 ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
 
 
-def _free_port(kind: int = socket.SOCK_STREAM) -> int:
-    return free_port(kind)  # one no other test of the session gets (conftest)
-
-
 class Client:
     """A Foxglove WebSocket client: collects serverInfo, advertised channels, and the messages of
     every channel it subscribed to, decoded from the binary MessageData frames (opcode 1,
@@ -157,7 +153,7 @@ WANT = {"/robot/pose", "/tf", "/robot/joints", "/robot/scene", "/terrain/scene",
 
 def test_live_emulator_run_is_received_by_a_websocket_client(tmp_path):
     emu = Emulator(duration=60.0)  # tests/test_robot.py's emulator process
-    port = _free_port()
+    port = free_port(socket.SOCK_STREAM)
     try:
         client, res = _run_live(
             ["planner=mpc", "terrain=flat", "uncertainty=none", "progress=false", "trajectory.t_end=6",
@@ -190,7 +186,7 @@ def test_live_emulator_run_is_received_by_a_websocket_client(tmp_path):
 
 
 def test_realtime_simulation_is_paced_and_watched_live(tmp_path):
-    port = _free_port()
+    port = free_port(socket.SOCK_STREAM)
     client, res = _run_live(
         ["planner=mpc", "terrain=rubber", "progress=false", "trajectory.t_end=3", "realtime=true",
          "log_mcap=false", f"hydra.run.dir={tmp_path}"], port, WANT, watch_s=20)

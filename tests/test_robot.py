@@ -283,15 +283,11 @@ def test_bad_backend_config_is_one_line():
 
 
 # --- whole runs against the emulator (CLI) ------------------------------------------------------------
-def _free_port() -> int:
-    return free_port(socket.SOCK_DGRAM)  # one no other test of the session gets (conftest)
-
-
 class Emulator:
     """`sphere-track robot-emulator` as a subprocess; its stdout lines arrive on a queue."""
 
     def __init__(self, *args: str, duration: float = 40.0):
-        self.port = _free_port()  # the backend's port, where the emulator streams to
+        self.port = free_port()  # the backend's port, where the emulator streams to (conftest: no other test gets it)
         self.proc = subprocess.Popen(
             [EXE, "robot-emulator", "--port", str(self.port), "--bridge-port", "0",
              "--duration", str(duration), *args, "terrain=flat"],

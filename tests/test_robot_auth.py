@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from conftest import run_cli
+from conftest import free_port, run_cli
 
 from sphere_track.backends import auth
 from sphere_track.backends import protocol as p
@@ -39,7 +39,6 @@ from test_robot import (  # the emulator fixtures of the version-1 tests, reused
     ENV,
     EXE,
     RUN_ARGS,
-    _free_port,
     _metrics,
     emulators,  # noqa: F401  (a fixture)
     sphere_track,
@@ -339,7 +338,7 @@ def sim_plant():
 @pytest.fixture
 def keyed_bridge(sim_plant):
     """An emulator with KEY serving a recording plant on loopback, for a backend on ``port``."""
-    port = _free_port()
+    port = free_port()
     plant = RecordingPlant(sim_plant())
     emu = TappedEmulator(plant, bind=("127.0.0.1", 0), peer=("127.0.0.1", port), hold_s=0.1, psk=KEY)
     server = threading.Thread(target=emu.serve, args=(30.0,), daemon=True)
@@ -495,7 +494,7 @@ def test_wrong_key_gets_no_session_and_no_torque(keyed_bridge):
 
 
 def test_the_handshake_and_a_run_survive_30_percent_loss(sim_plant):
-    port = _free_port()
+    port = free_port()
     plant = RecordingPlant(sim_plant())
     from sphere_track.backends.emulator import Faults
 
