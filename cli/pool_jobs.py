@@ -22,8 +22,8 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-# each YAML file parsed once per process (every compose of the library uses it too; _YAML: its store)
-from sphere_track.yaml_memo import _YAML, yaml_memo  # noqa: F401
+# each YAML file parsed once per process (every compose of the library uses it too)
+from sphere_track.yaml_memo import yaml_memo
 
 
 @dataclass
@@ -295,7 +295,7 @@ def remember_durations(timed: dict[str, float]) -> None:
     """Add these jobs' wall times to the store (the newest kept; a failed write is skipped)."""
     import json
 
-    from sphere_track.config_cache import write_atomic
+    from sphere_track.cache import write_atomic
 
     if not timed:
         return

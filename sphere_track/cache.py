@@ -29,6 +29,19 @@ def file_lock(path: Path) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+def write_atomic(path: Path, data: bytes) -> bool:
+    """``data`` into ``path`` (its folder made) so that a parallel reader sees the old file or
+    the new one, never half of one; False when it cannot be written (a cache skips it)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(data)
+        tmp.replace(path)
+        return True
+    except OSError:
+        return False
+
+
 def cache_dir() -> Path:
     env = os.environ.get("SPHERE_TRACK_CACHE")
     if env:

@@ -141,20 +141,9 @@ def store_composed(key: str | None, cfg) -> None:
 MAX_ENTRIES = 512  # per kind; past it the least recently written half goes (runs with a run dir each are keys each)
 
 
-def write_atomic(path: Path, data: bytes) -> bool:
-    """``data`` into ``path`` (its folder made) so that a parallel reader sees the old file or
-    the new one, never half of one; False when it cannot be written (a cache skips it)."""
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(data)
-        tmp.replace(path)
-        return True
-    except OSError:
-        return False
-
-
 def _write(path: Path, data: bytes) -> None:
+    from sphere_track.cache import write_atomic
+
     if write_atomic(path, data):
         try:
             _prune(path.parent, path.name.split("-", 1)[0])

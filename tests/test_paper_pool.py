@@ -133,13 +133,14 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
     from hydra.types import RunMode
     from omegaconf import OmegaConf
 
+    from sphere_track import yaml_memo as YM
     from sphere_track.cli import pool_jobs as PJ
 
     monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "1")
     GlobalHydra.instance().clear()
     PJ._HYDRA.clear()
-    PJ._YAML.clear()
+    YM._YAML.clear()
     h = PJ.hydra_instance(())
     clock = ["first-"]  # Hydra's ${now:FORMAT}, on a clock the test sets
     OmegaConf.register_new_resolver("now", lambda fmt: clock[0] + fmt, use_cache=True, replace=True)
@@ -174,7 +175,7 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
                 PJ.sweep_config(h, first[n], (), job)
         assert sum(len(jobs(m)) for m in first.values()) == 31  # 15 + 12 + 4 jobs, 6 of them picked
         assert len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + 6
-        assert len(PJ._YAML) >= 10  # the misses parsed each YAML file once (yaml_memo): Hydra still reads them so
+        assert len(YM._YAML) >= 10  # the misses parsed each YAML file once (yaml_memo): Hydra still reads them so
         spec = PJ.prepare_sweep("table2", lines("table2", tmp_path / "first")[:3], tmp_path / "first" / "table2")
         _same_config(spec.master, first["table2"])
         assert spec.jobs == jobs(first["table2"]) and (tmp_path / "first" / "table2" / "multirun.yaml").is_file()

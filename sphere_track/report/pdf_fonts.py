@@ -81,7 +81,7 @@ def _stored(path: Path | None, make: Callable[[], tuple[bytes, dict[int, int]]])
             pass
     data, index = make()
     if path is not None:
-        from sphere_track.config_cache import write_atomic
+        from sphere_track.cache import write_atomic
 
         head = json.dumps({str(k): v for k, v in index.items()}).encode()
         write_atomic(path, len(head).to_bytes(4, "big") + head + data)
