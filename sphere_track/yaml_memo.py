@@ -10,6 +10,12 @@ nodes merged into the composed config), which is why each load gets a fresh copy
 text does not parse is passed to OmegaConf as it is (its error unchanged); nothing else is
 changed.  Off with the config cache (``SPHERE_TRACK_CONFIG_CACHE=0``).
 
+The same copies are kept on disk too (``yaml-<key>`` in the config cache's folder, keyed by the
+text and the installed OmegaConf, PyYAML and Python): a fresh process that composes a group
+combination never composed before (``sphere-track config planner=anmpc_large terrain=rubber``
+on a new machine's second day, a sweep's new job) still parses no file it parsed once, which is
+~0.2 s of its ~0.4 s compose (PyYAML in pure Python, then OmegaConf wrapping every node).
+
 Used by every compose that misses the on-disk cache (sphere_track.compose) and by the pool's
 job composes (cli/pool_jobs.py): in a process that composes many configs (a test session, the
 Gymnasium environment, `calibrate`, `paper`'s parent) the second compose reads no YAML again.
@@ -19,18 +25,48 @@ from __future__ import annotations
 
 import contextlib
 import pickle
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 from omegaconf import OmegaConf
 
 _YAML: dict[tuple[type, object], bytes] = {}  # per process: a config file's text → its OmegaConf.load, pickled
+_SOFTWARE: list = []  # per process: what a parse depends on besides the text (config_cache._installed)
+
+
+def _disk_key(text) -> str | None:
+    """The on-disk key of one file's parse: its text, the installed OmegaConf and PyYAML, Python."""
+    from sphere_track import config_cache
+    from sphere_track.cache import key_of
+
+    if not _SOFTWARE:
+        try:
+            _SOFTWARE.append([config_cache._installed(m) for m in ("omegaconf", "yaml")])
+        except OSError:
+            return None
+    raw = text.encode() if isinstance(text, str) else bytes(text)
+    return key_of("yaml", sys.version, _SOFTWARE[0], type(text).__name__, raw)
+
+
+def _from_disk(key: str | None):
+    """(the pickled parse, its copy) stored under ``key``, or None: a missing, truncated or stale
+    file is a miss, never an error of the compose."""
+    from sphere_track import config_cache
+
+    if key is None:
+        return None
+    try:
+        data = config_cache._path("yaml", key).read_bytes()
+        return data, pickle.loads(data)
+    except Exception:  # noqa: BLE001 - missing, truncated, from a version that no longer unpickles
+        return None
 
 
 @contextlib.contextmanager
 def yaml_memo() -> Iterator[None]:
-    """``OmegaConf.load`` of an open file, as described above, inside the context (this process
-    only; restored on leaving; nested contexts are one)."""
+    """``OmegaConf.load`` of an open file, as described above, inside the context (restored on
+    leaving; nested contexts are one)."""
     from sphere_track import config_cache
 
     desc = OmegaConf.__dict__["load"]
@@ -49,8 +85,15 @@ def yaml_memo() -> Iterator[None]:
         hit = _YAML.get(key)
         if hit is not None:
             return pickle.loads(hit)
+        disk = _disk_key(text)
+        stored = _from_disk(disk)
+        if stored is not None:
+            _YAML[key], cfg = stored
+            return cfg
         cfg = original(file_)
         _YAML[key] = pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL)
+        if disk is not None:
+            config_cache._write(config_cache._path("yaml", disk), _YAML[key])
         return cfg
 
     load._sphere_track = True  # type: ignore[attr-defined]

@@ -221,3 +221,23 @@ def test_the_cli_runs_one_blas_thread_unless_told_otherwise(preset, expected):
     code = "import os; import sphere_track.cli.main; print(os.environ['OPENBLAS_NUM_THREADS'])"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == expected
+
+
+def test_checking_a_terrain_map_imports_neither_casadi_nor_numpy():
+    """The schema's map check (regions name known surfaces and cover the plane) reads
+    sphere_track.terrain.regions only: the terrain package's names are imported on first use, so
+    `sphere-track config terrain=varied` does not import CasADi and NumPy (~0.2 s) to check it."""
+    code = ("import sys, yaml\n"
+            "from sphere_track.schema.terrain import MultiSurface\n"
+            "cfg = yaml.safe_load(open(sys.argv[1]))\n"
+            "MultiSurface.model_validate(cfg)\n"
+            "print('HEAVY', sorted(m for m in ('casadi', 'numpy', 'sphere_track.terrain.base') if m in sys.modules))\n"
+            "bad = dict(cfg, regions=[{'surface': 'rubber', 'normal': [1.0, 0.0], 'offset': 0.0}])\n"
+            "try:\n    MultiSurface.model_validate(bad)\nexcept Exception as e:\n    print('REJECTED', 'cover the plane' in str(e))\n")
+    from sphere_track.compose import conf_root
+
+    res = subprocess.run([sys.executable, "-c", code, str(conf_root() / "terrain" / "varied.yaml")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "REJECTED True" in res.stdout  # a half-plane alone leaves X < 0 uncovered: the LP (NumPy, SciPy) says so
+    assert "HEAVY []" in res.stdout, res.stdout  # the map with its catch-all entry, checked

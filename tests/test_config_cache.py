@@ -327,3 +327,58 @@ def test_switched_off_every_compose_is_hydras_of_the_whole_line(cache, monkeypat
     compose(["planner=mpc", "seed=3"], cached=True)
     compose_run(["planner=mpc", "seed=3"], cached=True)
     assert lines == [["planner=mpc", "seed=3"]] and runs == [["planner=mpc", "seed=3", "hydra.mode=RUN"]]
+
+
+# --- each YAML file's parse, kept on disk (sphere_track.yaml_memo) ---------------------------
+
+def _count_parses(monkeypatch) -> list:
+    """Every PyYAML parse OmegaConf.load makes from here on, counted (one entry per file parsed)."""
+    import omegaconf.omegaconf as oc
+
+    parses: list = []
+    real = oc.yaml.load
+
+    def load(stream, Loader):  # noqa: N803 - PyYAML's own argument name
+        parses.append(getattr(stream, "name", stream))
+        return real(stream, Loader=Loader)
+
+    monkeypatch.setattr(oc.yaml, "load", load)
+    return parses
+
+
+def test_a_fresh_process_parses_no_yaml_file_parsed_before(cache, monkeypatch):
+    """A compose parses each config file once and keeps the parse on disk; a process that has
+    not parsed them (the per-process memo emptied) composes another group combination from
+    those copies, parsing only files it never saw, and gets Hydra's own compose."""
+    from sphere_track import yaml_memo as YM
+    from sphere_track.compose import conf_root
+
+    parses = _count_parses(monkeypatch)
+    YM._YAML.clear()
+    compose(["planner=mpc", "terrain=rubber"])
+    first = len(parses)
+    assert first >= 10 and len(_stored(cache, "yaml")) == first  # ours and Hydra's own files
+
+    YM._YAML.clear()  # a new process: only the disk remembers
+    del parses[:]
+    combo = ["planner=anmpc_large", "terrain=rubber", "trajectory=gerono"]
+    ours = compose(combo, with_hydra=True)
+    assert sorted(os.path.relpath(p, conf_root()) for p in parses) == [  # the files the first did not read
+        "planner/anmpc_large.yaml", "planner/shared/adaptive.yaml", "trajectory/gerono.yaml"]
+    monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "0")  # Hydra's compose, every file parsed
+    hydras = compose(combo, with_hydra=True)
+    assert OmegaConf.to_yaml(ours) == OmegaConf.to_yaml(hydras)
+    assert OmegaConf.to_container(ours) == OmegaConf.to_container(hydras)
+
+
+def test_a_damaged_parse_on_disk_is_parsed_again(cache, monkeypatch):
+    from sphere_track import yaml_memo as YM
+
+    YM._YAML.clear()
+    expected = OmegaConf.to_yaml(compose(["planner=mpc"]))
+    for p in cache.glob("yaml-*"):
+        p.write_bytes(p.read_bytes()[:7])  # truncated, as by a full disk
+    YM._YAML.clear()
+    parses = _count_parses(monkeypatch)
+    assert OmegaConf.to_yaml(compose(["planner=mpc"])) == expected
+    assert len(parses) >= 10  # every file parsed afresh, none read from the damaged copies

@@ -14,11 +14,25 @@ Terrain enters the plant only; planners and bottom controllers keep the nominal 
 difference is the uncertainty Δu = Δu_D + Δu_K of the paper's eq. 13–17.
 """
 
-from sphere_track.terrain.base import Terrain
-from sphere_track.terrain.config import make_terrain
-from sphere_track.terrain.disturbance import OUDisturbance
-from sphere_track.terrain.heightfield import HeightField
-from sphere_track.terrain.regions import HalfPlane, RegionMap
-from sphere_track.terrain.surface import Surface
+from __future__ import annotations
 
-__all__ = ["Terrain", "make_terrain", "OUDisturbance", "HeightField", "HalfPlane", "RegionMap", "Surface"]
+import importlib
+
+# The package's names, each imported from its module on first use (PEP 562): the config schema
+# reads ``sphere_track.terrain.regions`` to check a terrain map, and importing the package must
+# not import CasADi and NumPy for that (``base`` does; ~0.2 s of ``sphere-track config``).
+_WHERE = {"Terrain": "base", "make_terrain": "config", "OUDisturbance": "disturbance",
+          "HeightField": "heightfield", "HalfPlane": "regions", "RegionMap": "regions", "Surface": "surface"}
+__all__ = list(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -13,8 +13,6 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 
 @dataclass(frozen=True)
 class HalfPlane:
@@ -85,6 +83,7 @@ def covers_plane(entries: Sequence[HalfPlane]) -> bool:
     outside all of them, i.e. the LP  max s  s.t.  n_i·p + s ≤ c_i,  s ≤ 1  has optimum s ≤ 0."""
     if any(e.normal is None for e in entries):
         return True
+    import numpy as np  # here: the schema checks a map with a catch-all entry without NumPy
     from scipy.optimize import linprog
 
     A = np.array([[e.normal[0], e.normal[1], 1.0] for e in entries])
