@@ -17,6 +17,10 @@ from typing import Optional
 # on the other core (~0.15 s of CPU in every run, taken from the other workers of a sweep, a
 # `paper` pool or the test suite). The pool's and launchers' workers inherit it.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# pydantic here checks our config schema only: without this, building its models first scans every
+# installed distribution's entry points for pydantic plugins (~40 ms of `sphere-track config`).
+# A user who wants theirs sets PYDANTIC_DISABLE_PLUGINS= (empty) in the environment.
+os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
 
 import typer  # noqa: E402
 

@@ -4,6 +4,7 @@ it is, and one run composed once by the CLI runs as hydra.main would run it."""
 from __future__ import annotations
 
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -48,23 +49,30 @@ def test_every_command_is_listed_and_runs_its_help(cli):
             assert code == 0 and "Usage" in out, (name, err)
 
 
-def _config_imports(*heavy: str) -> tuple[str, list[str]]:
-    code = ("import sys\n"
+def _config_imports(*heavy: str, env: dict | None = None) -> tuple[str, list[str]]:
+    code = ("import sys, importlib.metadata as md\n"
+            "groups, scan = [], md.entry_points\n"
+            "md.entry_points = lambda **kw: groups.append(kw.get('group')) or scan(**kw)\n"
             "from sphere_track.cli.main import main\n"
             "try:\n    main(['config', 'planner=mpc'])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print('SCANNED', groups, file=sys.stderr)\n"
             f"print('HEAVY', sorted({{m.split('.')[0] if not m.startswith('sphere_track') else m for m in sys.modules if m.startswith({heavy!r})}}), file=sys.stderr)\n")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env=None if env is None else {**os.environ, **env})
     assert res.returncode == 0, res.stderr
+    scanned = res.stderr.split("SCANNED", 1)[1].split("HEAVY", 1)[0].strip()
+    assert "pydantic" not in scanned, scanned  # no scan of every distribution for pydantic plugins (cli/main.py)
     return res.stdout, res.stderr.split("HEAVY", 1)[1].strip()
 
 
-def test_config_imports_no_other_command_nor_rich():
+def test_config_imports_no_other_command_nor_rich(tmp_path):
     heavy = ("rich", "sphere_track.cli.report_cmd", "sphere_track.cli.bench_cmd", "sphere_track.cli.robot_cmd",
              "scipy", "casadi", "pandas", "hydra", "pydantic")  # pydantic: Typer's options (cli/unset_options.py)
-    out, cold = _config_imports(*heavy)  # a cold cache: Hydra composes, the schema check may use the model
-    assert "horizon:" in out
+    env = {"SPHERE_TRACK_CACHE": str(tmp_path / "cache")}
+    out, cold = _config_imports(*heavy, env=env)  # an empty cache: Hydra composes, the schema checks (the model's roll gain)
+    assert "horizon:" in out and "pydantic" in cold  # the schema was built (and scanned for no plugin: above)
     assert "rich" not in cold and "cli" not in cold, cold
-    out_warm, warm = _config_imports(*heavy)  # warm: the composed config and its passed check
+    out_warm, warm = _config_imports(*heavy, env=env)  # warm: the composed config and its passed check
     assert out_warm == out
     assert warm == "[]", warm
 
