@@ -8,7 +8,7 @@ import pytest
 
 from rich.console import Console
 
-import cli.main as main
+import sphere_track.cli.main as main  # the installed package's module, not a second copy from the repo's cli/
 
 
 def _table(metrics: dict, monkeypatch, plain: bool = False) -> str:

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import pytest
 from conftest import run_report
-from scipy import stats
 
 from sphere_track.cli.sweep import Counts, JobFiles, classify, covering, time_left_s
 from sphere_track.report.seed_stats import Sample, group_stats, paired, t_interval
@@ -41,6 +40,8 @@ def _complete(run_dir: Path) -> bool:
 
 
 def test_t_interval_matches_scipy():
+    from scipy import stats  # here, not at collection: ~1 s of imports in every xdist worker
+
     xs = [0.31, 0.29, 0.35, 0.30]
     iv = t_interval(xs)
     lo, hi = stats.t.interval(0.95, len(xs) - 1, loc=sum(xs) / 4, scale=stats.sem(xs))
@@ -50,6 +51,8 @@ def test_t_interval_matches_scipy():
 
 
 def test_paired_comparison_pairs_by_seed():
+    from scipy import stats
+
     c = ("grass", "sine", "none")
     van = {0: 0.30, 1: 0.40, 2: 0.20}
     mpc = {0: 0.35, 1: 0.38, 2: 0.30, 3: 0.10}  # seed 3 has no VAN-MPC partner
