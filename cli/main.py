@@ -328,7 +328,17 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
     if composed is None:
         import hydra
 
-        _entry = hydra.main(config_path=PRIMARY_CONFIG, config_name="config", version_base="1.3")(task)
+        from sphere_track.yaml_memo import yaml_memo
+
+        hydra_entry = hydra.main(config_path=PRIMARY_CONFIG, config_name="config", version_base="1.3")(task)
+
+        def _entry():
+            # Hydra composes a sweep's config five times (its mode, the master, the first and
+            # last job's to check the batch) and each job of the basic launcher once more,
+            # reading every YAML file each time: with yaml_memo each file is parsed once, or
+            # never when its parse is on disk (~0.5 s of a multirun's parent process).
+            with yaml_memo():
+                hydra_entry()
     else:
         def _entry():
             _run_composed(composed, task)

@@ -382,3 +382,17 @@ def test_a_damaged_parse_on_disk_is_parsed_again(cache, monkeypatch):
     parses = _count_parses(monkeypatch)
     assert OmegaConf.to_yaml(compose(["planner=mpc"])) == expected
     assert len(parses) >= 10  # every file parsed afresh, none read from the damaged copies
+
+
+def test_a_multiruns_parent_parses_each_yaml_file_once(cache, tmp_path, monkeypatch, cli):
+    """Hydra composes a sweep several times in its parent (its mode, the master, the batch check,
+    each job of the basic launcher): inside yaml_memo every file is parsed once at most."""
+    from sphere_track import yaml_memo as YM
+
+    YM._YAML.clear()
+    parses = _count_parses(monkeypatch)
+    code, _, err = cli("run", "-m", "planner=mpc", "trajectory.t_end=0.2", "log_mcap=false",
+                       f"hydra.sweep.dir={tmp_path / 'sweep'}")  # one job: Hydra still composes four times
+    assert code == 0, err
+    assert (tmp_path / "sweep" / "0_mpc_grass_sine_none_s0" / "metrics.json").is_file()
+    assert parses and len(parses) == len(set(parses)), sorted(parses)
