@@ -26,6 +26,7 @@ import typer  # noqa: E402
 
 from sphere_track.cli import unset_options  # noqa: E402
 from sphere_track.cli.lazy import LazyConsole, lazy_group  # noqa: E402
+from sphere_track.cli.usage_errors import one_line_usage_errors  # noqa: E402
 from sphere_track.compose import (
     PRIMARY_CONFIG,
     HydraArgs,
@@ -400,7 +401,7 @@ LAZY_COMMANDS = {
     "ablation": "sphere_track.cli.ablation_cmd",
     "cache": "sphere_track.cli.cache_cmd",
 }
-app.info.cls = lazy_group(app, LAZY_COMMANDS)
+app.info.cls = one_line_usage_errors(lazy_group(app, LAZY_COMMANDS))  # Typer's usage errors: one line (cli/usage_errors.py)
 unset_options.install()  # options not given build no pydantic adapters (cli/unset_options.py)
 
 

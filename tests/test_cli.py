@@ -54,6 +54,30 @@ def test_bad_input_from_the_installed_script_exits_2():
     res = sphere_track("run", "planner.horizon=abc", timeout=60)
     assert res.returncode == 2, res.stderr
     assert res.stderr.strip().splitlines() == ["error: planner.horizon: input should be a valid integer (got 'abc')"]
+    res = sphere_track("report", "--nope", timeout=60)  # one of Typer's own usage errors (cli/usage_errors.py)
+    assert (res.returncode, res.stdout) == (2, ""), res.stderr
+    assert res.stderr.strip().splitlines() == ["error: No such option: --nope (see `sphere-track report --help`)"]
+
+
+@pytest.mark.parametrize("args, says", [
+    (["run", "--jobs", "0", "planner=mpc"], "Invalid value for '--jobs' / '-j': Input should be greater than or equal to 1"),
+    (["report", "--nope"], "No such option: --nope"),
+    (["report", "--styel", "paper", "runs"], "No such option: --styel (Possible options: --help, --style)"),
+    (["report"], "Missing argument 'directory'."),
+    (["nope"], "No such command 'nope'."),
+    (["calibrate", "--budget", "0"], "Invalid value for '--budget' / '-b': Input should be greater than or equal to 1"),
+    (["robot-emulator", "--port", "abc"], "Invalid value for '--port': Input should be a valid integer"),
+])
+def test_typers_usage_errors_are_one_line_and_exit_2(cli, args, says):
+    code, out, err = cli(*args)
+    assert code == 2 and out == "", (out, err)
+    [line] = err.strip().splitlines()
+    assert line.startswith(f"error: {says}") and line.endswith(f" (see `sphere-track {args[0] if args[0] != 'nope' else ''}".rstrip() + " --help`)"), line
+
+
+def test_no_command_prints_the_help_and_exits_2(cli):
+    code, out, err = cli()
+    assert code == 2 and "Usage" in out and "run" in out and err == ""
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])

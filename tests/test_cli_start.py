@@ -96,8 +96,7 @@ def test_options_not_given_build_no_coercion_and_given_ones_keep_typers():
         with run.make_context("run", ["-j", "3", "planner=mpc"], parent=ctx) as sub:
             assert sub.params["jobs"] == 3
     res = CliRunner().invoke(main.app, ["run", "--jobs", "0", "planner=mpc"])
-    said = "".join(c for c in res.output if c.isalnum() or c in "-'")  # rich's box and line folds out
-    assert res.exit_code == 2 and "Invalidvaluefor'--jobs''-j'Inputshouldbegreaterthanorequalto1" in said
+    assert res.exit_code == 2 and "Invalid value for '--jobs' / '-j': Input should be greater than or equal to 1" in res.output
 
 
 def test_config_prints_long_values_on_one_line(cli):
