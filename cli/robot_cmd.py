@@ -47,36 +47,29 @@ def robot_emulator(
 ) -> None:
     from sphere_track.backends.emulator import BridgeEmulator, Faults
     from sphere_track.backends.keyfile import load_key
-    from sphere_track.backends.loopback import is_loopback
     from sphere_track.backends.sim import make_sim_backend
     from sphere_track.model.params import RobotParams
+    from sphere_track.schema import check
+    from sphere_track.schema.bridge import Bridge
 
     try:
-        off = [f"--{name}={value}" for name, value in (("host", host), ("bridge-host", bridge_host))
-               if not is_loopback(value)]
-        if off and key_file is None and not insecure:
-            raise ValueError(f"{' and '.join(off)} leaves loopback, and an unauthenticated bridge obeys anyone "
-                             "on that network: give --key-file FILE (sphere-track robot-keygen) or, knowingly, --insecure")
+        opts = Bridge.from_options(ctx.params)  # the options, and the link's loopback rule
         psk = load_key(key_file) if key_file is not None else None
         plain = to_plain(compose(list(ctx.args)))
         if plain["backend"]["name"] != "sim":
             raise UserError("the emulator is played by the simulator: its backend.* overrides are those "
                             f"of backend=sim (got backend={plain['backend']['name']})")
+        check(plain)  # the simulated world, as `run` checks it: one line naming the key
         seed = plain["seed"]
         robot = RobotParams.from_config(plain["robot"])
         plant = make_sim_backend(plain["backend"], robot, plain["terrain"], seed)
-        faults = Faults(loss=loss, delay_ms=delay_ms, jitter_ms=jitter_ms,
-                        freeze_after_s=freeze_after, crash_after_s=crash_after)
-        if not hold_ms > 0:
-            raise ValueError(f"--hold-ms must be > 0 (got {hold_ms})")
-        for name, value, low in (("--port", port, 1), ("--bridge-port", bridge_port, 0)):
-            if not low <= value <= 65535:
-                raise ValueError(f"{name} must be a UDP port in [{low}, 65535] (got {value})")
+        faults = Faults(loss=opts.loss, delay_ms=opts.delay_ms, jitter_ms=opts.jitter_ms,
+                        freeze_after_s=opts.freeze_after, crash_after_s=opts.crash_after)
         emu = BridgeEmulator(
-            plant, bind=(bridge_host, bridge_port), peer=(host, port), hold_s=hold_ms / 1000.0,
+            plant, bind=(opts.bridge_host, opts.bridge_port), peer=(opts.host, opts.port), hold_s=opts.hold_ms / 1000.0,
             tau_max=(robot.tau_v_max, robot.tau_r_max), faults=faults, seed=seed, say=_say, psk=psk,
         )
-    except (UserError, ValueError, TypeError, KeyError, OSError, OverflowError) as exc:
+    except (UserError, ValueError, OSError) as exc:  # ConfigError and KeyFileError are ValueErrors
         _err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_BAD_INPUT)
 

@@ -33,6 +33,8 @@ from rich.console import Console
 from rich.live import Live
 from rich.text import Text
 
+from sphere_track.numbers import is_number
+
 SWEEP_FILE = "sweep.json"
 FAILED_FILE = "failed.json"
 METRICS_FILE = "metrics.json"
@@ -731,7 +733,7 @@ def _natural(text: str) -> list:
 def _cell(value, spec: str) -> str:
     if value is None:
         return "None"  # the indicator does not exist for the run (e.g. t_r never reached)
-    return format(value, spec) if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
+    return format(value, spec) if is_number(value) else str(value)
 
 
 def print_results(sweep_dir: Path, console: Console) -> None:

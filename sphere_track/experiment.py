@@ -66,7 +66,7 @@ def build(cfg) -> Components:
         from sphere_track import config_cache
 
         d = config_cache.checked(dict(cfg))
-    user = {g for g in ("planner", "trajectory", "uncertainty", "backend") if "_target_" in d[g]}
+    user = {g for g in ("planner", "trajectory", "uncertainty") if "_target_" in d[g]}
     robot = RobotParams.from_config(d["robot"])
     trajectory = (instantiate(d["trajectory"], "trajectory", robot=robot) if "trajectory" in user
                   else make_trajectory(d["trajectory"], robot.R))
@@ -84,10 +84,7 @@ def build(cfg) -> Components:
         raise ConfigError(error)
     controllers = make_bottom_controllers(robot, d["controller"])
     seed = d["seed"]
-    if "backend" in user:
-        backend = instantiate(d["backend"], "backend", robot=robot, terrain=d["terrain"], seed=seed)
-    else:
-        backend = make_backend(d["backend"], robot, terrain=d["terrain"], seed=seed)
+    backend = make_backend(d["backend"], robot, terrain=d["terrain"], seed=seed)  # a user's _target_ too
     if d["initial_pose"] is None:
         start = trajectory.x_ref(0.0)
         initial_pose = np.array([start[0], start[1], 0.0])  # at the reference's start, heading 0 (paper figures)

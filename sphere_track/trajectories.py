@@ -124,10 +124,13 @@ def gerono(scale: float, rate: float, t_end: float, R: float) -> Trajectory:
     return sampled("gerono", t_end, R, pos_fn)
 
 
+_BUILDERS = {
+    "sine": lambda cfg, R: sine(cfg["speed"], cfg["amplitude"], cfg["omega"], cfg["t_end"], R),
+    "gerono": lambda cfg, R: gerono(cfg["scale"], cfg["rate"], cfg["t_end"], R),
+}
+
+
 def make_trajectory(cfg, R: float) -> Trajectory:
-    """Build the trajectory named by ``cfg.name`` from its config group values."""
-    if cfg["name"] == "sine":
-        return sine(cfg["speed"], cfg["amplitude"], cfg["omega"], cfg["t_end"], R)
-    if cfg["name"] == "gerono":
-        return gerono(cfg["scale"], cfg["rate"], cfg["t_end"], R)
-    raise ValueError(f"unknown trajectory {cfg['name']!r} (choose sine or gerono)")
+    """Build the trajectory named by ``cfg.name`` from its config group values. The names are
+    those sphere_track.schema.trajectory admits (a user's mistake is its one-line error)."""
+    return _BUILDERS[cfg["name"]](cfg, R)

@@ -91,3 +91,5 @@ def test_calibrate_bad_input_is_one_line_exit_2(cli, tmp_path):
     bad.write_text("{}")
     code, _, err = cli("calibrate", "--from", str(bad))
     assert code == 2 and "not a calibration record" in err
+    code, _, err = cli("calibrate", "--budget", "0", "--out", str(tmp_path))  # Typer's min=1, the only check
+    assert code == 2 and "--budget" in err and not (tmp_path / "docs").exists()

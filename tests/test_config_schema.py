@@ -55,6 +55,18 @@ BAD_INPUTS = [
     (["backend=robot", "backend.port=99999"], "backend.port"),
     (["backend.method=Euler"], "backend.method"),
     (["metrics.rise_threshold_m=0"], "metrics.rise_threshold_m"),
+    # what the builders below the schema no longer check themselves (trajectories, planners.solvers,
+    # terrain, backends, plant, planners.rbfnn): the schema's line is the only one
+    (["trajectory.name=spiral"], "trajectory.name: 'spiral' is not one of sine, gerono"),
+    (["planner.solver.qpsol=gurobi"], "planner.solver.qpsol"),
+    (["terrain=grass", "terrain.disturbance_corr_time_s=0"], "terrain.disturbance_corr_time_s"),
+    (["terrain=varied", "terrain.regions=[{surface:mud}]"], "terrain.regions[0].surface 'mud'"),
+    (["backend.name=gazebo"], "backend.name: 'gazebo' is not one of sim, robot"),
+    (["backend.rtol=0"], "backend.rtol"),
+    (["backend.atol=-1e-8"], "backend.atol"),
+    (["planner=vanmpc", "planner.adaptive.robust.normaliser_window_s=-1"], "planner.adaptive.robust.normaliser_window_s"),
+    (["backend=robot", "backend.bridge_port=0"], "backend.bridge_port"),
+    (["live_port=70000"], "live_port"),
     (["progress=maybe"], "progress"),
     (["--cfg", "nope"], "--cfg"),
     (["--no-such-flag"], "--no-such-flag"),
@@ -70,6 +82,32 @@ def test_bad_input_exits_2_with_one_line_naming_the_key(cli, nothing_heavy, tmp_
     assert len(lines) == 1 and lines[0].startswith("error: "), err
     assert key in lines[0], lines[0]
     assert "Traceback" not in err and not run_dir.exists()
+
+
+# robot-emulator: its options (sphere_track.schema.bridge) and the world it simulates (RunConfig)
+BAD_EMULATOR_INPUTS = [
+    (["--hold-ms", "0"], "--hold-ms: input should be greater than 0"),
+    (["--port", "0"], "--port: input should be greater than or equal to 1"),
+    (["--bridge-port", "70000"], "--bridge-port: input should be less than or equal to 65535"),
+    (["--loss", "1"], "--loss: input should be less than 1"),
+    (["--delay-ms", "-1"], "--delay-ms"),
+    (["--jitter-ms", "-1"], "--jitter-ms"),
+    (["--freeze-after", "-1"], "--freeze-after"),
+    (["--crash-after", "-1"], "--crash-after"),
+    (["--host", "10.0.0.1", "--bridge-host", "0.0.0.0"], "--host=10.0.0.1 and --bridge-host=0.0.0.0 leave loopback"),
+    (["terrain=grass", "terrain.slip_max=3"], "terrain.slip_max"),
+    (["backend.rtol=-1"], "backend.rtol"),
+    (["backend.method=Euler"], "backend.method"),
+    (["backend=robot"], "the emulator is played by the simulator"),
+]
+
+
+@pytest.mark.parametrize("args,message", BAD_EMULATOR_INPUTS, ids=[" ".join(a) for a, _ in BAD_EMULATOR_INPUTS])
+def test_bad_emulator_input_exits_2_with_one_line(cli, nothing_heavy, args, message):
+    code, out, err = cli("robot-emulator", "--duration", "1", *args)
+    assert code == 2, (out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], err
 
 
 def test_config_command_checks_too(cli, nothing_heavy):

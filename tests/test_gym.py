@@ -133,6 +133,27 @@ def test_a_users_config_dir_joins_the_packaged_groups(tmp_path):
         make(config_dirs=[tmp_path / "missing"])
 
 
+def test_a_users_backend_is_rebuilt_for_a_new_seed(tmp_path, monkeypatch):
+    """A `_target_` backend is the user's at every seed: reset(seed=...) builds it again (the
+    terrain's disturbance is drawn from the seed), not a built-in looked up by its name."""
+    (tmp_path / "gym_twin_backend.py").write_text(
+        "from sphere_track.backends.sim import make_sim_backend\n"
+        "SEEDS = []\n\n\n"
+        "def twin(robot, terrain, seed, rtol: float):\n"
+        "    SEEDS.append(seed)\n"
+        "    return make_sim_backend({'method': 'RK45', 'rtol': rtol, 'atol': 1e-8}, robot, terrain, seed)\n")
+    (tmp_path / "backend").mkdir()
+    (tmp_path / "backend" / "twin.yaml").write_text("_target_: gym_twin_backend.twin\nname: twin\nrtol: 1.0e-6\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import gym_twin_backend
+
+    env = make(*SHORT, "backend=twin", config_dirs=tmp_path)
+    env.reset(seed=5)
+    env.step(env.action_space.sample())
+    env.close()
+    assert gym_twin_backend.SEEDS == [0, 5]
+
+
 def test_episodes_log_run_dirs_that_read_back(tmp_path):
     env = make(*SHORT, log_dir=tmp_path, policy_name="random")
     _, rewards, info = rollout(env, random_policy(env, 0), seed=2)

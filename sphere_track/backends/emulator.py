@@ -44,18 +44,7 @@ class Faults:
     jitter_ms: float = 0.0  # uniform +-jitter on that delay (clipped at 0); reorders when > 20 ms
     freeze_after_s: float | None = None  # session time after which the state stream freezes
     crash_after_s: float | None = None  # session time after which the bridge dies
-
-    def __post_init__(self) -> None:
-        if not (0.0 <= self.loss < 1.0):
-            raise ValueError(f"loss must be in [0, 1) (got {self.loss})")
-        for name in ("delay_ms", "jitter_ms"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be >= 0 (got {v})")
-        for name in ("freeze_after_s", "crash_after_s"):
-            v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be >= 0 seconds (got {v})")
+    # the ranges (loss in [0, 1), the rest >= 0) are the command's: sphere_track.schema.bridge
 
 
 class _DelayLine:

@@ -4,6 +4,7 @@ unauthenticated link is refused)."""
 from __future__ import annotations
 
 import ipaddress
+from collections.abc import Mapping
 
 
 def is_loopback(host: str) -> bool:
@@ -15,3 +16,13 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def unauthenticated_off_loopback(hosts: Mapping[str, str], key_file: str | None, insecure: bool) -> list[str]:
+    """``name=value`` of each of ``hosts`` (how the user spells the key or option → the address)
+    that leaves loopback on a link without a pre-shared key and not knowingly ``insecure``: the
+    link's one rule, for both ends (sphere_track.schema.backend.Robot, .bridge.Bridge). Empty:
+    the link may run."""
+    if key_file is not None or insecure:
+        return []
+    return [f"{name}={host}" for name, host in hosts.items() if not is_loopback(host)]

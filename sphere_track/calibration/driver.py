@@ -135,11 +135,10 @@ class StageEvaluator:
 
 def calibrate_stage(stage: Stage, base_cfgs: Mapping[str, dict], seeds: Sequence[int], jobs: int,
                     budget: int, progress: Progress | None = None) -> StageResult:
-    """Fit the stage's parameters from their values in the base configs, within ``budget`` evaluations."""
+    """Fit the stage's parameters from their values in the base configs, within ``budget`` >= 1
+    evaluations (``calibrate --budget``, whose Typer option has ``min=1``)."""
     from joblib import Parallel
 
-    if budget < 1:
-        raise ValueError(f"budget must be at least 1 evaluation (got {budget})")
     params = stage.parameters
     first = base_cfgs[stage.cells[0].label]
     start = {p.name: float(get_path(first, p.name)) for p in params}

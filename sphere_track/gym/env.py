@@ -146,7 +146,7 @@ class SphereTrackEnv(gymnasium.Env):
             raise ValueError(f"reference_window must be >= 1 (got {reference_window})")
         self.config = compose_config(overrides, config_dirs)
         checked = check(self.config)  # ConfigError (one line) before anything is built
-        self._checked = checked.model_dump()
+        self._checked = checked.model_dump(by_alias=True)  # a user's component keeps its `_target_` key
         self.components: Components = build(checked)
         planner_cfg = self._checked["planner"]
         if "u_min" not in planner_cfg or "u_max" not in planner_cfg:

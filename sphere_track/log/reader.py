@@ -48,6 +48,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from sphere_track.log import schemas as sc
+from sphere_track.numbers import is_number
 
 
 CLOCK_METADATA = "clock"
@@ -108,7 +109,7 @@ def _numeric_where_possible(df: pd.DataFrame) -> pd.DataFrame:
         if s.dtype != object or col == "poses":
             continue
         vals = [v for v in s if v is not None and not (isinstance(v, float) and math.isnan(v))]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        if all(is_number(v) for v in vals):
             df[col] = pd.to_numeric(s.where(s.notna(), np.nan), errors="coerce").astype(float)
     return df
 

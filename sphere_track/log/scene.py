@@ -23,6 +23,8 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from sphere_track.numbers import is_number
+
 # Colours as Foxglove wants them: r, g, b, a in [0, 1].
 SHELL_RGBA = (0.55, 0.75, 0.95, 0.25)
 SHELL_LINE_RGBA = (0.10, 0.30, 0.60, 1.0)
@@ -261,7 +263,7 @@ def terrain_entities(stamp: dict[str, int], terrain: Mapping,
                                              "billboard": True, "font_size": 14.0, "scale_invariant": True,
                                              "color": color((0, 0, 0, 1)), "text": surface.replace("_", " ")}]}
         tile = (surfaces.get(surface) or {}).get("tile_size_m")
-        if isinstance(tile, (int, float)) and not isinstance(tile, bool) and tile > 0:
+        if is_number(tile) and tile > 0:
             xs, ys = [p[0] for p in poly], [p[1] for p in poly]
             box = (min(xs), min(ys), max(xs), max(ys))
             shapes["lines"] = [{"type": 2, "pose": _pose(), "thickness": 0.01, "scale_invariant": False,

@@ -131,12 +131,17 @@ def _scalar(value: Any) -> ScalarValue:
     raise TypeError(f"scalar field must be float, int, str or None, got {type(value).__name__}")
 
 
-def _sim_ns(t_s: float) -> int:
+def _log_time_s(t_s: float) -> float:
+    """``t_s`` as a float, checked: MCAP times are unsigned, so a negative, NaN or infinite time
+    is a caller's bug."""
     t = float(t_s)
-    if not math.isfinite(t) or t < 0:
-        # MCAP times are unsigned; a negative or NaN time is a caller bug.
+    if not 0.0 <= t < math.inf:  # also false for NaN
         raise ValueError(f"log time must be finite and >= 0, got {t_s!r}")
-    return round(t * 1e9)
+    return t
+
+
+def _sim_ns(t_s: float) -> int:
+    return round(_log_time_s(t_s) * 1e9)
 
 
 class Sink(Protocol):
@@ -278,9 +283,7 @@ class RunLogWriter:
         reference and the joints as three arrays); ``texts`` and ``arrays`` its text and pose-array
         columns.  Buffered; every view of the table gets one message per row (module docstring)."""
         self._check_open()
-        t = float(t_s)
-        if not 0.0 <= t < math.inf:  # also false for NaN
-            raise ValueError(f"log time must be finite and >= 0, got {t_s!r}")
+        t = _log_time_s(t_s)
         tb = self._tables.get(table)
         if tb is None:
             tb = self._open_table(table)

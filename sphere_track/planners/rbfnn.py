@@ -239,12 +239,7 @@ class WindowedMaxAbsNormaliser(MaxAbsNormaliser):
     network sees now; the floor still keeps sensor-level noise from being blown up to ±1.
     """
 
-    window: int = 50
-
-    def __post_init__(self) -> None:
-        if self.window < 1:
-            raise ValueError(f"normaliser window must be at least 1 step (got {self.window})")
-        super().__post_init__()
+    window: int = 50  # >= 1 step: the planner makes a positive normaliser_window_s one step at least
 
     def reset(self) -> None:
         super().reset()

@@ -13,14 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Mapping
 
-NAMES = ("ipopt", "sqpmethod")
-QP_SOLVERS = ("qrqp", "osqp")
-KEYS = {"name", "max_iter", "tol", "jit", "qpsol", "compiled", "rti"}
-
 
 @dataclass(frozen=True)
 class SolverSettings:
-    """conf/planner/shared/mpc.yaml → solver."""
+    """conf/planner/shared/mpc.yaml → solver (its names checked by sphere_track.schema.planner.Solver)."""
 
     name: str = "ipopt"
     max_iter: int = 100
@@ -70,7 +66,7 @@ def nlpsol_options(s: SolverSettings) -> dict:
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
         })
-    elif s.name == "sqpmethod":
+    else:  # sqpmethod: the schema (sphere_track.schema.planner.Solver) admits only these two
         opts.update({
             "max_iter": s.sqp_iterations,
             "tol_pr": s.tol,
@@ -86,17 +82,13 @@ def nlpsol_options(s: SolverSettings) -> dict:
             "print_status": False,
             "qpsol_options": _qp_options(s.qpsol),
         })
-    else:
-        raise ValueError(f"planner.solver.name must be one of {', '.join(NAMES)} (got {s.name!r})")
     return opts
 
 
 def _qp_options(qpsol: str) -> dict:
     if qpsol == "qrqp":
         return {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
-    if qpsol == "osqp":
-        return {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9}, "error_on_fail": False}
-    raise ValueError(f"planner.solver.qpsol must be one of {', '.join(QP_SOLVERS)} (got {qpsol!r})")
+    return {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9}, "error_on_fail": False}  # the schema's other one
 
 
 # --- the compiled SQP (sphere_track.compiled): its exit status -----------------------------------

@@ -44,7 +44,6 @@ GeneralizedForce = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarr
 _N_STATE = 11
 _N_NOISE = 2  # terrain disturbance channels (sphere_track.terrain.base.N_NOISE)
 _N_Z = _N_STATE + 2 + 4 + _N_NOISE  # [s, τ, Q_extra, n]
-_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 _ODE_INTEGRATORS = {"RK45": "dopri5", "DOP853": "dop853", "LSODA": "lsoda"}  # Fortran codes, one set-up per plant
 _NSTEPS = 100_000  # steps allowed per 20 ms interval: never the limit (a stiff blow-up fails on step size first)
 
@@ -94,13 +93,11 @@ class SpherePlant:
         terrain: Terrain | None = None,
         compiled: bool = False,
     ) -> None:
-        """``compiled``: evaluate the right-hand side as compiled C (``sphere_track.compiled``,
+        """``method``: a ``scipy.integrate.solve_ivp`` method; ``rtol``, ``atol`` > 0 (a config's
+        are checked by sphere_track.schema.backend.Sim, where a user's mistake is one line).
+        ``compiled``: evaluate the right-hand side as compiled C (``sphere_track.compiled``,
         cached on disk; the simulated backend's default) instead of CasADi's interpreter: the
         same function, ~10x cheaper per call. SciPy integrates it either way."""
-        if method not in _METHODS:
-            raise ValueError(f"method must be one of {', '.join(_METHODS)} (got {method!r})")
-        if not (np.isfinite(rtol) and rtol > 0 and np.isfinite(atol) and atol > 0):
-            raise ValueError(f"rtol and atol must be finite and > 0 (got rtol={rtol!r}, atol={atol!r})")
         self.params = params
         self._R = params.R
         self.rtol, self.atol, self.method = float(rtol), float(atol), method

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal, Optional, Union
 
-from typing import Optional
-
-from pydantic import Discriminator, Field, Tag, model_validator
+from pydantic import Discriminator, Tag, model_validator
 
 from sphere_track.schema.component import UserBackend, tag_by
-
-from sphere_track.schema.types import Name, Positive, PositiveInt, Schema
+from sphere_track.schema.types import Name, Port, PortOrAny, Positive, PositiveInt, Schema
 
 
 class Sim(Schema):
@@ -26,9 +23,9 @@ class Robot(Schema):
 
     name: Literal["robot"]
     host: Name = "127.0.0.1"
-    port: Annotated[int, Field(ge=0, le=65535)] = 47210  # 0: any free port
+    port: PortOrAny = 47210  # where this end listens
     bridge_host: Name = "127.0.0.1"
-    bridge_port: Annotated[int, Field(ge=1, le=65535)] = 47211
+    bridge_port: Port = 47211
     link_timeout_ms: Positive = 100.0
     connect_timeout_ms: Positive = 3000.0
     hello_interval_ms: Positive = 50.0
@@ -39,12 +36,12 @@ class Robot(Schema):
 
     @model_validator(mode="after")
     def _authenticated_off_loopback(self):
-        from sphere_track.backends.loopback import is_loopback
+        from sphere_track.backends.loopback import unauthenticated_off_loopback
 
-        off = [f"{k}={getattr(self, k)}" for k in ("host", "bridge_host") if not is_loopback(getattr(self, k))]
-        if off and self.key_file is None and not self.insecure:
+        off = unauthenticated_off_loopback({"host": self.host, "bridge_host": self.bridge_host}, self.key_file, self.insecure)
+        if off:
             raise ValueError(
-                f"{' and backend.'.join(off)} leaves loopback, and an unauthenticated link lets anyone on that "
+                f"{' and backend.'.join(off)} {'leave' if len(off) > 1 else 'leaves'} loopback, and an unauthenticated link lets anyone on that "
                 "network drive the robot: set backend.key_file (sphere-track robot-keygen --out FILE) or, "
                 "knowingly, backend.insecure=true")
         return self

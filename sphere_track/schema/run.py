@@ -3,9 +3,9 @@ cross-checks that span groups — the only checks no field type can express."""
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Optional
 
-from pydantic import Field, model_validator
+from pydantic import model_validator
 
 from sphere_track.schema.backend import Backend
 from sphere_track.schema.controller import Controller
@@ -14,7 +14,7 @@ from sphere_track.schema.planner import Planner
 from sphere_track.schema.robot import Robot
 from sphere_track.schema.terrain import Terrain
 from sphere_track.schema.trajectory import Trajectory
-from sphere_track.schema.types import Finite, NonNegativeInt, Schema, vec
+from sphere_track.schema.types import Finite, NonNegativeInt, PortOrAny, Schema, vec
 from sphere_track.rates import planner_period_error
 from sphere_track.schema.uncertainty import Uncertainty
 
@@ -33,7 +33,7 @@ class RunConfig(Schema):
     progress: bool = True
     log_mcap: bool = True
     live: bool = False  # serve the run to Foxglove over WebSocket on loopback
-    live_port: Annotated[int, Field(ge=0, le=65535)] = 8765  # 0: any free port
+    live_port: PortOrAny = 8765
     realtime: bool = False  # pace a simulation to the wall clock
 
     @model_validator(mode="after")

@@ -51,9 +51,8 @@ class Terrain:
         grade: tuple[float, float] = (0.0, 0.0),
         disturbance: OUDisturbance | None = None,
     ) -> None:
-        missing = [s for s in regions.surfaces if s not in surfaces]
-        if missing:
-            raise ValueError(f"terrain.regions name unknown surface {missing[0]!r}")
+        # every surface the region map names is one of ``surfaces``: sphere_track.schema.terrain
+        # checks that of a config (MultiSurface._map)
         self.name = name
         self.surfaces = dict(surfaces)
         self.regions = regions

@@ -22,8 +22,7 @@ _STREAM = 0x7E22A1  # keeps the terrain's stream apart from any other use of the
 
 class OUDisturbance:
     def __init__(self, seed: int, corr_time_s: float, channels: int = 2, dt_s: float = 0.02) -> None:
-        if not (math.isfinite(corr_time_s) and corr_time_s > 0):
-            raise ValueError(f"terrain.disturbance_corr_time_s must be > 0 (got {corr_time_s!r})")
+        """``corr_time_s`` > 0 (terrain.disturbance_corr_time_s, checked by sphere_track.schema.terrain)."""
         self.seed, self.corr_time_s, self.channels, self.dt_s = int(seed), float(corr_time_s), int(channels), float(dt_s)
         self._rng = np.random.default_rng([self.seed, _STREAM])
         self._a = math.exp(-self.dt_s / self.corr_time_s)
