@@ -18,24 +18,25 @@ from typing import Mapping
 class SolverSettings:
     """conf/planner/shared/mpc.yaml → solver (its names checked by sphere_track.schema.planner.Solver)."""
 
-    name: str = "ipopt"
+    # the schema's defaults (one set: a config's missing keys are filled by the schema, not here)
+    name: str = "sqpmethod"  # or "ipopt"
     max_iter: int = 100
     tol: float = 1e-6
     jit: bool = False  # compile the NLP's functions with gcc once per planner (≈ seconds at build)
-    qpsol: str = "qrqp"  # sqpmethod's QP solver
-    compiled: bool = False  # sqpmethod: the whole solver as compiled C (sphere_track.compiled)
+    qpsol: str = "qrqp"  # sqpmethod's QP solver, or "osqp"
+    compiled: bool = True  # sqpmethod: the whole solver as compiled C (sphere_track.compiled)
     rti: bool = False  # sqpmethod: one SQP iteration per sample (real-time iteration), see below
 
     @staticmethod
     def from_cfg(cfg: Mapping) -> "SolverSettings":
         return SolverSettings(
-            name=str(cfg.get("name", "ipopt")),
+            name=str(cfg["name"]),
             max_iter=int(cfg["max_iter"]),
             tol=float(cfg["tol"]),
-            jit=bool(cfg.get("jit", False)),
-            qpsol=str(cfg.get("qpsol", "qrqp")),
-            compiled=bool(cfg.get("compiled", False)),
-            rti=bool(cfg.get("rti", False)),
+            jit=bool(cfg["jit"]),
+            qpsol=str(cfg["qpsol"]),
+            compiled=bool(cfg["compiled"]),
+            rti=bool(cfg["rti"]),
         )
 
     @property

@@ -2,7 +2,7 @@
 
 One concept per module:
 
-* ``surface``     — a floor material's coefficients (`Surface`), checked on construction;
+* ``surface``     — a floor material's coefficients (`Surface`; a config's are checked by the schema);
 * ``effects``     — the pure math of each effect (rolling resistance, slope, tile-edge loss, slip);
 * ``heightfield`` — the ground's height h(X, Y): a planar grade plus tiled depressions;
 * ``regions``     — which surface lies where (`RegionMap`), hard for labels, smooth for the plant;
