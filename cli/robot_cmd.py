@@ -46,10 +46,10 @@ def robot_emulator(
     insecure: bool = typer.Option(False, help="Allow the unauthenticated protocol v1 off loopback."),
 ) -> None:
     from sphere_track.backends.emulator import BridgeEmulator, Faults
-    from sphere_track.backends.keyfile import load_key
+    from sphere_track.backends.keyfile import KeyFileError, load_key
     from sphere_track.backends.sim import make_sim_backend
     from sphere_track.model.params import RobotParams
-    from sphere_track.schema import check
+    from sphere_track.schema import ConfigError, check
     from sphere_track.schema.bridge import Bridge
 
     try:
@@ -69,7 +69,7 @@ def robot_emulator(
             plant, bind=(opts.bridge_host, opts.bridge_port), peer=(opts.host, opts.port), hold_s=opts.hold_ms / 1000.0,
             tau_max=(robot.tau_v_max, robot.tau_r_max), faults=faults, seed=seed, say=_say, psk=psk,
         )
-    except (UserError, ValueError, OSError) as exc:  # ConfigError and KeyFileError are ValueErrors
+    except (UserError, ConfigError, KeyFileError, OSError) as exc:  # OSError: an address that cannot be bound
         _err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_BAD_INPUT)
 

@@ -1,7 +1,9 @@
 """`sphere-track robot-emulator`'s own options: the bridge's end of the robot link and the faults it
 injects (the run config it simulates is checked by :class:`sphere_track.schema.run.RunConfig`).
 
-The keys are the options as the user types them (``--hold-ms``), so an error names the option.
+The keys are the options as the user types them (``--hold-ms``), so an error names the option;
+every option of the command is a field here (one without a field is refused as an unknown key,
+so a new option cannot go unchecked).
 The two ends mirror each other: the bridge binds ``--bridge-port`` (0: any free port) and sends to
 ``--port``, where the robot backend (backend.port) listens.
 """
