@@ -13,33 +13,30 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Mapping
 
-NAMES = ("ipopt", "sqpmethod")
-QP_SOLVERS = ("qrqp", "osqp")
-KEYS = {"name", "max_iter", "tol", "jit", "qpsol", "compiled", "rti"}
-
 
 @dataclass(frozen=True)
 class SolverSettings:
-    """conf/planner/shared/mpc.yaml → solver."""
+    """conf/planner/shared/mpc.yaml → solver (its names checked by sphere_track.schema.planner.Solver)."""
 
-    name: str = "ipopt"
+    # the schema's defaults (one set: a config's missing keys are filled by the schema, not here)
+    name: str = "sqpmethod"  # or "ipopt"
     max_iter: int = 100
     tol: float = 1e-6
     jit: bool = False  # compile the NLP's functions with gcc once per planner (≈ seconds at build)
-    qpsol: str = "qrqp"  # sqpmethod's QP solver
-    compiled: bool = False  # sqpmethod: the whole solver as compiled C (sphere_track.compiled)
+    qpsol: str = "qrqp"  # sqpmethod's QP solver, or "osqp"
+    compiled: bool = True  # sqpmethod: the whole solver as compiled C (sphere_track.compiled)
     rti: bool = False  # sqpmethod: one SQP iteration per sample (real-time iteration), see below
 
     @staticmethod
     def from_cfg(cfg: Mapping) -> "SolverSettings":
         return SolverSettings(
-            name=str(cfg.get("name", "ipopt")),
+            name=str(cfg["name"]),
             max_iter=int(cfg["max_iter"]),
             tol=float(cfg["tol"]),
-            jit=bool(cfg.get("jit", False)),
-            qpsol=str(cfg.get("qpsol", "qrqp")),
-            compiled=bool(cfg.get("compiled", False)),
-            rti=bool(cfg.get("rti", False)),
+            jit=bool(cfg["jit"]),
+            qpsol=str(cfg["qpsol"]),
+            compiled=bool(cfg["compiled"]),
+            rti=bool(cfg["rti"]),
         )
 
     @property
@@ -70,7 +67,7 @@ def nlpsol_options(s: SolverSettings) -> dict:
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
         })
-    elif s.name == "sqpmethod":
+    else:  # sqpmethod: the schema (sphere_track.schema.planner.Solver) admits only these two
         opts.update({
             "max_iter": s.sqp_iterations,
             "tol_pr": s.tol,
@@ -86,17 +83,13 @@ def nlpsol_options(s: SolverSettings) -> dict:
             "print_status": False,
             "qpsol_options": _qp_options(s.qpsol),
         })
-    else:
-        raise ValueError(f"planner.solver.name must be one of {', '.join(NAMES)} (got {s.name!r})")
     return opts
 
 
 def _qp_options(qpsol: str) -> dict:
     if qpsol == "qrqp":
         return {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
-    if qpsol == "osqp":
-        return {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9}, "error_on_fail": False}
-    raise ValueError(f"planner.solver.qpsol must be one of {', '.join(QP_SOLVERS)} (got {qpsol!r})")
+    return {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9}, "error_on_fail": False}  # the schema's other one
 
 
 # --- the compiled SQP (sphere_track.compiled): its exit status -----------------------------------
