@@ -329,16 +329,18 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
     if composed is None:
         import hydra
 
+        from sphere_track.cli.sweep_configs import cached_loader
         from sphere_track.yaml_memo import yaml_memo
 
         hydra_entry = hydra.main(config_path=PRIMARY_CONFIG, config_name="config", version_base="1.3")(task)
 
         def _entry():
-            # Hydra composes a sweep's config five times (its mode, the master, the first and
-            # last job's to check the batch) and each job of the basic launcher once more,
-            # reading every YAML file each time: with yaml_memo each file is parsed once, or
-            # never when its parse is on disk (~0.5 s of a multirun's parent process).
-            with yaml_memo():
+            # Hydra composes a sweep's master twice (its mode, the sweep), the first and last
+            # job's to check the batch, and each job's once more (in this process for the basic
+            # launcher, in the job's for joblib and submitit): each compose is read from the
+            # on-disk cache when made before (cli/sweep_configs.py), and each YAML file parsed
+            # once, or never when its parse is on disk (yaml_memo).
+            with yaml_memo(), cached_loader():
                 hydra_entry()
     else:
         def _entry():

@@ -23,7 +23,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 # each YAML file parsed once per process (every compose of the library uses it too)
-from sphere_track.yaml_memo import yaml_memo
+from sphere_track.cli.sweep_configs import master_config, sweep_config  # noqa: F401 - pool_jobs' API
 
 
 @dataclass
@@ -79,131 +79,7 @@ def prepare_sweep(name: str, overrides: list[str], sweep_dir: Path, config_dirs:
     return SweepSpec(name, sweep_dir, master, jobs, tuple(config_dirs), config_name)
 
 
-# --- composed configs from the on-disk cache ------------------------------------------------
-#
-# A job's compose is ~0.27 s of CPU (Hydra reads and merges ~20 YAML files in pure Python) and a
-# job's config is a pure function of what went in, so it is kept on disk (sphere_track.config_cache,
-# the store `run` uses) and a sweep composed before is read back (~5 ms).  The one input that
-# differs between two `paper` runs of the same set is the sweep dir, so the config is cached
-# without it and the ``hydra.sweep.dir=`` line applied as Hydra applies it
-# (``compose.with_hydra_value``).  What the stored config's resolver cache holds does not matter:
-# ``load_sweep_config`` replaces it by the master's (``${now:...}`` values resolved when the
-# master was composed), and so does ``sweep_config``.  A master read back has its ``${now:...}``
-# values resolved again (``_now_again``): they are the time of this `paper`, as a compose gives.  ``SPHERE_TRACK_CONFIG_CACHE=0``
-# composes every job afresh (Hydra's own ``load_sweep_config``); tests/test_paper_pool.py checks
-# the two agree for every job of the paper's sweeps, the ``hydra`` node included.
-
-_SWEEP_DIR = "hydra.sweep.dir="
-
-
-def _without_sweep_dir(lines: list[str]) -> tuple[list[str], str | None]:
-    """``lines`` less its one ``hydra.sweep.dir=`` line, and that line (None: not exactly one)."""
-    found = [o for o in lines if o.startswith(_SWEEP_DIR)]
-    if len(found) != 1:
-        return lines, None
-    return [o for o in lines if o is not found[0]], found[0]
-
-
-def _key(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[str]) -> str | None:
-    """The cache key of one compose in a worker's Hydra (``hydra_instance``): the ``-cd`` dirs
-    enter as the search-path entries they are (their files are stamped like conf/'s), and the
-    job name this process's Hydra gives."""
-    import os
-
-    from sphere_track import config_cache
-    from sphere_track.compose import RUN_TASK_NAME, conf_root
-
-    search = ([f"hydra.searchpath=[{','.join('file://' + os.path.abspath(d) for d in config_dirs)}]"]
-              if config_dirs else [])
-    return config_cache.compose_key(conf_root(), f"{kind}:{config_name}",
-                                    [*search, f"<job name {RUN_TASK_NAME}>", "<hydra.sweep.dir applied>", *lines],
-                                    True)
-
-
-def _cached_compose(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[str], compose,
-                    resolve_again: bool = False) -> DictConfig:
-    """``compose(lines)`` (Hydra's compose of these overrides), through the cache: composed and
-    stored without the sweep-dir line, which is then applied.  Not cached: no single sweep-dir
-    line, or values copied from the environment (``hydra.job.env_copy``).  ``resolve_again``: a
-    config read back gets the resolver cache a compose now would leave (``_now_again``)."""
-    from sphere_track import config_cache
-    from sphere_track.compose import with_hydra_value
-
-    base, line = _without_sweep_dir(lines)
-    key = _key(kind, config_dirs, config_name, base) if line is not None else None
-    if key is None:
-        return compose(lines)
-    cfg = config_cache.load_composed(key)
-    if cfg is not None and resolve_again and not _now_again(cfg):
-        cfg = None
-    if cfg is None:
-        cfg = compose(base)
-        if cfg.hydra.job.env_copy:
-            return compose(lines)
-        config_cache.store_composed(key, cfg)
-    return with_hydra_value(cfg, lines, line, lambda: compose(lines))
-
-
-def _now_again(cfg: DictConfig) -> bool:
-    """A stored config's resolver cache as composing it now leaves it: Hydra's merges resolve
-    some ``${now:FORMAT}`` values while composing (OmegaConf caches ``now``), so a config read
-    back holds the time it was first composed; each is resolved again now, through OmegaConf
-    (the same resolver and argument parsing).  False (compose it afresh) when the cache holds any
-    other resolver's values, or an argument that does not read back as itself."""
-    from collections import defaultdict
-
-    cache = OmegaConf.get_cache(cfg)
-    if set(cache) - {"now"}:
-        return False
-    fresh: dict = defaultdict(dict)
-    for args in cache.get("now", {}):
-        if len(args) != 1 or not isinstance(args[0], str) or "}" in args[0]:
-            return False
-        probe = OmegaConf.create({"v": "${now:" + args[0] + "}"})
-        value = probe.v
-        if set(OmegaConf.get_cache(probe)["now"]) != {args}:
-            return False
-        fresh["now"][args] = value
-    OmegaConf.set_cache(cfg, fresh)
-    return True
-
-
-def master_config(h, config_dirs: tuple[str, ...], config_name: str, overrides: list[str]) -> DictConfig:
-    """Hydra's multirun compose of a sweep's master config (``Hydra.compose_config`` in MULTIRUN
-    mode, logging left alone), from the on-disk cache when composed before, its ``${now:...}``
-    values resolved at this call (``_now_again``)."""
-    from hydra.types import RunMode
-
-    def compose(lines: list[str]) -> DictConfig:
-        with yaml_memo():
-            return h.compose_config(config_name=config_name, overrides=lines, run_mode=RunMode.MULTIRUN,
-                                    with_log_configuration=False)
-
-    return _cached_compose("multirun", config_dirs, config_name, overrides, compose, resolve_again=True)
-
-
-def sweep_config(h, master: DictConfig, config_dirs: tuple[str, ...], overrides: list[str]) -> DictConfig:
-    """Hydra's ``load_sweep_config(master, overrides)``: the job's config as the joblib launcher
-    composes it, from the on-disk cache when composed before.  What that method does, and this
-    mirrors on a miss: ``load_configuration`` of the master's config name with the master's
-    hydra overrides then the job's, in RUN mode, then the master's resolver cache copied in."""
-    from hydra.types import RunMode
-
-    from sphere_track import config_cache
-
-    if not config_cache.enabled():
-        return h.config_loader.load_sweep_config(master, list(overrides))
-    name = master.hydra.job.config_name
-    lines = [*OmegaConf.to_container(master.hydra.overrides.hydra), *overrides]
-
-    def compose(lines: list[str]) -> DictConfig:
-        with yaml_memo():
-            return h.config_loader.load_configuration(config_name=name, overrides=lines, run_mode=RunMode.RUN)
-
-    cfg = _cached_compose("sweep-job", config_dirs, name, lines, compose)
-    OmegaConf.copy_cache(from_config=master, to_config=cfg)
-    return cfg
-
+# A job's config, and the master's, from the on-disk cache: cli/sweep_configs.py.
 
 def run_hydra_job(master: DictConfig, config_dirs: tuple[str, ...], idx: int, overrides: list[str]) -> dict:
     """Job ``idx`` of a sweep, in this (worker) process; returns where it ran and how it ended

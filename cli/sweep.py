@@ -586,7 +586,7 @@ def plan(overrides: list[str], hydra_args=None) -> Plan:
     parsed = OverridesParser.create().parse_overrides(overrides)
     fixed = [o for o, p in zip(overrides, parsed) if not p.is_sweep_override()]
     fixed += [j for j in first if j not in fixed]
-    cfg = compose(fixed, hydra_args, with_hydra=True)
+    cfg = compose(fixed, hydra_args, with_hydra=True, cached=True)  # the disk cache of composed configs
     params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
     swept = [f"{k}={v}" for k, v in params.items()]
     jobs = sweep_jobs(swept + overrides)

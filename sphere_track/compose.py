@@ -210,6 +210,13 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
     if cached:
         from sphere_track import config_cache
 
+        sweep_dirs = [o for o in keep if o.startswith("hydra.sweep.dir=")]
+        if with_hydra and len(sweep_dirs) == 1 and "${" not in sweep_dirs[0]:
+            # a sweep dir of its own per sweep would make every sweep a new key (`run -m`'s plan
+            # of a sweep given a dir, each time): composed without it, the one line applied as
+            # Hydra applies it (with_hydra_value). A dir with an interpolation is composed.
+            base = compose([o for o in overrides if o != sweep_dirs[0]], h, with_hydra=True, cached=True)
+            return with_hydra_value(base, full, sweep_dirs[0], lambda: _hydra_compose(h, full, True))
         key = config_cache.compose_key(conf_root(), h.config_name, full, with_hydra)
         cfg = config_cache.load_composed(key)
         if cfg is not None:

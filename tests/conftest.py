@@ -294,3 +294,19 @@ def pytest_runtest_protocol(item, nextitem):
     Path(out).mkdir(parents=True, exist_ok=True)
     with open(Path(out) / f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}.tsv", "a") as f:
         f.write(f"{item.nodeid}\t{c:.2f}\t{w:.2f}\n")
+
+
+# --- composed configs, compared -------------------------------------------------------------
+
+def same_config(ours, hydras, cache: bool = True) -> None:
+    """Two composed configs alike in everything a job or its .hydra files can see."""
+    from omegaconf import OmegaConf
+
+    assert OmegaConf.to_container(ours, resolve=False) == OmegaConf.to_container(hydras, resolve=False)
+    assert OmegaConf.to_yaml(ours) == OmegaConf.to_yaml(hydras)             # what .hydra/*.yaml hold
+    assert OmegaConf.to_yaml(ours.hydra) == OmegaConf.to_yaml(hydras.hydra)
+    assert OmegaConf.get_type(ours, "hydra") is OmegaConf.get_type(hydras, "hydra")
+    assert (OmegaConf.is_struct(ours), OmegaConf.is_readonly(ours.hydra)) == (
+        OmegaConf.is_struct(hydras), OmegaConf.is_readonly(hydras.hydra))
+    if cache:  # the resolver cache: ${now:...} as resolved when the master was composed
+        assert OmegaConf.get_cache(ours) == OmegaConf.get_cache(hydras)

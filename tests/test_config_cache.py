@@ -384,9 +384,11 @@ def test_a_damaged_parse_on_disk_is_parsed_again(cache, monkeypatch):
     assert len(parses) >= 10  # every file parsed afresh, none read from the damaged copies
 
 
-def test_a_multiruns_parent_parses_each_yaml_file_once(cache, tmp_path, monkeypatch, cli):
+def test_a_multiruns_parent_parses_each_yaml_file_once_and_a_second_sweep_composes_nothing(cache, tmp_path,
+                                                                                         monkeypatch, cli):
     """Hydra composes a sweep several times in its parent (its mode, the master, the batch check,
-    each job of the basic launcher): inside yaml_memo every file is parsed once at most."""
+    each job of the basic launcher): inside yaml_memo every file is parsed once at most; and the
+    same sweep in another dir takes every compose from the cache."""
     from sphere_track import yaml_memo as YM
 
     YM._YAML.clear()
@@ -396,3 +398,33 @@ def test_a_multiruns_parent_parses_each_yaml_file_once(cache, tmp_path, monkeypa
     assert code == 0, err
     assert (tmp_path / "sweep" / "0_mpc_grass_sine_none_s0" / "metrics.json").is_file()
     assert parses and len(parses) == len(set(parses)), sorted(parses)
+
+    # the same sweep again, elsewhere: every compose Hydra makes for it is read from the cache
+    # (cli/sweep_configs.py), and each job's .hydra files are the first sweep's but for its dir
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+    composed: list = []
+    real = ConfigLoaderImpl.load_configuration
+    monkeypatch.setattr(ConfigLoaderImpl, "load_configuration", lambda self, *a, **k: composed.append(k) or real(self, *a, **k))
+    code, _, err = cli("run", "-m", "planner=mpc", "trajectory.t_end=0.2", "log_mcap=false",
+                       f"hydra.sweep.dir={tmp_path / 'again'}")
+    assert code == 0, err
+    assert composed == []
+    one, two = (tmp_path / d / "0_mpc_grass_sine_none_s0" / ".hydra" for d in ("sweep", "again"))
+    for name in ("config.yaml", "overrides.yaml"):
+        assert (one / name).read_text() == (two / name).read_text()
+    assert (one / "hydra.yaml").read_text().replace(str(tmp_path / "sweep"), "DIR") == \
+        (two / "hydra.yaml").read_text().replace(str(tmp_path / "again"), "DIR")
+
+
+@pytest.mark.parametrize("sweep_dir", ["/tmp/sweeps/a", "'a dir, quoted'"])
+def test_a_sweep_dir_of_its_own_shares_the_cached_config(cache, sweep_dir):
+    """`run -m`'s plan composes the sweep with its dir: composed and cached without the dir line,
+    which is then applied as Hydra applies it; another dir reads the same entry."""
+    from conftest import same_config
+
+    for d in (sweep_dir, sweep_dir.replace("a", "b")):
+        lines = ["planner=mpc", "seed=3", f"hydra.sweep.dir={d}", "hydra/launcher=submitit_local"]
+        ours = compose(lines, with_hydra=True, cached=True)
+        same_config(ours, compose(lines, with_hydra=True), cache=False)  # ${now:} is resolved at different times
+    assert len(_stored(cache, "composed")) == 1

@@ -20,7 +20,7 @@ import yaml
 
 from sphere_track.cli import pool as P
 
-from conftest import ENV, interrupt_once_started, run_report
+from conftest import ENV, interrupt_once_started, run_report, same_config
 from conftest import sphere_track as _sphere_track
 
 SHORT = "trajectory.t_end=2"
@@ -102,20 +102,6 @@ def test_a_preloading_pool_forks_its_workers_from_a_server_with_the_parents_envi
 
 # --- a job's config: Hydra's own, from the cache too ---------------------------------------
 
-def _same_config(ours, hydras, cache: bool = True) -> None:
-    """Two composed configs alike in everything a job or its .hydra files can see."""
-    from omegaconf import OmegaConf
-
-    assert OmegaConf.to_container(ours, resolve=False) == OmegaConf.to_container(hydras, resolve=False)
-    assert OmegaConf.to_yaml(ours) == OmegaConf.to_yaml(hydras)             # what .hydra/*.yaml hold
-    assert OmegaConf.to_yaml(ours.hydra) == OmegaConf.to_yaml(hydras.hydra)
-    assert OmegaConf.get_type(ours, "hydra") is OmegaConf.get_type(hydras, "hydra")
-    assert (OmegaConf.is_struct(ours), OmegaConf.is_readonly(ours.hydra)) == (
-        OmegaConf.is_struct(hydras), OmegaConf.is_readonly(hydras.hydra))
-    if cache:  # the resolver cache: ${now:...} as resolved when the master was composed
-        assert OmegaConf.get_cache(ours) == OmegaConf.get_cache(hydras)
-
-
 def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypatch):
     """The config a pool job gets (``sweep_config``: composed once, then read from the on-disk
     cache with another sweep dir applied) equals Hydra's own ``load_sweep_config``, ``hydra`` node
@@ -165,10 +151,10 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
         sweeps = ("table1", "table2", "varied")
         first = {n: PJ.master_config(h, (), "config", lines(n, tmp_path / "first")) for n in sweeps}
         for n in sweeps:                                        # misses: composed without the dir, dir applied
-            _same_config(first[n], hydras_master(n, tmp_path / "first"))
+            same_config(first[n], hydras_master(n, tmp_path / "first"))
         assert OmegaConf.get_cache(first["varied"])["now"]  # Hydra's compose resolves some ${now:}
         for job in picked("varied", first["varied"]):
-            _same_config(PJ.sweep_config(h, first["varied"], (), job),
+            same_config(PJ.sweep_config(h, first["varied"], (), job),
                          h.config_loader.load_sweep_config(first["varied"], job))
         for n in sweeps[:2]:
             for job in picked(n, first[n]):
@@ -177,7 +163,7 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
         assert len(list((tmp_path / "cache" / "config").glob("composed-*"))) == 3 + 6
         assert len(YM._YAML) >= 10  # the misses parsed each YAML file once (yaml_memo): Hydra still reads them so
         spec = PJ.prepare_sweep("table2", lines("table2", tmp_path / "first")[:3], tmp_path / "first" / "table2")
-        _same_config(spec.master, first["table2"])
+        same_config(spec.master, first["table2"])
         assert spec.jobs == jobs(first["table2"]) and (tmp_path / "first" / "table2" / "multirun.yaml").is_file()
 
         clock[0] = "second-"                                    # another paper, later, another dir
@@ -191,11 +177,11 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
         monkeypatch.setattr(h.config_loader, "load_configuration", no_compose)
         for n in sweeps:                                        # hits: nothing composed
             master = PJ.master_config(h, (), "config", lines(n, tmp_path / "second"))
-            _same_config(master, hydra_masters[n])
+            same_config(master, hydra_masters[n])
             assert all(v.startswith("second-") for v in OmegaConf.get_cache(master)["now"].values())
             for job, ref in zip(picked(n, master), reference[n], strict=True):
                 ours = PJ.sweep_config(h, master, (), job)
-                _same_config(ours, ref)
+                same_config(ours, ref)
                 assert ours.hydra.sweep.dir == str(tmp_path / "second" / n)
         monkeypatch.undo()
         monkeypatch.setenv("SPHERE_TRACK_CONFIG_CACHE", "0")        # the switch back: Hydra's own call
@@ -203,7 +189,7 @@ def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypat
         real = h.config_loader.load_sweep_config
         monkeypatch.setattr(h.config_loader, "load_sweep_config", lambda m, o: calls.append(o) or real(m, o))
         job = jobs(hydra_masters["varied"])[0]
-        _same_config(PJ.sweep_config(h, hydra_masters["varied"], (), job), reference["varied"][0])
+        same_config(PJ.sweep_config(h, hydra_masters["varied"], (), job), reference["varied"][0])
         assert calls == [job]
     finally:
         setup_globals()  # Hydra's own resolvers back
