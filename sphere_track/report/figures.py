@@ -235,12 +235,23 @@ def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle
 
 
 def save(fig: plt.Figure, out_dir: Path, stem: str, st: FigureStyle = SCREEN) -> Path:
-    """PNG and PDF of one figure; returns the PNG's path."""
+    """PDF and PNG of one figure, laid out once; returns the PNG's path.
+
+    Each ``savefig`` draws the figure, and each draw ran the layout engine again (constrained
+    layout measures every tick label, axis label and legend entry, twice): about a sixth of a
+    figure's CPU.  The PDF's draw lays the figure out, as it did; the PNG is then drawn at those
+    positions with the layout engine off (positions are figure fractions and sizes points, so
+    nothing else moves).  The PNG is the one that changes: its layout is no longer made from
+    text measured by Agg at the PNG's dpi but by the PDF backend at 72 dpi, which measures
+    mathtext and tick labels slightly wider, so an axes may sit up to ~2 pt further from the
+    left edge (the paper style's Γ and relative-error figures); its margins only grow, no text
+    comes closer to an edge."""
     plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"
-    fig.savefig(png, dpi=st.png_dpi)
     fig.savefig(out_dir / f"{stem}.pdf")
+    fig.set_layout_engine("none")
+    fig.savefig(png, dpi=st.png_dpi)
     plt.close(fig)
     return png
 

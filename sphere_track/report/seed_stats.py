@@ -50,10 +50,19 @@ def t_interval(values: Sequence[float], level: float = LEVEL) -> Interval:
         return Interval(1, mean, None)
     if max(xs) == min(xs):  # identical seeds (no stochastic element): exactly 0, not rounding noise
         return Interval(n, xs[0], 0.0)
-    from scipy import stats  # here: scipy.stats takes ~0.9 s to import, and one seed never needs it
-
     sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1))
-    return Interval(n, mean, float(stats.t.ppf(0.5 + level / 2, n - 1)) * sd / math.sqrt(n))
+    return Interval(n, mean, t_quantile(0.5 + level / 2, n - 1) * sd / math.sqrt(n))
+
+
+def t_quantile(p: float, df: int) -> float:
+    """Student's t quantile t_{p, df}: ``scipy.special.stdtrit(df, p)``, the very function
+    ``scipy.stats.t.ppf(p, df)`` evaluates (its ``_ppf``; with loc 0 and scale 1 the value comes
+    back unchanged), so the same float, bit for bit (tests/test_sweeps.py checks it against
+    scipy.stats).  Imported here, when an interval is first computed: scipy.special costs ~0.3 s
+    of CPU to import where scipy.stats costs ~1.2 s, most of a report's tables."""
+    from scipy.special import stdtrit
+
+    return float(stdtrit(df, p))
 
 
 @dataclass(frozen=True)
