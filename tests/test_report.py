@@ -46,6 +46,25 @@ def sweep(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture
+def png_figures_only(monkeypatch) -> None:
+    """For a test that reads a report's tables and documents but none of its PDFs: each figure is
+    still drawn from the runs and saved as the PNG report.html embeds (so a series the figures
+    cannot draw still fails the report), its PDF, the same drawing through another backend and
+    half of a figure's CPU, left out.  The PDFs are test_report_writes_every_file's and the
+    paper-style tests'."""
+    from sphere_track.report import figures as F
+
+    def png_only(fig, out_dir: Path, stem: str, st) -> Path:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        png = out_dir / f"{stem}.png"
+        fig.savefig(png, dpi=st.png_dpi)
+        F._pyplot().close(fig)
+        return png
+
+    monkeypatch.setattr(F, "save", png_only)
+
+
 def _close(a, b) -> bool:
     if a is None or b is None:
         return a is None and b is None
@@ -119,7 +138,7 @@ def test_report_writes_every_file_with_bold_on_the_best(sweep: Path, tmp_path: P
     assert r"\textbf{" in tex and r"\toprule" in tex
 
 
-def test_corrupt_mcap_is_skipped_with_one_warning(sweep: Path, tmp_path: Path) -> None:
+def test_corrupt_mcap_is_skipped_with_one_warning(sweep: Path, tmp_path: Path, png_figures_only) -> None:
     root = tmp_path / "mixed"
     shutil.copytree(next(sweep.glob("0_*")), root / "good")
     (root / "bad").mkdir()
@@ -141,7 +160,7 @@ def test_bad_dir_exits_2_with_one_line(cli, tmp_path: Path) -> None:
         assert len([ln for ln in err.splitlines() if ln.strip()]) == 1, err
 
 
-def test_sigkilled_run_is_recovered_and_reported_incomplete(tmp_path: Path) -> None:
+def test_sigkilled_run_is_recovered_and_reported_incomplete(tmp_path: Path, png_figures_only) -> None:
     run_dir = tmp_path / "killed"
     proc = subprocess.Popen([EXE, "run", "planner=vanmpc", "terrain=flat", "uncertainty=dv02", f"hydra.run.dir={run_dir}"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
@@ -171,6 +190,7 @@ def test_sigkilled_run_is_recovered_and_reported_incomplete(tmp_path: Path) -> N
                if r["planner"] == "vanmpc" and r["uncertainty"] == "dv02")
     assert row["runs"] == "1" and row["incomplete"] == "1" and row["d_m"] not in ("", "None")
     assert "VAN-MPC (incomplete)" in (run_dir / "report" / "tables" / "table1.md").read_text()
+    assert (run_dir / "report" / "figures" / "path_flat_sine_dv02.png").is_file()  # drawn from the truncated log
 
 
 def test_published_values_are_the_papers() -> None:
@@ -330,31 +350,31 @@ def _pdffonts(pdf: Path) -> list[str]:
     return subprocess.run([exe, str(pdf)], capture_output=True, text=True, timeout=30).stdout.splitlines()
 
 
-@pytest.mark.parametrize("style_name", ["paper", "screen"])
-def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monkeypatch, style_name: str) -> None:
+def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monkeypatch) -> None:
     """report.pdf_fonts (each figure's TrueType subset made from a font cut down once, the same
     subset reused, both kept on disk for the next process) writes the PDFs matplotlib's own
     subsetting writes, byte for byte, also when every subset is read from the disk.
 
-    Two of the report's figures, PDF only (the PNG does not embed fonts): Fig. 16's relative
+    Two of the paper style's figures, PDF only (the PNG does not embed fonts): Fig. 16's relative
     error (mathtext: a wide accent over Δ, the en-dash) and VAN-MPC's Γ (Greek subscripts), the
     report's widest glyph sets, over mathtext's faces besides the text's (DejaVu Sans Oblique and
-    Display, STIX's size-3 symbols for the wide accent); then Γ again, whose subsets must be reused.
-    The figures the report also draws (path, distance, solve time) use a subset of these glyphs
-    and faces, so rendering them as well (as this test once did, 18 s for the two styles) proves
-    nothing more about the subsetting; every figure's fonts are checked in the paper-style report
-    by test_paper_style_pdfs_embed_only_truetype_fonts."""
+    Display, STIX's size-3 symbols for the wide accent); in our pass Γ again, whose subsets must
+    be reused.  The figures the report also draws (path, distance, solve time) use a subset of
+    these glyphs and faces, so rendering them as well (as this test once did, 18 s for the two
+    styles) proves nothing more about the subsetting; every figure's fonts are checked in the
+    paper-style report by test_paper_style_pdfs_embed_only_truetype_fonts.  One style: the
+    subsetting sees fonts and glyph ids, never sizes, and the screen style draws the same
+    labels in the same faces (this test ran in both, 3.8 s of CPU each, for no other path)."""
     import contextlib
 
     from sphere_track.report import figures as F
     from sphere_track.report import pdf_fonts
-    from sphere_track.report.style import style
+    from sphere_track.report.style import PAPER as st
 
     monkeypatch.setenv("SOURCE_DATE_EPOCH", "0")  # the PDFs' creation date, the one thing that would differ
     runs = collect(sweep).runs
     cond = next(r.condition for r in runs if r.labels["uncertainty"] == "dv02")
     rs = F.one_per_planner([r for r in runs if r.condition == cond])
-    st = style(style_name)
     plt = F._pyplot()
 
     def pdf(kind: str, out: Path, stem: str) -> None:
@@ -367,21 +387,20 @@ def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monke
                 fig.savefig(out / f"{stem}.pdf")
             plt.close(fig)
 
-    def render_all(out: Path) -> tuple[list[Path], int]:
+    def render_all(out: Path) -> int:
         for kind in ("relerr", "gamma"):
             pdf(kind, out, kind)
-        made = len(pdf_fonts._DONE)
-        pdf("gamma", out, "gamma_again")  # the same glyphs: reused subsets
-        assert len(pdf_fonts._DONE) == made
-        return sorted(out.glob("*.pdf")), made
+        return len(pdf_fonts._DONE)
 
     from matplotlib.backends import _backend_pdf_ps
 
     monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))  # an empty on-disk cache
     monkeypatch.setattr(pdf_fonts, "_SMALL", {})
     monkeypatch.setattr(pdf_fonts, "_DONE", {})
-    ours, made = render_all(tmp_path / "ours")
+    made = render_all(tmp_path / "ours")
     assert made >= 3 and any(v is not None for v in pdf_fonts._SMALL.values())  # the cut-down font was used
+    pdf("gamma", tmp_path / "ours", "gamma_again")  # the same glyphs: the subsets made are reused
+    assert len(pdf_fonts._DONE) == made
     stored = sorted((tmp_path / "cache" / "fonts").glob("subset-*.bin"))
     assert len(stored) >= made + 1  # each subset and the cut-down font, kept for the next process
     with monkeypatch.context() as m:  # another process: nothing in memory, no subsetting at all
@@ -392,12 +411,15 @@ def test_pdf_font_subsets_are_matplotlibs_own(sweep: Path, tmp_path: Path, monke
             raise AssertionError("subset again although the disk holds it")
 
         m.setattr(_backend_pdf_ps, "get_glyphs_subset", no_subsetting)
-        from_disk, _ = render_all(tmp_path / "from_disk")
+        render_all(tmp_path / "from_disk")
     with monkeypatch.context() as m:  # matplotlib's own subsetting
         m.setattr(pdf_fonts, "subsets_from_a_smaller_font", contextlib.nullcontext)
-        theirs, _ = render_all(tmp_path / "theirs")
-    assert [p.name for p in ours] == [p.name for p in from_disk] == [p.name for p in theirs] and len(ours) == 3
-    for a, d, b in zip(ours, from_disk, theirs):
+        render_all(tmp_path / "theirs")
+    ours = sorted((tmp_path / "ours").glob("*.pdf"))
+    assert [p.name for p in ours] == ["gamma.pdf", "gamma_again.pdf", "relerr.pdf"]
+    assert ours[0].read_bytes() == ours[1].read_bytes()  # a reused subset embeds what a made one does
+    for a in (ours[0], ours[2]):
+        d, b = tmp_path / "from_disk" / a.name, tmp_path / "theirs" / a.name
         assert a.read_bytes() == d.read_bytes() == b.read_bytes(), a.name
         assert _pdffonts(a) == _pdffonts(b)
 
