@@ -96,10 +96,18 @@ def _bold_cells(md: Path) -> dict[tuple[str, str], set[str]]:
     return out
 
 
-def test_report_writes_every_file_with_bold_on_the_best(sweep: Path, tmp_path: Path) -> None:
+def test_report_writes_every_file_with_bold_on_the_best(sweep: Path, tmp_path: Path, monkeypatch) -> None:
+    from matplotlib.layout_engine import ConstrainedLayoutEngine
+
+    layouts = []
+    execute = ConstrainedLayoutEngine.execute
+    monkeypatch.setattr(ConstrainedLayoutEngine, "execute", lambda self, fig: layouts.append(fig) or execute(self, fig))
     out = tmp_path / "rep"
     res = run_report(str(sweep), "--out", str(out))
     assert res.returncode == 0, res.stderr
+    pdfs = list((out / "figures").glob("*.pdf"))
+    # each figure laid out once, by its PDF's draw; its PNG drawn at those positions (figures.save)
+    assert len(layouts) == len(set(map(id, layouts))) == len(pdfs) == len(list((out / "figures").glob("*.png")))
     for name in ("table1", "table2", "table3"):
         for ext in ("md", "tex", "csv"):
             assert (out / "tables" / f"{name}.{ext}").stat().st_size > 0

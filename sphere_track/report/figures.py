@@ -239,13 +239,13 @@ def save(fig: plt.Figure, out_dir: Path, stem: str, st: FigureStyle = SCREEN) ->
 
     Each ``savefig`` draws the figure, and each draw ran the layout engine again (constrained
     layout measures every tick label, axis label and legend entry, twice): about a sixth of a
-    figure's CPU.  The PDF's draw lays the figure out, as it did; the PNG is then drawn at those
-    positions with the layout engine off (positions are figure fractions and sizes points, so
-    nothing else moves).  The PNG is the one that changes: its layout is no longer made from
-    text measured by Agg at the PNG's dpi but by the PDF backend at 72 dpi, which measures
-    mathtext and tick labels slightly wider, so an axes may sit up to ~2 pt further from the
-    left edge (the paper style's Γ and relative-error figures); its margins only grow, no text
-    comes closer to an edge."""
+    figure's CPU.  The PDF's draw lays the figure out; the PNG is then drawn at those positions
+    with the layout engine off (positions are figure fractions, sizes points), so the two files
+    show the same axes, limits and ticks.  They did not always: a path figure (equal aspect, its
+    data limits fitted to its box at every draw) came out of its second draw, the PDF, with other
+    limits and tick steps than its PNG.  The PNG's layout is now made from text measured by the
+    PDF backend at 72 dpi rather than by Agg at the PNG's dpi: an axes may sit up to ~2 pt from
+    where Agg's own layout put it (mathtext labels measure wider at 72 dpi)."""
     plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"

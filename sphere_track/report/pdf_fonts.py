@@ -16,7 +16,7 @@ to what is embedded:
    ASCII, Latin-1, Greek, dashes, the minus sign); each figure's subset is then made by the same
    function from that smaller font, about a third of the time.  fontTools keeps the glyphs'
    original order and the layout tables' closure within the repertoire, so the subset of the
-   subset is the subset of the font, byte for byte (``tests/test_report_fonts.py`` checks the
+   subset is the subset of the font, byte for byte (``tests/test_report.py`` checks the
    report's PDFs against matplotlib's own path).  A figure needing a glyph outside the
    repertoire is subset from the whole font, as matplotlib does.
 2. **The same subset once.**  Figures of a kind share their glyphs (the same labels, the same
