@@ -96,18 +96,12 @@ def _bold_cells(md: Path) -> dict[tuple[str, str], set[str]]:
     return out
 
 
-def test_report_writes_every_file_with_bold_on_the_best(sweep: Path, tmp_path: Path, monkeypatch) -> None:
-    from matplotlib.layout_engine import ConstrainedLayoutEngine
-
-    layouts = []
-    execute = ConstrainedLayoutEngine.execute
-    monkeypatch.setattr(ConstrainedLayoutEngine, "execute", lambda self, fig: layouts.append(fig) or execute(self, fig))
-    out = tmp_path / "rep"
-    res = run_report(str(sweep), "--out", str(out))
-    assert res.returncode == 0, res.stderr
-    pdfs = list((out / "figures").glob("*.pdf"))
-    # each figure laid out once, by its PDF's draw; its PNG drawn at those positions (figures.save)
-    assert len(layouts) == len(set(map(id, layouts))) == len(pdfs) == len(list((out / "figures").glob("*.png")))
+def test_report_writes_every_file_with_bold_on_the_best(paper_report: Path) -> None:
+    """Read from the paper-style report the other tests read: the tables, bold cells and documents
+    do not depend on the figures' style (a second report in the default screen style cost 4-5 s
+    of CPU for nothing more; the screen style is test_browser's, and the CLI reports' of
+    test_sweeps and test_paper_pool)."""
+    out = paper_report
     for name in ("table1", "table2", "table3"):
         for ext in ("md", "tex", "csv"):
             assert (out / "tables" / f"{name}.{ext}").stat().st_size > 0
@@ -230,9 +224,20 @@ def pdf_font_subtypes(pdf: Path) -> list[str]:
 
 @pytest.fixture(scope="module")
 def paper_report(sweep: Path, tmp_path_factory) -> Path:
+    """`sphere-track report SWEEP --style paper`, each figure laid out once: by its PDF's draw, its
+    PNG drawn at those positions (figures.save)."""
+    from matplotlib.layout_engine import ConstrainedLayoutEngine
+
     out = tmp_path_factory.mktemp("paper") / "rep"
-    res = run_report(str(sweep), "--out", str(out), "--style", "paper")
+    layouts = []
+    execute = ConstrainedLayoutEngine.execute
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(ConstrainedLayoutEngine, "execute", lambda self, fig: layouts.append(fig) or execute(self, fig))
+        res = run_report(str(sweep), "--out", str(out), "--style", "paper")
     assert res.returncode == 0, res.stderr
+    figures = [p.stem for p in (out / "figures").glob("*.png")]
+    assert len(layouts) == len(set(map(id, layouts))) == len(figures) > 0
+    assert sorted(figures) == sorted(p.stem for p in (out / "figures").glob("*.pdf"))
     return out
 
 
