@@ -238,8 +238,8 @@ def save(fig: plt.Figure, out_dir: Path, stem: str, st: FigureStyle = SCREEN) ->
     """PDF and PNG of one figure, laid out once; returns the PNG's path.
 
     Each ``savefig`` draws the figure, and each draw ran the layout engine again (constrained
-    layout measures every tick label, axis label and legend entry, twice): about a sixth of a
-    figure's CPU.  The PDF's draw lays the figure out; the PNG is then drawn at those positions
+    layout measures every tick label, axis label and legend entry, twice); the second layout
+    was 7-14 % of a figure's CPU.  The PDF's draw lays the figure out; the PNG is then drawn at those positions
     with the layout engine off (positions are figure fractions, sizes points), so the two files
     show the same axes, limits and ticks.  They did not always: a path figure (equal aspect, its
     data limits fitted to its box at every draw) came out of its second draw, the PDF, with other

@@ -59,7 +59,7 @@ def t_quantile(p: float, df: int) -> float:
     ``scipy.stats.t.ppf(p, df)`` evaluates (its ``_ppf``; with loc 0 and scale 1 the value comes
     back unchanged), so the same float, bit for bit (tests/test_sweeps.py checks it against
     scipy.stats).  Imported here, when an interval is first computed: scipy.special costs ~0.3 s
-    of CPU to import where scipy.stats costs ~1.2 s, most of a report's tables."""
+    of CPU to import where scipy.stats costs ~1.1 s, which was most of a report's tables."""
     from scipy.special import stdtrit
 
     return float(stdtrit(df, p))
