@@ -250,7 +250,7 @@ FIRST = ["test_slurm.py",        # ~90: the cluster's queue, 2 CPUs for every jo
          "test_paper_pool.py",   # ~60: `varied`, then its report, --resume, Ctrl-C
          "test_sweeps.py",       # ~50: the tutorial's sweep (others wait for it), the failed sweep
          "test_extension.py",    # the tutorial's test: waits for that sweep
-         "test_report.py",       # ~45: the 6-run sweep, then three reports
+         "test_report.py",       # ~40: the 6-run sweep, then its full report and two PNG-only ones
          "test_bench.py", "test_robot.py", "test_robot_auth.py", "test_live.py"]
 
 
@@ -310,3 +310,20 @@ def same_config(ours, hydras, cache: bool = True) -> None:
         OmegaConf.is_struct(hydras), OmegaConf.is_readonly(hydras.hydra))
     if cache:  # the resolver cache: ${now:...} as resolved when the master was composed
         assert OmegaConf.get_cache(ours) == OmegaConf.get_cache(hydras)
+
+
+# --- report figures saved as PNG only ----------------------------------------------------------
+
+def save_png_only(fig, out_dir: Path, stem: str, st) -> Path:
+    """``report.figures.save`` for a test that reads a report's tables, documents or PNGs but none
+    of its PDFs: each figure is still drawn from the runs and saved as the PNG report.html embeds
+    (so a series the figures cannot draw still fails the report), its PDF (the same drawing
+    through another backend, half of a figure's CPU) left out. The PDFs are test_report.py's
+    every-file and paper-style tests'."""
+    from sphere_track.report import figures as F
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    png = out_dir / f"{stem}.png"
+    fig.savefig(png, dpi=st.png_dpi)
+    F._pyplot().close(fig)
+    return png

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 import websockets
+from conftest import save_png_only
 
 WIDTH = 1400
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -62,17 +63,8 @@ def report(tmp_path_factory) -> Path:
     out = root / "report"
     from sphere_track.report import figures as F
 
-    def png_only(fig, out_dir: Path, stem: str, st) -> Path:
-        """The browser loads report.html and its embedded PNGs, never a PDF: the figures are drawn
-        and saved as PNG only (their PDFs, half of a figure's CPU, are test_report.py's)."""
-        out_dir.mkdir(parents=True, exist_ok=True)
-        png = out_dir / f"{stem}.png"
-        fig.savefig(png, dpi=st.png_dpi)
-        F._pyplot().close(fig)
-        return png
-
     with pytest.MonkeyPatch.context() as m:
-        m.setattr(F, "save", png_only)
+        m.setattr(F, "save", save_png_only)  # the browser loads report.html and its PNGs, never a PDF
         build_report(root, out, style="screen")
     assert not list((out / "figures").glob("*.pdf"))
     return out / "report.html"

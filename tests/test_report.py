@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import run_report
+from conftest import run_report, save_png_only
 
 from sphere_track.log import read_run
 from sphere_track.metrics import INDICATORS
@@ -48,21 +48,10 @@ def sweep(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def png_figures_only(monkeypatch) -> None:
-    """For a test that reads a report's tables and documents but none of its PDFs: each figure is
-    still drawn from the runs and saved as the PNG report.html embeds (so a series the figures
-    cannot draw still fails the report), its PDF, the same drawing through another backend and
-    half of a figure's CPU, left out.  The PDFs are test_report_writes_every_file's and the
-    paper-style tests'."""
+    """Figures saved as PNG only (conftest.save_png_only), for a test that reads no PDF."""
     from sphere_track.report import figures as F
 
-    def png_only(fig, out_dir: Path, stem: str, st) -> Path:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        png = out_dir / f"{stem}.png"
-        fig.savefig(png, dpi=st.png_dpi)
-        F._pyplot().close(fig)
-        return png
-
-    monkeypatch.setattr(F, "save", png_only)
+    monkeypatch.setattr(F, "save", save_png_only)
 
 
 def _close(a, b) -> bool:
