@@ -49,6 +49,8 @@ def test_direct_dopri5_is_scipy_ode_bit_for_bit(fresh_loader):
 
 
 def test_an_extension_that_reads_differently_gets_scipy_ode(fresh_loader):
+    import scipy.integrate._ode  # noqa: F401 - the real runners, bound before the fake below (the fallback runs them)
+
     fake = types.ModuleType("scipy.integrate._dop")
     fake.dopri5 = types.SimpleNamespace(__doc__="x,y,idid = dopri5(fcn,x,y,xend,rtol,atol,[something_else])")
     fresh_loader.setitem(sys.modules, "scipy.integrate._dop", fake)
