@@ -20,7 +20,6 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize
 
 from sphere_track.calibration.objective import CellResult, Residual, reduce_runs, residual, stage_objective
 from sphere_track.calibration.spec import Stage
@@ -166,6 +165,8 @@ _METHOD = {1: "scipy.optimize.minimize_scalar(method='bounded')",
 
 
 def _optimise(ev, values, z0: np.ndarray, n: int, budget: int) -> tuple[str, str]:
+    from scipy import optimize  # here: ~0.5 s of imports that reading a stage's results (provenance) never needs
+
     if budget == 1:
         return "none (budget 1: the start point only)", "not optimised"
     if n == 1:
