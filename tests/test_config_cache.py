@@ -20,6 +20,21 @@ def cache(tmp_path, monkeypatch):
     return tmp_path / "cache" / "config"
 
 
+@pytest.fixture(scope="module")
+def _shared_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("shared-cache")
+
+
+@pytest.fixture
+def shared_cache(cache, _shared_dir, monkeypatch):
+    """One cache for a parametrised comparison's cases (in place of the test's own): a case may
+    read the groups' compose another case stored, as a user's second config does. For tests that
+    compare results with Hydra's and count no entries; the first case of each group combination
+    still composes it."""
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(_shared_dir))
+    return _shared_dir / "config"
+
+
 def _stored(cache, kind):
     return sorted(p.name for p in cache.glob(f"{kind}-*")) if cache.is_dir() else []
 
@@ -219,7 +234,7 @@ VALUE_CASES = [
 
 
 @pytest.mark.parametrize("overrides", VALUE_CASES, ids=" ".join)
-def test_plain_values_on_the_groups_compose_are_hydras_compose(cache, overrides):
+def test_plain_values_on_the_groups_compose_are_hydras_compose(shared_cache, overrides):
     """A config whose overrides are group options and plain values is the compose of the groups
     alone with the values applied as Hydra applies a config override; it equals Hydra's own
     compose of the whole line (text, contents, struct flag), from the cache too."""
@@ -284,7 +299,7 @@ RUN_CASES = [
 
 
 @pytest.mark.parametrize("overrides", RUN_CASES, ids=" ".join)
-def test_plain_values_on_the_groups_run_compose_are_hydras_run_compose(cache, overrides):
+def test_plain_values_on_the_groups_run_compose_are_hydras_run_compose(shared_cache, overrides):
     """The same for one run's config, hydra node and all: the values applied, and the task
     overrides and the override dirname Hydra records, as Hydra's run compose of the whole line."""
     from sphere_track.compose import _compose_run, run_overrides
