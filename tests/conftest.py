@@ -127,11 +127,20 @@ def nothing_heavy(monkeypatch):
     monkeypatch.setattr(plant.SpherePlant, "__init__", boom("the plant"))
 
 
+_PLAIN: dict[tuple[str, ...], dict] = {}  # per worker: plain_config's composes
+
+
 def plain_config(*overrides: str) -> dict:
-    """The composed config of these overrides as plain data (what sphere_track.schema checks)."""
+    """The composed config of these overrides as plain data (what sphere_track.schema checks):
+    Hydra's compose of the packaged configs, made once per worker for each override list (~0.15 s
+    each), and a copy each call, which the test may change."""
+    import copy
+
     from sphere_track.compose import compose, to_plain
 
-    return to_plain(compose(list(overrides)))
+    if overrides not in _PLAIN:
+        _PLAIN[overrides] = to_plain(compose(list(overrides)))
+    return copy.deepcopy(_PLAIN[overrides])
 
 
 def schema_error(plain: dict) -> str:

@@ -184,25 +184,23 @@ def test_fuzz_v2_any_change_to_a_frame_is_rejected(msg, data):
 
 
 # --- key files ---------------------------------------------------------------------------------------------
-def test_keygen_writes_an_owner_only_key_and_refuses_to_overwrite(tmp_path):
+def test_keygen_writes_an_owner_only_key_and_refuses_to_overwrite(cli, tmp_path):
+    # in-process: the file, its mode and the refusal are the point, not the process
     path = tmp_path / "robot.key"
     old_umask = os.umask(0)  # even a permissive umask must not widen the file
     try:
-        res = subprocess.run([EXE, "robot-keygen", "--out", str(path)], capture_output=True, text=True,
-                             timeout=30, env=ENV)
+        code, out, err = cli("robot-keygen", "--out", str(path))
     finally:
         os.umask(old_umask)
-    assert res.returncode == 0, res.stderr
+    assert code == 0, err
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
     first = path.read_text()
-    assert load_key(path).bits == 256 and first.strip() not in res.stdout + res.stderr
-    again = subprocess.run([EXE, "robot-keygen", "--out", str(path)], capture_output=True, text=True,
-                           timeout=30, env=ENV)
-    assert again.returncode == 2 and "exists" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+    assert load_key(path).bits == 256 and first.strip() not in out + err
+    code, _, err = cli("robot-keygen", "--out", str(path))
+    assert code == 2 and "exists" in err and len(err.strip().splitlines()) == 1
     assert path.read_text() == first
-    forced = subprocess.run([EXE, "robot-keygen", "--out", str(path), "--force"], capture_output=True,
-                            text=True, timeout=30, env=ENV)
-    assert forced.returncode == 0 and path.read_text() != first
+    code, _, _ = cli("robot-keygen", "--out", str(path), "--force")
+    assert code == 0 and path.read_text() != first
     assert stat.S_IMODE(path.stat().st_mode) == 0o600 and sorted(os.listdir(tmp_path)) == ["robot.key"]
 
 
