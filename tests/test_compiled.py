@@ -236,7 +236,10 @@ def test_the_fused_steps_c_call_and_its_python_glue_give_the_same_run(compiled_c
         out[glue] = (res, c.planner.stats)
     (res_c, st_c), (res_p, st_p) = out["C"], out["python"]
     assert st_c == st_p and len(st_c) == 120 and all(ok for ok, _, _ in st_c)
-    untimed = lambda m: {k: v for k, v in m.items() if not k.startswith("planner_ms") and k != "wall_time_s"}  # noqa: E731
+    # timings differ run to run: the step times, the wall time, and overruns (steps slower than
+    # the 100 ms period: one under a loaded machine's scheduling, seen once in the suite)
+    untimed = lambda m: {k: v for k, v in m.items()  # noqa: E731
+                         if not k.startswith("planner_ms") and k not in ("wall_time_s", "overruns")}
     assert untimed(res_c.metrics) == untimed(res_p.metrics)
     for series in ("command", "pose", "tau", "du_hat", "Gamma"):
         np.testing.assert_array_equal(res_c.records.array(series), res_p.records.array(series), err_msg=series)
