@@ -31,10 +31,12 @@ from sphere_track.log import read_run
 EXE = str(Path(sys.executable).with_name("sphere-track"))
 ENV = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1", "HYDRA_FULL_ERROR": "0"}
 RUN_ARGS = ("planner=mpc", "terrain=flat", "uncertainty=none", "progress=false")
-# m. On an idle machine the two runs differ by < 1 mm; what separates them is real time: up to one
-# 20 ms tick of latency, and on a busy machine late ticks and held torques expiring (we saw 0.06 m
-# at a load of 5 on 2 CPUs).
-D_M_TOLERANCE = 0.10
+# m. On an idle machine the two runs differ by < 1 mm (0.6549 m both, three runs on 2026-12-14);
+# what separates them is real time: up to one 20 ms tick of latency, and on a busy machine late
+# ticks and held torques expiring (we saw 0.06 m at a load of 5 on 2 CPUs, and 0.113 m in a CI
+# rehearsal on an empty cache, while gcc built the planners' solvers). A broken link (a command
+# applied to the wrong tick, a lost stream) is off by metres or fails the run.
+D_M_TOLERANCE = 0.20
 # The CLI runs share a small, busy machine with the rest of the suite, where we measured 100 ms gaps
 # in a healthy 50 Hz stream; 200 ms keeps false alarms out and, with the 90 ms STOP burst, still
 # aborts within 0.5 s of the last frame. The default 100 ms is tested in-process below.
@@ -366,10 +368,10 @@ def test_sine_run_on_the_emulator_tracks_like_the_simulator(tmp_path, emulators)
     assert m_robot["complete"] is True and m_robot["sim_time_s"] == pytest.approx(5.0, abs=0.05)
     assert m_robot["wall_time_s"] >= 4.9  # paced by the wall clock
     print(f"d_m robot {m_robot['d_m']:.4f} m, sim {m_sim['d_m']:.4f} m")
-    assert abs(m_robot["d_m"] - m_sim["d_m"]) <= D_M_TOLERANCE, (m_robot["d_m"], m_sim["d_m"])
     log = read_run(tmp_path / "robot" / "run.mcap")
-    assert set(read_run(tmp_path / "sim" / "run.mcap").topics) | {"/link/stats"} == set(log.topics)
     link = log.topics["/link/stats"].iloc[-1]
+    assert abs(m_robot["d_m"] - m_sim["d_m"]) <= D_M_TOLERANCE, (m_robot["d_m"], m_sim["d_m"], link.to_dict())
+    assert set(read_run(tmp_path / "sim" / "run.mcap").topics) | {"/link/stats"} == set(log.topics)
     assert link["frames_received"] >= 240 and link["frames_rejected"] == 0
     print(f"rtt {link['rtt_ms_mean']:.2f} ms mean, {link['rtt_ms_max']:.2f} max; "
           f"net {link['net_rtt_ms_mean']:.2f} ms; overruns {link['tick_overruns']:.0f}")
