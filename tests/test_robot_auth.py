@@ -15,7 +15,6 @@ import os
 import re
 import socket
 import stat
-import subprocess
 import threading
 import time
 from pathlib import Path
@@ -36,8 +35,6 @@ from sphere_track.log import read_run
 from test_robot import (  # the emulator fixtures of the version-1 tests, reused
     CLI_LINK_TIMEOUT_MS,
     D_M_TOLERANCE,
-    ENV,
-    EXE,
     RUN_ARGS,
     _metrics,
     emulators,  # noqa: F401  (a fixture)
