@@ -393,6 +393,16 @@ def entry(library: Path, name: str, owner: object) -> Entry | None:
     return e
 
 
+def extension_entry(module, library: Path, name: str, owner: object) -> tuple[object, Entry] | None:
+    """(``module``, ``entry(library, name, owner)``): what one of our extensions needs to call the
+    compiled function ``name`` from C; None when the extension (``module``, an ``Extension``'s
+    module or None) or the entry is not to be had, and the caller stays in Python."""
+    if module is None:
+        return None
+    e = entry(library, name, owner)
+    return None if e is None else (module, e)
+
+
 def _give_back(release, mem: int, _keep: tuple) -> None:
     if release is not None:
         release(mem)

@@ -248,14 +248,12 @@ def warm_call(fn, library: Path, name: str, status_address: int, inputs: tuple, 
     to be had. ``layout`` is (N, n_state, n_w, n_g), ``step_at`` the offsets of x_i, u_i, x_A,
     ẋ_ref and the turns in the step input. The call, the library and its work arrays live as long
     as ``owner`` (the fused step), and the memory slot goes back to the library then."""
-    mod = module()
-    if mod is None:
-        return None
     from sphere_track import compiled
 
-    e = compiled.entry(library, name, owner)
-    if e is None:
+    found = compiled.extension_entry(module(), library, name, owner)
+    if found is None:
         return None
+    mod, e = found
     sizes_in = tuple(int(fn.nnz_in(i)) for i in range(fn.n_in()))
     sizes_out = tuple(int(fn.nnz_out(i)) for i in range(fn.n_out()))
     # the library, the work arrays and the memory slot go with the owner (the fused step)

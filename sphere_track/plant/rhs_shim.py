@@ -215,13 +215,11 @@ def callable_rhs(library: Path, name: str, z: np.ndarray, n_state: int, out: np.
     ``OUDisturbance`` whose n(t) the call writes into ``z[noise_at:]`` first (read from its grid as
     the disturbance reads it). The callable, the library and its work arrays live as long as
     ``owner`` (the plant); None when the extension is not available."""
-    mod = module()
-    if mod is None:
-        return None
     from sphere_track import compiled
 
-    e = compiled.entry(library, name, owner)
-    if e is None:
+    found = compiled.extension_entry(module(), library, name, owner)
+    if found is None:
         return None
+    mod, e = found
     # the library, the work arrays and the memory slot go with the owner (the plant)
     return mod.Rhs(e.address, z, n_state, out, e.iw, e.w, e.sz_arg, e.sz_res, e.mem, noise, noise_at)
