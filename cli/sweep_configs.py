@@ -33,7 +33,8 @@ from sphere_track.yaml_memo import yaml_memo
 # (``compose.with_hydra_value``).  What the stored config's resolver cache holds does not matter:
 # ``load_sweep_config`` replaces it by the master's (``${now:...}`` values resolved when the
 # master was composed), and so does ``sweep_config``.  A master read back has its ``${now:...}``
-# values resolved again (``_now_again``): they are the time of this `paper`, as a compose gives.  ``SPHERE_TRACK_CONFIG_CACHE=0``
+# values resolved again (``config_cache.load_composed``): the time of this `paper`, as a compose
+# gives.  ``SPHERE_TRACK_CONFIG_CACHE=0``
 # composes every job afresh (Hydra's own ``load_sweep_config``); tests/test_paper_pool.py checks
 # the two agree for every job of the paper's sweeps, the ``hydra`` node included.
 
@@ -67,11 +68,11 @@ def _key(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[
 
 
 def _cached_compose(kind: str, config_dirs: tuple[str, ...], config_name: str, lines: list[str], compose,
-                    resolve_again: bool = False, job_name: str | None = None) -> DictConfig:
+                    job_name: str | None = None) -> DictConfig:
     """``compose(lines)`` (Hydra's compose of these overrides), through the cache: composed and
     stored without the sweep-dir line, which is then applied.  Not cached: no single sweep-dir
-    line, or values copied from the environment (``hydra.job.env_copy``).  ``resolve_again``: a
-    config read back gets the resolver cache a compose now would leave (``_now_again``)."""
+    line, or values copied from the environment (``hydra.job.env_copy``).  A config read back has
+    the resolver cache a compose now would leave (``config_cache.load_composed``)."""
     from sphere_track import config_cache
     from sphere_track.compose import with_hydra_value
 
@@ -80,8 +81,6 @@ def _cached_compose(kind: str, config_dirs: tuple[str, ...], config_name: str, l
     if key is None:
         return compose(lines)
     cfg = config_cache.load_composed(key)
-    if cfg is not None and resolve_again and not _now_again(cfg):
-        cfg = None
     if cfg is None:
         cfg = compose(base)
         if cfg.hydra.job.env_copy:
@@ -90,34 +89,10 @@ def _cached_compose(kind: str, config_dirs: tuple[str, ...], config_name: str, l
     return with_hydra_value(cfg, lines, line, lambda: compose(lines))
 
 
-def _now_again(cfg: DictConfig) -> bool:
-    """A stored config's resolver cache as composing it now leaves it: Hydra's merges resolve
-    some ``${now:FORMAT}`` values while composing (OmegaConf caches ``now``), so a config read
-    back holds the time it was first composed; each is resolved again now, through OmegaConf
-    (the same resolver and argument parsing).  False (compose it afresh) when the cache holds any
-    other resolver's values, or an argument that does not read back as itself."""
-    from collections import defaultdict
-
-    cache = OmegaConf.get_cache(cfg)
-    if set(cache) - {"now"}:
-        return False
-    fresh: dict = defaultdict(dict)
-    for args in cache.get("now", {}):
-        if len(args) != 1 or not isinstance(args[0], str) or "}" in args[0]:
-            return False
-        probe = OmegaConf.create({"v": "${now:" + args[0] + "}"})
-        value = probe.v
-        if set(OmegaConf.get_cache(probe)["now"]) != {args}:
-            return False
-        fresh["now"][args] = value
-    OmegaConf.set_cache(cfg, fresh)
-    return True
-
-
 def master_config(h, config_dirs: tuple[str, ...], config_name: str, overrides: list[str]) -> DictConfig:
     """Hydra's multirun compose of a sweep's master config (``Hydra.compose_config`` in MULTIRUN
     mode, logging left alone), from the on-disk cache when composed before, its ``${now:...}``
-    values resolved at this call (``_now_again``)."""
+    values resolved at this call (``config_cache.load_composed``)."""
     from hydra.types import RunMode
 
     def compose(lines: list[str]) -> DictConfig:
@@ -125,7 +100,7 @@ def master_config(h, config_dirs: tuple[str, ...], config_name: str, overrides: 
             return h.compose_config(config_name=config_name, overrides=lines, run_mode=RunMode.MULTIRUN,
                                     with_log_configuration=False)
 
-    return _cached_compose("multirun", config_dirs, config_name, overrides, compose, resolve_again=True)
+    return _cached_compose("multirun", config_dirs, config_name, overrides, compose)
 
 
 def sweep_config(h, master: DictConfig, config_dirs: tuple[str, ...], overrides: list[str]) -> DictConfig:
@@ -199,8 +174,7 @@ def _loader_class():
             if dirs is None or config_name is None or not config_cache.enabled():
                 return compose(list(overrides))
             kind = f"loader-{run_mode.name.lower()}-{int(bool(from_shell))}{int(bool(validate_sweep_overrides))}"
-            return _cached_compose(kind, dirs, config_name, list(overrides), compose,
-                                   resolve_again=run_mode == RunMode.MULTIRUN, job_name=JobRuntime().get("name"))
+            return _cached_compose(kind, dirs, config_name, list(overrides), compose, job_name=JobRuntime().get("name"))
 
     CachedConfigLoader.__module__ = __name__
     CachedConfigLoader.__qualname__ = "CachedConfigLoader"

@@ -124,13 +124,48 @@ def _path(kind: str, key: str) -> Path:
 
 
 def load_composed(key: str | None):
-    """The composed config stored under ``key``, or None."""
+    """The composed config stored under ``key``, or None; its ``${now:...}`` values are those of
+    this call, as a compose now leaves them (``_now_again``: a stored config holds the time it
+    was first composed, and a run's default dir ``runs/${now:...}`` would be that first run's)."""
     if key is None:
         return None
     try:
-        return pickle.loads(_path("composed", key).read_bytes())
+        cfg = pickle.loads(_path("composed", key).read_bytes())
     except Exception:  # missing, truncated, or from a version that no longer unpickles
         return None
+    return cfg if _now_again(cfg) else None
+
+
+def _now_again(cfg) -> bool:
+    """A stored config's resolver cache as composing it now leaves it: Hydra's merges resolve
+    some ``${now:FORMAT}`` values while composing (OmegaConf caches ``now``), so a config read
+    back holds the time it was first composed; each is resolved again now, through OmegaConf
+    (the same resolver and argument parsing), or left to be resolved when first read where no
+    Hydra has registered the resolver yet.  False (compose it afresh) when the cache holds any
+    other resolver's values, or an argument that does not read back as itself."""
+    from collections import defaultdict
+
+    from omegaconf import OmegaConf
+
+    cache = OmegaConf.get_cache(cfg)
+    if set(cache) - {"now"}:
+        return False
+    if not OmegaConf.has_resolver("now"):
+        # a process that has made no Hydra yet (Hydra registers ``now``): the values go, and are
+        # resolved when first read, at that time (`config` then imports no Hydra)
+        OmegaConf.clear_cache(cfg)
+        return True
+    fresh: dict = defaultdict(dict)
+    for args in cache.get("now", {}):
+        if len(args) != 1 or not isinstance(args[0], str) or "}" in args[0]:
+            return False
+        probe = OmegaConf.create({"v": "${now:" + args[0] + "}"})
+        value = probe.v
+        if set(OmegaConf.get_cache(probe)["now"]) != {args}:
+            return False
+        fresh["now"][args] = value
+    OmegaConf.set_cache(cfg, fresh)
+    return True
 
 
 def store_composed(key: str | None, cfg) -> None:

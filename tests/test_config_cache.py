@@ -443,3 +443,23 @@ def test_a_sweep_dir_of_its_own_shares_the_cached_config(cache, sweep_dir):
         ours = compose(lines, with_hydra=True, cached=True)
         same_config(ours, compose(lines, with_hydra=True), cache=False)  # ${now:} is resolved at different times
     assert len(_stored(cache, "composed")) == 1
+
+
+def test_a_config_read_back_has_the_time_of_this_call(cache):
+    """A run's default dir is ``runs/${now:...}``: a config read back from the cache resolves
+    ``${now:}`` at this call, as a compose now does, not at the time it was first composed (every
+    run of a config once went into its first run's dir)."""
+    from hydra.core.utils import setup_globals
+
+    overrides = ["planner=mpc", "seed=1"]
+    first = compose_run(overrides, cached=True)  # composed by Hydra: its merges resolve some ${now:}
+    assert OmegaConf.get_cache(first).get("now"), "nothing to resolve again: the test would prove nothing"
+    try:
+        OmegaConf.register_new_resolver("now", lambda fmt: "later-" + fmt, use_cache=True, replace=True)
+        again = compose_run(overrides, cached=True)  # read back from the cache
+        assert OmegaConf.select(again, "hydra.run.dir").startswith("runs/later-%Y-%m-%d/later-%H-%M-%S_mpc")
+        OmegaConf.clear_resolver("now")  # a process that has made no Hydra yet (`run` on a hit)
+        fresh = compose_run(overrides, cached=True)
+        assert not OmegaConf.get_cache(fresh).get("now")  # nothing stale: resolved when first read
+    finally:
+        setup_globals()  # Hydra's own ${now:} back
