@@ -50,6 +50,18 @@ def test_t_interval_matches_scipy():
     assert t_interval([0.3, None, 0.5]).n == 2  # a quantity that does not exist is left out
 
 
+def test_t_quantile_is_scipy_stats_t_ppf_bit_for_bit():
+    """seed_stats.t_quantile (scipy.special.stdtrit, a report without scipy.stats) gives the very
+    floats scipy.stats.t.ppf does, over the levels and seed counts a report uses and beyond."""
+    from scipy import stats
+
+    from sphere_track.report.seed_stats import t_quantile
+
+    for df in (1, 2, 3, 4, 5, 7, 9, 19, 29, 99):
+        for p in (0.8, 0.9, 0.95, 0.975, 0.99, 0.995):
+            assert t_quantile(p, df).hex() == float(stats.t.ppf(p, df)).hex(), (p, df)
+
+
 def test_paired_comparison_pairs_by_seed():
     from scipy import stats
 
