@@ -67,11 +67,5 @@ def cached_json(kind: str, key: str, compute: Callable[[], object]):
     except (OSError, ValueError):
         pass
     value = compute()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(value))
-        tmp.replace(path)
-    except OSError:
-        pass
+    write_atomic(path, json.dumps(value).encode())
     return value
