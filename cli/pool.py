@@ -124,17 +124,30 @@ def _worker_main(conn: Connection, env: dict[str, str], log_path: str | None,
             conn.send((tid, ERROR, f"result not sent: {_first_line(exc)}", reply[3]))
 
 
-def _stop_fork_server() -> None:
+def _stop_fork_server(unused: bool = False) -> None:
     """Stop this process's fork server once its workers are gone, and wait for it: its imports
     (~200 MB) are not kept for the rest of the process, and the CPU its workers used is counted
     in this process's children (they are the server's children, which it waited for), as a
     spawned worker's is.  A later pool starts a new one.  (multiprocessing's own stop, which its
-    tests use; left alone where it has none.)"""
+    tests use; left alone where it has none.)
+
+    ``unused``: no worker was ever forked from it (a `paper` whose checks failed, or a Ctrl-C
+    before the first run).  The server may still be importing then, and asked to stop it would
+    first finish its imports (~2 s of CPU) for nothing; it is killed instead, which it can be:
+    it has no children and holds nothing but its imports."""
     from multiprocessing import forkserver
 
-    stop = getattr(getattr(forkserver, "_forkserver", None), "_stop", None)
-    if stop is not None:
-        stop()
+    server = getattr(forkserver, "_forkserver", None)
+    stop = getattr(server, "_stop", None)
+    if stop is None:
+        return
+    pid = getattr(server, "_forkserver_pid", None)
+    if unused and pid is not None:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass  # gone already; _stop reaps it either way
+    stop()
 
 
 class _Worker:
@@ -163,6 +176,7 @@ class WorkerPool:
         self._init = init
         self._jobs = max(1, jobs)
         self.workers: list[_Worker] = []
+        self._forked = False  # a worker was started (from the fork server, when there is one)
         self.interrupted = False
         if preload and "forkserver" in mp.get_all_start_methods():
             from multiprocessing import forkserver
@@ -179,6 +193,7 @@ class WorkerPool:
 
     def _start_workers(self) -> None:
         if not self.workers:
+            self._forked = True
             self.workers = [self._start() for _ in range(self._jobs)]
 
     def _start(self) -> _Worker:
@@ -314,7 +329,7 @@ class WorkerPool:
             w.conn.close()
         self.workers = []
         if self._ctx.get_start_method() == "forkserver":
-            _stop_fork_server()
+            _stop_fork_server(unused=not self._forked)
 
     def __enter__(self) -> "WorkerPool":
         return self

@@ -100,6 +100,29 @@ def test_a_preloading_pool_forks_its_workers_from_a_server_with_the_parents_envi
     assert forkserver._forkserver._forkserver_pid is None
 
 
+def test_a_pool_closed_unused_kills_its_fork_server_instead_of_waiting_for_its_imports(tmp_path: Path, monkeypatch):
+    """A `paper` whose checks fail (or a Ctrl-C before its first run) closes its pool before any
+    worker was forked: the fork server, which may still be importing, is killed and reaped, not
+    asked to stop, which would let it finish its imports first (~2 s of CPU for nothing).  Here
+    the preloaded module sleeps 3 s and then leaves a file: if close() had waited, the file would
+    be there when it returns."""
+    from multiprocessing import forkserver
+
+    marker = tmp_path / "imported"
+    (tmp_path / "st_slow_preload.py").write_text(
+        f"import pathlib, time\ntime.sleep(3)\npathlib.Path({str(marker)!r}).touch()\n")
+    # the server finds its preload modules on its own sys.path (multiprocessing does not pass it
+    # this process's): PYTHONPATH, which it inherits
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")])))
+    pool = P.WorkerPool(1, preload=["st_slow_preload"])
+    pid = forkserver._forkserver._forkserver_pid
+    assert pid is not None
+    pool.close()
+    assert forkserver._forkserver._forkserver_pid is None and not marker.exists()
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # gone and reaped (a zombie would still take the signal)
+
+
 # --- a job's config: Hydra's own, from the cache too ---------------------------------------
 
 def test_every_jobs_config_is_hydras_load_sweep_config(tmp_path: Path, monkeypatch):
