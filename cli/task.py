@@ -115,15 +115,28 @@ def _write_failed(out_dir: Path, exc: BaseException) -> None:
     tmp.replace(out_dir / "failed.json")
 
 
+class StoppedByCluster(RuntimeError):
+    """A submitit job's run stopped by SIGTERM (scancel, the job's time limit): an error of that
+    job, as a job that raised is.  Not the KeyboardInterrupt a run on a terminal ends with: submitit
+    writes a job's outcome only for an Exception, and the sweep's parent then waited 15 s (its
+    ``_results_timeout_s``, for a shared filesystem's lag) for a result file that would never come
+    before it called the task cancelled.  Raised, the job's failed.json and its outcome are written
+    at once, and the sweep's summary names the stop."""
+
+
+def _in_cluster_job() -> bool:
+    return bool(os.environ.get("SUBMITIT_FOLDER")) and threading.current_thread() is threading.main_thread()
+
+
 def _stop_on_sigterm_in_cluster_jobs() -> None:
     """In a submitit job (SLURM, or its local mode) SIGTERM is how the cluster says stop: scancel,
     the time limit.  submitit's own handler only logs it, and the job is killed KillWait seconds
     later with run.mcap half-written.  Stop at the next planner step instead, as a run does on a
-    terminal: metrics.json with complete: false and a closed log.  (submitit sets SUBMITIT_FOLDER
-    in the job; other launchers keep their own signal handling.)"""
+    terminal: metrics.json with complete: false and a closed log, then ``StoppedByCluster``.
+    (submitit sets SUBMITIT_FOLDER in the job; other launchers keep their own signal handling.)"""
     import signal
 
-    if os.environ.get("SUBMITIT_FOLDER") and threading.current_thread() is threading.main_thread():
+    if _in_cluster_job():
         signal.signal(signal.SIGTERM, request_stop)
 
 
@@ -183,6 +196,9 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
                 write_metrics(out_dir / "metrics.json", partial.metrics)
             if isinstance(exc, LinkLost):
                 raise LinkLostExit(str(exc)) from None
+            if STOP.is_set() and _in_cluster_job():
+                at = f" at t = {partial.metrics['sim_time_s']:.1f} s" if partial is not None else ""
+                raise StoppedByCluster(f"stopped{at} by SIGTERM (scancel, or the job's time limit)") from None
             raise
         finally:
             if writer is not None:

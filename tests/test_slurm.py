@@ -313,6 +313,10 @@ def test_resume_after_scancel_of_half_the_array_skips_the_finished(cluster, tmp_
     assert first["done"] == [NAMES[0], NAMES[2]]
     assert first["cluster"]["states"] == {"CANCELLED": 2, "COMPLETED": 2}
     assert [f["job"] for f in first["failed"]] == [NAMES[1], "1 job(s)"]
+    # the cancelled run's stop is its job's error (cli.task.StoppedByCluster), written at once:
+    # no wait for a result file that would never come (submitit's 15 s)
+    assert first["failed"][0]["type"] == "StoppedByCluster" and "by SIGTERM" in first["failed"][0]["error"]
+    assert json.loads((sweep / NAMES[1] / "failed.json").read_text())["type"] == "StoppedByCluster"
     assert "never started (cluster: 2 CANCELLED)" in first["failed"][1]["error"]
     assert "Traceback" not in stderr and "failed: 1 job(s): NotStarted" in stderr
     files = [sweep / n / f for n in (NAMES[0], NAMES[2]) for f in ("metrics.json", "run.mcap", "run.log")]
