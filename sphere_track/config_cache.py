@@ -40,7 +40,15 @@ def enabled() -> bool:
 def _stamps(root: Path, suffixes: tuple[str, ...]) -> list:
     """(relative path, size, mtime_ns) of every file under ``root`` whose name ends in ``suffixes``."""
     out = []
-    for dirpath, dirnames, filenames in os.walk(root):
+    seen = set()
+    # symlinked folders followed, as Hydra reads through them (a group folder linked from a shared
+    # one); each real folder once, so a link cycle ends
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
+        real = os.path.realpath(dirpath)
+        if real in seen:
+            dirnames[:] = []
+            continue
+        seen.add(real)
         dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
         for f in sorted(filenames):
             if f.endswith(suffixes):

@@ -1,0 +1,43 @@
+"""Cases where a cached compose could differ from Hydra's own (a review of sphere_track.config_cache
+and its callers): each compares the cached result with the uncached one, on real config files."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from sphere_track.compose import HydraArgs, UserError, compose
+
+_SINE = "name: sine\nspeed: 0.5\namplitude: {}\nomega: 0.25\nt_end: 5.0\n"
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("SPHERE_TRACK_CONFIG_CACHE", raising=False)
+    return tmp_path / "cache" / "config"
+
+
+@pytest.mark.parametrize("with_hydra", [False, True])
+def test_an_edit_behind_a_symlinked_group_folder_is_seen(tmp_path, with_hydra):
+    # a user's config dir whose group folder is a symlink to a shared one (Hydra follows it)
+    shared = tmp_path / "shared" / "trajectory"
+    shared.mkdir(parents=True)
+    mine = shared / "mine.yaml"
+    mine.write_text(_SINE.format(1.0))
+    conf = tmp_path / "user_conf"
+    conf.mkdir()
+    (conf / "trajectory").symlink_to(shared, target_is_directory=True)
+    (shared / "up").symlink_to(conf, target_is_directory=True)  # a cycle: each real folder is read once
+    args = HydraArgs(config_dirs=[str(conf)])
+
+    def amplitude(cached):
+        return compose(["trajectory=mine"], args, with_hydra=with_hydra, cached=cached).trajectory.amplitude
+
+    assert amplitude(True) == 1.0
+    st = mine.stat()
+    mine.write_text(_SINE.format(9.0))
+    os.utime(mine, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert amplitude(False) == 9.0
+    assert amplitude(True) == 9.0
