@@ -7,7 +7,9 @@ models), while the result is a pure function of what went in. So the CLI keeps b
 
 - a composed config: the overrides, the primary config's name, the stamp (path, size, mtime) of
   every YAML file in each config dir searched, the cwd (the ``hydra`` node records it), and the
-  installed Hydra, OmegaConf and Hydra plugins. A file edited, added or removed is a new key.
+  installed Hydra, OmegaConf and Hydra plugins, and the value of each environment variable a
+  config file names in ``${oc.env:...}`` (a defaults list's is resolved while composing). A
+  file edited, added or removed is a new key.
   Stored pickled: a ``DictConfig`` pickles with its flags and the typed ``hydra`` node, exactly as
   launchers ship configs to their workers. Only configs that composed are stored; a mistake is
   composed (and reported) afresh every time.
@@ -26,6 +28,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import re
 import sys
 from importlib.util import find_spec
 from pathlib import Path
@@ -119,10 +122,37 @@ def compose_key(conf_root, config_name: str, overrides: list[str], with_hydra: b
     try:
         stamps = [(str(d), _stamps(d, (".yaml", ".yml"))) for d in dirs]
         software = [_installed(m) for m in ("hydra", "omegaconf", "yaml", "hydra_plugins")]
+        env = _env_named(stamps)
     except OSError:
         return None
+    if env is None:
+        return None
     return key_of(_FORMAT, sys.version, config_name, overrides, with_hydra,
-                  os.getcwd() if with_hydra else None, stamps, software)
+                  os.getcwd() if with_hydra else None, stamps, software, env)
+
+
+_OC_ENV = re.compile(r"oc\.env\s*:\s*([^,}\s]*)")
+_ENV_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_NAMED: dict[tuple, list[str]] = {}  # per process: a config file's stamp -> the variables it names
+
+
+def _env_named(stamps: list) -> list | None:
+    """(name, value) of every environment variable a config file names in ``${oc.env:NAME}``:
+    Hydra resolves a defaults list's interpolations while composing (``override /backend:
+    ${oc.env:MY_BACKEND,sim}``), so the environment chooses files. None when a name is not a
+    plain one (an interpolation, quoted): then nothing is cached."""
+    out: dict[str, str | None] = {}
+    for root, files in stamps:
+        for stamp in files:
+            names = _NAMED.get((root, *stamp))
+            if names is None:
+                text = Path(root, stamp[0]).read_text(encoding="utf-8", errors="replace")
+                names = _NAMED[(root, *stamp)] = _OC_ENV.findall(text) if "oc.env" in text else []
+            for name in names:
+                if not _ENV_NAME.fullmatch(name):
+                    return None
+                out[name] = os.environ.get(name)
+    return sorted(out.items(), key=lambda kv: kv[0])
 
 
 def _path(kind: str, key: str) -> Path:

@@ -41,3 +41,27 @@ def test_an_edit_behind_a_symlinked_group_folder_is_seen(tmp_path, with_hydra):
     os.utime(mine, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
     assert amplitude(False) == 9.0
     assert amplitude(True) == 9.0
+
+
+@pytest.mark.parametrize("with_hydra", [False, True])
+def test_an_environment_variable_in_a_defaults_list_is_part_of_the_key(tmp_path, monkeypatch, with_hydra):
+    # Hydra resolves a defaults list's ${oc.env:...} while composing: the choice is the environment's
+    conf = tmp_path / "user_conf"
+    (conf / "trajectory").mkdir(parents=True)
+    (conf / "experiment").mkdir()
+    (conf / "trajectory" / "a.yaml").write_text(_SINE.format(1.0))
+    (conf / "trajectory" / "b.yaml").write_text(_SINE.format(2.0))
+    (conf / "experiment" / "by_env.yaml").write_text(
+        "# @package _global_\ndefaults:\n  - override /trajectory: ${oc.env:ST_REVIEW_TRAJ,a}\n")
+    args = HydraArgs(config_dirs=[str(conf)])
+
+    def amplitude(cached):
+        return compose(["experiment=by_env"], args, with_hydra=with_hydra, cached=cached).trajectory.amplitude
+
+    monkeypatch.setenv("ST_REVIEW_TRAJ", "a")
+    assert amplitude(True) == 1.0
+    monkeypatch.setenv("ST_REVIEW_TRAJ", "b")
+    assert amplitude(False) == 2.0
+    assert amplitude(True) == 2.0
+    monkeypatch.delenv("ST_REVIEW_TRAJ")
+    assert amplitude(True) == 1.0  # the default of the interpolation
