@@ -203,7 +203,7 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
     h = hydra_args or HydraArgs()
     # Of the hydra.* overrides only the search path changes what composes; run/sweep dirs and
     # launcher settings are Hydra's to check when it starts.
-    keep = [o for o in overrides if with_hydra or not o.lstrip("+~").startswith("hydra")
+    keep = [o for o in overrides if with_hydra or not _is_hydra_line(o)  # `hydrant=1` is the job's
             or o.startswith("hydra.searchpath=")]
     full = h.search_overrides() + keep
     key = None

@@ -65,3 +65,12 @@ def test_an_environment_variable_in_a_defaults_list_is_part_of_the_key(tmp_path,
     assert amplitude(True) == 2.0
     monkeypatch.delenv("ST_REVIEW_TRAJ")
     assert amplitude(True) == 1.0  # the default of the interpolation
+
+
+@pytest.mark.parametrize("cached", [False, True])
+def test_a_key_that_only_begins_with_hydra_is_the_jobs(cached):
+    # `hydra.*` and `hydra/*` lines are Hydra's own (Override.is_hydra_override); `hydrant` is not
+    assert compose(["+hydrant=1"], cached=cached).hydrant == 1
+    assert compose(["+hydraulics.gain=2.5"], cached=cached).hydraulics.gain == 2.5
+    with pytest.raises(UserError, match="unknown key 'hydrant'"):
+        compose(["hydrant=1"], cached=cached)
