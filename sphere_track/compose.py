@@ -235,7 +235,8 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
 # path (never a config group: those change the defaults tree). Anything else, Hydra's parser reads.
 _VALUE_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*")
 _INT = re.compile(r"[+-]?(?:0|[1-9][0-9]*)")
-_FLOAT = re.compile(r"[+-]?(?:(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|[0-9]+[eE][+-]?[0-9]+)")
+# a FLOAT's integer part is an INT's (no leading zero: Hydra reads `01.5` as the string "01.5")
+_FLOAT = re.compile(r"[+-]?(?:(?:(?:0|[1-9][0-9]*)\.[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|(?:0|[1-9][0-9]*)[eE][+-]?[0-9]+)")
 _ID = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _NOT_PLAIN = object()
 

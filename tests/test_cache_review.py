@@ -74,3 +74,26 @@ def test_a_key_that_only_begins_with_hydra_is_the_jobs(cached):
     assert compose(["+hydraulics.gain=2.5"], cached=cached).hydraulics.gain == 2.5
     with pytest.raises(UserError, match="unknown key 'hydrant'"):
         compose(["hydrant=1"], cached=cached)
+
+
+# Numbers with a leading zero, exponents, signs: Hydra's lexer (OverrideLexer.g4: INT_UNSIGNED is
+# '0' or [1-9] then digits, in an INT and in a FLOAT's integer part) is the reference.
+@pytest.mark.parametrize("text", [
+    "01.5", "00.5", "01e3", "00e1", "-01.5", "+00.", "0.5", "0.", "0e3", "10.25", "1.e3", "-0.0", "+.5e-2",
+    "1e03", "00", "0", "-0", "10", "1.5e+0", "TRUE", "nULL", "x_1", "_",
+])
+def test_a_plain_value_is_the_one_hydras_parser_reads(text):
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from sphere_track.compose import _NOT_PLAIN, plain_value
+
+    ours = plain_value(text)
+    if ours is _NOT_PLAIN:
+        return  # left to Hydra's parser
+    hydra = OverridesParser.create().parse_override(f"k={text}").value()
+    assert (ours, type(ours)) == (hydra, type(hydra))
+
+
+def test_a_value_with_a_leading_zero_on_a_composed_config_is_hydras(cache):
+    for _ in range(2):  # the groups' compose stored, then read back
+        assert compose(["seed=01.5"], cached=True).seed == compose(["seed=01.5"]).seed == "01.5"
