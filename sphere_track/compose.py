@@ -463,7 +463,13 @@ def with_hydra_value(cfg: DictConfig, full: list[str], line: str, recompose) -> 
     ``OmegaConf.update``) and the line recorded among ``hydra.overrides.hydra`` in the order
     given. A value that is not a plain string (a sweep, a list, a dict) goes to ``recompose()``,
     the compose of ``full`` itself. Plain lines are read without Hydra's parser
-    (``_simple_hydra_lines``), anything else with it."""
+    (``_simple_hydra_lines``), anything else with it. Another line that sets the same key or a
+    node above it (``++hydra.run.dir=``, ``hydra.run={...}``) is recomposed too: which one wins
+    is the order Hydra applies them in."""
+    key = line.partition("=")[0]
+    above = {".".join(key.split(".")[:i]) for i in range(1, key.count(".") + 2)}
+    if any(o != line and o.lstrip("+~").partition("=")[0].partition("@")[0] in above for o in full):
+        return recompose()
     simple = _simple_hydra_lines(full, line)
     if simple is not None:
         key, value, hydra_lines = simple

@@ -97,3 +97,26 @@ def test_a_plain_value_is_the_one_hydras_parser_reads(text):
 def test_a_value_with_a_leading_zero_on_a_composed_config_is_hydras(cache):
     for _ in range(2):  # the groups' compose stored, then read back
         assert compose(["seed=01.5"], cached=True).seed == compose(["seed=01.5"]).seed == "01.5"
+
+
+@pytest.mark.parametrize("lines", [
+    ["hydra.run.dir=/tmp/st_review/a", "++hydra.run.dir=/tmp/st_review/b"],
+    ["hydra.run.dir=/tmp/st_review/a", "hydra.run={dir:/tmp/st_review/c}"],
+    ["++hydra.run.dir=/tmp/st_review/b", "hydra.run.dir=/tmp/st_review/a"],
+])
+def test_a_run_dir_set_twice_is_the_one_hydra_sets(lines):
+    # the cache composes without the `hydra.run.dir=` line and applies it last: a later line that
+    # sets the same key (or its node) must still win, as it does in Hydra's compose
+    from sphere_track.compose import compose_run
+
+    hydra = compose_run(lines).hydra.run.dir
+    for _ in range(2):  # stored, then read back
+        assert compose_run(lines, cached=True).hydra.run.dir == hydra
+
+
+def test_a_sweep_dir_set_twice_is_the_one_hydra_sets():
+    lines = ["hydra.sweep.dir=/tmp/st_review/a", "++hydra.sweep.dir=/tmp/st_review/b"]
+    hydra = compose(lines, with_hydra=True).hydra.sweep.dir
+    assert hydra == "/tmp/st_review/b"
+    for _ in range(2):
+        assert compose(lines, with_hydra=True, cached=True).hydra.sweep.dir == hydra
