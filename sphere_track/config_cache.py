@@ -276,7 +276,7 @@ def checked_dump(key: str | None) -> dict | None:
     try:
         data = _path("checked", key).read_bytes()
         dump = pickle.loads(data) if data else None
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+    except Exception:  # noqa: BLE001 - missing, damaged, or from code that no longer unpickles it
         return None
     return dump if isinstance(dump, dict) else None
 

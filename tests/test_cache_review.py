@@ -120,3 +120,30 @@ def test_a_sweep_dir_set_twice_is_the_one_hydra_sets():
     assert hydra == "/tmp/st_review/b"
     for _ in range(2):
         assert compose(lines, with_hydra=True, cached=True).hydra.sweep.dir == hydra
+
+
+class _RaisesOnLoad:
+    def __init__(self, exc):
+        self.exc = exc
+
+    def __reduce__(self):  # unpickling calls int(*args): TypeError, or an import that fails
+        return (int, ("1", 2, 3)) if self.exc is TypeError else (__import__, ("sphere_track_no_such_module",))
+
+
+@pytest.mark.parametrize("exc", [TypeError, ImportError])
+def test_a_damaged_check_entry_is_checked_again(exc):
+    # a remembered check whose file no longer unpickles (damaged, or from other code) is a miss, as
+    # a damaged composed entry is: never an error of the command
+    import pickle
+
+    from sphere_track import config_cache
+    from sphere_track.compose import to_plain
+
+    plain = to_plain(compose(["planner=mpc"]))
+    key = config_cache.check_key(plain)
+    config_cache._path("checked", key).parent.mkdir(parents=True, exist_ok=True)
+    config_cache._path("checked", key).write_bytes(pickle.dumps({"planner": _RaisesOnLoad(exc)}))
+    from sphere_track.schema import check
+
+    assert config_cache.checked(plain) == check(plain).model_dump(by_alias=True)
+    assert config_cache.checked_dump(key) == check(plain).model_dump(by_alias=True)  # rewritten
