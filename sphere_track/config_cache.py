@@ -246,15 +246,17 @@ def _self_contained(plain: dict) -> bool:
 
 def check_key(plain: dict) -> str | None:
     """The key of a schema check of ``plain``, or None when it is not to be remembered."""
-    if not enabled() or not _self_contained(plain):
+    if not enabled():
         return None
     from sphere_track.cache import key_of
 
     try:
+        if not _self_contained(plain):
+            return None
         return key_of(_FORMAT, sys.version, plain, _stamps(Path(__file__).resolve().parent, (".py",)),
                       _installed("pydantic"),
                       _installed("pydantic_core"))
-    except OSError:
+    except (OSError, TypeError):  # TypeError: keys JSON cannot sort (1 beside "name"): the schema's to report
         return None
 
 

@@ -147,3 +147,17 @@ def test_a_damaged_check_entry_is_checked_again(exc):
 
     assert config_cache.checked(plain) == check(plain).model_dump(by_alias=True)
     assert config_cache.checked_dump(key) == check(plain).model_dump(by_alias=True)  # rewritten
+
+
+def test_a_config_with_a_number_for_a_key_is_reported_with_the_cache_on(tmp_path):
+    # a YAML key `1:` beside string keys: the schema's one-line error, not the cache key's TypeError
+    # (json.dumps(sort_keys=True) cannot order 1 and "name")
+    from sphere_track.compose import validate_composed
+
+    conf = tmp_path / "user_conf"
+    (conf / "trajectory").mkdir(parents=True)
+    (conf / "trajectory" / "int_key.yaml").write_text(_SINE.format(1.0) + "1: 2\n")
+    args = HydraArgs(config_dirs=[str(conf)])
+    for cached in (False, True):
+        with pytest.raises(UserError, match="keys should be strings"):
+            validate_composed(compose(["trajectory=int_key"], args, cached=cached), cached=cached)
