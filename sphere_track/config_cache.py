@@ -244,6 +244,17 @@ def _self_contained(plain: dict) -> bool:
             and isinstance(backend, dict) and backend.get("name") == "sim")
 
 
+def _typed(value):
+    """``value`` in a form JSON keeps apart what the schema tells apart: each dict as ``["d",
+    [repr(key), value]...]`` sorted by key, each list as ``["l", ...]`` (JSON writes the keys 1
+    and "1" alike, and a surface named 1 fails the schema where "1" passes)."""
+    if isinstance(value, dict):
+        return ["d", *sorted(([repr(k), _typed(v)] for k, v in value.items()), key=lambda kv: kv[0])]
+    if isinstance(value, (list, tuple)):
+        return ["l", *(_typed(v) for v in value)]
+    return value
+
+
 def check_key(plain: dict) -> str | None:
     """The key of a schema check of ``plain``, or None when it is not to be remembered."""
     if not enabled():
@@ -253,7 +264,7 @@ def check_key(plain: dict) -> str | None:
     try:
         if not _self_contained(plain):
             return None
-        return key_of(_FORMAT, sys.version, plain, _stamps(Path(__file__).resolve().parent, (".py",)),
+        return key_of(_FORMAT, sys.version, _typed(plain), _stamps(Path(__file__).resolve().parent, (".py",)),
                       _installed("pydantic"),
                       _installed("pydantic_core"))
     except (OSError, TypeError):  # TypeError: keys JSON cannot sort (1 beside "name"): the schema's to report

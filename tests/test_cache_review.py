@@ -161,3 +161,22 @@ def test_a_config_with_a_number_for_a_key_is_reported_with_the_cache_on(tmp_path
     for cached in (False, True):
         with pytest.raises(UserError, match="keys should be strings"):
             validate_composed(compose(["trajectory=int_key"], args, cached=cached), cached=cached)
+
+
+def test_a_check_remembered_for_string_keys_is_not_one_for_number_keys(tmp_path):
+    # surfaces named '1' and '2' pass the schema, 1 and 2 do not (names are strings): the key of a
+    # remembered check tells them apart (JSON alone would write both as "1" and "2")
+    from sphere_track.compose import conf_root, validate_composed
+
+    conf = tmp_path / "user_conf"
+    (conf / "terrain").mkdir(parents=True)
+    text = (conf_root() / "terrain" / "varied.yaml").read_text()
+    text = (text.replace("  rubber:\n", "  '1':\n").replace("  grass:\n", "  '2':\n")
+            .replace("surface: rubber,", "surface: '1',").replace("{surface: grass}", "{surface: '2'}"))
+    (conf / "terrain" / "named.yaml").write_text(text)
+    (conf / "terrain" / "numbered.yaml").write_text(text.replace("  '1':\n", "  1:\n").replace("  '2':\n", "  2:\n"))
+    args = HydraArgs(config_dirs=[str(conf)])
+    validate_composed(compose(["terrain=named"], args, cached=True), cached=True)  # passes, remembered
+    for cached in (False, True):
+        with pytest.raises(UserError, match=r"terrain\.surfaces\[1\].*valid string"):
+            validate_composed(compose(["terrain=numbered"], args, cached=cached), cached=cached)
