@@ -95,7 +95,7 @@ def _search_dirs(conf_root: Path, overrides: list[str]) -> list[Path] | None:
             return None
         for entry in filter(None, (e.strip().strip("'\"") for e in value[1:-1].split(","))):
             if entry.startswith("file://"):
-                dirs.append(Path(entry[len("file://"):]))
+                dirs.append(Path(entry[len("file://"):]).absolute())  # a relative one is the cwd's
             elif entry.startswith("pkg://"):
                 spec = find_spec(entry[len("pkg://"):].split(".")[0])
                 if spec is None or not spec.submodule_search_locations:

@@ -180,3 +180,19 @@ def test_a_check_remembered_for_string_keys_is_not_one_for_number_keys(tmp_path)
     for cached in (False, True):
         with pytest.raises(UserError, match=r"terrain\.surfaces\[1\].*valid string"):
             validate_composed(compose(["terrain=numbered"], args, cached=cached), cached=cached)
+
+
+def test_a_relative_search_path_is_read_from_the_current_dir(tmp_path, monkeypatch):
+    # `hydra.searchpath=[file://my_conf]` is read from the cwd: two projects' my_conf whose files
+    # happen to share names, sizes and mtimes (unpacked from archives, copied with cp -p) differ
+    mtime = 1_700_000_000_000_000_000
+    for project, amplitude in (("a", 1.0), ("b", 2.0)):
+        mine = tmp_path / project / "my_conf" / "trajectory" / "mine.yaml"
+        mine.parent.mkdir(parents=True)
+        mine.write_text(_SINE.format(amplitude))
+        os.utime(mine, ns=(mtime, mtime))
+    lines = ["hydra.searchpath=[file://my_conf]", "trajectory=mine"]
+    for project, amplitude in (("a", 1.0), ("b", 2.0)):
+        monkeypatch.chdir(tmp_path / project)
+        assert compose(lines).trajectory.amplitude == amplitude
+        assert compose(lines, cached=True).trajectory.amplitude == amplitude
