@@ -7,9 +7,9 @@ models), while the result is a pure function of what went in. So the CLI keeps b
 
 - a composed config: the overrides, the primary config's name, the stamp (path, size, mtime) of
   every YAML file in each config dir searched, the cwd (the ``hydra`` node records it), and the
-  installed Hydra, OmegaConf and Hydra plugins, and the value of each environment variable a
-  config file names in ``${oc.env:...}`` (a defaults list's is resolved while composing). A
-  file edited, added or removed is a new key.
+  installed Hydra, OmegaConf and Hydra plugins and this package's code that composes (``_CODE``),
+  and the value of each environment variable a config file names in ``${oc.env:...}`` (a
+  defaults list's is resolved while composing). A file edited, added or removed is a new key.
   Stored pickled: a ``DictConfig`` pickles with its flags and the typed ``hydra`` node, exactly as
   launchers ship configs to their workers. Only configs that composed are stored; a mistake is
   composed (and reported) afresh every time.
@@ -81,6 +81,25 @@ def _installed(module: str) -> list:
     return out
 
 
+# The code that makes a cached compose out of Hydra's (values applied on a groups' compose, run
+# and sweep dirs applied, the YAML parses): an entry it made is not read back by other code (a
+# `git pull` of an editable install rewrites these and no conf/ file).
+_CODE = ("sphere_track.compose", "sphere_track.config_cache", "sphere_track.yaml_memo",
+         "sphere_track.cli.sweep_configs")
+
+
+def _code() -> list:
+    out: list = []
+    for name in _CODE:
+        try:
+            origin = getattr(find_spec(name), "origin", None)
+        except (ImportError, ValueError):
+            origin = None
+        st = os.stat(origin) if origin and os.path.exists(origin) else None
+        out.append([name, origin, st.st_size, st.st_mtime_ns] if st else [name, None])
+    return out
+
+
 def _search_dirs(conf_root: Path, overrides: list[str]) -> list[Path] | None:
     """Every config dir the compose reads: the packaged conf/ and each ``file://`` and ``pkg://``
     entry of ``hydra.searchpath=[...]`` (-cd DIR arrives as one). None when one cannot be told
@@ -121,7 +140,7 @@ def compose_key(conf_root, config_name: str, overrides: list[str], with_hydra: b
 
     try:
         stamps = [(str(d), _stamps(d, (".yaml", ".yml"))) for d in dirs]
-        software = [_installed(m) for m in ("hydra", "omegaconf", "yaml", "hydra_plugins")]
+        software = [_installed(m) for m in ("hydra", "omegaconf", "yaml", "hydra_plugins")] + _code()
         env = _env_named(stamps)
     except OSError:
         return None

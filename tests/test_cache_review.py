@@ -196,3 +196,25 @@ def test_a_relative_search_path_is_read_from_the_current_dir(tmp_path, monkeypat
         monkeypatch.chdir(tmp_path / project)
         assert compose(lines).trajectory.amplitude == amplitude
         assert compose(lines, cached=True).trajectory.amplitude == amplitude
+
+
+def test_a_compose_stored_by_other_code_is_a_new_key():
+    # the key's software: Hydra, OmegaConf... and the code that makes a cached compose out of
+    # Hydra's (values applied on a groups' compose, run and sweep dirs applied): `git pull` in an
+    # editable install changes no conf/ file, and an entry made by the old code must not be read back
+    import sphere_track.compose as compose_module
+    from sphere_track import config_cache
+    from sphere_track.compose import conf_root
+
+    def key():
+        return config_cache.compose_key(conf_root(), "config", ["seed=01.5"], False)
+
+    before = key()
+    path = compose_module.__file__
+    st = os.stat(path)
+    try:
+        os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # as a checkout rewrites it
+        assert key() != before
+    finally:
+        os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert key() == before
