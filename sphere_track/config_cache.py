@@ -10,6 +10,7 @@ models), while the result is a pure function of what went in. So the CLI keeps b
   installed Hydra, OmegaConf and Hydra plugins and this package's code that composes (``_CODE``),
   and the value of each environment variable a config file names in ``${oc.env:...}`` (a
   defaults list's is resolved while composing). A file edited, added or removed is a new key.
+  Not cached where an installed Hydra plugin adds config dirs of its own (a SearchPathPlugin).
   Stored pickled: a ``DictConfig`` pickles with its flags and the typed ``hydra`` node, exactly as
   launchers ship configs to their workers. Only configs that composed are stored; a mistake is
   composed (and reported) afresh every time.
@@ -100,6 +101,27 @@ def _code() -> list:
     return out
 
 
+_PLUGIN_SCAN: dict[str, bool] = {}  # per process: the installed plugins -> whether one is a SearchPathPlugin
+
+
+def _plugin_search_path(plugins: list) -> bool:
+    """Whether an installed Hydra plugin (``plugins``: ``_installed("hydra_plugins")``) is a
+    SearchPathPlugin: it puts config dirs of its own on every search path (a lab's config
+    package), which no key stamps; then nothing is cached. Its source is read once per process."""
+    memo = repr(plugins)
+    if memo not in _PLUGIN_SCAN:
+        sources = []
+        for entry in plugins[2:]:
+            path = entry[0] if isinstance(entry, (list, tuple)) else None
+            if path and os.path.isdir(path):
+                sources += [os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs if f.endswith(".py")]
+            elif path and path.endswith(".py"):
+                sources.append(path)
+        _PLUGIN_SCAN[memo] = any("SearchPathPlugin" in Path(f).read_text(encoding="utf-8", errors="replace")
+                                 for f in sources)
+    return _PLUGIN_SCAN[memo]
+
+
 def _search_dirs(conf_root: Path, overrides: list[str]) -> list[Path] | None:
     """Every config dir the compose reads: the packaged conf/ and each ``file://`` and ``pkg://``
     entry of ``hydra.searchpath=[...]`` (-cd DIR arrives as one). None when one cannot be told
@@ -142,9 +164,10 @@ def compose_key(conf_root, config_name: str, overrides: list[str], with_hydra: b
         stamps = [(str(d), _stamps(d, (".yaml", ".yml"))) for d in dirs]
         software = [_installed(m) for m in ("hydra", "omegaconf", "yaml", "hydra_plugins")] + _code()
         env = _env_named(stamps)
+        plugin_path = _plugin_search_path(software[3])
     except OSError:
         return None
-    if env is None:
+    if env is None or plugin_path:
         return None
     return key_of(_FORMAT, sys.version, config_name, overrides, with_hydra,
                   os.getcwd() if with_hydra else None, stamps, software, env)

@@ -218,3 +218,46 @@ def test_a_compose_stored_by_other_code_is_a_new_key():
     finally:
         os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert key() == before
+
+
+_PLUGIN = '''
+from hydra.core.config_search_path import ConfigSearchPath
+from hydra.plugins.search_path_plugin import SearchPathPlugin
+
+
+class LabSearchPath(SearchPathPlugin):
+    def manipulate_search_path(self, search_path: ConfigSearchPath) -> None:
+        search_path.append(provider="lab", path="pkg://st_review_lab_conf")
+'''
+
+_EDIT_AND_COMPOSE = '''
+import os, sys
+from pathlib import Path
+from sphere_track.compose import compose
+mine = Path(sys.argv[1])
+print(compose(["trajectory=lab"], cached=True).trajectory.amplitude)
+st = mine.stat()
+mine.write_text(mine.read_text().replace("amplitude: 1.0", "amplitude: 4.0"))
+os.utime(mine, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+print(compose(["trajectory=lab"]).trajectory.amplitude, compose(["trajectory=lab"], cached=True).trajectory.amplitude)
+'''
+
+
+def test_config_dirs_a_search_path_plugin_adds_are_never_read_from_the_cache(tmp_path):
+    # a lab's Hydra plugin (a SearchPathPlugin) puts its own config package on every search path:
+    # its files are in no key, so an edit there must not be hidden by the cache. In a process of
+    # its own: Hydra discovers plugins once per process.
+    import subprocess
+    import sys
+
+    (tmp_path / "hydra_plugins" / "st_review_lab").mkdir(parents=True)
+    (tmp_path / "hydra_plugins" / "st_review_lab" / "__init__.py").write_text(_PLUGIN)
+    (tmp_path / "st_review_lab_conf" / "trajectory").mkdir(parents=True)
+    (tmp_path / "st_review_lab_conf" / "__init__.py").write_text("")
+    mine = tmp_path / "st_review_lab_conf" / "trajectory" / "lab.yaml"
+    mine.write_text(_SINE.format(1.0))
+    env = {**os.environ, "PYTHONPATH": str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, "-c", _EDIT_AND_COMPOSE, str(mine)], env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1.0", "4.0", "4.0"]
