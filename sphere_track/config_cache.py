@@ -141,8 +141,10 @@ def _search_dirs(conf_root: Path, overrides: list[str]) -> list[Path] | None:
                 spec = find_spec(entry[len("pkg://"):].split(".")[0])
                 if spec is None or not spec.submodule_search_locations:
                     return None
-                dirs.append(Path(list(spec.submodule_search_locations)[0]).parent.joinpath(
-                    *entry[len("pkg://"):].split(".")))
+                d = Path(list(spec.submodule_search_locations)[0]).parent.joinpath(*entry[len("pkg://"):].split("."))
+                if not d.is_dir():  # a package mapped elsewhere (package-dir): not the dir Hydra reads
+                    return None
+                dirs.append(d)
             else:
                 return None
     return dirs

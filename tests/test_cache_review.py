@@ -261,3 +261,23 @@ def test_config_dirs_a_search_path_plugin_adds_are_never_read_from_the_cache(tmp
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["1.0", "4.0", "4.0"]
+
+
+def test_a_search_path_package_mapped_elsewhere_is_read_where_it_is(tmp_path, monkeypatch):
+    # `pkg://st_review_lab.conf` whose conf/ is not inside st_review_lab/ (package-dir mapped, as
+    # this project maps sphere_track.conf to conf/): the dir next to the package is not the one read
+    (tmp_path / "st_review_lab").mkdir()
+    (tmp_path / "st_review_lab" / "__init__.py").write_text(
+        f"__path__.append({str(tmp_path / 'mapped')!r})  # st_review_lab.conf is mapped/conf\n")
+    mine = tmp_path / "mapped" / "conf" / "trajectory" / "lab.yaml"
+    mine.parent.mkdir(parents=True)
+    (tmp_path / "mapped" / "conf" / "__init__.py").write_text("")
+    mine.write_text(_SINE.format(1.0))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    lines = ["hydra.searchpath=[pkg://st_review_lab.conf]", "trajectory=lab"]
+    assert compose(lines, cached=True).trajectory.amplitude == 1.0
+    st = mine.stat()
+    mine.write_text(_SINE.format(4.0))
+    os.utime(mine, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert compose(lines).trajectory.amplitude == 4.0
+    assert compose(lines, cached=True).trajectory.amplitude == 4.0
