@@ -284,7 +284,7 @@ def _apply_values(cfg: DictConfig, values: list[tuple[str, object]]) -> bool:
     try:
         for key, value in values:
             OmegaConf.update(cfg, key, value, merge=True)
-    except OmegaConfBaseException:
+    except (OmegaConfBaseException, ValueError):  # ValueError: `planner.Q.x` into a list
         return False
     return True
 

@@ -281,3 +281,20 @@ def test_a_search_path_package_mapped_elsewhere_is_read_where_it_is(tmp_path, mo
     os.utime(mine, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
     assert compose(lines).trajectory.amplitude == 4.0
     assert compose(lines, cached=True).trajectory.amplitude == 4.0
+
+
+@pytest.mark.parametrize("run", [False, True])
+def test_a_value_for_a_key_inside_a_list_fails_as_hydra_fails_it(run):
+    # OmegaConf.update raises a ValueError for `planner.Q.x` (Q is a list): Hydra's compose reports
+    # it as a mistake, so must the cached compose that applies the value itself (not a traceback)
+    from sphere_track.compose import compose_run
+
+    def go(cached):
+        return compose_run(["planner.Q.x=1"], cached=cached) if run else compose(["planner.Q.x=1"], cached=cached)
+
+    with pytest.raises(UserError) as hydra:
+        go(False)
+    for _ in range(2):  # the groups' compose stored, then read back
+        with pytest.raises(UserError) as ours:
+            go(True)
+        assert str(ours.value) == str(hydra.value)
