@@ -205,7 +205,7 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
     # launcher settings are Hydra's to check when it starts.
     keep = [o for o in overrides if with_hydra or not _is_hydra_line(o)  # `hydrant=1` is the job's
             or o.startswith("hydra.searchpath=")]
-    full = h.search_overrides() + keep
+    full = _with_config_dirs(h, keep)
     key = None
     if cached:
         from sphere_track import config_cache
@@ -229,6 +229,21 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
     if key is not None and not (with_hydra and cfg.hydra.job.env_copy):  # env values are not the config's
         config_cache.store_composed(key, cfg)
     return cfg
+
+
+def _with_config_dirs(h: HydraArgs, lines: list[str]) -> list[str]:
+    """``lines`` with the ``-cd`` dirs on the search path as hydra.main puts them: before the
+    entries of the user's first ``hydra.searchpath=[...]`` line (Hydra reads only the first, and
+    hydra.main searches both), else as a line of their own in front."""
+    extra = h.search_overrides()
+    for i, line in enumerate(lines):
+        key, _, value = line.partition("=")
+        value = value.strip()
+        if extra and key == "hydra.searchpath":
+            if value.startswith("[") and value.endswith("]") and value[1:-1].strip():
+                return [*lines[:i], f"{extra[0][:-1]},{value[1:-1]}]", *lines[i + 1:]]
+            break
+    return extra + lines
 
 
 # A value override Hydra would read as a plain int, float, bool, null or identifier, of a key

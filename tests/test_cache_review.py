@@ -298,3 +298,25 @@ def test_a_value_for_a_key_inside_a_list_fails_as_hydra_fails_it(run):
         with pytest.raises(UserError) as ours:
             go(True)
         assert str(ours.value) == str(hydra.value)
+
+
+@pytest.mark.parametrize("cached", [False, True])
+def test_a_config_dir_and_a_search_path_both_join_the_search_path(tmp_path, cached):
+    # `-cd A hydra.searchpath=[file://B]`: hydra.main searches A (command line) and B (the
+    # override); Hydra reads only the first hydra.searchpath line, so -cd as a line of its own
+    # before the user's hid B from the check (`unknown trajectory 'from_b'`) of what Hydra runs
+    from hydra.types import RunMode
+
+    from sphere_track.compose import run_hydra
+
+    dirs = {}
+    for name, amplitude in (("a", 3.0), ("b", 2.0)):
+        dirs[name] = tmp_path / name
+        (dirs[name] / "trajectory").mkdir(parents=True)
+        (dirs[name] / "trajectory" / f"from_{name}.yaml").write_text(_SINE.format(amplitude))
+    args = HydraArgs(config_dirs=[str(dirs["a"])])
+    for choice in ("from_a", "from_b"):
+        lines = [f"hydra.searchpath=[file://{dirs['b']}]", f"trajectory={choice}"]
+        hydra = run_hydra((str(dirs["a"]),)).compose_config(config_name="config", overrides=lines,
+                                                            run_mode=RunMode.RUN)
+        assert compose(lines, args, cached=cached).trajectory == hydra.trajectory
