@@ -203,9 +203,9 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
     h = hydra_args or HydraArgs()
     # Of the hydra.* overrides only the search path changes what composes; run/sweep dirs and
     # launcher settings are Hydra's to check when it starts.
-    keep = [o for o in overrides if with_hydra or not o.lstrip("+~").startswith("hydra")
+    keep = [o for o in overrides if with_hydra or not _is_hydra_line(o)  # `hydrant=1` is the job's
             or o.startswith("hydra.searchpath=")]
-    full = h.search_overrides() + keep
+    full = _with_config_dirs(h, keep)
     key = None
     if cached:
         from sphere_track import config_cache
@@ -231,11 +231,27 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
     return cfg
 
 
+def _with_config_dirs(h: HydraArgs, lines: list[str]) -> list[str]:
+    """``lines`` with the ``-cd`` dirs on the search path as hydra.main puts them: before the
+    entries of the user's first ``hydra.searchpath=[...]`` line (Hydra reads only the first, and
+    hydra.main searches both), else as a line of their own in front."""
+    extra = h.search_overrides()
+    for i, line in enumerate(lines):
+        key, _, value = line.partition("=")
+        value = value.strip()
+        if extra and key == "hydra.searchpath":
+            if value.startswith("[") and value.endswith("]") and value[1:-1].strip():
+                return [*lines[:i], f"{extra[0][:-1]},{value[1:-1]}]", *lines[i + 1:]]
+            break
+    return extra + lines
+
+
 # A value override Hydra would read as a plain int, float, bool, null or identifier, of a key
 # path (never a config group: those change the defaults tree). Anything else, Hydra's parser reads.
 _VALUE_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*")
 _INT = re.compile(r"[+-]?(?:0|[1-9][0-9]*)")
-_FLOAT = re.compile(r"[+-]?(?:(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|[0-9]+[eE][+-]?[0-9]+)")
+# a FLOAT's integer part is an INT's (no leading zero: Hydra reads `01.5` as the string "01.5")
+_FLOAT = re.compile(r"[+-]?(?:(?:(?:0|[1-9][0-9]*)\.[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|(?:0|[1-9][0-9]*)[eE][+-]?[0-9]+)")
 _ID = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _NOT_PLAIN = object()
 
@@ -283,7 +299,7 @@ def _apply_values(cfg: DictConfig, values: list[tuple[str, object]]) -> bool:
     try:
         for key, value in values:
             OmegaConf.update(cfg, key, value, merge=True)
-    except OmegaConfBaseException:
+    except (OmegaConfBaseException, ValueError):  # ValueError: `planner.Q.x` into a list
         return False
     return True
 
@@ -462,7 +478,13 @@ def with_hydra_value(cfg: DictConfig, full: list[str], line: str, recompose) -> 
     ``OmegaConf.update``) and the line recorded among ``hydra.overrides.hydra`` in the order
     given. A value that is not a plain string (a sweep, a list, a dict) goes to ``recompose()``,
     the compose of ``full`` itself. Plain lines are read without Hydra's parser
-    (``_simple_hydra_lines``), anything else with it."""
+    (``_simple_hydra_lines``), anything else with it. Another line that sets the same key or a
+    node above it (``++hydra.run.dir=``, ``hydra.run={...}``) is recomposed too: which one wins
+    is the order Hydra applies them in."""
+    key = line.partition("=")[0]
+    above = {".".join(key.split(".")[:i]) for i in range(1, key.count(".") + 2)}
+    if any(o != line and o.lstrip("+~").partition("=")[0].partition("@")[0] in above for o in full):
+        return recompose()
     simple = _simple_hydra_lines(full, line)
     if simple is not None:
         key, value, hydra_lines = simple

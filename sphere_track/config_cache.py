@@ -7,7 +7,10 @@ models), while the result is a pure function of what went in. So the CLI keeps b
 
 - a composed config: the overrides, the primary config's name, the stamp (path, size, mtime) of
   every YAML file in each config dir searched, the cwd (the ``hydra`` node records it), and the
-  installed Hydra, OmegaConf and Hydra plugins. A file edited, added or removed is a new key.
+  installed Hydra, OmegaConf and Hydra plugins and this package's code that composes (``_CODE``),
+  and the value of each environment variable a config file names in ``${oc.env:...}`` (a
+  defaults list's is resolved while composing). A file edited, added or removed is a new key.
+  Not cached where an installed Hydra plugin adds config dirs of its own (a SearchPathPlugin).
   Stored pickled: a ``DictConfig`` pickles with its flags and the typed ``hydra`` node, exactly as
   launchers ship configs to their workers. Only configs that composed are stored; a mistake is
   composed (and reported) afresh every time.
@@ -26,6 +29,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import re
 import sys
 from importlib.util import find_spec
 from pathlib import Path
@@ -40,7 +44,15 @@ def enabled() -> bool:
 def _stamps(root: Path, suffixes: tuple[str, ...]) -> list:
     """(relative path, size, mtime_ns) of every file under ``root`` whose name ends in ``suffixes``."""
     out = []
-    for dirpath, dirnames, filenames in os.walk(root):
+    seen = set()
+    # symlinked folders followed, as Hydra reads through them (a group folder linked from a shared
+    # one); each real folder once, so a link cycle ends
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
+        real = os.path.realpath(dirpath)
+        if real in seen:
+            dirnames[:] = []
+            continue
+        seen.add(real)
         dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
         for f in sorted(filenames):
             if f.endswith(suffixes):
@@ -70,6 +82,46 @@ def _installed(module: str) -> list:
     return out
 
 
+# The code that makes a cached compose out of Hydra's (values applied on a groups' compose, run
+# and sweep dirs applied, the YAML parses): an entry it made is not read back by other code (a
+# `git pull` of an editable install rewrites these and no conf/ file).
+_CODE = ("sphere_track.compose", "sphere_track.config_cache", "sphere_track.yaml_memo",
+         "sphere_track.cli.sweep_configs")
+
+
+def _code() -> list:
+    out: list = []
+    for name in _CODE:
+        try:
+            origin = getattr(find_spec(name), "origin", None)
+        except (ImportError, ValueError):
+            origin = None
+        st = os.stat(origin) if origin and os.path.exists(origin) else None
+        out.append([name, origin, st.st_size, st.st_mtime_ns] if st else [name, None])
+    return out
+
+
+_PLUGIN_SCAN: dict[str, bool] = {}  # per process: the installed plugins -> whether one is a SearchPathPlugin
+
+
+def _plugin_search_path(plugins: list) -> bool:
+    """Whether an installed Hydra plugin (``plugins``: ``_installed("hydra_plugins")``) is a
+    SearchPathPlugin: it puts config dirs of its own on every search path (a lab's config
+    package), which no key stamps; then nothing is cached. Its source is read once per process."""
+    memo = repr(plugins)
+    if memo not in _PLUGIN_SCAN:
+        sources = []
+        for entry in plugins[2:]:
+            path = entry[0] if isinstance(entry, (list, tuple)) else None
+            if path and os.path.isdir(path):
+                sources += [os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs if f.endswith(".py")]
+            elif path and path.endswith(".py"):
+                sources.append(path)
+        _PLUGIN_SCAN[memo] = any("SearchPathPlugin" in Path(f).read_text(encoding="utf-8", errors="replace")
+                                 for f in sources)
+    return _PLUGIN_SCAN[memo]
+
+
 def _search_dirs(conf_root: Path, overrides: list[str]) -> list[Path] | None:
     """Every config dir the compose reads: the packaged conf/ and each ``file://`` and ``pkg://``
     entry of ``hydra.searchpath=[...]`` (-cd DIR arrives as one). None when one cannot be told
@@ -84,13 +136,15 @@ def _search_dirs(conf_root: Path, overrides: list[str]) -> list[Path] | None:
             return None
         for entry in filter(None, (e.strip().strip("'\"") for e in value[1:-1].split(","))):
             if entry.startswith("file://"):
-                dirs.append(Path(entry[len("file://"):]))
+                dirs.append(Path(entry[len("file://"):]).absolute())  # a relative one is the cwd's
             elif entry.startswith("pkg://"):
                 spec = find_spec(entry[len("pkg://"):].split(".")[0])
                 if spec is None or not spec.submodule_search_locations:
                     return None
-                dirs.append(Path(list(spec.submodule_search_locations)[0]).parent.joinpath(
-                    *entry[len("pkg://"):].split(".")))
+                d = Path(list(spec.submodule_search_locations)[0]).parent.joinpath(*entry[len("pkg://"):].split("."))
+                if not d.is_dir():  # a package mapped elsewhere (package-dir): not the dir Hydra reads
+                    return None
+                dirs.append(d)
             else:
                 return None
     return dirs
@@ -110,11 +164,39 @@ def compose_key(conf_root, config_name: str, overrides: list[str], with_hydra: b
 
     try:
         stamps = [(str(d), _stamps(d, (".yaml", ".yml"))) for d in dirs]
-        software = [_installed(m) for m in ("hydra", "omegaconf", "yaml", "hydra_plugins")]
+        software = [_installed(m) for m in ("hydra", "omegaconf", "yaml", "hydra_plugins")] + _code()
+        env = _env_named(stamps)
+        plugin_path = _plugin_search_path(software[3])
     except OSError:
         return None
+    if env is None or plugin_path:
+        return None
     return key_of(_FORMAT, sys.version, config_name, overrides, with_hydra,
-                  os.getcwd() if with_hydra else None, stamps, software)
+                  os.getcwd() if with_hydra else None, stamps, software, env)
+
+
+_OC_ENV = re.compile(r"oc\.env\s*:\s*([^,}\s]*)")
+_ENV_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_NAMED: dict[tuple, list[str]] = {}  # per process: a config file's stamp -> the variables it names
+
+
+def _env_named(stamps: list) -> list | None:
+    """(name, value) of every environment variable a config file names in ``${oc.env:NAME}``:
+    Hydra resolves a defaults list's interpolations while composing (``override /backend:
+    ${oc.env:MY_BACKEND,sim}``), so the environment chooses files. None when a name is not a
+    plain one (an interpolation, quoted): then nothing is cached."""
+    out: dict[str, str | None] = {}
+    for root, files in stamps:
+        for stamp in files:
+            names = _NAMED.get((root, *stamp))
+            if names is None:
+                text = Path(root, stamp[0]).read_text(encoding="utf-8", errors="replace")
+                names = _NAMED[(root, *stamp)] = _OC_ENV.findall(text) if "oc.env" in text else []
+            for name in names:
+                if not _ENV_NAME.fullmatch(name):
+                    return None
+                out[name] = os.environ.get(name)
+    return sorted(out.items(), key=lambda kv: kv[0])
 
 
 def _path(kind: str, key: str) -> Path:
@@ -206,17 +288,30 @@ def _self_contained(plain: dict) -> bool:
             and isinstance(backend, dict) and backend.get("name") == "sim")
 
 
+def _typed(value):
+    """``value`` in a form JSON keeps apart what the schema tells apart: each dict as ``["d",
+    [repr(key), value]...]`` sorted by key, each list as ``["l", ...]`` (JSON writes the keys 1
+    and "1" alike, and a surface named 1 fails the schema where "1" passes)."""
+    if isinstance(value, dict):
+        return ["d", *sorted(([repr(k), _typed(v)] for k, v in value.items()), key=lambda kv: kv[0])]
+    if isinstance(value, (list, tuple)):
+        return ["l", *(_typed(v) for v in value)]
+    return value
+
+
 def check_key(plain: dict) -> str | None:
     """The key of a schema check of ``plain``, or None when it is not to be remembered."""
-    if not enabled() or not _self_contained(plain):
+    if not enabled():
         return None
     from sphere_track.cache import key_of
 
     try:
-        return key_of(_FORMAT, sys.version, plain, _stamps(Path(__file__).resolve().parent, (".py",)),
+        if not _self_contained(plain):
+            return None
+        return key_of(_FORMAT, sys.version, _typed(plain), _stamps(Path(__file__).resolve().parent, (".py",)),
                       _installed("pydantic"),
                       _installed("pydantic_core"))
-    except OSError:
+    except (OSError, TypeError):  # TypeError: keys JSON cannot sort (1 beside "name"): the schema's to report
         return None
 
 
@@ -238,7 +333,7 @@ def checked_dump(key: str | None) -> dict | None:
     try:
         data = _path("checked", key).read_bytes()
         dump = pickle.loads(data) if data else None
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+    except Exception:  # noqa: BLE001 - missing, damaged, or from code that no longer unpickles it
         return None
     return dump if isinstance(dump, dict) else None
 
