@@ -168,3 +168,31 @@ def test_bad_parameters_name_the_key(key, value, message):
 def test_zero_damping_is_accepted_and_config_round_trips():
     d = {f.name: getattr(CONSERVATIVE, f.name) for f in dataclasses.fields(RobotParams)}
     assert RobotParams.from_config(d) == CONSERVATIVE
+
+
+def test_the_roll_gain_ratio_on_disk_is_computed_again_after_an_edit_of_any_module_it_comes_from(tmp_path, monkeypatch):
+    """roll_gain_ratio (the schema's μ < b_β/b_r check) is kept on disk so that a config check
+    needs no CasADi; its key holds the code that computes it.  An edit of rest.py (its mass
+    matrix at rest) or params.py, not only of dynamics.py, must be a miss: here each file's text
+    is changed as an edit would change it, and the value is computed again."""
+    from pathlib import Path
+
+    from sphere_track.model import rest
+
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path))
+    computed = []
+    real = rest.mass_matrix_at_rest
+    monkeypatch.setattr(rest, "mass_matrix_at_rest", lambda p: computed.append(1) or real(p))
+    read = Path.read_bytes
+    edited: set[str] = set()
+    monkeypatch.setattr(Path, "read_bytes",
+                        lambda self: read(self) + (b"\n# edited" if self.name in edited else b""))
+    params = RobotParams()
+    ratios = []
+    for name in (None, None, "dynamics.py", "rest.py", "params.py"):
+        if name:
+            edited.add(name)
+        rest.roll_gain_ratio.cache_clear()  # a new process: only the disk remembers
+        ratios.append(rest.roll_gain_ratio(params))
+    assert len(computed) == 4  # the first, then one per edited module; the second call read the disk
+    assert len(set(ratios)) == 1 and 0 < ratios[0] < math.inf

@@ -22,19 +22,24 @@ def mass_matrix_at_rest(params: RobotParams):
     return np.asarray(ca.Function("M0", [q], [M])(np.zeros(4)), dtype=float)
 
 
+_MODEL_SOURCES = ("dynamics.py", "rest.py", "params.py")  # what roll_gain_ratio's value is computed by
+
+
 @functools.lru_cache(maxsize=8)
 def roll_gain_ratio(params: RobotParams) -> float:
     """b_β/b_r of B = M(0)⁻¹E at rest: the HTSMC's second-layer weight μ must stay below it, or
     its control gain b_S = b_β − μ b_r can vanish (the HTSMC docstring's condition).
 
-    Cached on disk, keyed by the parameters and the model's source, so that checking a config
-    does not import CasADi once the value is known."""
+    Cached on disk, keyed by the parameters and the model's source (the Lagrangian, this module's
+    mass matrix and the parameters' own code), so that checking a config does not import CasADi
+    once the value is known."""
     from dataclasses import asdict
     from pathlib import Path
 
     from sphere_track.cache import cached_json, key_of
 
-    source = (Path(__file__).with_name("dynamics.py")).read_bytes()
+    here = Path(__file__)
+    source = b"".join(here.with_name(n).read_bytes() for n in _MODEL_SOURCES)
 
     def compute() -> float:
         import numpy as np
