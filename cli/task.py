@@ -12,7 +12,6 @@ import subprocess
 import sys
 import threading
 import traceback
-from importlib import metadata
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -66,6 +65,8 @@ def _versions() -> dict[str, str]:
         version = getattr(sys.modules.get(module or ""), "__version__", None) or (
             _scipy_version() if dist == "scipy" else None)
         if not isinstance(version, str):
+            from importlib import metadata  # here: its import alone is ~15 ms of every run's start
+
             try:
                 version = metadata.version(dist)
             except metadata.PackageNotFoundError:

@@ -112,15 +112,15 @@ def open_log(cfg: Mapping, path: Path | None, epoch_ns: int | None = None):
     """The run's log: run.mcap at ``path`` (None: no file) and, with ``live: true``, the live
     Foxglove WebSocket sink on loopback port ``live_port``, both fed by the one writer. None when
     neither is wanted. Raises ``sphere_track.log.live.LiveError`` if the port cannot be served."""
-    from sphere_track.log import RunLogWriter
-
     sinks = []
     if cfg.get("live", False):
         from sphere_track.log.live import LiveSink
 
         sinks.append(LiveSink(port=int(cfg.get("live_port", 8765))))
     if path is None and not sinks:
-        return None
+        return None  # before the writer's import: a run without a log never imports MCAP, zstd, orjson (~25 ms)
+    from sphere_track.log import RunLogWriter
+
     return RunLogWriter(path, epoch_ns=epoch_ns, sinks=sinks)
 
 

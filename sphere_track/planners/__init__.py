@@ -11,16 +11,20 @@ from typing import Mapping
 import numpy as np
 
 from sphere_track.interfaces import Planner
-from sphere_track.planners.adaptive import (
-    AdaptivePlanner,
-    AdaptiveSettings,
-    ConstantStepSize,
-    VariableStepSize,
-)
 from sphere_track.planners.mpc import MPCPlanner, MPCSettings
 from sphere_track.trajectories import Trajectory
 
 __all__ = ["make_planner", "MPCPlanner", "AdaptivePlanner"]
+
+
+def __getattr__(name: str):
+    """``AdaptivePlanner`` on first use (PEP 562): an MPC or oracle run never imports the adaptive
+    planner, its RBF network and adaptive law (~6 ms of a run's start)."""
+    if name == "AdaptivePlanner":
+        from sphere_track.planners.adaptive import AdaptivePlanner
+
+        return AdaptivePlanner
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_planner(
@@ -35,6 +39,8 @@ def make_planner(
         if uncertainty is None:
             raise TypeError("the oracle planner needs the run's uncertainty {xi_v, dq_r}")
         return MPCPlanner(settings, trajectory, R, true_du=(float(uncertainty["xi_v"]), float(uncertainty["dq_r"])))
+    from sphere_track.planners.adaptive import AdaptivePlanner, AdaptiveSettings, ConstantStepSize, VariableStepSize
+
     ss = cfg["step_size"]
     step = (ConstantStepSize(np.asarray(ss["Gamma"], dtype=float)) if kind == "anmpc"
             else VariableStepSize(*(np.asarray(ss[k], dtype=float) for k in ("a", "b", "c"))))
