@@ -4,14 +4,17 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sphere_track.interfaces import Observation
 from sphere_track.model.params import RobotParams
 from sphere_track.plant.plant import PlantState, SpherePlant
-from sphere_track.terrain import Terrain, make_terrain
+from sphere_track.terrain import make_terrain
 
+if TYPE_CHECKING:  # a name in annotations only: the nominal floor needs no Terrain class
+    from sphere_track.terrain import Terrain
 
 
 class SimBackend:
