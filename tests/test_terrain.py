@@ -266,3 +266,25 @@ def test_cli_rejects_bad_terrain_with_exit_2(cli, tmp_path, args, needle):
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and needle in lines[0], err
     assert not run_dir.exists()
+
+
+def test_the_disturbance_grid_is_the_ou_recurrence_bit_for_bit():
+    """The grid (two blocks, three channels) is n_{k+1} = a n_k + √(1 − a²) ξ_k computed as a
+    vector recurrence on the same seeded stream: equal to the last bit."""
+    import math
+
+    from sphere_track.terrain.disturbance import _BLOCK, _STREAM, OUDisturbance
+
+    d = OUDisturbance(seed=7, corr_time_s=0.3, channels=3)
+    d.grow()
+    rng = np.random.default_rng([7, _STREAM])
+    a = math.exp(-0.02 / 0.3)
+    b = math.sqrt(1.0 - a * a)
+    n = rng.standard_normal(3)
+    rows = [n]
+    for _ in range(2):
+        xi = rng.standard_normal((_BLOCK, 3))
+        for k in range(_BLOCK):
+            n = a * n + b * xi[k]
+            rows.append(n)
+    assert d.table.shape == (2 * _BLOCK + 1, 3) and np.array_equal(d.table, np.array(rows))

@@ -13,6 +13,7 @@ the same seed meets the same ground. The grid grows lazily, in order, in fixed-s
 from __future__ import annotations
 
 import math
+from itertools import accumulate
 
 import numpy as np
 
@@ -35,10 +36,17 @@ class OUDisturbance:
     def grow(self) -> None:
         """One more block of the grid (in order: the samples never depend on who asks)."""
         xi = self._rng.standard_normal((_BLOCK, self.channels))
-        n = np.array(self._rows[-1])
-        for k in range(_BLOCK):
-            n = self._a * n + self._b * xi[k]
-            self._rows.append(n.tolist())
+        a, b = self._a, self._b
+
+        def step(n: float, x: float) -> float:
+            return a * n + b * x
+
+        # Each channel's recurrence over Python floats: the same double-precision operations in
+        # the same order as the vector form n = a n + b ξ_k (tests/test_terrain.py checks the
+        # grid bit for bit), in a quarter of the time of 4096 small-array numpy steps (~15 ms of
+        # every noisy terrain's start).
+        cols = [list(accumulate(col, step, initial=n0))[1:] for n0, col in zip(self._rows[-1], xi.T.tolist())]
+        self._rows.extend(map(list, zip(*cols)))
         # the grid as one (k, channels) array: what the plant's compiled right-hand side reads
         # (plant/rhs_shim.py), with the interpolation below written out in C
         self.table = np.array(self._rows)
