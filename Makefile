@@ -12,6 +12,10 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip 'setuptools>=77' wheel
 	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
+	# byte-compiled once here: where PYTHONDONTWRITEBYTECODE is set (some CI images, this
+	# project's dev VM) no process ever writes them, and each would compile the sources again
+	# (~0.1 s of every sphere-track process)
+	$(BIN)/python -m compileall -q sphere_track cli conf
 	touch $(STAMP)
 
 install: $(STAMP)
