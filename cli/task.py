@@ -97,14 +97,40 @@ class LinkLostExit(BaseException):
 RESUME_ENV = "SPHERE_TRACK_RESUME"
 
 
-def _complete_metrics(out_dir: Path) -> dict | None:
-    """metrics.json of a run dir that already holds a finished run, else None."""
+DIGEST_KEY = "config_sha256"
+_SHOWS_ONLY = ("progress", "live", "live_port")  # how a run is watched, not what it computes
+
+
+def config_digest(plain: dict) -> str:
+    """The SHA-256 of a run's config as it runs (``to_plain``: resolved, without Hydra's node),
+    less the keys that only show the run: recorded in metrics.json, so that ``--resume`` knows
+    whether the finished run in a dir is the one it would run now."""
+    import hashlib
+
+    kept = {k: v for k, v in plain.items() if k not in _SHOWS_ONLY}
+    text = json.dumps(kept, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _complete_metrics(out_dir: Path, digest: str) -> dict | None:
+    """metrics.json of a run dir that already holds a finished run of this config, else None.
+
+    A finished run of another config (the sweep resumed with other overrides, or an edited conf/
+    file) is not this job's result: it is run again, and the log says why.  Before, it was kept,
+    and the dir's .hydra/config.yaml, which Hydra rewrites for the job, then named a config the
+    metrics were not made with.  A metrics.json without a digest (written before sphere-track
+    recorded one) is kept, as it was then."""
     path = out_dir / "metrics.json"
     try:
         metrics = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    return metrics if isinstance(metrics, dict) and metrics.get("complete") is True else None
+    if not (isinstance(metrics, dict) and metrics.get("complete") is True):
+        return None
+    if metrics.get(DIGEST_KEY, digest) != digest:
+        log.warning("--resume: the finished run in %s was made with another config; running it again", out_dir)
+        return None
+    return metrics
 
 
 def _write_failed(out_dir: Path, exc: BaseException) -> None:
@@ -151,14 +177,15 @@ def run_task(cfg: DictConfig) -> dict:
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     _stop_on_sigterm_in_cluster_jobs()
+    plain = to_plain(cfg)
     if os.environ.get(RESUME_ENV) == "1":
-        done = _complete_metrics(out_dir)
+        done = _complete_metrics(out_dir, config_digest(plain))
         if done is not None:
             return done  # nothing logged: run.log must stay as the finished run left it
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "failed.json").unlink(missing_ok=True)  # a retry's earlier failure is history
     try:
-        return _run(cfg, out_dir)
+        return _run(cfg, plain, out_dir)
     except LinkLostExit as exc:
         _write_failed(out_dir, exc)
         raise
@@ -168,11 +195,11 @@ def run_task(cfg: DictConfig) -> dict:
         raise
 
 
-def _run(cfg: DictConfig, out_dir: Path) -> dict:
+def _run(cfg: DictConfig, plain: dict, out_dir: Path) -> dict:
     from sphere_track.experiment import build, run, write_metrics
     from sphere_track.interfaces import LinkLost
 
-    plain = to_plain(cfg)
+    digest = {DIGEST_KEY: config_digest(plain)}
     components = build(plain)
     from sphere_track.experiment import open_log
 
@@ -194,7 +221,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
         except (KeyboardInterrupt, LinkLost) as exc:
             partial = getattr(exc, "result", None)
             if partial is not None:
-                write_metrics(out_dir / "metrics.json", partial.metrics)
+                write_metrics(out_dir / "metrics.json", {**partial.metrics, **digest})
             if isinstance(exc, LinkLost):
                 raise LinkLostExit(str(exc)) from None
             if STOP.is_set() and _in_cluster_job():
@@ -204,7 +231,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict:
         finally:
             if writer is not None:
                 writer.close()
-    write_metrics(out_dir / "metrics.json", result.metrics)
+    write_metrics(out_dir / "metrics.json", {**result.metrics, **digest})
     log.info("metrics: %s", result.metrics)
     return result.metrics
 

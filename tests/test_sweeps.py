@@ -227,3 +227,45 @@ def test_submitit_local_runs_a_two_job_sweep(tmp_path: Path):
     assert _complete(out / "0_mpc_grass_sine_none_s0") and _complete(out / "1_vanmpc_grass_sine_none_s0")
     assert (out / ".submitit").is_dir()  # the jobs went through submitit, one process each
     assert _sweep_json(out)["counts"]["done"] == 2
+
+
+def test_resume_runs_again_a_finished_run_of_another_config(cli, tmp_path: Path):
+    """--resume keeps a finished run only when it is this job's run: metrics.json records the
+    digest of the config it ran (cli.task.config_digest).  Resumed with the same overrides the
+    run is kept, byte for byte; resumed with another trajectory.t_end it is made again, and its
+    log says why.  Before, it was kept, and the dir's .hydra/config.yaml (rewritten by Hydra for
+    the job) named a t_end its metrics were not made with."""
+    from sphere_track.cli.task import DIGEST_KEY
+
+    sweep = tmp_path / "s"
+    grid = ["planner=mpc", "terrain=flat", "uncertainty=none", f"hydra.sweep.dir={sweep}"]
+    code, _, err = cli("run", "-m", *grid, "trajectory.t_end=0.5")
+    assert code == 0, err
+    metrics = sweep / "0_mpc_flat_sine_none_s0" / "metrics.json"
+    first = metrics.read_bytes()
+    assert len(json.loads(first)[DIGEST_KEY]) == 64
+
+    code, _, err = cli("run", "-m", "--resume", *grid, "trajectory.t_end=0.5")
+    assert code == 0, err
+    # kept: the same bytes, and nothing logged (its run.log stays the finished run's; sweep.json's
+    # done/skipped comes from file times, too close together here to tell)
+    assert metrics.read_bytes() == first
+    assert "another config" not in (metrics.parent / "run.log").read_text()
+
+    code, _, err = cli("run", "-m", "--resume", *grid, "trajectory.t_end=1")
+    assert code == 0, err
+    again = json.loads(metrics.read_text())
+    assert again["complete"] is True and again["sim_time_s"] == pytest.approx(1.0, abs=0.05)
+    assert again[DIGEST_KEY] != json.loads(first)[DIGEST_KEY]
+    assert _sweep_json(sweep)["done"] == ["0_mpc_flat_sine_none_s0"]
+    assert "made with another config; running it again" in (metrics.parent / "run.log").read_text()
+
+
+def test_the_config_digest_leaves_out_only_what_shows_a_run():
+    from sphere_track.cli.task import config_digest
+
+    base = {"seed": 0, "progress": True, "live": False, "live_port": 8765, "trajectory": {"t_end": 1.0}}
+    same = {**base, "progress": False, "live": True, "live_port": 0}
+    assert config_digest(same) == config_digest(base)
+    for key, value in (("seed", 1), ("trajectory", {"t_end": 2.0}), ("realtime", True)):
+        assert config_digest({**base, key: value}) != config_digest(base), key
