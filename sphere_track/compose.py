@@ -217,7 +217,8 @@ def compose(overrides: list[str], hydra_args: HydraArgs | None = None, with_hydr
             # Hydra applies it (with_hydra_value). A dir with an interpolation is composed.
             base = compose([o for o in overrides if o != sweep_dirs[0]], h, with_hydra=True, cached=True)
             return with_hydra_value(base, full, sweep_dirs[0], lambda: _hydra_compose(h, full, True))
-        key = config_cache.compose_key(conf_root(), h.config_name, full, with_hydra)
+        # a primary config from a -cd dir may set hydra.searchpath itself (dirs no key stamps)
+        key = None if primary_from_config_dirs(h) else config_cache.compose_key(conf_root(), h.config_name, full, with_hydra)
         cfg = config_cache.load_composed(key)
         if cfg is not None:
             return cfg
@@ -332,6 +333,8 @@ def _hydra_compose(h: HydraArgs, overrides: list[str], with_hydra: bool) -> Dict
 
     GlobalHydra.instance().clear()
     try:
+        if primary_from_config_dirs(h):
+            return _compose_from_config_dirs(h, overrides, with_hydra)
         # each config file parsed once per process (sphere_track.yaml_memo): a process composing
         # many configs (tests, the Gymnasium environment, calibrate) reads the YAML once
         with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"), yaml_memo():
@@ -339,6 +342,38 @@ def _hydra_compose(h: HydraArgs, overrides: list[str], with_hydra: bool) -> Dict
                                  return_hydra_config=with_hydra)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
         raise UserError(one_line(exc, h.config_dirs)) from None
+
+
+def primary_from_config_dirs(h: HydraArgs) -> bool:
+    """``-cn NAME`` names no packaged config, and ``-cd`` dirs are given: hydra.main looks for it
+    in those dirs (they are on its search path from the start), e.g. a lab's ``myexp.yaml`` whose
+    defaults list starts with ``config`` (the packaged one) and changes what it wants."""
+    return bool(h.config_dirs) and not conf_root().joinpath(f"{h.config_name}.yaml").is_file()
+
+
+def _compose_from_config_dirs(h: HydraArgs, overrides: list[str], with_hydra: bool) -> DictConfig:
+    """Hydra's compose API finds the primary config on the search path it was initialised with
+    only: a ``hydra.searchpath`` override (how ``-cd`` dirs reach the other composes) is not
+    searched for it.  So this composes as ``hydra.compose`` does, in a Hydra set up as hydra.main
+    sets one up with the ``-cd`` dirs (``run_hydra``)."""
+    from hydra.types import RunMode
+    from omegaconf import open_dict, read_write
+
+    from sphere_track.yaml_memo import yaml_memo
+
+    from hydra.core.global_hydra import GlobalHydra
+
+    try:
+        hydra = run_hydra(h.config_dirs)
+        with yaml_memo():
+            cfg = hydra.compose_config(config_name=h.config_name, overrides=overrides, run_mode=RunMode.RUN,
+                                       from_shell=False, with_log_configuration=False)
+    finally:
+        GlobalHydra.instance().clear()  # as the compose API's context leaves it: hydra.main sets up its own
+    if not with_hydra and "hydra" in cfg:
+        with read_write(cfg), open_dict(cfg):
+            del cfg["hydra"]
+    return cfg
 
 
 # --- one run's config, composed once -------------------------------------------------------

@@ -176,6 +176,38 @@ def test_hydra_searchpath_adds_a_planner_too(cli, user_conf):
     assert code == 2 and "unknown planner 'mympc'" in err
 
 
+USER_PRIMARY = """\
+defaults:
+  - config
+  - _self_
+seed: 3
+trajectory:
+  t_end: 0.4
+"""
+
+
+def test_a_primary_config_of_a_user_config_dir_runs_with_cn(cli, user_conf, tmp_path):
+    """``-cd DIR -cn myexp``: a lab's own primary config (the packaged one, then its changes), found
+    in DIR as hydra.main finds it.  `config` prints it, `run` runs it, an edit of it is seen (such
+    composes are not cached: the file could set a search path of its own), and a name neither
+    DIR nor the package has is a one-line error."""
+    primary = user_conf / "myexp.yaml"
+    primary.write_text(USER_PRIMARY)
+    code, out, err = cli("config", "-cd", str(user_conf), "-cn", "myexp", "planner=mympc")
+    assert code == 0, err
+    assert "\nseed: 3\n" in out and "t_end: 0.4" in out and "name: mympc" in out
+    run_dir = tmp_path / "r"
+    code, _, err = cli("run", "-cd", str(user_conf), "-cn", "myexp", "terrain=flat", f"hydra.run.dir={run_dir}")
+    assert code == 0, err
+    m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["seed"] == 3 and m["complete"] is True and m["sim_time_s"] == pytest.approx(0.4, abs=0.05)
+    primary.write_text(USER_PRIMARY.replace("seed: 3", "seed: 4"))
+    code, out, err = cli("config", "-cd", str(user_conf), "-cn", "myexp", "planner=mympc")
+    assert code == 0 and "\nseed: 4\n" in out, err
+    code, _, err = cli("config", "-cd", str(user_conf), "-cn", "nope")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Cannot find primary config 'nope'" in err
+
+
 def test_a_user_config_is_checked_like_the_shipped_ones(cli, user_conf):
     (user_conf / "planner" / "mympc.yaml").write_text(USER_PLANNER.replace("horizon: 8", "horizon: 0"))
     code, _, err = cli("run", "-cd", str(user_conf), "planner=mympc")
