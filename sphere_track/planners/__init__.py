@@ -4,7 +4,7 @@
 :mod:`sphere_track.schema.planner` has checked (its NLP is built here, once).
 
 Equation numbers in this package (and in ``model/``, ``control/``, ``metrics.py``) are the paper
-source's ``\label`` names, eq2 … eq36, not the numbers the typeset paper prints: labels 2–4 print
+source's label names, eq2 … eq36, not the numbers the typeset paper prints: labels 2–4 print
 as (1)–(3), 11–21 as (4)–(14), 23–36 as (15)–(28). So "eq. 17" here (the kinematics with Δu) is
 the paper's (10), "eq. 25–26" (the adaptive law) its (17)–(18), "eq. 30" (Γ) its (22); the tags
 16a–16g of eq. 24, its (16), are printed as they are, and Algorithms 1–2 cite printed numbers.
