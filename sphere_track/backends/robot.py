@@ -126,7 +126,10 @@ class RobotBackend:
         self._clock = clock
         self._sock: socket.socket | None = None
         self._bridge: tuple[str, int] | None = None
-        self._seq = 0
+        # v1: a random start, so the HELLO of this run (a new process) never has the seq of the last
+        # run's: the bridge takes a HELLO with its session's seq for a retransmission, and the last
+        # run's STOP would stay latched (v2 tells sessions apart by nonces and numbers each from 1)
+        self._seq = secrets.randbits(32)
         self._sent: OrderedDict[int, float] = OrderedDict()
         self._echo_seen = -1
         self._last_seq: int | None = None

@@ -1,0 +1,97 @@
+"""A review of the robot link's safety: cases found by trying to make the robot move when it should
+not, or keep moving when it should stop. Real UDP sockets on loopback, the emulator in a thread
+(in-process: a subprocess is not the point), every wait bounded."""
+
+from __future__ import annotations
+
+import socket
+import threading
+
+import numpy as np
+import pytest
+from conftest import free_port
+
+from sphere_track.backends import protocol as p
+from sphere_track.backends.emulator import BridgeEmulator
+from sphere_track.backends.robot import LinkConfig, RobotBackend
+from sphere_track.interfaces import LinkLost
+
+TAU = (5.0, 0.0)
+# not about the watchdog: room for a loaded 2-CPU machine (see test_robot_auth.QUIET_LINK_TIMEOUT_MS)
+LINK_TIMEOUT_MS = 500.0
+
+
+class RecordingPlant:
+    """The simulated plant, recording every torque applied and every pose reset."""
+
+    def __init__(self, plant) -> None:
+        self.plant, self.taus, self.resets = plant, [], []
+
+    def reset(self, pose):
+        self.resets.append(tuple(float(v) for v in pose))
+        return self.plant.reset(pose)
+
+    def apply(self, tau, dt_s):
+        self.taus.append(tuple(float(t) for t in tau))
+        return self.plant.apply(tau, dt_s)
+
+    def close(self) -> None:
+        self.plant.close()
+
+    def stats(self) -> dict:
+        return {}
+
+
+@pytest.fixture(scope="module")
+def sim_plant():
+    from sphere_track.backends.sim import make_sim_backend
+    from sphere_track.compose import compose, to_plain
+    from sphere_track.model.params import RobotParams
+
+    cfg = to_plain(compose(["terrain=flat"]))
+    return lambda: make_sim_backend(cfg["backend"], RobotParams.from_config(cfg["robot"]), cfg["terrain"], 0)
+
+
+@pytest.fixture
+def v1_bridge(sim_plant):
+    """An unauthenticated (v1) emulator serving a recording plant, for a backend on ``port``."""
+    port = free_port()
+    plant = RecordingPlant(sim_plant())
+    said: list[str] = []
+    emu = BridgeEmulator(plant, bind=("127.0.0.1", 0), peer=("127.0.0.1", port), hold_s=0.1, say=said.append)
+    server = threading.Thread(target=emu.serve, args=(30.0,), daemon=True)
+    server.start()
+    yield emu, plant, port, said
+    emu.stop_serving()
+    server.join(timeout=2.0)
+    emu.close()
+
+
+def _link(port: int, emu: BridgeEmulator, **kw) -> LinkConfig:
+    kw.setdefault("link_timeout_ms", LINK_TIMEOUT_MS)
+    return LinkConfig(port=port, bridge_port=emu.address[1], **kw)
+
+
+def test_a_second_v1_run_on_the_same_bridge_opens_a_new_session_and_drives_the_robot(v1_bridge):
+    """Each run is a new process whose first frame is its HELLO; the v1 bridge tells a new session
+    from a retransmitted HELLO by the HELLO's seq. Two runs must not send the same one, or the
+    second run's HELLO is taken for a repeat of the first's: the STOP that ended the first run stays
+    latched, the pose is not re-zeroed, and the second run "completes" with the robot ignoring it."""
+    emu, plant, port, said = v1_bridge
+    first = RobotBackend(_link(port, emu), R=0.4)
+    first.reset(np.zeros(3))
+    for _ in range(5):
+        first.apply(np.array(TAU), 0.02)
+    first.close()  # end of run: STOP, latched on the bridge
+
+    second = RobotBackend(_link(port, emu), R=0.4)  # the next run: a new process, a new backend
+    try:
+        second.reset(np.array([1.0, 2.0, 0.0]))
+        states = [second.apply(np.array((-3.0, 0.0)), 0.02) for _ in range(10)]
+    finally:
+        second.close()
+    assert (-3.0, 0.0) in plant.taus  # the second run's torque reached the plant
+    assert len(plant.resets) == 3, plant.resets  # the emulator's own, then one per run
+    assert plant.resets[-1] == (1.0, 2.0, 0.0)
+    assert states[-1].x[:2] == pytest.approx((1.0, 2.0), abs=0.05)  # in the second run's frame
+    assert sum("session:" in line for line in said) == 2, said
