@@ -95,3 +95,25 @@ def test_a_second_v1_run_on_the_same_bridge_opens_a_new_session_and_drives_the_r
     assert plant.resets[-1] == (1.0, 2.0, 0.0)
     assert states[-1].x[:2] == pytest.approx((1.0, 2.0), abs=0.05)  # in the second run's frame
     assert sum("session:" in line for line in said) == 2, said
+
+
+def test_a_run_whose_bridge_latched_stop_fails_instead_of_finishing_blind(v1_bridge):
+    """A STOP the run did not send (on v1 anyone on the link can send one; a delayed STOP of an
+    earlier run; a bridge's own emergency stop) leaves the bridge ignoring every command while its
+    state frames keep coming, flagged STOP latched. The run must not go on as if it were driving the
+    robot: it stops with LinkLost (exit 3), not with a complete run of a robot that never obeyed."""
+    emu, plant, port, said = v1_bridge
+    be = RobotBackend(_link(port, emu), R=0.4)
+    be.reset(np.zeros(3))
+    try:
+        for _ in range(5):
+            be.apply(np.array(TAU), 0.02)
+        # through the backend's own socket: the address the bridge obeys, as a v1 spoofer's would be
+        be._sock.sendto(p.encode_stop(be._seq + 1000, 0.0, p.StopReason.SHUTDOWN), emu.address)
+        with pytest.raises(LinkLost, match="STOP"):
+            for _ in range(25):  # 0.5 s: the bridge answers within a tick or two
+                be.apply(np.array(TAU), 0.02)
+        assert be.stats()["bridge_stopped"] >= 1
+    finally:
+        be.close()
+    assert any("STOP received" in line for line in said)

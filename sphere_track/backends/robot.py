@@ -140,6 +140,7 @@ class RobotBackend:
         self._ticks = 0
         self._t_s = 0.0
         self._stopped = True
+        self._bridge_halted = False  # a state of this session says a STOP is latched on the bridge
         self._stats = LinkStats()
         self._warned: set[str] = set()
 
@@ -160,6 +161,7 @@ class RobotBackend:
         self._stats.version = self.version
         self._last_seq, self._newest, self._echo_seen = None, None, -1
         self._keys, self._rx_window = None, auth.ReplayWindow()
+        self._bridge_halted = False
         if self._psk is not None:
             self._seq = 0  # v2 numbers each session from 1 (v1 must not: its bridge tells HELLOs apart by seq)
         start = self._clock()
@@ -381,6 +383,7 @@ class RobotBackend:
         st.received += 1
         if state.flags & p.FLAG_STOPPED and not self._stopped:
             st.bridge_stopped += 1
+            self._bridge_halted = True  # the bridge ignores our commands now: _watchdog ends the run
         sent = self._sent.get(state.echo_seq)
         if sent is not None and state.echo_seq != self._echo_seen:
             self._echo_seen = state.echo_seq
@@ -400,6 +403,16 @@ class RobotBackend:
         return frame
 
     def _watchdog(self, now: float) -> None:
+        if self._bridge_halted:
+            # a STOP this run did not send (anyone's on v1, a late one of an earlier run, the bridge's
+            # own): every command is ignored from now on, so going on would only record a robot that
+            # no longer obeys
+            n = self._stop_burst(p.StopReason.SHUTDOWN)
+            self._close_socket()
+            raise LinkLost(
+                f"the robot bridge at {self._bridge_name()} reports a latched STOP at t = {self._t_s:.2f} s "
+                f"that this run did not send, and ignores its commands; sent {n} STOP frames"
+            )
         silent = now - self._last_valid
         if silent * 1000.0 <= self.link.link_timeout_ms:
             return
