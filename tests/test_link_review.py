@@ -117,3 +117,47 @@ def test_a_run_whose_bridge_latched_stop_fails_instead_of_finishing_blind(v1_bri
     finally:
         be.close()
     assert any("STOP received" in line for line in said)
+
+
+def test_v1_counters_wrap_mid_run_without_dropping_commands_or_states(v1_bridge):
+    """Both ends' uint32 seqs pass 2^32 during the run: commands after the wrap still reach the
+    plant, and states after it are still fresh (serial arithmetic, not ``>``)."""
+    emu, plant, port, said = v1_bridge
+    be = RobotBackend(_link(port, emu), R=0.4)
+    be._seq = (1 << 32) - 4  # the HELLO is the last seq before the wrap but three
+    emu._seq = (1 << 32) - 3
+    try:
+        be.reset(np.zeros(3))
+        for k in range(15):
+            be.apply(np.array((1.0 + k, 0.0)), 0.02)
+        stats = be.stats()
+    finally:
+        be.close()
+    assert be._seq < 100  # both counters did wrap
+    assert emu._seq < 100
+    seen = {tau[0] for tau in plant.taus}
+    assert {float(1 + k) for k in range(3, 12)} <= seen, sorted(seen)  # commands across the wrap obeyed
+    assert stats["frames_stale"] == 0 and stats["frames_received"] >= 10, stats
+
+
+def test_a_run_whose_commands_stop_reaching_the_bridge_fails_though_state_keeps_coming(v1_bridge):
+    """One-way loss: from some moment no command reaches the bridge (a firewall rule, a broken
+    route one way), while its state frames still arrive. The bridge zeroes the torque after its
+    hold time and says so; the run must not go on to a 'complete' end with a robot that gets none
+    of its commands: LinkLost within about link_timeout_ms of the first command that was never
+    acknowledged (a state echoes the newest command the bridge accepted)."""
+    emu, plant, port, said = v1_bridge
+    be = RobotBackend(_link(port, emu), R=0.4)
+    be.reset(np.zeros(3))
+    try:
+        for _ in range(5):
+            be.apply(np.array(TAU), 0.02)
+        emu._in.push = lambda *args: None  # every datagram to the bridge is lost from now on
+        with pytest.raises(LinkLost, match="acknowledged"):
+            for _ in range(75):  # 1.5 s: three times the link timeout
+                be.apply(np.array(TAU), 0.02)
+        stats = be.stats()
+    finally:
+        be.close()
+    assert stats["frames_received"] >= 20  # state kept coming all along: only the commands were lost
+    assert emu.counters.hold_expired >= 1  # and the bridge zeroed the torque on its own

@@ -141,6 +141,7 @@ class RobotBackend:
         self._t_s = 0.0
         self._stopped = True
         self._bridge_halted = False  # a state of this session says a STOP is latched on the bridge
+        self._unacked_since: float | None = None  # when the oldest command no state has echoed yet was sent
         self._stats = LinkStats()
         self._warned: set[str] = set()
 
@@ -161,7 +162,7 @@ class RobotBackend:
         self._stats.version = self.version
         self._last_seq, self._newest, self._echo_seen = None, None, -1
         self._keys, self._rx_window = None, auth.ReplayWindow()
-        self._bridge_halted = False
+        self._bridge_halted, self._unacked_since = False, None
         if self._psk is not None:
             self._seq = 0  # v2 numbers each session from 1 (v1 must not: its bridge tells HELLOs apart by seq)
         start = self._clock()
@@ -232,6 +233,8 @@ class RobotBackend:
         seq = self._next_seq()
         self._send(self._encode(seq, now, p.Command(float(tau[0]), float(tau[1]))), track=seq)
         self._stats.commands_sent += 1
+        if self._unacked_since is None:
+            self._unacked_since = now
         # Fixed deadlines (no re-anchoring) keep t_s equal to the wall time since reset, so the
         # reference is sampled when the robot is really there; a late call just returns at once.
         self._deadline += float(dt_s)
@@ -387,6 +390,7 @@ class RobotBackend:
         sent = self._sent.get(state.echo_seq)
         if sent is not None and state.echo_seq != self._echo_seen:
             self._echo_seen = state.echo_seq
+            self._unacked_since = None  # the bridge accepted a frame of ours: commands get through
             st.rtt(now - sent, max(now - sent - state.echo_age_s, 0.0))
 
     def _open_v2(self, data: bytes) -> p.Frame | None:
@@ -414,15 +418,25 @@ class RobotBackend:
                 f"that this run did not send, and ignores its commands; sent {n} STOP frames"
             )
         silent = now - self._last_valid
-        if silent * 1000.0 <= self.link.link_timeout_ms:
-            return
-        n = self._stop_burst(p.StopReason.WATCHDOG)
-        self._close_socket()
-        raise LinkLost(
-            f"no valid state frame from the robot bridge at {self._bridge_name()} for {silent * 1000:.0f} ms "
-            f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s; "
-            f"sent {n} STOP frames"
-        )
+        if silent * 1000.0 > self.link.link_timeout_ms:
+            n = self._stop_burst(p.StopReason.WATCHDOG)
+            self._close_socket()
+            raise LinkLost(
+                f"no valid state frame from the robot bridge at {self._bridge_name()} for {silent * 1000:.0f} ms "
+                f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s; "
+                f"sent {n} STOP frames"
+            )
+        unacked = now - self._unacked_since if self._unacked_since is not None else 0.0
+        if unacked * 1000.0 > self.link.link_timeout_ms:
+            # state still arrives, but no state echoes a command: none reaches the bridge (a one-way
+            # loss), which has zeroed the torque; going on would record a robot that gets no commands
+            n = self._stop_burst(p.StopReason.WATCHDOG)
+            self._close_socket()
+            raise LinkLost(
+                f"no command acknowledged by the robot bridge at {self._bridge_name()} for {unacked * 1000:.0f} ms "
+                f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s, though its "
+                f"state frames arrive: are frames to it blocked? sent {n} STOP frames"
+            )
 
     def _stop_burst(self, reason: p.StopReason) -> int:
         """STOP, repeated: UDP may lose any one datagram, and a lost STOP is the costly kind."""
