@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import socket
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -161,3 +162,58 @@ def test_a_run_whose_commands_stop_reaching_the_bridge_fails_though_state_keeps_
         be.close()
     assert stats["frames_received"] >= 20  # state kept coming all along: only the commands were lost
     assert emu.counters.hold_expired >= 1  # and the bridge zeroed the torque on its own
+
+
+def test_the_bridge_zeroes_the_torque_within_its_hold_time_when_the_host_dies_without_stop(sim_plant):
+    """The host killed (SIGKILL: no STOP, no close) on the authenticated link: the bridge applies the
+    last torque for at most its hold time (100 ms: five 20 ms ticks, six when the last command lands
+    just after a tick), then zero, and zero it stays."""
+    from sphere_track.backends import auth
+
+    psk = auth.PreSharedKey(bytes(range(1, 33)))
+    port = free_port()
+    plant = RecordingPlant(sim_plant())
+    emu = BridgeEmulator(plant, bind=("127.0.0.1", 0), peer=("127.0.0.1", port), hold_s=0.1, psk=psk)
+    server = threading.Thread(target=emu.serve, args=(30.0,), daemon=True)
+    server.start()
+    be = RobotBackend(_link(port, emu), R=0.4, psk=psk)
+    try:
+        be.reset(np.zeros(3))
+        for _ in range(10):
+            be.apply(np.array(TAU), 0.02)
+        be._sock.close()  # the process is gone: not one more frame, not even STOP
+        be._sock = None
+        seen_at_death = len(plant.taus)
+        deadline = time.monotonic() + 2.0
+        while len(plant.taus) < seen_at_death + 20 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        emu.stop_serving()
+        server.join(timeout=2.0)
+        emu.close()
+    after = plant.taus[seen_at_death:]
+    assert len(after) >= 20, len(after)
+    driven = [k for k, tau in enumerate(after) if tau != (0.0, 0.0)]
+    assert driven == list(range(len(driven))) and len(driven) <= 6, after  # a prefix of at most 6 ticks
+    assert emu.counters.hold_expired == 1 and emu.counters.stops == 0
+
+
+def test_torques_beyond_the_robots_limits_are_clamped_on_the_bridge(sim_plant):
+    """The bridge, not the sender, has the last word on torque: a command past the limits (a
+    backend's bug, or any v1 sender) reaches the motors clamped to them, sign kept."""
+    plant = RecordingPlant(sim_plant())
+    emu = BridgeEmulator(plant, bind=("127.0.0.1", 0), peer=("127.0.0.1", free_port()), tau_max=(26.0, 13.5))
+    server = threading.Thread(target=emu.serve, args=(10.0,), daemon=True)
+    server.start()
+    be = RobotBackend(LinkConfig(port=emu.peer[1], bridge_port=emu.address[1], link_timeout_ms=LINK_TIMEOUT_MS), R=0.4)
+    try:
+        be.reset(np.zeros(3))
+        for _ in range(5):
+            be.apply(np.array((1e6, -1e9)), 0.02)
+    finally:
+        be.close()
+        emu.stop_serving()
+        server.join(timeout=2.0)
+        emu.close()
+    driven = {tau for tau in plant.taus if tau != (0.0, 0.0)}
+    assert driven == {(26.0, -13.5)}, driven
