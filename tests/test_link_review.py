@@ -4,6 +4,7 @@ not, or keep moving when it should stop. Real UDP sockets on loopback, the emula
 
 from __future__ import annotations
 
+import signal
 import socket
 import threading
 import time
@@ -217,3 +218,32 @@ def test_torques_beyond_the_robots_limits_are_clamped_on_the_bridge(sim_plant):
         emu.close()
     driven = {tau for tau in plant.taus if tau != (0.0, 0.0)}
     assert driven == {(26.0, -13.5)}, driven
+
+
+def test_a_second_ctrl_c_during_the_stop_burst_does_not_cut_it_short(v1_bridge):
+    """The first Ctrl-C ends the run at the next planner step and close() sends its STOP burst (ten
+    frames, 90 ms); an impatient second Ctrl-C lands in it. Every STOP must still go out (UDP may lose
+    any one, and a lost STOP is the costly kind), and the interrupt then goes on its way."""
+    emu, plant, port, said = v1_bridge
+    be = RobotBackend(_link(port, emu), R=0.4)
+    be.reset(np.zeros(3))
+    for _ in range(5):
+        be.apply(np.array(TAU), 0.02)
+
+    def second_ctrl_c(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGALRM, second_ctrl_c)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.025)  # inside the burst's third pause
+        with pytest.raises(KeyboardInterrupt):
+            be.close()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert be.stats()["stops_sent"] == 10
+    deadline = time.monotonic() + 2.0
+    while emu.counters.stops < 10 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert emu.counters.stops == 10
+    assert be._sock is None  # and the socket is closed

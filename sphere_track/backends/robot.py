@@ -258,9 +258,11 @@ class RobotBackend:
         """STOP the robot (also on Ctrl-C and after errors: the loop calls this in ``finally``)."""
         if self._sock is None:
             return
-        if not self._stopped:
-            self._stop_burst(p.StopReason.SHUTDOWN)
-        self._close_socket()
+        try:
+            if not self._stopped:
+                self._stop_burst(p.StopReason.SHUTDOWN)
+        finally:
+            self._close_socket()
 
     def stats(self) -> dict[str, float]:
         if self._newest is not None:
@@ -443,11 +445,17 @@ class RobotBackend:
         self._stopped = True
         if self._psk is not None and self._keys is None:
             return 0  # no session was opened, so the bridge drives nothing of ours
+        interrupted: KeyboardInterrupt | None = None
         for i in range(self.link.stop_repeat):
-            self._send(self._encode(self._next_seq(), self._clock(), p.Stop(reason)))
-            self._stats.stops_sent += 1
-            if i + 1 < self.link.stop_repeat:
-                time.sleep(self.link.stop_interval_ms / 1000.0)
+            try:
+                self._send(self._encode(self._next_seq(), self._clock(), p.Stop(reason)))
+                self._stats.stops_sent += 1
+                if i + 1 < self.link.stop_repeat:
+                    time.sleep(self.link.stop_interval_ms / 1000.0)
+            except KeyboardInterrupt as exc:  # a second Ctrl-C: finish the burst (90 ms), then stop
+                interrupted = exc
+        if interrupted is not None:
+            raise interrupted
         return self.link.stop_repeat
 
     def _warn(self, key: str, message: str) -> None:
