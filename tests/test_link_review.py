@@ -247,3 +247,26 @@ def test_a_second_ctrl_c_during_the_stop_burst_does_not_cut_it_short(v1_bridge):
         time.sleep(0.01)
     assert emu.counters.stops == 10
     assert be._sock is None  # and the socket is closed
+
+
+def test_a_key_file_that_is_a_fifo_is_refused_at_once_rather_than_hanging_the_run(tmp_path):
+    """Opening a FIFO for reading waits for a writer: a key_file pointing at one (a mistyped path,
+    a process substitution) must give the one-line refusal, not a run stuck before it starts."""
+    import os
+
+    from sphere_track.backends.keyfile import KeyFileError, load_key
+
+    fifo = tmp_path / "robot.key"
+    os.mkfifo(fifo, 0o600)
+    outcome: list[BaseException] = []
+    reader = threading.Thread(target=lambda: outcome.append(pytest.raises(KeyFileError, load_key, fifo).value),
+                              daemon=True)
+    reader.start()
+    reader.join(timeout=2.0)
+    hung = reader.is_alive()
+    if hung:  # let the blocked open() return, so the thread ends
+        fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+        os.close(fd)
+        reader.join(timeout=2.0)
+    assert not hung, "load_key blocked on a FIFO"
+    assert "not a regular file" in str(outcome[0])

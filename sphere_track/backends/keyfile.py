@@ -26,8 +26,10 @@ def load_key(path: str | os.PathLike) -> PreSharedKey:
     0400), a non-regular file, and anything but 128–512 bits of hex."""
     path = Path(path).expanduser()
     try:
-        # O_NOFOLLOW is not used: a symlink to a 0600 file is fine, what matters is the file's own mode
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+        # O_NOFOLLOW is not used: a symlink to a 0600 file is fine, what matters is the file's own mode.
+        # O_NONBLOCK: opening a FIFO would wait for a writer; with it, the open returns and the
+        # regular-file check below refuses it (no effect on reading a regular file)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise KeyFileError(f"key file {path} does not exist (make one: sphere-track robot-keygen --out {path})") from None
     except OSError as exc:
