@@ -126,7 +126,10 @@ class RobotBackend:
         self._clock = clock
         self._sock: socket.socket | None = None
         self._bridge: tuple[str, int] | None = None
-        self._seq = 0
+        # v1: a random start, so the HELLO of this run (a new process) never has the seq of the last
+        # run's: the bridge takes a HELLO with its session's seq for a retransmission, and the last
+        # run's STOP would stay latched (v2 tells sessions apart by nonces and numbers each from 1)
+        self._seq = secrets.randbits(32)
         self._sent: OrderedDict[int, float] = OrderedDict()
         self._echo_seen = -1
         self._last_seq: int | None = None
@@ -137,6 +140,8 @@ class RobotBackend:
         self._ticks = 0
         self._t_s = 0.0
         self._stopped = True
+        self._bridge_halted = False  # a state of this session says a STOP is latched on the bridge
+        self._unacked_since: float | None = None  # when the oldest command no state has echoed yet was sent
         self._stats = LinkStats()
         self._warned: set[str] = set()
 
@@ -157,6 +162,7 @@ class RobotBackend:
         self._stats.version = self.version
         self._last_seq, self._newest, self._echo_seen = None, None, -1
         self._keys, self._rx_window = None, auth.ReplayWindow()
+        self._bridge_halted, self._unacked_since = False, None
         if self._psk is not None:
             self._seq = 0  # v2 numbers each session from 1 (v1 must not: its bridge tells HELLOs apart by seq)
         start = self._clock()
@@ -227,6 +233,8 @@ class RobotBackend:
         seq = self._next_seq()
         self._send(self._encode(seq, now, p.Command(float(tau[0]), float(tau[1]))), track=seq)
         self._stats.commands_sent += 1
+        if self._unacked_since is None:
+            self._unacked_since = now
         # Fixed deadlines (no re-anchoring) keep t_s equal to the wall time since reset, so the
         # reference is sampled when the robot is really there; a late call just returns at once.
         self._deadline += float(dt_s)
@@ -250,9 +258,11 @@ class RobotBackend:
         """STOP the robot (also on Ctrl-C and after errors: the loop calls this in ``finally``)."""
         if self._sock is None:
             return
-        if not self._stopped:
-            self._stop_burst(p.StopReason.SHUTDOWN)
-        self._close_socket()
+        try:
+            if not self._stopped:
+                self._stop_burst(p.StopReason.SHUTDOWN)
+        finally:
+            self._close_socket()
 
     def stats(self) -> dict[str, float]:
         if self._newest is not None:
@@ -378,9 +388,11 @@ class RobotBackend:
         st.received += 1
         if state.flags & p.FLAG_STOPPED and not self._stopped:
             st.bridge_stopped += 1
+            self._bridge_halted = True  # the bridge ignores our commands now: _watchdog ends the run
         sent = self._sent.get(state.echo_seq)
         if sent is not None and state.echo_seq != self._echo_seen:
             self._echo_seen = state.echo_seq
+            self._unacked_since = None  # the bridge accepted a frame of ours: commands get through
             st.rtt(now - sent, max(now - sent - state.echo_age_s, 0.0))
 
     def _open_v2(self, data: bytes) -> p.Frame | None:
@@ -397,27 +409,53 @@ class RobotBackend:
         return frame
 
     def _watchdog(self, now: float) -> None:
+        if self._bridge_halted:
+            # a STOP this run did not send (anyone's on v1, a late one of an earlier run, the bridge's
+            # own): every command is ignored from now on, so going on would only record a robot that
+            # no longer obeys
+            n = self._stop_burst(p.StopReason.SHUTDOWN)
+            self._close_socket()
+            raise LinkLost(
+                f"the robot bridge at {self._bridge_name()} reports a latched STOP at t = {self._t_s:.2f} s "
+                f"that this run did not send, and ignores its commands; sent {n} STOP frames"
+            )
         silent = now - self._last_valid
-        if silent * 1000.0 <= self.link.link_timeout_ms:
-            return
-        n = self._stop_burst(p.StopReason.WATCHDOG)
-        self._close_socket()
-        raise LinkLost(
-            f"no valid state frame from the robot bridge at {self._bridge_name()} for {silent * 1000:.0f} ms "
-            f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s; "
-            f"sent {n} STOP frames"
-        )
+        if silent * 1000.0 > self.link.link_timeout_ms:
+            n = self._stop_burst(p.StopReason.WATCHDOG)
+            self._close_socket()
+            raise LinkLost(
+                f"no valid state frame from the robot bridge at {self._bridge_name()} for {silent * 1000:.0f} ms "
+                f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s; "
+                f"sent {n} STOP frames"
+            )
+        unacked = now - self._unacked_since if self._unacked_since is not None else 0.0
+        if unacked * 1000.0 > self.link.link_timeout_ms:
+            # state still arrives, but no state echoes a command: none reaches the bridge (a one-way
+            # loss), which has zeroed the torque; going on would record a robot that gets no commands
+            n = self._stop_burst(p.StopReason.WATCHDOG)
+            self._close_socket()
+            raise LinkLost(
+                f"no command acknowledged by the robot bridge at {self._bridge_name()} for {unacked * 1000:.0f} ms "
+                f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s, though its "
+                f"state frames arrive: are frames to it blocked? sent {n} STOP frames"
+            )
 
     def _stop_burst(self, reason: p.StopReason) -> int:
         """STOP, repeated: UDP may lose any one datagram, and a lost STOP is the costly kind."""
         self._stopped = True
         if self._psk is not None and self._keys is None:
             return 0  # no session was opened, so the bridge drives nothing of ours
+        interrupted: KeyboardInterrupt | None = None
         for i in range(self.link.stop_repeat):
-            self._send(self._encode(self._next_seq(), self._clock(), p.Stop(reason)))
-            self._stats.stops_sent += 1
-            if i + 1 < self.link.stop_repeat:
-                time.sleep(self.link.stop_interval_ms / 1000.0)
+            try:
+                self._send(self._encode(self._next_seq(), self._clock(), p.Stop(reason)))
+                self._stats.stops_sent += 1
+                if i + 1 < self.link.stop_repeat:
+                    time.sleep(self.link.stop_interval_ms / 1000.0)
+            except KeyboardInterrupt as exc:  # a second Ctrl-C: finish the burst (90 ms), then stop
+                interrupted = exc
+        if interrupted is not None:
+            raise interrupted
         return self.link.stop_repeat
 
     def _warn(self, key: str, message: str) -> None:
