@@ -340,8 +340,24 @@ def run(
         exc.result = RunResult(summarize(c, loop.records, time.perf_counter() - wall0, False), loop.records)
         raise
     finally:
-        c.backend.close()
+        _close_backend(c, loop, wall0)
     return RunResult(summarize(c, loop.records, time.perf_counter() - wall0, True), loop.records)
+
+
+def _close_backend(c: Components, loop: "ClosedLoop", wall0: float) -> None:
+    """Close the backend (a robot link sends its STOP burst here), then log its final link stats:
+    the per-step rows end before the close, so the STOPs it sent, and a loss that ended the run,
+    would be in no row.  A second Ctrl-C during the close (it finishes its STOP burst first) still
+    carries the partial result, so metrics.json is written, as for the first."""
+    try:
+        c.backend.close()
+    except KeyboardInterrupt as again:
+        again.result = RunResult(summarize(c, loop.records, time.perf_counter() - wall0, loop.done), loop.records)
+        raise
+    finally:
+        link = c.backend.stats()
+        if link and loop.obs is not None:
+            loop.log.scalars("/link/stats", loop.obs.t_s, link)
 
 
 def write_metrics(path: Path, result_metrics: dict) -> None:

@@ -54,3 +54,31 @@ def test_clf_off_runs_and_reports_zero_slack():
     res = closed_loop("planner=anmpc_small", "planner.adaptive.clf=false", "trajectory.t_end=5")
     assert res.metrics["complete"]
     assert np.all(np.isfinite(res.records.array("command")))
+
+
+def test_a_ctrl_c_while_the_backend_closes_still_carries_the_runs_result():
+    """A second Ctrl-C that lands in the backend's close (a robot link's STOP burst) replaced the
+    first interrupt, which carried the partial result, by one that carried none: the CLI then
+    wrote no metrics.json.  The close's interrupt carries the result too, complete as far as the
+    loop got (here to the trajectory's end), and the backend's last stats are logged after it."""
+    c = build(to_plain(compose(["planner=mpc", "terrain=flat", "uncertainty=none", "trajectory.t_end=0.4"])))
+    rows = []
+
+    class Log:
+        def __getattr__(self, name):
+            return lambda *a, **k: None
+
+        def scalars(self, topic, t_s, values):
+            rows.append((topic, t_s, dict(values)))
+
+    def interrupted_close():
+        raise KeyboardInterrupt
+
+    c.backend.close = interrupted_close
+    c.backend.stats = lambda: {"stops_sent": 10.0}
+    with pytest.raises(KeyboardInterrupt) as err:
+        run(c, log=Log())
+    result = err.value.result
+    assert result.metrics["complete"] is True and result.metrics["sim_time_s"] == pytest.approx(0.4, abs=0.03)
+    assert rows[-1][0] == "/link/stats" and rows[-1][2] == {"stops_sent": 10.0}
+    assert rows[-1][1] == pytest.approx(result.metrics["sim_time_s"], abs=1e-9)

@@ -428,6 +428,7 @@ def test_killed_emulator_aborts_the_run_with_exit_3_and_a_readable_log(tmp_path,
     t_last = log.topics["/plant/state"]["t_s"].iloc[-1]
     assert 1.6 <= t_last <= 2.6, res.stderr
     assert m["sim_time_s"] == pytest.approx(t_last + 0.02, abs=0.03)
+    assert log.topics["/link/stats"]["stops_sent"].iloc[-1] == 10  # the burst, logged after the close
 
 
 def test_frozen_stream_trips_the_watchdog_and_the_emulator_gets_stop(tmp_path, emulators):
