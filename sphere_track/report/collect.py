@@ -44,10 +44,14 @@ class Run:
     @property
     def sim_time_s(self) -> float:
         """Simulated time covered, as metrics.json counts it: the last sample plus its interval."""
-        t = self.series.t
-        if t.size < 2:
-            return 0.0
-        return float(t[-1] + np.median(np.diff(t)))
+        return logged_time_s(self.series.t)
+
+
+def logged_time_s(t: np.ndarray) -> float:
+    """The simulated time pose times ``t`` cover: the last sample plus its interval."""
+    if t.size < 2:
+        return 0.0
+    return float(t[-1] + np.median(np.diff(t)))
 
 
 @dataclass(frozen=True)
@@ -86,17 +90,30 @@ def find_failures(root: Path) -> list[Failure]:
     return out
 
 
-def _completion(run_dir: Path, complete_file: bool) -> tuple[bool, str]:
+def _completion(run_dir: Path, complete_file: bool, sim_time_s: float, tolerance_s: float) -> tuple[bool, str]:
+    """Whether the run in this log reached the trajectory's end, by the dir's metrics.json; a
+    metrics.json is this log's only if it covers the log's simulated time: a job run again into
+    a dir that failed mid-run (an exception, not a stop: no metrics.json of its own) leaves the
+    earlier finished run's metrics.json beside its own shorter log.  ``tolerance_s``: half a
+    sample (the two times are the same sum of the same sample times, but for a robot's clock,
+    whose intervals jitter around the 20 ms metrics.json adds)."""
     mpath = run_dir / "metrics.json"
     if not complete_file:
         return False, "log cut short (process killed?)"
     if not mpath.is_file():
         return False, "no metrics.json (run did not finish)"
     try:
-        done = json.loads(mpath.read_text()).get("complete") is True
-    except (OSError, ValueError):
+        m = json.loads(mpath.read_text())
+        done = m.get("complete") is True
+    except (OSError, ValueError, AttributeError):
         return False, "unreadable metrics.json"
-    return (True, "") if done else (False, "stopped before the trajectory's end")
+    if not done:
+        return False, "stopped before the trajectory's end"
+    logged = m.get("sim_time_s")
+    if isinstance(logged, (int, float)) and abs(float(logged) - sim_time_s) > tolerance_s:
+        return False, (f"the log covers {sim_time_s:.2f} s, its dir's metrics.json {float(logged):.2f} s: "
+                       "metrics.json is an earlier run's (this one failed?)")
+    return True, ""
 
 
 # The resolved config in a log's metadata is YAML written by OmegaConf; libyaml's parser under
@@ -133,7 +150,8 @@ def read_one(mcap: Path) -> tuple[Run, str | None]:
         "uncertainty": str(cfg["uncertainty"]["name"]),
         "seed": int(cfg.get("seed", 0)),
     }
-    complete, why = _completion(mcap.parent, log.complete_file)
+    half_sample = float(np.median(np.diff(series.t))) / 2 if series.t.size >= 2 else 0.0
+    complete, why = _completion(mcap.parent, log.complete_file, logged_time_s(series.t), half_sample)
     warning = None
     if not log.complete_file:
         warning = (f"{mcap}: truncated log, recovered {series.t[-1]:.1f} s up to the last whole chunk; "

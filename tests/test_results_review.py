@@ -1,0 +1,64 @@
+"""From run dirs to published numbers: the cases a correctness review of the report and the sweep
+summary found, each on real runs where a run is what goes wrong.  A wrong number that looks right
+is the failure mode under test: a stale file taken for this run's, runs of different settings
+averaged as one cell."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from sphere_track.report.collect import collect
+
+GRID = ["planner=mpc", "terrain=flat", "uncertainty=none"]
+JOB = "0_mpc_flat_sine_none_s0"
+
+
+def _fail_mid_run(monkeypatch, after_steps: int) -> None:
+    """The run's planner raises at its step ``after_steps + 1``: a job that fails mid-run, after
+    its log was opened (a solver or plant error), as any exception there does."""
+    import sphere_track.experiment as E
+
+    real = E.run
+
+    def run(c, *args, **kwargs):
+        step, n = c.planner.step, [0]
+
+        def failing(obs, k):
+            n[0] += 1
+            if n[0] > after_steps:
+                raise RuntimeError("injected mid-run")
+            return step(obs, k)
+
+        c.planner.step = failing
+        return real(c, *args, **kwargs)
+
+    monkeypatch.setattr(E, "run", run)
+
+
+@pytest.fixture
+def rerun_failed(cli, tmp_path: Path, monkeypatch) -> Path:
+    """A sweep dir whose one job finished (3 s), then ran again into the same dir and raised at
+    1 s: run.mcap is the failed attempt's (closed, 1 s long), metrics.json the finished one's."""
+    sweep = tmp_path / "s"
+    code, _, err = cli("run", "-m", *GRID, "trajectory.t_end=3", f"hydra.sweep.dir={sweep}")
+    assert code == 0, err
+    time.sleep(0.2)  # the sweep tells its own files by mtime, with a 50 ms margin: older than that
+    _fail_mid_run(monkeypatch, after_steps=10)
+    code, _, _ = cli("run", "-m", *GRID, "trajectory.t_end=3", f"hydra.sweep.dir={sweep}")
+    assert code == 1
+    assert json.loads((sweep / JOB / "metrics.json").read_text())["complete"] is True  # the earlier run's
+    assert (sweep / JOB / "failed.json").is_file()
+    return sweep
+
+
+def test_a_failed_rerun_is_not_reported_complete_on_the_earlier_runs_metrics(rerun_failed: Path) -> None:
+    """Before, the 1 s log of the failed attempt was reported as a complete run (its d_m over
+    1 s in the tables), because metrics.json, left by the earlier finished run, said complete."""
+    (run,) = collect(rerun_failed).runs
+    assert run.sim_time_s == pytest.approx(1.0, abs=0.05)
+    assert not run.complete
+    assert "metrics.json" in run.why_incomplete
