@@ -77,7 +77,13 @@ class Counts:
 def classify(job: JobFiles, since: float, resume: bool) -> str:
     """done | skipped | failed | running | stale for one run dir of a sweep started at `since`.
 
-    "stale" is a leftover of an earlier invocation that this one has not (yet) touched."""
+    "stale" is a leftover of an earlier invocation that this one has not (yet) touched.  A job
+    run again into a dir that holds an earlier finished run, and failing, leaves that run's
+    metrics.json beside its own failed.json (``run_task`` removes a failed.json, never a
+    metrics.json): the newer file is this invocation's word."""
+    if (job.failed_at is not None and job.failed_at >= since
+            and (job.complete_at is None or job.failed_at >= job.complete_at)):
+        return "failed"
     if job.complete_at is not None:
         if job.complete_at >= since:
             return "done"
@@ -753,6 +759,9 @@ def print_results(sweep_dir: Path, console: Console) -> None:
             m = json.loads((d / METRICS_FILE).read_text())
         except (OSError, ValueError):
             m = None
+        failed_at, metrics_at = _mtime(d / FAILED_FILE), _mtime(d / METRICS_FILE)
+        if failed_at is not None and metrics_at is not None and failed_at >= metrics_at:
+            m = None  # an earlier run's metrics: this dir's last job failed (``classify``)
         if not isinstance(m, dict):
             status = "failed" if (d / FAILED_FILE).is_file() else "no result"
             table.add_row(d.name.split("_", 1)[0], *[""] * (5 + len(RESULT_COLUMNS)), status)

@@ -62,3 +62,26 @@ def test_a_failed_rerun_is_not_reported_complete_on_the_earlier_runs_metrics(rer
     assert run.sim_time_s == pytest.approx(1.0, abs=0.05)
     assert not run.complete
     assert "metrics.json" in run.why_incomplete
+
+
+def test_a_failed_rerun_counts_failed_in_the_sweep_summary(rerun_failed: Path) -> None:
+    """Before, sweep.json called it "1 job(s) never started (launcher error?)": the older
+    complete metrics.json hid the failed.json this invocation wrote (with --resume it would have
+    counted skipped)."""
+    s = json.loads((rerun_failed / "sweep.json").read_text())
+    assert s["counts"]["failed"] == 1 and s["done"] == [] and s["skipped"] == []
+    assert s["failed"] == [{"job": JOB, "error": "injected mid-run", "type": "RuntimeError"}]
+
+
+def test_a_failed_rerun_shows_failed_in_the_sweeps_results_table(rerun_failed: Path) -> None:
+    """Before, the table a sweep ends with showed the earlier run's numbers as "complete"."""
+    import io
+
+    from rich.console import Console
+
+    from sphere_track.cli.sweep import print_results
+
+    buf = io.StringIO()
+    print_results(rerun_failed, Console(file=buf, width=200))
+    (row,) = [line for line in buf.getvalue().splitlines() if line.startswith("│ 0 ")]
+    assert "failed" in row and "complete" not in row and "0." not in row, row
