@@ -85,3 +85,45 @@ def test_a_failed_rerun_shows_failed_in_the_sweeps_results_table(rerun_failed: P
     print_results(rerun_failed, Console(file=buf, width=200))
     (row,) = [line for line in buf.getvalue().splitlines() if line.startswith("│ 0 ")]
     assert "failed" in row and "complete" not in row and "0." not in row, row
+
+
+# --- a table cell averages runs of one setting ----------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def two_sweeps(tmp_path_factory) -> Path:
+    """Two sweeps under one dir, as a user keeps them: MPC at seeds 0 and 1 with the default
+    horizon, then MPC at seed 0 again with planner.horizon=5.  One table cell (flat · sine · none ×
+    MPC) holds all three."""
+    from conftest import run_cli
+
+    root = tmp_path_factory.mktemp("two")
+    for sub, extra in (("a", ["seed=0,1"]), ("b", ["seed=0", "planner.horizon=5"])):
+        code, _, err = run_cli("run", "-m", *GRID, "trajectory.t_end=2", *extra, f"hydra.sweep.dir={root / sub}")
+        assert code == 0, err
+    return root
+
+
+def _table1_warnings(root: Path) -> list[str]:
+    from sphere_track.report.tables import TABLES, build_table
+
+    table = build_table(TABLES[0], collect(root).runs)
+    (row,) = [r for r in table.rows if r.condition == ("flat", "sine", "none") and r.planner == "mpc"]
+    assert row.n_runs == len(collect(root).runs)
+    return table.warnings.get(("flat", "sine", "none"), [])
+
+
+def test_a_cell_of_runs_that_differ_in_a_setting_says_so(two_sweeps: Path) -> None:
+    """Before, the MPC row averaged the horizon-15 and horizon-5 runs as "means over seeds (MPC 3)",
+    seed 0 counted twice, with nothing to tell; the seed statistics kept one seed-0 run of the two."""
+    warnings = _table1_warnings(two_sweeps)
+    mixed = [w for w in warnings if "planner.horizon" in w]
+    assert len(mixed) == 1 and "MPC" in mixed[0] and "5, 15" in mixed[0], warnings
+    assert "seed (" not in mixed[0]  # seeds are what a cell averages over
+    (twice,) = [w for w in warnings if "seed 0" in w]
+    assert "MPC" in twice and "2 runs" in twice
+
+
+def test_a_cell_of_seeds_of_one_setting_has_no_such_warning(two_sweeps: Path) -> None:
+    warnings = _table1_warnings(two_sweeps / "a")
+    assert not [w for w in warnings if "differ in" in w or "seed 0" in w], warnings

@@ -7,7 +7,8 @@ The best value per condition and indicator is bold as in the paper: smaller is b
 eight, and only the paper's planners compete (our oracle is a lower bound, not a rival) — those
 present in the condition, which the legend names.  Several seeds of one cell are averaged; the
 row says how many.  A condition whose runs were made with other settings than the paper's
-(shorter trajectories, several seeds against the paper's one experiment) gets a warning row.
+(shorter trajectories, several seeds against the paper's one experiment) gets a warning row, and
+so does a cell whose runs differ in more than their seeds, or repeat a seed (``cell_settings``).
 
 Units are those of the quantities: e_rmsv is a velocity (m/s), e_rmsq an angle (rad), e_rmser a
 ratio (dimensionless).  The paper's tables label all three "(m)"; a footnote says so.
@@ -24,6 +25,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from sphere_track.metrics import INDICATORS
+from sphere_track.report import cell_settings
 from sphere_track.report.collect import Run, config_of
 from sphere_track.report.published import Condition, published
 
@@ -169,9 +171,10 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
         here = [r for r in runs if r.condition == condition]
         extras = [p for p in EXTRA_PLANNERS if any(r.labels["planner"] == p for r in here)]
         others = sorted({r.labels["planner"] for r in here} - set(PAPER_PLANNERS) - set(EXTRA_PLANNERS))
-        block = []
+        block, mixed = [], []
         for planner in (*PAPER_PLANNERS, *extras, *others):
             mine = [r for r in here if r.labels["planner"] == planner]
+            mixed += cell_settings.warnings(PLANNER_LABELS.get(planner, planner), mine)
             pub = published(condition, planner)
             block.append(Row(
                 condition=condition, condition_label=label, planner=planner,
@@ -187,7 +190,7 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
                     if r.planner in PAPER_PLANNERS and r.values[k] == best:
                         r.bold.add(k)
         rows.extend(block)
-        found = settings_warnings(condition, here, block, spec.source != "none")
+        found = settings_warnings(condition, here, block, spec.source != "none") + mixed
         if found:
             warnings[condition] = found
     return Table(spec, rows, warnings)

@@ -1,0 +1,89 @@
+"""Whether the runs one table cell averages were made alike: the cell names a condition and a
+planner, and averages over seeds, but a directory may hold runs of that cell made otherwise —
+two sweeps kept under one dir (another horizon, robot parameter or run length), a run resumed
+across a code change.  Averaged together they give one number that looks like the others.
+
+A cell's runs are alike when their resolved configs (the "run" metadata of each log) are equal
+but for the seed and the keys that only show a run; and when their git commit and versions are.
+Where they are not, the table says in what, with the values; where a seed repeats, that it is
+counted more than once.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Sequence
+
+from sphere_track.report.collect import Run, config_of
+
+# what a cell averages over, and what only shows a run (cli/task.py leaves the same keys out of
+# the config digest --resume compares)
+IGNORED = frozenset({"seed", "progress", "live", "live_port"})
+MAX_KEYS = 4  # keys named in one warning; the rest counted
+
+
+def _flat(node, prefix: str = "") -> dict[str, str]:
+    if isinstance(node, dict) and node:
+        out: dict[str, str] = {}
+        for k, v in node.items():
+            out.update(_flat(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: json.dumps(node, sort_keys=True, default=str)}
+
+
+def settings(run: Run) -> dict[str, str]:
+    """A run's settings as dotted key → value text: its config less ``IGNORED``, and its provenance."""
+    try:
+        cfg = config_of(run.config_yaml) or {}
+    except Exception:  # noqa: BLE001 - collect read this text already; unreadable here means no settings
+        cfg = {}
+    cfg = {k: v for k, v in cfg.items() if k not in IGNORED} if isinstance(cfg, dict) else {}
+    return {**_flat(cfg), **{k: json.dumps(v) for k, v in run.provenance.items()}}
+
+
+def differences(runs: Sequence[Run]) -> dict[str, list[str]]:
+    """The settings in which the runs differ: key → its distinct values (a key a run lacks counts as
+    its own value, "absent"), in key order."""
+    each = [settings(r) for r in runs]
+    keys = sorted(set().union(*each)) if each else []
+    out = {}
+    for k in keys:
+        values = {s.get(k, "absent") for s in each}
+        if len(values) > 1:
+            out[k] = sorted(values, key=_order)
+    return out
+
+
+def _order(text: str) -> tuple:
+    try:
+        value = json.loads(text)
+    except ValueError:
+        return (1, text)
+    return (0, float(value), text) if isinstance(value, (int, float)) and not isinstance(value, bool) else (1, text)
+
+
+def repeated_seeds(runs: Sequence[Run]) -> dict[int, int]:
+    """Seed → number of runs, for the seeds that more than one run has."""
+    return {s: n for s, n in sorted(Counter(int(r.labels["seed"]) for r in runs).items()) if n > 1}
+
+
+def _value(text: str) -> str:
+    return text[1:-1] if len(text) >= 2 and text[0] == text[-1] == '"' else text
+
+
+def warnings(label: str, runs: Sequence[Run]) -> list[str]:
+    """What a table says of one cell's runs (``label``: the planner's name): the settings they
+    differ in, and the seeds counted more than once; empty for seeds of one setting."""
+    if len(runs) < 2:
+        return []
+    out = []
+    diff = differences(runs)
+    if diff:
+        named = [f"{k} ({', '.join(_value(v) for v in vals)})" for k, vals in list(diff.items())[:MAX_KEYS]]
+        more = f" and {len(diff) - MAX_KEYS} more" if len(diff) > MAX_KEYS else ""
+        out.append(f"{label}'s {len(runs)} runs differ in {'; '.join(named)}{more}: the row's mean mixes "
+                   "settings, not only seeds (report each setting from its own directory).")
+    for seed, n in repeated_seeds(runs).items():
+        out.append(f"{label} has {n} runs of seed {seed}: the row's mean counts that seed {n} times.")
+    return out
