@@ -127,3 +127,31 @@ def test_a_cell_of_runs_that_differ_in_a_setting_says_so(two_sweeps: Path) -> No
 def test_a_cell_of_seeds_of_one_setting_has_no_such_warning(two_sweeps: Path) -> None:
     warnings = _table1_warnings(two_sweeps / "a")
     assert not [w for w in warnings if "differ in" in w or "seed 0" in w], warnings
+
+
+@pytest.fixture(scope="module")
+def planners_apart(tmp_path_factory) -> Path:
+    """MPC's runs of 2 s and VAN-MPC's of 3 s, each from its own sweep, under one dir: each cell
+    is of one setting, but the condition's bold compares a 2 s d_m with a 3 s one."""
+    from conftest import run_cli
+
+    root = tmp_path_factory.mktemp("apart")
+    for planner, t_end in (("mpc", 2), ("vanmpc", 3)):
+        code, _, err = run_cli("run", "-m", f"planner={planner}", "terrain=flat", "uncertainty=none",
+                               f"trajectory.t_end={t_end}", f"hydra.sweep.dir={root / planner}")
+        assert code == 0, err
+    return root
+
+
+def test_planners_compared_on_runs_of_other_settings_says_so(planners_apart: Path) -> None:
+    """Before, only "Runs of 2, 3 s against the paper's 37.7 s" was said, which reads as every
+    planner's runs being of both lengths; the bold then compared MPC at 2 s with VAN-MPC at 3 s."""
+    warnings = _table1_warnings_all(planners_apart)
+    (apart,) = [w for w in warnings if "trajectory.t_end" in w]
+    assert "MPC" in apart and "VAN-MPC" in apart and "2" in apart and "3" in apart, warnings
+
+
+def _table1_warnings_all(root: Path) -> list[str]:
+    from sphere_track.report.tables import TABLES, build_table
+
+    return build_table(TABLES[0], collect(root).runs).warnings.get(("flat", "sine", "none"), [])

@@ -87,3 +87,24 @@ def warnings(label: str, runs: Sequence[Run]) -> list[str]:
     for seed, n in repeated_seeds(runs).items():
         out.append(f"{label} has {n} runs of seed {seed}: the row's mean counts that seed {n} times.")
     return out
+
+
+def between_planners(cells: Sequence[tuple[str, Sequence[Run]]]) -> list[str]:
+    """What a table says of one condition's cells (``(planner label, runs)``, one per planner):
+    the settings outside the planner's own group in which the planners' runs differ, those that
+    no cell differs in within itself (``warnings`` names those).  The bold, and any claim, compares
+    the planners: on runs of another length or robot it compares more than the planners."""
+    cells = [(label, runs) for label, runs in cells if runs]
+    if len(cells) < 2:
+        return []
+    within = set().union(*(differences(runs) for _, runs in cells))
+    per_cell = [(label, settings(runs[0])) for label, runs in cells]
+    keys = sorted({k for _, s in per_cell for k in s if not k.startswith("planner.")} - within)
+    apart = {k: [(label, s.get(k, "absent")) for label, s in per_cell] for k in keys}
+    apart = {k: v for k, v in apart.items() if len({x for _, x in v}) > 1}
+    if not apart:
+        return []
+    named = [f"{k} ({', '.join(f'{label} {_value(v)}' for label, v in vals)})"
+             for k, vals in list(apart.items())[:MAX_KEYS]]
+    more = f" and {len(apart) - MAX_KEYS} more" if len(apart) > MAX_KEYS else ""
+    return [f"The planners' runs differ in {'; '.join(named)}{more}: the bold compares more than the planners."]

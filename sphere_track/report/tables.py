@@ -171,10 +171,11 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
         here = [r for r in runs if r.condition == condition]
         extras = [p for p in EXTRA_PLANNERS if any(r.labels["planner"] == p for r in here)]
         others = sorted({r.labels["planner"] for r in here} - set(PAPER_PLANNERS) - set(EXTRA_PLANNERS))
-        block, mixed = [], []
+        block, mixed, cells = [], [], []
         for planner in (*PAPER_PLANNERS, *extras, *others):
             mine = [r for r in here if r.labels["planner"] == planner]
             mixed += cell_settings.warnings(PLANNER_LABELS.get(planner, planner), mine)
+            cells.append((PLANNER_LABELS.get(planner, planner), mine))
             pub = published(condition, planner)
             block.append(Row(
                 condition=condition, condition_label=label, planner=planner,
@@ -191,6 +192,7 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
                         r.bold.add(k)
         rows.extend(block)
         found = settings_warnings(condition, here, block, spec.source != "none") + mixed
+        found += cell_settings.between_planners(cells)
         if found:
             warnings[condition] = found
     return Table(spec, rows, warnings)
