@@ -155,3 +155,35 @@ def _table1_warnings_all(root: Path) -> list[str]:
     from sphere_track.report.tables import TABLES, build_table
 
     return build_table(TABLES[0], collect(root).runs).warnings.get(("flat", "sine", "none"), [])
+
+
+# --- the claims scoreboard says when its runs are not the paper's experiment ----------------
+
+
+def test_claims_scored_on_short_runs_say_so(planners_apart: Path, tmp_path: Path, monkeypatch) -> None:
+    """Before, `report` (and `paper trajectory.t_end=...`) printed "claims held k/n" for runs of
+    2 s and 3 s as for the paper's 37.7 s, e.g. "MPC gets within 0.2 m on the flat floor" scored
+    on 2 s of a 37.7 s experiment."""
+    from conftest import run_report, save_png_only
+
+    from sphere_track.report import figures as F
+
+    monkeypatch.setattr(F, "save", save_png_only)
+    res = run_report(str(planners_apart), "--out", str(tmp_path / "rep"))
+    assert res.returncode == 0, res.stderr
+    (line,) = [ln for ln in res.stdout.splitlines() if ln.startswith("claims held")]
+    assert "not the paper's experiment" in line and "2, 3 s against the paper's 37.7 s (flat, none)" in line, line
+    assert "differ in more than the planner" in line  # MPC 2 s, VAN-MPC 3 s
+    assert "not the paper's experiment" in (tmp_path / "rep" / "tables" / "claims.md").read_text()
+
+
+def test_claims_on_the_papers_run_length_have_no_caveat(planners_apart: Path) -> None:
+    import dataclasses
+    import math
+
+    from sphere_track.report import claims as C
+
+    runs = [r for r in collect(planners_apart).runs if r.labels["planner"] == "mpc"]
+    full = [dataclasses.replace(r, config_yaml=r.config_yaml.replace("t_end: 2", f"t_end: {12 * math.pi!r}"))
+            for r in runs]
+    assert C.caveats(runs) and C.caveats(full) == ()

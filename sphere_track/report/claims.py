@@ -162,6 +162,7 @@ def score(claim: Claim, table: Table, variant: Mapping[str, str] | None = None) 
 class Scoreboard:
     variant: str
     scores: tuple[Score, ...]
+    caveats: tuple[str, ...] = ()  # where the runs scored are not the paper's experiment (``caveats``)
 
     @property
     def held(self) -> int:
@@ -183,7 +184,8 @@ class Scoreboard:
         h, n = self.headline()
         unscored = self.total - self.scored
         return (f"claims held {self.held}/{self.scored} ({self.variant}" + (f"; {unscored} not scorable: no runs" if unscored else "")
-                + f"; headline VAN-MPC lowest d_m + MPC no t_r: {h}/{n})")
+                + f"; headline VAN-MPC lowest d_m + MPC no t_r: {h}/{n})"
+                + (f" ⚠ not the paper's experiment: {'; '.join(self.caveats)}" if self.caveats else ""))
 
 
 PAPER_EXACT = {p: f"{p}_paper" for p in ADAPTIVE}
@@ -196,15 +198,50 @@ def table_from_groups(groups: Sequence) -> dict[tuple[Condition, str], Cell]:
             for g in groups}
 
 
-def scoreboards(table: Table) -> list[Scoreboard]:
-    """The robust default always; the paper-exact variant when its planners ran."""
+def scoreboards(table: Table, caveats: Sequence[str] = ()) -> list[Scoreboard]:
+    """The robust default always; the paper-exact variant when its planners ran.  ``caveats``:
+    what the runs behind ``table`` do otherwise than the paper's experiment (``caveats``)."""
     planners = {p for _, p in table}
     out = []
     for label, variant in VARIANTS:
         if variant and not any(v in planners for v in variant.values()):
             continue
-        out.append(Scoreboard(label, tuple(score(c, table, variant) for c in CLAIMS)))
+        out.append(Scoreboard(label, tuple(score(c, table, variant) for c in CLAIMS), tuple(caveats)))
     return out
+
+
+def caveats(runs: Sequence) -> tuple[str, ...]:
+    """Where the runs of the claims' conditions (``collect.Run``) are not the paper's experiment,
+    so that a claim scored on them is not the paper's claim checked: runs of another length than
+    the paper's, runs of one condition that differ in more than the planner and the seed
+    (``cell_settings``), and incomplete runs the mean tables leave out.  Empty for the paper's set."""
+    from sphere_track.report import cell_settings
+    from sphere_track.report.tables import PAPER_DURATION_S, _s, _t_end
+
+    out = []
+    lengths: dict[str, list[str]] = {}
+    mixed, incomplete = [], 0
+    for c in SEVEN:
+        here = [r for r in runs if r.condition == c]
+        incomplete += sum(not r.complete for r in here)
+        here = [r for r in here if r.complete]
+        if not here:
+            continue
+        paper_t = PAPER_DURATION_S.get(c[1])
+        short = sorted({round(t, 3) for t in map(_t_end, here) if t is not None and paper_t is not None
+                        and abs(t - paper_t) > 1e-3})
+        if short:
+            lengths.setdefault(f"{', '.join(_s(t) for t in short)} s against the paper's {_s(paper_t)} s",
+                               []).append(LABEL[c])
+        cells = [(p, [r for r in here if r.labels["planner"] == p]) for p in sorted({r.labels["planner"] for r in here})]
+        if any(cell_settings.warnings(p, rs) for p, rs in cells) or cell_settings.between_planners(cells):
+            mixed.append(LABEL[c])
+    out += [f"runs of {what} ({', '.join(where)})" for what, where in lengths.items()]
+    if mixed:
+        out.append(f"runs that differ in more than the planner and the seed ({', '.join(mixed)}; the tables' ⚠ rows say in what)")
+    if incomplete:
+        out.append(f"{incomplete} incomplete run(s) left out")
+    return tuple(out)
 
 
 def _mark(held: bool | None) -> str:

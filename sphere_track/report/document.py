@@ -316,7 +316,7 @@ def _tables(rep: Report) -> None:
     (tdir / "seed_stats.md").write_text(S.to_markdown(rep.seeds))
     (tdir / "seed_stats.csv").write_text(S.groups_csv(rep.seeds))
     (tdir / "paired_d_m.csv").write_text(S.pairs_csv(rep.seeds))
-    rep.claims = C.scoreboards(C.table_from_groups(rep.seeds.groups))
+    rep.claims = C.scoreboards(C.table_from_groups(rep.seeds.groups), C.caveats(runs))
     (tdir / "claims.md").write_text(C.to_markdown(rep.claims))
 
 
