@@ -187,3 +187,25 @@ def test_claims_on_the_papers_run_length_have_no_caveat(planners_apart: Path) ->
     full = [dataclasses.replace(r, config_yaml=r.config_yaml.replace("t_end: 2", f"t_end: {12 * math.pi!r}"))
             for r in runs]
     assert C.caveats(runs) and C.caveats(full) == ()
+
+
+# --- the bold: the best of the runs that reached the trajectory's end -----------------------
+
+
+def test_an_incomplete_run_is_not_bolded_best(cli, tmp_path: Path, monkeypatch) -> None:
+    """MPC's run reaches the end (3 s); VAN-MPC's fails at 1 s, while the robot is still near the
+    start, where the distance is small.  Before, VAN-MPC's 1 s d_m was bold as the condition's
+    best beside MPC's 3 s one (its row said "incomplete", the bold said best)."""
+    from sphere_track.report.tables import TABLES, build_table
+
+    code, _, err = cli("run", "-m", *GRID, "trajectory.t_end=3", f"hydra.sweep.dir={tmp_path / 'mpc'}")
+    assert code == 0, err
+    _fail_mid_run(monkeypatch, after_steps=10)
+    code, _, _ = cli("run", "-m", "planner=vanmpc", "terrain=flat", "uncertainty=none", "trajectory.t_end=3",
+                     f"hydra.sweep.dir={tmp_path / 'vanmpc'}")
+    assert code == 1
+    table = build_table(TABLES[0], collect(tmp_path).runs)
+    rows = {r.planner: r for r in table.rows if r.condition == ("flat", "sine", "none") and r.n_runs}
+    assert rows["vanmpc"].n_incomplete == 1 and rows["mpc"].n_incomplete == 0
+    assert rows["vanmpc"].values["d_m"] < rows["mpc"].values["d_m"]  # the 1 s mean is the smaller
+    assert "d_m" not in rows["vanmpc"].bold

@@ -183,12 +183,15 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
                 paper={k: pub.get(k, MISSING) for k in INDICATORS},
                 n_runs=len(mine), n_incomplete=sum(not r.complete for r in mine),
             ))
-        for k in INDICATORS:  # bold: smallest among the paper's planners that have a number
-            nums = [r.values[k] for r in block if r.planner in PAPER_PLANNERS and isinstance(r.values[k], float)]
+        # bold: smallest among the paper's planners that have a number over complete runs only (a
+        # run stopped early covers a shorter stretch: near the start, where the distance is small)
+        rivals = [r for r in block if r.planner in PAPER_PLANNERS and r.n_runs and not r.n_incomplete]
+        for k in INDICATORS:
+            nums = [r.values[k] for r in rivals if isinstance(r.values[k], float)]
             if len(nums) >= 2:  # "best" needs a rival; one number alone is not bolded
                 best = min(nums)
-                for r in block:
-                    if r.planner in PAPER_PLANNERS and r.values[k] == best:
+                for r in rivals:
+                    if r.values[k] == best:
                         r.bold.add(k)
         rows.extend(block)
         found = settings_warnings(condition, here, block, spec.source != "none") + mixed
@@ -248,7 +251,8 @@ def best_of(table: Table) -> str:
 def legend(table: Table) -> str:
     src = (f"'paper' columns: the published values (Liu et al., {table.spec.source})."
            if table.spec.source != "none" else "The paper publishes no numbers for this experiment.")
-    return (f"{src} Bold: best (smallest) of {best_of(table)} in the condition, where two or more have a value. "
+    return (f"{src} Bold: best (smallest) of {best_of(table)} in the condition, where two or more have a value "
+            "over complete runs (a row with an incomplete run does not compete). "
             "None: the quantity does not exist for the run (as in the paper). —: no such run in the "
             "directory (or not reported by the paper). 'incomplete': the run stopped before the "
             "trajectory's end; its indicators cover what was logged. Several runs: mean over seeds. "
