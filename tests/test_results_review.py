@@ -209,3 +209,25 @@ def test_an_incomplete_run_is_not_bolded_best(cli, tmp_path: Path, monkeypatch) 
     assert rows["vanmpc"].n_incomplete == 1 and rows["mpc"].n_incomplete == 0
     assert rows["vanmpc"].values["d_m"] < rows["mpc"].values["d_m"]  # the 1 s mean is the smaller
     assert "d_m" not in rows["vanmpc"].bold
+
+
+# --- a mean over the runs in which an indicator exists says over how many ------------------
+
+
+def test_a_mean_over_the_runs_where_an_indicator_exists_says_how_many(two_sweeps: Path) -> None:
+    """Two seeds of one setting, t_r and d_mr existing in one (as MPC's on rubber at 7.1 s: seeds 1
+    and 3 got within 0.2 m, 0 and 2 did not; the table printed t_r 7.00 for "4 runs").  Before,
+    the row showed the one seed's t_r as the mean of 2 runs, with nothing to say the other never
+    got within 0.2 m — the paper's "None", its sign that a planner cannot work."""
+    import dataclasses
+
+    from sphere_track.report.tables import TABLES, build_table
+
+    a, b = sorted(collect(two_sweeps / "a").runs, key=lambda r: r.labels["seed"])
+    a = dataclasses.replace(a, indicators={**a.indicators, "t_r": 5.0, "d_mr": 0.1})
+    b = dataclasses.replace(b, indicators={**b.indicators, "t_r": None, "d_mr": None})
+    table = build_table(TABLES[0], [a, b])
+    (row,) = [r for r in table.rows if r.planner == "mpc" and r.condition == ("flat", "sine", "none")]
+    assert row.values["t_r"] == 5.0 and row.n_runs == 2  # the mean over the one seed, as before
+    (w,) = [w for w in table.warnings[("flat", "sine", "none")] if "exist" in w]
+    assert w.startswith("MPC: t_r, d_mr exist in 1 of 2 runs"), w

@@ -157,6 +157,18 @@ def settings_warnings(condition: Condition, here: list[Run], rows: list[Row], ha
     return out
 
 
+def partly_existing(label: str, runs: list[Run]) -> list[str]:
+    """A cell's indicators that exist in some of its runs but not all: the mean is over those, and
+    the others' None (no t_r: never within the threshold) would be lost without a word."""
+    by_count: dict[int, list[str]] = {}
+    for k in INDICATORS:
+        n = sum(r.indicators[k] is not None for r in runs)
+        if 0 < n < len(runs):
+            by_count.setdefault(n, []).append(k)
+    return [f"{label}: {', '.join(keys)} exist in {n} of {len(runs)} runs; the row's means are over those "
+            "(in the others the quantity does not exist, None)." for n, keys in sorted(by_count.items())]
+
+
 def _mean(values: list[float | None]) -> Cell:
     nums = [v for v in values if v is not None]
     if not values:
@@ -175,6 +187,7 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
         for planner in (*PAPER_PLANNERS, *extras, *others):
             mine = [r for r in here if r.labels["planner"] == planner]
             mixed += cell_settings.warnings(PLANNER_LABELS.get(planner, planner), mine)
+            mixed += partly_existing(PLANNER_LABELS.get(planner, planner), mine)
             cells.append((PLANNER_LABELS.get(planner, planner), mine))
             pub = published(condition, planner)
             block.append(Row(
