@@ -52,6 +52,7 @@ class JobFiles:
     error: str = ""
     error_type: str = ""
     job_id: str = ""              # hydra.job.id: on SLURM the array task ("12_3") that ran this dir
+    log_at: float | None = None   # run.mcap
 
 
 @dataclass
@@ -80,10 +81,15 @@ def classify(job: JobFiles, since: float, resume: bool) -> str:
     "stale" is a leftover of an earlier invocation that this one has not (yet) touched.  A job
     run again into a dir that holds an earlier finished run, and failing, leaves that run's
     metrics.json beside its own failed.json (``run_task`` removes a failed.json, never a
-    metrics.json): the newer file is this invocation's word."""
+    metrics.json): the newer file is this invocation's word; killed, beside the log it rewrote."""
     if (job.failed_at is not None and job.failed_at >= since
             and (job.complete_at is None or job.failed_at >= job.complete_at)):
         return "failed"
+    if (job.complete_at is not None and job.complete_at < since and job.log_at is not None
+            and job.log_at >= since and job.log_at > job.complete_at):
+        # an earlier run's metrics.json beside a log this invocation wrote after it: the job ran
+        # again and has left no result (yet, or ever: a worker killed)
+        return "running"
     if job.complete_at is not None:
         if job.complete_at >= since:
             return "done"
@@ -361,7 +367,8 @@ def read_job(run_dir: Path) -> JobFiles:
         except (OSError, ValueError):
             error = "unreadable failed.json"
     return JobFiles(run_dir.name, _mtime(run_dir / ".hydra" / "config.yaml"), complete_at,
-                    incomplete_at, failed_at, error, error_type, _job_id(run_dir / ".hydra" / "hydra.yaml"))
+                    incomplete_at, failed_at, error, error_type, _job_id(run_dir / ".hydra" / "hydra.yaml"),
+                    _mtime(run_dir / "run.mcap"))
 
 
 _HYDRA_JOB_ID = re.compile(r"^  job:\n(?:    .*\n)*?    id: '?([^'\n]*)'?$", re.M)

@@ -231,3 +231,29 @@ def test_a_mean_over_the_runs_where_an_indicator_exists_says_how_many(two_sweeps
     assert row.values["t_r"] == 5.0 and row.n_runs == 2  # the mean over the one seed, as before
     (w,) = [w for w in table.warnings[("flat", "sine", "none")] if "exist" in w]
     assert w.startswith("MPC: t_r, d_mr exist in 1 of 2 runs"), w
+
+
+def test_a_rerun_killed_mid_run_is_lost_not_skipped_or_never_started(tmp_path: Path) -> None:
+    """A finished run's dir, run again (another t_end) and its worker SIGKILLed mid-run: seen for
+    real with `run --jobs 2` (joblib), sweep.json said "1 job(s) never started (launcher error?)"
+    and would say "skipped" with --resume, from the earlier run's complete metrics.json.  The
+    log this invocation rewrote tells: the job ran again and left no result (Lost)."""
+    import os
+
+    from sphere_track.cli.sweep import classify, read_job, summarize
+
+    d = tmp_path / "s" / JOB
+    (d / ".hydra").mkdir(parents=True)
+    (d / "metrics.json").write_text(json.dumps({"complete": True, "sim_time_s": 30.0}))
+    os.utime(d / "metrics.json", (1000.0, 1000.0))  # the earlier invocation's
+    (d / ".hydra" / "config.yaml").write_text("{}\n")
+    (d / "run.mcap").write_bytes(b"\x89MCAP0\r\n")  # rewritten now, cut short: no footer
+    since = (d / "run.mcap").stat().st_mtime - 1.0
+    job = read_job(d)
+    for resume in (False, True):
+        assert classify(job, since, resume) == "running"  # while the sweep runs; Lost once it ended
+        (lost,) = summarize(tmp_path / "s", 1, since, resume, 1.0).failed
+        assert lost["job"] == JOB and lost["type"] == "Lost", lost
+    # a resumed job left alone keeps its log as it was: skipped
+    os.utime(d / "run.mcap", (999.0, 999.0))
+    assert classify(read_job(d), since, True) == "skipped"
