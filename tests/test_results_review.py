@@ -257,3 +257,16 @@ def test_a_rerun_killed_mid_run_is_lost_not_skipped_or_never_started(tmp_path: P
     # a resumed job left alone keeps its log as it was: skipped
     os.utime(d / "run.mcap", (999.0, 999.0))
     assert classify(read_job(d), since, True) == "skipped"
+
+
+def test_the_seed_statistics_say_what_their_cells_mix(two_sweeps: Path) -> None:
+    """Before, the seed statistics of the two sweeps gave MPC "2 seeds": seed 0 at horizon 5 (the
+    last run found of the two seed-0 runs) beside seed 1 at horizon 15, and said nothing."""
+    from sphere_track.report import seed_tables as S
+
+    rep = S.seed_report(collect(two_sweeps).runs)
+    (g,) = rep.groups
+    assert g.n_seeds == 2
+    md = S.to_markdown(rep)
+    assert "⚠ No uncertainty: MPC's 3 runs differ in planner.horizon (5, 15)" in md, md
+    assert "MPC has 2 runs of seed 0: the statistics keep one, the last found." in md

@@ -72,9 +72,10 @@ def _value(text: str) -> str:
     return text[1:-1] if len(text) >= 2 and text[0] == text[-1] == '"' else text
 
 
-def warnings(label: str, runs: Sequence[Run]) -> list[str]:
+def warnings(label: str, runs: Sequence[Run], seed_once: bool = False) -> list[str]:
     """What a table says of one cell's runs (``label``: the planner's name): the settings they
-    differ in, and the seeds counted more than once; empty for seeds of one setting."""
+    differ in, and the seeds counted more than once (``seed_once``: by the seed statistics, which
+    keep one run of a seed); empty for seeds of one setting."""
     if len(runs) < 2:
         return []
     out = []
@@ -85,7 +86,8 @@ def warnings(label: str, runs: Sequence[Run]) -> list[str]:
         out.append(f"{label}'s {len(runs)} runs differ in {'; '.join(named)}{more}: the row's mean mixes "
                    "settings, not only seeds (report each setting from its own directory).")
     for seed, n in repeated_seeds(runs).items():
-        out.append(f"{label} has {n} runs of seed {seed}: the row's mean counts that seed {n} times.")
+        counted = "the statistics keep one, the last found" if seed_once else f"the row's mean counts that seed {n} times"
+        out.append(f"{label} has {n} runs of seed {seed}: {counted}.")
     return out
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import csv
 import html
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from sphere_track.metrics import INDICATORS
 from sphere_track.report.collect import Run
@@ -37,6 +37,7 @@ class SeedReport:
     groups: list[GroupStats]
     pairs: list[Paired]
     n_excluded: int  # incomplete runs left out
+    warnings: list[str] = field(default_factory=list)  # cells of mixed settings, repeated seeds (cell_settings)
 
     @property
     def max_seeds(self) -> int:
@@ -59,7 +60,24 @@ def seed_report(runs: list[Run]) -> SeedReport:
     ss = samples(runs)
     groups = sorted(group_stats(ss), key=lambda g: (_order(g.condition), rank.get(g.planner, 99), g.planner))
     pairs = sorted(paired(ss), key=lambda p: (_order(p.condition), rank.get(p.other, 99), p.other))
-    return SeedReport(groups, pairs, sum(not r.complete for r in runs))
+    return SeedReport(groups, pairs, sum(not r.complete for r in runs), _warnings(runs, groups))
+
+
+def _warnings(runs: list[Run], groups: list[GroupStats]) -> list[str]:
+    """What the statistics' cells mix, as the tables say it (``cell_settings``), over the complete
+    runs they are computed from."""
+    from sphere_track.report import cell_settings
+
+    done = [r for r in runs if r.complete]
+    out = []
+    for cond in dict.fromkeys(g.condition for g in groups):
+        here = [r for r in done if r.condition == cond]
+        cells = [(PLANNER_LABELS.get(g.planner, g.planner), [r for r in here if r.labels["planner"] == g.planner])
+                 for g in groups if g.condition == cond]
+        found = [w for label, rs in cells for w in cell_settings.warnings(label, rs, seed_once=True)]
+        found += cell_settings.between_planners(cells)
+        out += [f"{condition_label(cond)}: {w}" for w in found]
+    return out
 
 
 def interval_text(iv: Interval, key: str = "d_m") -> str:
@@ -120,7 +138,7 @@ def to_markdown(rep: SeedReport) -> str:
     lines += ["", f"### Paired comparison on {PAIRED_ON}: VAN-MPC vs each planner", ""]
     lines += _md_table(pair_header(), [pair_cells(p) for p in rep.pairs]) if rep.pairs else \
         ["No condition has VAN-MPC and another planner at a common seed."]
-    return "\n".join(lines + ["", legend(rep), ""])
+    return "\n".join(lines + ["", legend(rep), ""] + [f"⚠ {w}" for w in rep.warnings] + ([""] if rep.warnings else []))
 
 
 def _html_table(head: list[str], rows: list[list[str]]) -> str:
@@ -138,6 +156,7 @@ def to_html(rep: SeedReport) -> str:
     parts.append(_html_table(pair_header(), [pair_cells(p) for p in rep.pairs]) if rep.pairs else
                  "<p>No condition has VAN-MPC and another planner at a common seed.</p>")
     parts.append(f'<p class="note">{html.escape(legend(rep))}</p>')
+    parts += [f'<p class="note">⚠ {html.escape(w)}</p>' for w in rep.warnings]
     return "\n".join(parts)
 
 
