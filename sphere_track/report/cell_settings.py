@@ -11,6 +11,7 @@ counted more than once.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections import Counter
 from collections.abc import Sequence
@@ -33,13 +34,21 @@ def _flat(node, prefix: str = "") -> dict[str, str]:
 
 
 def settings(run: Run) -> dict[str, str]:
-    """A run's settings as dotted key → value text: its config less ``IGNORED``, and its provenance."""
+    """A run's settings as dotted key → value text: its config less ``IGNORED``, and its provenance
+    (read only: shared between the runs of one config)."""
+    return _settings(run.config_yaml, tuple(sorted(run.provenance.items())))
+
+
+@functools.lru_cache(maxsize=4096)
+def _settings(config_yaml: str, provenance: tuple[tuple[str, str], ...]) -> dict[str, str]:
+    # ~2.4 ms of YAML a run, and the tables, the seed statistics and the claims each ask (a
+    # cell's runs, then its condition's): parsed once per text
     try:
-        cfg = config_of(run.config_yaml) or {}
+        cfg = config_of(config_yaml) or {}
     except Exception:  # noqa: BLE001 - collect read this text already; unreadable here means no settings
         cfg = {}
     cfg = {k: v for k, v in cfg.items() if k not in IGNORED} if isinstance(cfg, dict) else {}
-    return {**_flat(cfg), **{k: json.dumps(v) for k, v in run.provenance.items()}}
+    return {**_flat(cfg), **{k: json.dumps(v) for k, v in provenance}}
 
 
 def differences(runs: Sequence[Run]) -> dict[str, list[str]]:

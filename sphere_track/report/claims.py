@@ -238,7 +238,8 @@ def caveats(runs: Sequence) -> tuple[str, ...]:
             mixed.append(LABEL[c])
     out += [f"runs of {what} ({', '.join(where)})" for what, where in lengths.items()]
     if mixed:
-        out.append(f"runs that differ in more than the planner and the seed ({', '.join(mixed)}; the tables' ⚠ rows say in what)")
+        out.append(f"runs that differ in more than the planner and the seed, or repeat a seed ({', '.join(mixed)}; "
+                   "the tables' ⚠ rows say in what)")
     if incomplete:
         out.append(f"{incomplete} incomplete run(s) left out")
     return tuple(out)
