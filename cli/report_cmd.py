@@ -426,7 +426,7 @@ def _run_pool(pool, plans, dest: Path, overrides: list[str], hydra_args, resume:
                 log.print(f"pool: {line}")
             for fj in summary.failed:
                 log.print(f"failed: {fj['job']}: {fj['type']}: {fj['error']}")
-            print_results(s.sweep_dir, log)
+            print_results(s.sweep_dir, log, monitor.since, resume)
         if summary.failed and not pool.interrupted:
             failed.append(s.name)
             for fj in summary.failed:

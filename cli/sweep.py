@@ -724,7 +724,7 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
         # not one job's error (those are listed above) nor submitit's "no output" for a job the
         # cluster ended (named above with the cluster's state): the launcher itself failed
         console.print(f"[bold red]launcher:[/] {launcher_error}", highlight=False, soft_wrap=True)
-    print_results(p.sweep_dir, console)
+    print_results(p.sweep_dir, console, monitor.since, resume)
     if code == EXIT_INTERRUPTED:
         return code
     return EXIT_FAILED if (s.failed or code) else 0
@@ -749,9 +749,10 @@ def _cell(value, spec: str) -> str:
     return format(value, spec) if is_number(value) else str(value)
 
 
-def print_results(sweep_dir: Path, console: Console) -> None:
+def print_results(sweep_dir: Path, console: Console, since: float | None = None, resume: bool = False) -> None:
     """A table of every job's labels and headline indicators (from its metrics.json), then the
-    command that builds the report of the sweep."""
+    command that builds the report of the sweep.  With ``since`` (the sweep's start) the run dirs
+    an earlier sweep left in the dir (``classify``: stale) are counted, not listed as this one's."""
     from rich.table import Table
 
     table = Table(title=f"results: {sweep_dir}", title_justify="left")
@@ -760,8 +761,11 @@ def print_results(sweep_dir: Path, console: Console) -> None:
     for _, head, spec in RESULT_COLUMNS:  # numbers never squeezed to "…": labels fold first
         table.add_column(head, justify="right", no_wrap=True, min_width=6)
     table.add_column("status", overflow="fold")
-    rows = 0
+    rows = earlier = 0
     for d in sorted(run_dirs(sweep_dir), key=lambda d: _natural(d.name)):
+        if since is not None and classify(read_job(d), since, resume) == "stale":
+            earlier += 1
+            continue
         try:
             m = json.loads((d / METRICS_FILE).read_text())
         except (OSError, ValueError):
@@ -783,4 +787,7 @@ def print_results(sweep_dir: Path, console: Console) -> None:
         wide = console if console.is_terminal else Console(file=console.file, width=max(console.width, 140),
                                                            highlight=False)
         wide.print(table)
+    if earlier:
+        console.print(f"{earlier} run dir{'s' if earlier > 1 else ''} of an earlier sweep in {sweep_dir} not listed "
+                      "(the report of the dir reads them too)", highlight=False, soft_wrap=True)
     console.print(f"next: sphere-track report {sweep_dir}", highlight=False, soft_wrap=True)

@@ -270,3 +270,24 @@ def test_the_seed_statistics_say_what_their_cells_mix(two_sweeps: Path) -> None:
     md = S.to_markdown(rep)
     assert "⚠ No uncertainty: MPC's 3 runs differ in planner.horizon (5, 15)" in md, md
     assert "MPC has 2 runs of seed 0: the statistics keep one, the last found." in md
+
+
+# --- the sweep's results table is this sweep's -----------------------------------------------
+
+
+def test_the_results_table_leaves_out_an_earlier_sweeps_runs(cli, tmp_path: Path) -> None:
+    """A sweep of MPC and VAN-MPC, then one of MPC alone into the same dir: sweep.json counts one
+    job, but the results table the second sweep ends with listed VAN-MPC's earlier run as one of
+    its own, "complete".  It lists this sweep's jobs and says how many of an earlier one the dir
+    holds (which `report DIR` reads too)."""
+    sweep = tmp_path / "s"
+    common = ["terrain=flat", "uncertainty=none", "trajectory.t_end=1", f"hydra.sweep.dir={sweep}"]
+    code, _, err = cli("run", "-m", "planner=mpc,vanmpc", *common)
+    assert code == 0, err
+    time.sleep(0.2)  # the sweep tells its own files by mtime, with a 50 ms margin
+    code, _, err = cli("run", "-m", "planner=mpc", *common)
+    assert code == 0, err
+    assert json.loads((sweep / "sweep.json").read_text())["counts"] == {"total": 1, "done": 1, "skipped": 0, "failed": 0}
+    rows = [line for line in err.splitlines() if line.startswith("│ ")]
+    assert len(rows) == 1 and "mpc" in rows[0] and "vanmpc" not in rows[0], err
+    assert "1 run dir of an earlier sweep" in err
