@@ -763,7 +763,8 @@ def print_results(sweep_dir: Path, console: Console, since: float | None = None,
     table.add_column("status", overflow="fold")
     rows = earlier = 0
     for d in sorted(run_dirs(sweep_dir), key=lambda d: _natural(d.name)):
-        if since is not None and classify(read_job(d), since, resume) == "stale":
+        state = classify(read_job(d), since, resume) if since is not None else None
+        if state == "stale":
             earlier += 1
             continue
         try:
@@ -773,6 +774,8 @@ def print_results(sweep_dir: Path, console: Console, since: float | None = None,
         failed_at, metrics_at = _mtime(d / FAILED_FILE), _mtime(d / METRICS_FILE)
         if failed_at is not None and metrics_at is not None and failed_at >= metrics_at:
             m = None  # an earlier run's metrics: this dir's last job failed (``classify``)
+        if state in ("failed", "running") and isinstance(m, dict) and m.get("complete"):
+            m = None  # an earlier run's: this sweep's job ran again and left no result (killed)
         if not isinstance(m, dict):
             status = "failed" if (d / FAILED_FILE).is_file() else "no result"
             table.add_row(d.name.split("_", 1)[0], *[""] * (5 + len(RESULT_COLUMNS)), status)

@@ -254,6 +254,17 @@ def test_a_rerun_killed_mid_run_is_lost_not_skipped_or_never_started(tmp_path: P
         assert classify(job, since, resume) == "running"  # while the sweep runs; Lost once it ended
         (lost,) = summarize(tmp_path / "s", 1, since, resume, 1.0).failed
         assert lost["job"] == JOB and lost["type"] == "Lost", lost
+    # the results table shows no result for it, not the earlier run's numbers as complete
+    import io
+
+    from rich.console import Console
+
+    from sphere_track.cli.sweep import print_results
+
+    buf = io.StringIO()
+    print_results(tmp_path / "s", Console(file=buf, width=200), since, resume=False)
+    (row,) = [line for line in buf.getvalue().splitlines() if line.startswith("│ 0 ")]
+    assert "no result" in row and "complete" not in row, row
     # a resumed job left alone keeps its log as it was: skipped
     os.utime(d / "run.mcap", (999.0, 999.0))
     assert classify(read_job(d), since, True) == "skipped"
