@@ -664,15 +664,34 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
     line per failed job; returns the exit code (0, 1 if any job failed, 130 if interrupted).
 
     Hydra launches every job of the batch and raises only afterwards (SystemExit(1) from its
-    error reporting), so a failing job is recorded here, not fatal to the others."""
+    error reporting), so a failing job is recorded here, not fatal to the others.  The
+    environment the jobs see (resumed or not, no progress bars) is set for the sweep and put back
+    after it: left set, a later sweep in the same process resumed while its summary did not."""
+    import os
+
+    from sphere_track.cli.task import RESUME_ENV
+
+    saved = {k: os.environ.get(k) for k in ("SPHERE_TRACK_NO_PROGRESS", RESUME_ENV)}
+    try:
+        return _run_sweep(entry, p, overrides, resume, console)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Console) -> int:
     import os
 
     from sphere_track.cli.task import RESUME_ENV
 
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     os.environ["SPHERE_TRACK_NO_PROGRESS"] = "1"  # workers: one sweep display, not N run bars
-    if resume:
-        os.environ[RESUME_ENV] = "1"  # inherited by the launchers' worker processes
+    # inherited by the launchers' worker processes; "0", not unset: a value inherited from the
+    # caller's environment must not resume a sweep the summary counts as not resumed
+    os.environ[RESUME_ENV] = "1" if resume else "0"
     t0 = time.time()
     code = 0
     roots = [p.cluster_root] if p.cluster_root is not None else None

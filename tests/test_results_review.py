@@ -302,3 +302,27 @@ def test_the_results_table_leaves_out_an_earlier_sweeps_runs(cli, tmp_path: Path
     rows = [line for line in err.splitlines() if line.startswith("│ ")]
     assert len(rows) == 1 and "mpc" in rows[0] and "vanmpc" not in rows[0], err
     assert "1 run dir of an earlier sweep" in err
+
+
+def test_a_sweep_after_a_resumed_one_in_the_same_process_runs_its_jobs(cli, tmp_path: Path) -> None:
+    """`run -m --resume` set SPHERE_TRACK_RESUME=1 in the process and left it there: the next
+    `run -m` in the same process (a test's, a notebook's) skipped every finished job while its
+    summary, not resumed, called each "never started" and exited 1 (this file's tests failed
+    after tests/test_sweeps.py's resume test for that reason).  The sweep leaves the environment
+    as it found it."""
+    import os
+
+    from sphere_track.cli.task import RESUME_ENV
+
+    sweep = tmp_path / "s"
+    grid = [*GRID, "trajectory.t_end=0.5", f"hydra.sweep.dir={sweep}"]
+    before = os.environ.get(RESUME_ENV)
+    code, _, err = cli("run", "-m", *grid)
+    assert code == 0, err
+    code, _, err = cli("run", "-m", "--resume", *grid)
+    assert code == 0, err
+    assert os.environ.get(RESUME_ENV) == before
+    time.sleep(0.2)  # the sweep tells its own files by mtime, with a 50 ms margin
+    code, _, err = cli("run", "-m", *grid)
+    assert code == 0, err
+    assert json.loads((sweep / "sweep.json").read_text())["done"] == [JOB]  # run again, as asked
