@@ -52,6 +52,7 @@ class JobFiles:
     error: str = ""
     error_type: str = ""
     job_id: str = ""              # hydra.job.id: on SLURM the array task ("12_3") that ran this dir
+    log_at: float | None = None   # run.mcap
 
 
 @dataclass
@@ -77,7 +78,18 @@ class Counts:
 def classify(job: JobFiles, since: float, resume: bool) -> str:
     """done | skipped | failed | running | stale for one run dir of a sweep started at `since`.
 
-    "stale" is a leftover of an earlier invocation that this one has not (yet) touched."""
+    "stale" is a leftover of an earlier invocation that this one has not (yet) touched.  A job
+    run again into a dir that holds an earlier finished run, and failing, leaves that run's
+    metrics.json beside its own failed.json (``run_task`` removes a failed.json, never a
+    metrics.json): the newer file is this invocation's word; killed, beside the log it rewrote."""
+    if (job.failed_at is not None and job.failed_at >= since
+            and (job.complete_at is None or job.failed_at >= job.complete_at)):
+        return "failed"
+    if (job.complete_at is not None and job.complete_at < since and job.log_at is not None
+            and job.log_at >= since and job.log_at > job.complete_at):
+        # an earlier run's metrics.json beside a log this invocation wrote after it: the job ran
+        # again and has left no result (yet, or ever: a worker killed)
+        return "running"
     if job.complete_at is not None:
         if job.complete_at >= since:
             return "done"
@@ -355,7 +367,8 @@ def read_job(run_dir: Path) -> JobFiles:
         except (OSError, ValueError):
             error = "unreadable failed.json"
     return JobFiles(run_dir.name, _mtime(run_dir / ".hydra" / "config.yaml"), complete_at,
-                    incomplete_at, failed_at, error, error_type, _job_id(run_dir / ".hydra" / "hydra.yaml"))
+                    incomplete_at, failed_at, error, error_type, _job_id(run_dir / ".hydra" / "hydra.yaml"),
+                    _mtime(run_dir / "run.mcap"))
 
 
 _HYDRA_JOB_ID = re.compile(r"^  job:\n(?:    .*\n)*?    id: '?([^'\n]*)'?$", re.M)
@@ -651,15 +664,34 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
     line per failed job; returns the exit code (0, 1 if any job failed, 130 if interrupted).
 
     Hydra launches every job of the batch and raises only afterwards (SystemExit(1) from its
-    error reporting), so a failing job is recorded here, not fatal to the others."""
+    error reporting), so a failing job is recorded here, not fatal to the others.  The
+    environment the jobs see (resumed or not, no progress bars) is set for the sweep and put back
+    after it: left set, a later sweep in the same process resumed while its summary did not."""
+    import os
+
+    from sphere_track.cli.task import RESUME_ENV
+
+    saved = {k: os.environ.get(k) for k in ("SPHERE_TRACK_NO_PROGRESS", RESUME_ENV)}
+    try:
+        return _run_sweep(entry, p, overrides, resume, console)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Console) -> int:
     import os
 
     from sphere_track.cli.task import RESUME_ENV
 
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     os.environ["SPHERE_TRACK_NO_PROGRESS"] = "1"  # workers: one sweep display, not N run bars
-    if resume:
-        os.environ[RESUME_ENV] = "1"  # inherited by the launchers' worker processes
+    # inherited by the launchers' worker processes; "0", not unset: a value inherited from the
+    # caller's environment must not resume a sweep the summary counts as not resumed
+    os.environ[RESUME_ENV] = "1" if resume else "0"
     t0 = time.time()
     code = 0
     roots = [p.cluster_root] if p.cluster_root is not None else None
@@ -711,7 +743,7 @@ def run_sweep(entry, p: Plan, overrides: list[str], resume: bool, console: Conso
         # not one job's error (those are listed above) nor submitit's "no output" for a job the
         # cluster ended (named above with the cluster's state): the launcher itself failed
         console.print(f"[bold red]launcher:[/] {launcher_error}", highlight=False, soft_wrap=True)
-    print_results(p.sweep_dir, console)
+    print_results(p.sweep_dir, console, monitor.since, resume)
     if code == EXIT_INTERRUPTED:
         return code
     return EXIT_FAILED if (s.failed or code) else 0
@@ -736,9 +768,10 @@ def _cell(value, spec: str) -> str:
     return format(value, spec) if is_number(value) else str(value)
 
 
-def print_results(sweep_dir: Path, console: Console) -> None:
+def print_results(sweep_dir: Path, console: Console, since: float | None = None, resume: bool = False) -> None:
     """A table of every job's labels and headline indicators (from its metrics.json), then the
-    command that builds the report of the sweep."""
+    command that builds the report of the sweep.  With ``since`` (the sweep's start) the run dirs
+    an earlier sweep left in the dir (``classify``: stale) are counted, not listed as this one's."""
     from rich.table import Table
 
     table = Table(title=f"results: {sweep_dir}", title_justify="left")
@@ -747,12 +780,21 @@ def print_results(sweep_dir: Path, console: Console) -> None:
     for _, head, spec in RESULT_COLUMNS:  # numbers never squeezed to "…": labels fold first
         table.add_column(head, justify="right", no_wrap=True, min_width=6)
     table.add_column("status", overflow="fold")
-    rows = 0
+    rows = earlier = 0
     for d in sorted(run_dirs(sweep_dir), key=lambda d: _natural(d.name)):
+        state = classify(read_job(d), since, resume) if since is not None else None
+        if state == "stale":
+            earlier += 1
+            continue
         try:
             m = json.loads((d / METRICS_FILE).read_text())
         except (OSError, ValueError):
             m = None
+        failed_at, metrics_at = _mtime(d / FAILED_FILE), _mtime(d / METRICS_FILE)
+        if failed_at is not None and metrics_at is not None and failed_at >= metrics_at:
+            m = None  # an earlier run's metrics: this dir's last job failed (``classify``)
+        if state in ("failed", "running") and isinstance(m, dict) and m.get("complete"):
+            m = None  # an earlier run's: this sweep's job ran again and left no result (killed)
         if not isinstance(m, dict):
             status = "failed" if (d / FAILED_FILE).is_file() else "no result"
             table.add_row(d.name.split("_", 1)[0], *[""] * (5 + len(RESULT_COLUMNS)), status)
@@ -767,4 +809,7 @@ def print_results(sweep_dir: Path, console: Console) -> None:
         wide = console if console.is_terminal else Console(file=console.file, width=max(console.width, 140),
                                                            highlight=False)
         wide.print(table)
+    if earlier:
+        console.print(f"{earlier} run dir{'s' if earlier > 1 else ''} of an earlier sweep in {sweep_dir} not listed "
+                      "(the report of the dir reads them too)", highlight=False, soft_wrap=True)
     console.print(f"next: sphere-track report {sweep_dir}", highlight=False, soft_wrap=True)

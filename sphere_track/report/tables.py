@@ -7,7 +7,8 @@ The best value per condition and indicator is bold as in the paper: smaller is b
 eight, and only the paper's planners compete (our oracle is a lower bound, not a rival) — those
 present in the condition, which the legend names.  Several seeds of one cell are averaged; the
 row says how many.  A condition whose runs were made with other settings than the paper's
-(shorter trajectories, several seeds against the paper's one experiment) gets a warning row.
+(shorter trajectories, several seeds against the paper's one experiment) gets a warning row, and
+so does a cell whose runs differ in more than their seeds, or repeat a seed (``cell_settings``).
 
 Units are those of the quantities: e_rmsv is a velocity (m/s), e_rmsq an angle (rad), e_rmser a
 ratio (dimensionless).  The paper's tables label all three "(m)"; a footnote says so.
@@ -24,6 +25,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from sphere_track.metrics import INDICATORS
+from sphere_track.report import cell_settings
 from sphere_track.report.collect import Run, config_of
 from sphere_track.report.published import Condition, published
 
@@ -155,6 +157,18 @@ def settings_warnings(condition: Condition, here: list[Run], rows: list[Row], ha
     return out
 
 
+def partly_existing(label: str, runs: list[Run]) -> list[str]:
+    """A cell's indicators that exist in some of its runs but not all: the mean is over those, and
+    the others' None (no t_r: never within the threshold) would be lost without a word."""
+    by_count: dict[int, list[str]] = {}
+    for k in INDICATORS:
+        n = sum(r.indicators[k] is not None for r in runs)
+        if 0 < n < len(runs):
+            by_count.setdefault(n, []).append(k)
+    return [f"{label}: {', '.join(keys)} exist in {n} of {len(runs)} runs; the row's means are over those "
+            "(in the others the quantity does not exist, None)." for n, keys in sorted(by_count.items())]
+
+
 def _mean(values: list[float | None]) -> Cell:
     nums = [v for v in values if v is not None]
     if not values:
@@ -169,9 +183,12 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
         here = [r for r in runs if r.condition == condition]
         extras = [p for p in EXTRA_PLANNERS if any(r.labels["planner"] == p for r in here)]
         others = sorted({r.labels["planner"] for r in here} - set(PAPER_PLANNERS) - set(EXTRA_PLANNERS))
-        block = []
+        block, mixed, cells = [], [], []
         for planner in (*PAPER_PLANNERS, *extras, *others):
             mine = [r for r in here if r.labels["planner"] == planner]
+            mixed += cell_settings.warnings(PLANNER_LABELS.get(planner, planner), mine)
+            mixed += partly_existing(PLANNER_LABELS.get(planner, planner), mine)
+            cells.append((PLANNER_LABELS.get(planner, planner), mine))
             pub = published(condition, planner)
             block.append(Row(
                 condition=condition, condition_label=label, planner=planner,
@@ -179,15 +196,19 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
                 paper={k: pub.get(k, MISSING) for k in INDICATORS},
                 n_runs=len(mine), n_incomplete=sum(not r.complete for r in mine),
             ))
-        for k in INDICATORS:  # bold: smallest among the paper's planners that have a number
-            nums = [r.values[k] for r in block if r.planner in PAPER_PLANNERS and isinstance(r.values[k], float)]
+        # bold: smallest among the paper's planners that have a number over complete runs only (a
+        # run stopped early covers a shorter stretch: near the start, where the distance is small)
+        rivals = [r for r in block if r.planner in PAPER_PLANNERS and r.n_runs and not r.n_incomplete]
+        for k in INDICATORS:
+            nums = [r.values[k] for r in rivals if isinstance(r.values[k], float)]
             if len(nums) >= 2:  # "best" needs a rival; one number alone is not bolded
                 best = min(nums)
-                for r in block:
-                    if r.planner in PAPER_PLANNERS and r.values[k] == best:
+                for r in rivals:
+                    if r.values[k] == best:
                         r.bold.add(k)
         rows.extend(block)
-        found = settings_warnings(condition, here, block, spec.source != "none")
+        found = settings_warnings(condition, here, block, spec.source != "none") + mixed
+        found += cell_settings.between_planners(cells)
         if found:
             warnings[condition] = found
     return Table(spec, rows, warnings)
@@ -243,7 +264,8 @@ def best_of(table: Table) -> str:
 def legend(table: Table) -> str:
     src = (f"'paper' columns: the published values (Liu et al., {table.spec.source})."
            if table.spec.source != "none" else "The paper publishes no numbers for this experiment.")
-    return (f"{src} Bold: best (smallest) of {best_of(table)} in the condition, where two or more have a value. "
+    return (f"{src} Bold: best (smallest) of {best_of(table)} in the condition, where two or more have a value "
+            "over complete runs (a row with an incomplete run does not compete). "
             "None: the quantity does not exist for the run (as in the paper). —: no such run in the "
             "directory (or not reported by the paper). 'incomplete': the run stopped before the "
             "trajectory's end; its indicators cover what was logged. Several runs: mean over seeds. "
