@@ -183,7 +183,11 @@ def run_task(cfg: DictConfig) -> dict:
         if done is not None:
             return done  # nothing logged: run.log must stay as the finished run left it
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "failed.json").unlink(missing_ok=True)  # a retry's earlier failure is history
+    # A run dir holds one attempt's outputs: a retry's earlier failure is history, and so is an
+    # earlier run's metrics.json, which would otherwise stand beside this attempt's run.mcap if
+    # this one fails (an exception leaves no metrics.json), and a later --resume would keep it.
+    (out_dir / "failed.json").unlink(missing_ok=True)
+    (out_dir / "metrics.json").unlink(missing_ok=True)
     try:
         return _run(cfg, plain, out_dir)
     except LinkLostExit as exc:

@@ -247,6 +247,7 @@ SHARED_FIXTURES = {
     "test_log_columns.py": {"two_runs"},
     "test_layout.py": {"real_run"},
     "test_packaging.py": {"wheel"},
+    "test_results_review.py": {"two_sweeps", "planners_apart"},
 }
 
 

@@ -43,15 +43,25 @@ def _fail_mid_run(monkeypatch, after_steps: int) -> None:
 def rerun_failed(cli, tmp_path: Path, monkeypatch) -> Path:
     """A sweep dir whose one job finished (3 s), then ran again into the same dir and raised at
     1 s: run.mcap is the failed attempt's (closed, 1 s long), metrics.json the finished one's."""
+    import os
+
     sweep = tmp_path / "s"
     code, _, err = cli("run", "-m", *GRID, "trajectory.t_end=3", f"hydra.sweep.dir={sweep}")
     assert code == 0, err
+    metrics = sweep / JOB / "metrics.json"
+    earlier, stat = metrics.read_bytes(), metrics.stat()
     time.sleep(0.2)  # the sweep tells its own files by mtime, with a 50 ms margin: older than that
     _fail_mid_run(monkeypatch, after_steps=10)
     code, _, _ = cli("run", "-m", *GRID, "trajectory.t_end=3", f"hydra.sweep.dir={sweep}")
     assert code == 1
-    assert json.loads((sweep / JOB / "metrics.json").read_text())["complete"] is True  # the earlier run's
     assert (sweep / JOB / "failed.json").is_file()
+    # An attempt now removes the earlier metrics.json first (cli.task.run_task: one attempt's
+    # outputs per dir). A dir that an earlier sphere-track left holds it still, beside the failed
+    # attempt's log: put it back as it was (bytes and time) to test what reads such a dir.
+    assert not metrics.exists()
+    metrics.write_bytes(earlier)
+    os.utime(metrics, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    assert json.loads(metrics.read_text())["complete"] is True  # the earlier run's
     return sweep
 
 

@@ -269,3 +269,24 @@ def test_the_config_digest_leaves_out_only_what_shows_a_run():
     assert config_digest(same) == config_digest(base)
     for key, value in (("seed", 1), ("trajectory", {"t_end": 2.0}), ("realtime", True)):
         assert config_digest({**base, key: value}) != config_digest(base), key
+
+
+def test_a_failed_attempt_leaves_no_earlier_metrics_for_a_resume_to_keep(cli, tmp_path: Path):
+    """A job run again into the dir of a finished run, and failing (an exception writes no
+    metrics.json), left the earlier run's complete metrics.json beside its own run.mcap; a later
+    --resume of the earlier config kept that pair: metrics of one run, the log of another.  A run
+    dir holds one attempt's outputs now: the attempt removes the earlier metrics.json first."""
+    from sphere_track.log import read_run
+
+    sweep = tmp_path / "s"
+    grid = ["planner=mpc", "terrain=grass", "uncertainty=none", f"hydra.sweep.dir={sweep}", "trajectory.t_end=0.5"]
+    run_dir = sweep / "0_mpc_grass_sine_none_s0"
+    assert cli("run", "-m", *grid)[0] == 0
+    # the same job, another config that fails at t = 0 (a finite, absurd disturbance: test_slurm's)
+    code, _, _ = cli("run", "-m", "--resume", *grid, "terrain.disturbance_std_nm=1e300")
+    assert code == 1 and (run_dir / "failed.json").is_file() and not (run_dir / "metrics.json").exists()
+    assert cli("run", "-m", "--resume", *grid)[0] == 0  # the first config again: run, not kept
+    m = json.loads((run_dir / "metrics.json").read_text())
+    t_log = read_run(run_dir / "run.mcap").topics["/plant/state"]["t_s"].iloc[-1]
+    assert m["complete"] is True and m["sim_time_s"] == pytest.approx(t_log + 0.02, abs=0.03)
+    assert not (run_dir / "failed.json").exists()
