@@ -196,7 +196,9 @@ def test_the_bridge_zeroes_the_torque_within_its_hold_time_when_the_host_dies_wi
     assert len(after) >= 20, len(after)
     driven = [k for k, tau in enumerate(after) if tau != (0.0, 0.0)]
     assert driven == list(range(len(driven))) and len(driven) <= 6, after  # a prefix of at most 6 ticks
-    assert emu.counters.hold_expired == 1 and emu.counters.stops == 0
+    # at least the expiry after the death; under load (4 workers on 2 cores) a 100 ms gap between
+    # two of the ten commands before it may expire the hold once more, as it should (seen once)
+    assert emu.counters.hold_expired >= 1 and emu.counters.stops == 0
 
 
 def test_torques_beyond_the_robots_limits_are_clamped_on_the_bridge(sim_plant):
