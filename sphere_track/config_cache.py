@@ -251,8 +251,18 @@ def _now_again(cfg) -> bool:
 
 
 def store_composed(key: str | None, cfg) -> None:
-    if key is not None:
-        _write(_path("composed", key), pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL))
+    """Keep ``cfg`` under ``key``; a config that does not pickle is not kept (a miss next time),
+    never an error of the compose.  Seen in a SLURM task: Hydra's plugin scan executes each
+    plugin's module again, so a structured config node made before it (the launcher's
+    ``SlurmQueueConf``) names a class its module no longer holds, and pickle refuses it; the job
+    failed in ``store_composed``."""
+    if key is None:
+        return
+    try:
+        data = pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL)
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return
+    _write(_path("composed", key), data)
 
 
 MAX_ENTRIES = 512  # per kind; past it the least recently written half goes (runs with a run dir each are keys each)

@@ -463,3 +463,37 @@ def test_a_config_read_back_has_the_time_of_this_call(cache):
         assert not OmegaConf.get_cache(fresh).get("now")  # nothing stale: resolved when first read
     finally:
         setup_globals()  # Hydra's own ${now:} back
+
+
+def test_a_config_that_no_longer_pickles_is_not_kept_and_the_compose_goes_on(tmp_path, monkeypatch):
+    """In a SLURM task Hydra's plugin scan executes each plugin's module again: a structured node
+    made before it names a class its module no longer holds, pickle refuses it, and the job failed
+    in store_composed (seen once in make test: "Can't pickle SlurmQueueConf: it's not the same
+    object").  Here the same: a node of a dataclass whose module then holds another class of
+    that name.  Nothing is stored, nothing raised; the next compose is a miss."""
+    import dataclasses
+    import sys
+    import types
+
+    from omegaconf import OmegaConf
+
+    from sphere_track import config_cache
+
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path))
+    mod = types.ModuleType("st_replugged")
+    monkeypatch.setitem(sys.modules, "st_replugged", mod)
+
+    def conf_class():
+        @dataclasses.dataclass
+        class QueueConf:
+            partition: str = "debug"
+        QueueConf.__module__, QueueConf.__qualname__ = "st_replugged", "QueueConf"
+        return QueueConf
+
+    mod.QueueConf = conf_class()
+    cfg = OmegaConf.create({"launcher": OmegaConf.structured(mod.QueueConf)})
+    mod.QueueConf = conf_class()  # the module executed again
+    key = "a" * 64
+    config_cache.store_composed(key, cfg)
+    assert config_cache.load_composed(key) is None
+    assert not list(tmp_path.rglob("composed-*"))
