@@ -528,14 +528,28 @@ class SweepMonitor:
         files = {j.job_id: classify(j, self.since, self.resume) for j in jobs if j.job_id}
         return merge(view[1], files, self.total)
 
-    def wait_for_cluster(self, poll_s: float = 1.0) -> None:
+    def wait_for_cluster(self, poll_s: float = 1.0, settle_s: float = 10.0) -> None:
         """Until none of this sweep's tasks is pending or running.  Hydra's submitit launcher
         collects results in order and raises at the first job the cluster ended (a cancel, a
-        time limit), leaving the later ones unwatched: they still finish, and are counted."""
+        time limit), leaving the later ones unwatched: they still finish, and are counted.
+
+        A task stopped by the cluster (its run dir's failed.json: ``StoppedByCluster``) ends
+        normally, at once, and SLURM may still call it COMPLETED for a moment before its
+        accounting says CANCELLED (seen under load): for those, the cluster's final word is
+        waited for too, up to ``settle_s``."""
+        deadline = None
         while True:
-            cl = self.cluster()
-            if cl is None or cl[1].pending + cl[1].running == 0:
+            view = cluster_view(self.cluster_roots, self.since) if self.cluster_roots else None
+            if view is None:
                 return
+            c = tally(view[1])
+            if c.pending + c.running == 0:
+                stopped = {j.job_id for d in self.sweep_dirs for j in scan(d) if j.error_type == "StoppedByCluster"}
+                if not any(view[1].get(t) == "COMPLETED" for t in stopped):
+                    return
+                deadline = deadline if deadline is not None else time.monotonic() + settle_s
+                if time.monotonic() >= deadline:
+                    return
             time.sleep(poll_s)
 
     def _loop(self) -> None:

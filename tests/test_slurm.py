@@ -311,11 +311,10 @@ def test_resume_after_scancel_of_half_the_array_skips_the_finished(cluster, tmp_
     assert _closed_mcap(sweep / NAMES[1] / "run.mcap")
     first = _sweep_json(sweep)
     assert first["done"] == [NAMES[0], NAMES[2]]
-    # the cluster's word as sacct gave it when the sweep ended: the stopped task ends normally now
-    # (its StoppedByCluster is the job's error, at once), and sacct may still say COMPLETED for it
-    # for a moment (seen once under load; sacct said CANCELLED just after, as above); its verdict
-    # is failed either way
-    assert first["cluster"]["states"] in ({"CANCELLED": 2, "COMPLETED": 2}, {"CANCELLED": 1, "COMPLETED": 3})
+    # the cluster's final word: the stopped task ends normally (its StoppedByCluster is the job's
+    # error, at once), and SLURM may call it COMPLETED for a moment before CANCELLED (seen under
+    # load), which the sweep waits for (SweepMonitor.wait_for_cluster)
+    assert first["cluster"]["states"] == {"CANCELLED": 2, "COMPLETED": 2}
     assert [f["job"] for f in first["failed"]] == [NAMES[1], "1 job(s)"]
     # the cancelled run's stop is its job's error (cli.task.StoppedByCluster), written at once:
     # no wait for a result file that would never come (submitit's 15 s)
