@@ -445,3 +445,13 @@ def test_collect_takes_logs_read_already_only_for_the_same_file(sweep: Path) -> 
     got = collect(sweep, preread=pre)
     assert [(p.parent, why) for p, why in got.skipped] == [(logs[0].parent, "the reading given")]
     assert len(got.runs) == len(logs) - 1 and logs[1].parent in {r.path for r in got.runs}
+
+
+def test_latex_cells_escape_every_special_character_a_name_may_hold():
+    """A user's planner or condition name goes into the .tex tables as text: each of LaTeX's ten
+    special characters comes out as its escape (before, ~ ^ and \\ went through as they were: a
+    non-breaking space, a superscript, a command)."""
+    from sphere_track.report.tables import _tex
+
+    assert _tex(r"a&b%c$d#e_f{g}h~i^j\k") == (
+        r"a\&b\%c\$d\#e\_f\{g\}h\textasciitilde{}i\textasciicircum{}j\textbackslash{}k")

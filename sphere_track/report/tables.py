@@ -292,7 +292,7 @@ def to_markdown(table: Table) -> str:
 
 _TEX_ESCAPE = {"&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}",
                "Δ": r"$\Delta$", "—": "--", "–": "--", "¹": r"\textsuperscript{1}", "⚠": r"\textbf{!}",
-               "π": r"$\pi$"}
+               "π": r"$\pi$", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "\\": r"\textbackslash{}"}
 
 
 def _tex(text: str) -> str:
