@@ -413,32 +413,28 @@ class RobotBackend:
             # a STOP this run did not send (anyone's on v1, a late one of an earlier run, the bridge's
             # own): every command is ignored from now on, so going on would only record a robot that
             # no longer obeys
-            n = self._stop_burst(p.StopReason.SHUTDOWN)
-            self._close_socket()
-            raise LinkLost(
-                f"the robot bridge at {self._bridge_name()} reports a latched STOP at t = {self._t_s:.2f} s "
-                f"that this run did not send, and ignores its commands; sent {n} STOP frames"
-            )
+            self._lose(p.StopReason.SHUTDOWN,
+                       f"the robot bridge at {self._bridge_name()} reports a latched STOP at t = {self._t_s:.2f} s "
+                       f"that this run did not send, and ignores its commands;")
         silent = now - self._last_valid
         if silent * 1000.0 > self.link.link_timeout_ms:
-            n = self._stop_burst(p.StopReason.WATCHDOG)
-            self._close_socket()
-            raise LinkLost(
-                f"no valid state frame from the robot bridge at {self._bridge_name()} for {silent * 1000:.0f} ms "
-                f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s; "
-                f"sent {n} STOP frames"
-            )
+            self._lose(p.StopReason.WATCHDOG,
+                       f"no valid state frame from the robot bridge at {self._bridge_name()} for {silent * 1000:.0f} ms "
+                       f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s;")
         unacked = now - self._unacked_since if self._unacked_since is not None else 0.0
         if unacked * 1000.0 > self.link.link_timeout_ms:
             # state still arrives, but no state echoes a command: none reaches the bridge (a one-way
             # loss), which has zeroed the torque; going on would record a robot that gets no commands
-            n = self._stop_burst(p.StopReason.WATCHDOG)
-            self._close_socket()
-            raise LinkLost(
-                f"no command acknowledged by the robot bridge at {self._bridge_name()} for {unacked * 1000:.0f} ms "
-                f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s, though its "
-                f"state frames arrive: are frames to it blocked? sent {n} STOP frames"
-            )
+            self._lose(p.StopReason.WATCHDOG,
+                       f"no command acknowledged by the robot bridge at {self._bridge_name()} for {unacked * 1000:.0f} ms "
+                       f"(backend.link_timeout_ms={self.link.link_timeout_ms:.0f}) at t = {self._t_s:.2f} s, though its "
+                       f"state frames arrive: are frames to it blocked?")
+
+    def _lose(self, reason: p.StopReason, why: str) -> None:
+        """The link is lost: the STOP burst, the socket closed, and LinkLost saying why."""
+        n = self._stop_burst(reason)
+        self._close_socket()
+        raise LinkLost(f"{why} sent {n} STOP frames")
 
     def _stop_burst(self, reason: p.StopReason) -> int:
         """STOP, repeated: UDP may lose any one datagram, and a lost STOP is the costly kind."""
