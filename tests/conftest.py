@@ -3,12 +3,14 @@ point, and a guard that fails a test if anything heavy is built."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 import socket
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -304,6 +306,58 @@ def pytest_runtest_protocol(item, nextitem):
     Path(out).mkdir(parents=True, exist_ok=True)
     with open(Path(out) / f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}.tsv", "a") as f:
         f.write(f"{item.nodeid}\t{c:.2f}\t{w:.2f}\n")
+
+
+# --- the robot link's tests: an emulated bridge over the simulated plant -----------------------
+
+class RecordingPlant:
+    """The simulated plant, recording every torque the bridge applies and every pose reset
+    (test_robot_auth, test_link_review)."""
+
+    def __init__(self, plant) -> None:
+        self.plant, self.taus, self.resets = plant, [], []
+
+    def reset(self, pose):
+        self.resets.append(tuple(float(v) for v in pose))
+        return self.plant.reset(pose)
+
+    def apply(self, tau, dt_s):
+        self.taus.append(tuple(float(t) for t in tau))
+        return self.plant.apply(tau, dt_s)
+
+    def close(self) -> None:
+        self.plant.close()
+
+    def stats(self) -> dict:
+        return {}
+
+    def torques_seen(self) -> set[tuple[float, float]]:
+        return set(self.taus)
+
+
+@contextlib.contextmanager
+def serving(emu, seconds: float):
+    """``emu`` (a BridgeEmulator) serving in a thread for at most ``seconds``; stopped, joined and
+    closed on leaving."""
+    server = threading.Thread(target=emu.serve, args=(seconds,), daemon=True)
+    server.start()
+    try:
+        yield emu
+    finally:
+        emu.stop_serving()
+        server.join(timeout=2.0)
+        emu.close()
+
+
+@pytest.fixture(scope="module")
+def sim_plant():
+    """A maker of flat-floor simulated plants (the default robot, seed 0) for an emulated bridge."""
+    from sphere_track.backends.sim import make_sim_backend
+    from sphere_track.compose import compose, to_plain
+    from sphere_track.model.params import RobotParams
+
+    cfg = to_plain(compose(["terrain=flat"]))
+    return lambda: make_sim_backend(cfg["backend"], RobotParams.from_config(cfg["robot"]), cfg["terrain"], 0)
 
 
 # --- composed configs, compared -------------------------------------------------------------

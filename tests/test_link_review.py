@@ -5,13 +5,12 @@ not, or keep moving when it should stop. Real UDP sockets on loopback, the emula
 from __future__ import annotations
 
 import signal
-import socket
 import threading
 import time
 
 import numpy as np
 import pytest
-from conftest import free_port
+from conftest import RecordingPlant, free_port, serving
 
 from sphere_track.backends import protocol as p
 from sphere_track.backends.emulator import BridgeEmulator
@@ -23,37 +22,6 @@ TAU = (5.0, 0.0)
 LINK_TIMEOUT_MS = 500.0
 
 
-class RecordingPlant:
-    """The simulated plant, recording every torque applied and every pose reset."""
-
-    def __init__(self, plant) -> None:
-        self.plant, self.taus, self.resets = plant, [], []
-
-    def reset(self, pose):
-        self.resets.append(tuple(float(v) for v in pose))
-        return self.plant.reset(pose)
-
-    def apply(self, tau, dt_s):
-        self.taus.append(tuple(float(t) for t in tau))
-        return self.plant.apply(tau, dt_s)
-
-    def close(self) -> None:
-        self.plant.close()
-
-    def stats(self) -> dict:
-        return {}
-
-
-@pytest.fixture(scope="module")
-def sim_plant():
-    from sphere_track.backends.sim import make_sim_backend
-    from sphere_track.compose import compose, to_plain
-    from sphere_track.model.params import RobotParams
-
-    cfg = to_plain(compose(["terrain=flat"]))
-    return lambda: make_sim_backend(cfg["backend"], RobotParams.from_config(cfg["robot"]), cfg["terrain"], 0)
-
-
 @pytest.fixture
 def v1_bridge(sim_plant):
     """An unauthenticated (v1) emulator serving a recording plant, for a backend on ``port``."""
@@ -61,12 +29,8 @@ def v1_bridge(sim_plant):
     plant = RecordingPlant(sim_plant())
     said: list[str] = []
     emu = BridgeEmulator(plant, bind=("127.0.0.1", 0), peer=("127.0.0.1", port), hold_s=0.1, say=said.append)
-    server = threading.Thread(target=emu.serve, args=(30.0,), daemon=True)
-    server.start()
-    yield emu, plant, port, said
-    emu.stop_serving()
-    server.join(timeout=2.0)
-    emu.close()
+    with serving(emu, 30.0):
+        yield emu, plant, port, said
 
 
 def _link(port: int, emu: BridgeEmulator, **kw) -> LinkConfig:
@@ -175,10 +139,8 @@ def test_the_bridge_zeroes_the_torque_within_its_hold_time_when_the_host_dies_wi
     port = free_port()
     plant = RecordingPlant(sim_plant())
     emu = BridgeEmulator(plant, bind=("127.0.0.1", 0), peer=("127.0.0.1", port), hold_s=0.1, psk=psk)
-    server = threading.Thread(target=emu.serve, args=(30.0,), daemon=True)
-    server.start()
-    be = RobotBackend(_link(port, emu), R=0.4, psk=psk)
-    try:
+    with serving(emu, 30.0):
+        be = RobotBackend(_link(port, emu), R=0.4, psk=psk)
         be.reset(np.zeros(3))
         for _ in range(10):
             be.apply(np.array(TAU), 0.02)
@@ -188,10 +150,6 @@ def test_the_bridge_zeroes_the_torque_within_its_hold_time_when_the_host_dies_wi
         deadline = time.monotonic() + 2.0
         while len(plant.taus) < seen_at_death + 20 and time.monotonic() < deadline:
             time.sleep(0.02)
-    finally:
-        emu.stop_serving()
-        server.join(timeout=2.0)
-        emu.close()
     after = plant.taus[seen_at_death:]
     assert len(after) >= 20, len(after)
     driven = [k for k, tau in enumerate(after) if tau != (0.0, 0.0)]
@@ -206,18 +164,14 @@ def test_torques_beyond_the_robots_limits_are_clamped_on_the_bridge(sim_plant):
     backend's bug, or any v1 sender) reaches the motors clamped to them, sign kept."""
     plant = RecordingPlant(sim_plant())
     emu = BridgeEmulator(plant, bind=("127.0.0.1", 0), peer=("127.0.0.1", free_port()), tau_max=(26.0, 13.5))
-    server = threading.Thread(target=emu.serve, args=(10.0,), daemon=True)
-    server.start()
-    be = RobotBackend(LinkConfig(port=emu.peer[1], bridge_port=emu.address[1], link_timeout_ms=LINK_TIMEOUT_MS), R=0.4)
-    try:
-        be.reset(np.zeros(3))
-        for _ in range(5):
-            be.apply(np.array((1e6, -1e9)), 0.02)
-    finally:
-        be.close()
-        emu.stop_serving()
-        server.join(timeout=2.0)
-        emu.close()
+    with serving(emu, 10.0):
+        be = RobotBackend(_link(emu.peer[1], emu), R=0.4)
+        try:
+            be.reset(np.zeros(3))
+            for _ in range(5):
+                be.apply(np.array((1e6, -1e9)), 0.02)
+        finally:
+            be.close()
     driven = {tau for tau in plant.taus if tau != (0.0, 0.0)}
     assert driven == {(26.0, -13.5)}, driven
 

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from conftest import free_port, run_cli
+from conftest import RecordingPlant, free_port, run_cli
 
 from sphere_track.backends import auth
 from sphere_track.backends import protocol as p
@@ -274,30 +274,6 @@ def test_cli_refuses_bad_keys_and_unauthenticated_lan_with_exit_2(cli, tmp_path)
 
 
 # --- attacks over real sockets, in-process ----------------------------------------------------------------------
-class RecordingPlant:
-    """The simulated plant, recording every torque the bridge applies and every pose reset."""
-
-    def __init__(self, plant) -> None:
-        self.plant, self.taus, self.resets = plant, [], []
-
-    def reset(self, pose):
-        self.resets.append(tuple(np.asarray(pose, dtype=float)))
-        return self.plant.reset(pose)
-
-    def apply(self, tau, dt_s):
-        self.taus.append(tuple(float(t) for t in tau))
-        return self.plant.apply(tau, dt_s)
-
-    def close(self) -> None:
-        self.plant.close()
-
-    def stats(self) -> dict:
-        return {}
-
-    def torques_seen(self) -> set[tuple[float, float]]:
-        return set(self.taus)
-
-
 class TappedBackend(RobotBackend):
     """The robot backend, keeping a copy of every frame it sends (what a sniffer would capture)."""
 
@@ -318,16 +294,6 @@ class TappedEmulator(BridgeEmulator):
     def _sendto(self, data: bytes, addr) -> None:
         self.sent.append(data)
         super()._sendto(data, addr)
-
-
-@pytest.fixture(scope="module")
-def sim_plant():
-    from sphere_track.compose import compose, to_plain
-    from sphere_track.backends.sim import make_sim_backend
-    from sphere_track.model.params import RobotParams
-
-    cfg = to_plain(compose(["terrain=flat"]))
-    return lambda: make_sim_backend(cfg["backend"], RobotParams.from_config(cfg["robot"]), cfg["terrain"], 0)
 
 
 @pytest.fixture
