@@ -21,7 +21,6 @@ from sphere_track.planners.adaptive import AdaptiveSettings, ConstantStepSize, V
 from sphere_track.planners.adaptive_law import AdaptiveLaw
 from sphere_track.planners.mpc import MPCSettings, TrackingNLP, input_box
 from sphere_track.planners.solvers import SolverSettings
-from sphere_track.trajectories import gerono, sine
 
 R = 0.4
 DT = 0.1  # the planner's period (10 Hz): the dt of eq. 26
@@ -272,24 +271,8 @@ def test_eq24_cost_constraints_and_eq27_clf_literal():
 
 # -- eq. 35, 36: the references --------------------------------------------------------------------
 
-def test_eq35_sine_reference_literal():
-    tr = sine(0.5, 2.0, 0.25, 12 * math.pi, R)
-    t = np.array([0.0, 1.3, 7.7, 20.1, 37.0])
-    x = tr.x_ref(t)
-    np.testing.assert_allclose(x[:, 0], 0.5 * t, atol=1e-9)
-    np.testing.assert_allclose(x[:, 1], 2 * np.sin(0.25 * t), atol=1e-5)
-    np.testing.assert_allclose(x[:, 2], np.arctan(np.cos(0.25 * t)), atol=1e-5)
-
-
-def test_eq36_gerono_reference_literal():
-    tr = gerono(8.0, 1 / 16, 32 * math.pi, R)
-    t = np.array([0.3, 11.0, 30.0, 49.0, 77.0, 99.0])
-    x = tr.x_ref(t)
-    np.testing.assert_allclose(x[:, 0], 8 * np.sin(t / 16), atol=1e-9)
-    np.testing.assert_allclose(x[:, 1], 8 * np.sin(t / 16) * np.cos(t / 16), atol=1e-5)
-    S = np.sign(np.cos(t / 16))
-    phi = np.arctan2(np.cos(t / 8) / np.cos(t / 16) * S, S)
-    np.testing.assert_allclose(np.angle(np.exp(1j * (x[:, 2] - phi))), 0.0, atol=1e-4)  # equal mod 2π
+# (eq. 35 and 36 are checked in tests/test_trajectories.py: test_sine_matches_eq35 and
+# test_gerono_heading_equals_paper_atan2_form, on denser grids and tighter tolerances.)
 
 
 # -- Section IV.A: the indicators ---------------------------------------------------------------------
