@@ -18,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from sphere_track import yaml_dump
 from sphere_track.compose import to_plain
+from sphere_track.config_digest import DIGEST_KEY, config_digest
 
 log = logging.getLogger("sphere_track")
 
@@ -95,21 +96,6 @@ class LinkLostExit(BaseException):
 
 
 RESUME_ENV = "SPHERE_TRACK_RESUME"
-
-
-DIGEST_KEY = "config_sha256"
-_SHOWS_ONLY = ("progress", "live", "live_port")  # how a run is watched, not what it computes
-
-
-def config_digest(plain: dict) -> str:
-    """The SHA-256 of a run's config as it runs (``to_plain``: resolved, without Hydra's node),
-    less the keys that only show the run: recorded in metrics.json, so that ``--resume`` knows
-    whether the finished run in a dir is the one it would run now."""
-    import hashlib
-
-    kept = {k: v for k, v in plain.items() if k not in _SHOWS_ONLY}
-    text = json.dumps(kept, sort_keys=True, separators=(",", ":"), allow_nan=True)
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _complete_metrics(out_dir: Path, digest: str) -> dict | None:

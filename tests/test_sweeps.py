@@ -231,11 +231,11 @@ def test_submitit_local_runs_a_two_job_sweep(tmp_path: Path):
 
 def test_resume_runs_again_a_finished_run_of_another_config(cli, tmp_path: Path):
     """--resume keeps a finished run only when it is this job's run: metrics.json records the
-    digest of the config it ran (cli.task.config_digest).  Resumed with the same overrides the
+    digest of the config it ran (sphere_track.config_digest).  Resumed with the same overrides the
     run is kept, byte for byte; resumed with another trajectory.t_end it is made again, and its
     log says why.  Before, it was kept, and the dir's .hydra/config.yaml (rewritten by Hydra for
     the job) named a t_end its metrics were not made with."""
-    from sphere_track.cli.task import DIGEST_KEY
+    from sphere_track.config_digest import DIGEST_KEY
 
     sweep = tmp_path / "s"
     grid = ["planner=mpc", "terrain=flat", "uncertainty=none", f"hydra.sweep.dir={sweep}"]
@@ -262,7 +262,7 @@ def test_resume_runs_again_a_finished_run_of_another_config(cli, tmp_path: Path)
 
 
 def test_the_config_digest_leaves_out_only_what_shows_a_run():
-    from sphere_track.cli.task import config_digest
+    from sphere_track.config_digest import config_digest
 
     base = {"seed": 0, "progress": True, "live": False, "live_port": 8765, "trajectory": {"t_end": 1.0}}
     same = {**base, "progress": False, "live": True, "live_port": 0}

@@ -16,11 +16,10 @@ import json
 from collections import Counter
 from collections.abc import Sequence
 
+from sphere_track.config_digest import SHOWS_ONLY
 from sphere_track.report.collect import Run, config_of
 
-# what a cell averages over, and what only shows a run (cli/task.py leaves the same keys out of
-# the config digest --resume compares)
-IGNORED = frozenset({"seed", "progress", "live", "live_port"})
+IGNORED = SHOWS_ONLY | {"seed"}  # what only shows a run (as the config digest), and what a cell averages over
 MAX_KEYS = 4  # keys named in one warning; the rest counted
 
 
