@@ -356,12 +356,11 @@ def _compose_from_config_dirs(h: HydraArgs, overrides: list[str], with_hydra: bo
     only: a ``hydra.searchpath`` override (how ``-cd`` dirs reach the other composes) is not
     searched for it.  So this composes as ``hydra.compose`` does, in a Hydra set up as hydra.main
     sets one up with the ``-cd`` dirs (``run_hydra``)."""
+    from hydra.core.global_hydra import GlobalHydra
     from hydra.types import RunMode
     from omegaconf import open_dict, read_write
 
     from sphere_track.yaml_memo import yaml_memo
-
-    from hydra.core.global_hydra import GlobalHydra
 
     try:
         hydra = run_hydra(h.config_dirs)

@@ -337,11 +337,16 @@ def run(
             if progress is not None:
                 progress(obs.t_s)
     except (KeyboardInterrupt, LinkLost) as exc:
-        exc.result = RunResult(summarize(c, loop.records, time.perf_counter() - wall0, False), loop.records)
+        exc.result = _result(c, loop, wall0, False)
         raise
     finally:
         _close_backend(c, loop, wall0)
-    return RunResult(summarize(c, loop.records, time.perf_counter() - wall0, True), loop.records)
+    return _result(c, loop, wall0, True)
+
+
+def _result(c: Components, loop: "ClosedLoop", wall0: float, complete: bool) -> RunResult:
+    """The run so far: its indicators over the records, and the records."""
+    return RunResult(summarize(c, loop.records, time.perf_counter() - wall0, complete), loop.records)
 
 
 def _close_backend(c: Components, loop: "ClosedLoop", wall0: float) -> None:
@@ -352,7 +357,7 @@ def _close_backend(c: Components, loop: "ClosedLoop", wall0: float) -> None:
     try:
         c.backend.close()
     except KeyboardInterrupt as again:
-        again.result = RunResult(summarize(c, loop.records, time.perf_counter() - wall0, loop.done), loop.records)
+        again.result = _result(c, loop, wall0, loop.done)
         raise
     finally:
         link = c.backend.stats()
