@@ -79,9 +79,10 @@ def classify(job: JobFiles, since: float, resume: bool) -> str:
     """done | skipped | failed | running | stale for one run dir of a sweep started at `since`.
 
     "stale" is a leftover of an earlier invocation that this one has not (yet) touched.  A job
-    run again into a dir that holds an earlier finished run, and failing, leaves that run's
-    metrics.json beside its own failed.json (``run_task`` removes a failed.json, never a
-    metrics.json): the newer file is this invocation's word; killed, beside the log it rewrote."""
+    run again into a dir that holds an earlier finished run, and failing, left that run's
+    metrics.json beside its own failed.json (``run_task`` now removes both before it runs; a dir
+    an earlier sphere-track left may still hold the pair): the newer file is this invocation's
+    word; killed, beside the log it rewrote."""
     if (job.failed_at is not None and job.failed_at >= since
             and (job.complete_at is None or job.failed_at >= job.complete_at)):
         return "failed"
