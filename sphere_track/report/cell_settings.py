@@ -118,3 +118,9 @@ def between_planners(cells: Sequence[tuple[str, Sequence[Run]]]) -> list[str]:
              for k, vals in list(apart.items())[:MAX_KEYS]]
     more = f" and {len(apart) - MAX_KEYS} more" if len(apart) > MAX_KEYS else ""
     return [f"The planners' runs differ in {'; '.join(named)}{more}: the bold compares more than the planners."]
+
+
+def condition_warnings(cells: Sequence[tuple[str, Sequence[Run]]], seed_once: bool = False) -> list[str]:
+    """Everything said of one condition's cells (``(planner label, runs)``): each cell's
+    ``warnings``, then ``between_planners``."""
+    return [w for label, runs in cells for w in warnings(label, runs, seed_once)] + between_planners(cells)

@@ -234,7 +234,7 @@ def caveats(runs: Sequence) -> tuple[str, ...]:
             lengths.setdefault(f"{', '.join(_s(t) for t in short)} s against the paper's {_s(paper_t)} s",
                                []).append(LABEL[c])
         cells = [(p, [r for r in here if r.labels["planner"] == p]) for p in sorted({r.labels["planner"] for r in here})]
-        if any(cell_settings.warnings(p, rs) for p, rs in cells) or cell_settings.between_planners(cells):
+        if cell_settings.condition_warnings(cells):
             mixed.append(LABEL[c])
     out += [f"runs of {what} ({', '.join(where)})" for what, where in lengths.items()]
     if mixed:

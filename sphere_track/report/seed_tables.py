@@ -74,9 +74,7 @@ def _warnings(runs: list[Run], groups: list[GroupStats]) -> list[str]:
         here = [r for r in done if r.condition == cond]
         cells = [(PLANNER_LABELS.get(g.planner, g.planner), [r for r in here if r.labels["planner"] == g.planner])
                  for g in groups if g.condition == cond]
-        found = [w for label, rs in cells for w in cell_settings.warnings(label, rs, seed_once=True)]
-        found += cell_settings.between_planners(cells)
-        out += [f"{condition_label(cond)}: {w}" for w in found]
+        out += [f"{condition_label(cond)}: {w}" for w in cell_settings.condition_warnings(cells, seed_once=True)]
     return out
 
 

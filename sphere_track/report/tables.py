@@ -186,9 +186,9 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
         block, mixed, cells = [], [], []
         for planner in (*PAPER_PLANNERS, *extras, *others):
             mine = [r for r in here if r.labels["planner"] == planner]
-            mixed += cell_settings.warnings(PLANNER_LABELS.get(planner, planner), mine)
-            mixed += partly_existing(PLANNER_LABELS.get(planner, planner), mine)
-            cells.append((PLANNER_LABELS.get(planner, planner), mine))
+            name = PLANNER_LABELS.get(planner, planner)
+            mixed += cell_settings.warnings(name, mine) + partly_existing(name, mine)
+            cells.append((name, mine))
             pub = published(condition, planner)
             block.append(Row(
                 condition=condition, condition_label=label, planner=planner,
