@@ -149,7 +149,6 @@ def _command_line_dirs(search_path) -> tuple[str, ...] | None:
 def _loader_class():
     from hydra._internal.config_loader_impl import ConfigLoaderImpl
     from hydra.core.utils import JobRuntime
-    from hydra.types import RunMode
 
     from sphere_track import config_cache
 
