@@ -248,14 +248,18 @@ def fill_vanished(states: dict[str, str], tasks: list[str] | set[str]) -> dict[s
     run, it is in neither the controller's job list nor the accounting database (once the rest of
     the array is cancelled too, the array's own record says CANCELLED for them).  A submitted task
     that neither lists is therefore one the cluster dropped before it ran: CANCELLED, or the
-    state of its array's own record when that is final.  Call this only with a ``squeue -t all``
-    answer in `states`: without it, a task the controller still holds would look dropped."""
+    state of its array's own record when that is final and not COMPLETED.  That record may be a
+    task that ran: sacct lists a task under the bare array id for a moment before it writes the
+    task's index (seen: ``12|CANCELLED by 0`` for task 1, then ``12_0|RUNNING 12_1|CANCELLED``),
+    and a task that never ran did not complete.  Call this only with a ``squeue -t all`` answer in
+    `states`: without it, a task the controller still holds would look dropped."""
     out = dict(states)
     for task in tasks:
         if task in out:
             continue
         parent = out.get(task.split("_", 1)[0], "")
-        out[task] = parent if parent and parent not in PENDING_STATES | RUNNING_STATES else "CANCELLED"
+        named = parent and parent != "COMPLETED" and parent not in PENDING_STATES | RUNNING_STATES
+        out[task] = parent if named else "CANCELLED"
     return out
 
 

@@ -66,7 +66,8 @@ def cluster_problem() -> str | None:
         return f"the SLURM controller does not answer ({exc})"
     if nodes.returncode != 0:
         return f"sinfo failed: {((nodes.stderr or nodes.stdout).strip().splitlines() or ['no output'])[0]}"
-    if not any(s.strip().rstrip("*~#") in ("idle", "mix", "alloc") for s in nodes.stdout.split()):
+    # comp: up and finishing a job (another test's, in this suite): it takes the next one after
+    if not any(s.strip().rstrip("*~#") in ("idle", "mix", "alloc", "comp") for s in nodes.stdout.split()):
         return f"no node takes jobs (sinfo: {nodes.stdout.split()})"
     if acct.returncode != 0:
         return f"sacct failed (no slurmdbd?): {acct.stderr.strip()[:200]}"
@@ -143,6 +144,10 @@ def test_tasks_cancelled_while_queued_are_named():
     seen = {"12_0": "RUNNING", "12": "TIMEOUT"}
     assert fill_vanished(seen, ["12_0", "12_3"])["12_3"] == "TIMEOUT"
     assert fill_vanished({"12": "PENDING"}, ["12_3"])["12_3"] == "CANCELLED"
+    # the bare record may be a task that ran (sacct writes its index a moment later): a task that
+    # never ran is not COMPLETED (seen under load: the scancel test's tally said COMPLETED 3)
+    seen = {"12_0": "COMPLETED", "12_1": "CANCELLED", "12": "COMPLETED"}
+    assert fill_vanished(seen, ["12_0", "12_1", "12_2", "12_3"])["12_3"] == "CANCELLED"
 
 
 def test_a_task_dropped_before_it_ran_is_not_waited_for(tmp_path: Path, monkeypatch):
