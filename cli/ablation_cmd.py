@@ -44,12 +44,37 @@ def run_one(cfg: dict, tags: dict) -> dict:
                                  "e_rmsv", "e_rmsq", "t_re", "e_rmser", "complete")}, **tags}
 
 
-def reused_runs(root: Path, seeds: list[int]) -> list[dict]:
+def _overrides(cond: tuple, planner: str, variant, extra: list[str]) -> list[str]:
+    """The overrides of one ablation cell's runs (``variant`` None: MPC, shared by every column)."""
+    return [f"planner={planner}", *_CONDITION_OVERRIDES[cond], "progress=false", "log_mcap=false",
+            *(variant.overrides() if variant else []), *extra]
+
+
+def _reusable_digests(cond: tuple, planner: str, seed: int, extra: list[str]) -> set[str]:
+    """The ``config_sha256`` a run must have recorded to stand for this cell's run: the config the
+    ablation would run, with ``log_mcap`` either way (a recording option: ``paper`` logs, the
+    ablation does not; the indicators are the same)."""
+    from sphere_track.compose import compose, to_plain
+    from sphere_track.config_digest import config_digest
+    from sphere_track.report.ablation import DEFAULT, VARIANTS
+
+    variant = None if planner == "mpc" else next(v for v in VARIANTS if v.name == DEFAULT)
+    base = _overrides(cond, planner, variant, extra)
+    return {config_digest(to_plain(compose([*base, f"seed={seed}", f"log_mcap={log}"]))) for log in ("true", "false")}
+
+
+def reused_runs(root: Path, seeds: list[int], extra: list[str] = ()) -> tuple[list[dict], int]:
     """Complete runs of the robust default (and MPC) from a `sphere-track paper` output dir:
-    the ablation's "all on" and MPC columns are exactly those runs, so they are not run twice."""
+    the ablation's "all on" and MPC columns are exactly those runs, so they are not run twice.
+    A run stands for its cell only when the config it ran (its ``config_sha256``) is the one the
+    ablation would run with these ``extra`` overrides: a paper dir made with other overrides
+    (``trajectory.t_end=5``, another horizon) or by older code is run again.  Returns the runs
+    and how many complete runs of a cell were set aside for that."""
+    from sphere_track.config_digest import DIGEST_KEY
     from sphere_track.report.ablation import CONDITIONS, PLANNERS
 
-    out = []
+    out, set_aside = [], 0
+    expected: dict[tuple, set[str]] = {}
     for path in sorted(root.rglob("metrics.json")):
         try:
             m = json.loads(path.read_text())
@@ -58,11 +83,17 @@ def reused_runs(root: Path, seeds: list[int]) -> list[dict]:
         cond = (m.get("terrain"), m.get("trajectory"), m.get("uncertainty"))
         if m.get("planner") not in PLANNERS or cond not in CONDITIONS or m.get("seed") not in seeds or not m.get("complete"):
             continue
+        key = (cond, m["planner"], m["seed"])
+        if key not in expected:
+            expected[key] = _reusable_digests(cond, m["planner"], m["seed"], list(extra))
+        if m.get(DIGEST_KEY) not in expected[key]:
+            set_aside += 1
+            continue
         out.append({**{k: m.get(k) for k in ("terrain", "trajectory", "uncertainty", "seed", "t_r", "d_m", "d_mr", "d_fp",
                                               "e_rmsv", "e_rmsq", "t_re", "e_rmser", "complete")},
                     "variant": "shared" if m["planner"] == "mpc" else "all", "base_planner": m["planner"],
                     "replicated": False, "from": str(path.parent)})
-    return out
+    return out, set_aside
 
 
 def _jobs(seeds: list[int], extra: list[str], skip: set = frozenset()):
@@ -77,9 +108,7 @@ def _jobs(seeds: list[int], extra: list[str], skip: set = frozenset()):
             for v in variants:
                 if (cond, p, v.name if v else "shared") in skip:
                     continue
-                ovr = [f"planner={p}", *_CONDITION_OVERRIDES[cond], "progress=false", "log_mcap=false",
-                       *(v.overrides() if v else []), *extra]
-                base = to_plain(compose(ovr))
+                base = to_plain(compose(_overrides(cond, p, v, extra)))
                 for s in cond_seeds:
                     cfg = {**base, "seed": s}
                     jobs.append((cfg, {"variant": v.name if v else "shared", "base_planner": p,
@@ -115,7 +144,7 @@ def ablation(
     jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Worker processes."),
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Where ablation.json and ablation.md go (default runs/ablation-<date-time>)."),
     doc: Optional[Path] = typer.Option(None, "--doc", help="Rewrite the ablation section of this Markdown file (e.g. docs/reproduction.md)."),
-    reuse: Optional[Path] = typer.Option(None, "--reuse", help="A `sphere-track paper --seeds K` dir of the same code: its runs are the all-on and MPC columns."),
+    reuse: Optional[Path] = typer.Option(None, "--reuse", help="A `sphere-track paper --seeds K` dir: its runs whose recorded config is the one this ablation would run (same code, same overrides) are the all-on and MPC columns; the others are run again."),
 ) -> None:
     """Ablation of the robust options: all off, each alone, all on × 7 conditions × seeds, mean d_m ± 95 % CI."""
     import datetime as dt
@@ -134,7 +163,10 @@ def ablation(
         if reuse is not None and not reuse.is_dir():
             raise UserError(f"--reuse: no such directory: {reuse}")
         seed_list = list(range(seeds))
-        reused = reused_runs(reuse, seed_list) if reuse is not None else []
+        reused, set_aside = reused_runs(reuse, seed_list, extra) if reuse is not None else ([], 0)
+        if set_aside:
+            err.print(f"--reuse: {set_aside} complete run(s) in {reuse} ran another config than this ablation's "
+                      f"(other overrides, or older code): they are run again")
         have: dict[tuple, set] = {}
         for r in reused:
             have.setdefault(((r["terrain"], r["trajectory"], r["uncertainty"]), r["base_planner"], r["variant"]), set()).add(r["seed"])

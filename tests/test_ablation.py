@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-from sphere_track.cli.ablation_cmd import BEGIN, END, reused_runs, write_section
+from sphere_track.cli.ablation_cmd import BEGIN, END, _reusable_digests, reused_runs, write_section
+from sphere_track.config_digest import DIGEST_KEY
 from sphere_track.report import ablation as A
 from sphere_track.report import claims as C
 
@@ -45,13 +46,25 @@ def test_table_has_every_cell_with_ci_and_a_scoreboard_per_variant():
 
 
 def test_reuse_reads_complete_default_runs_and_section_is_replaced(tmp_path):
-    for i, (planner, complete) in enumerate((("vanmpc", True), ("mpc", True), ("vanmpc_paper", True), ("anmpc_small", False))):
+    cond = ("grass", "sine", "none")
+    ran = {p: sorted(_reusable_digests(cond, p, 0, []))[0] for p in ("vanmpc", "mpc", "anmpc_large")}
+    other = sorted(_reusable_digests(cond, "anmpc_large", 0, ["trajectory.t_end=5"]))[0]
+    for i, (planner, complete, digest) in enumerate((
+            ("vanmpc", True, ran["vanmpc"]), ("mpc", True, ran["mpc"]), ("vanmpc_paper", True, None),
+            ("anmpc_small", False, None),
+            ("anmpc_large", True, other),   # a paper dir run with trajectory.t_end=5: another experiment
+            ("anmpc_small", True, None))):  # no digest (older code): not known to be the same run
         d = tmp_path / f"run{i}"
         d.mkdir()
         (d / "metrics.json").write_text(json.dumps({"planner": planner, "terrain": "grass", "trajectory": "sine",
-                                                    "uncertainty": "none", "seed": 0, "d_m": 0.4, "complete": complete}))
-    got = reused_runs(tmp_path, [0])
+                                                    "uncertainty": "none", "seed": 0, "d_m": 0.4, "complete": complete,
+                                                    **({DIGEST_KEY: digest} if digest else {})}))
+    got, set_aside = reused_runs(tmp_path, [0])
     assert sorted((r["base_planner"], r["variant"]) for r in got) == [("mpc", "shared"), ("vanmpc", "all")]
+    assert set_aside == 2
+    # the same runs under the overrides they were made with are the ablation's
+    got, _ = reused_runs(tmp_path, [0], ["trajectory.t_end=5"])
+    assert [r["base_planner"] for r in got] == ["anmpc_large"]
     doc = tmp_path / "reproduction.md"
     doc.write_text("# Reproduction\n\nintro\n")
     write_section(doc, "first")
