@@ -5,7 +5,7 @@ pure Python) and checking against the pydantic schema ~0.2 s (importing pydantic
 models), while the result is a pure function of what went in. So the CLI keeps both on disk
 (:mod:`sphere_track.cache`'s directory), keyed by everything they derive from:
 
-- a composed config: the overrides, the primary config's name, the stamp (path, size, mtime) of
+- a composed config: the overrides, the primary config's name, the stamp (path, size, mtime, ctime) of
   every YAML file in each config dir searched, the cwd (the ``hydra`` node records it), and the
   installed Hydra, OmegaConf and Hydra plugins and this package's code that composes (``_CODE``),
   and the value of each environment variable a config file names in ``${oc.env:...}`` (a
@@ -41,6 +41,14 @@ def enabled() -> bool:
     return os.environ.get("SPHERE_TRACK_CONFIG_CACHE", "1") != "0"
 
 
+def _stat_stamp(st: os.stat_result) -> tuple[int, int, int]:
+    """A file's stamp: size, mtime and ctime.  The ctime too because tools that copy or unpack a
+    file keep its mtime (``cp -p``, ``rsync -t``, ``tar x``, ``touch -r``): a same-size edit made
+    that way keeps size and mtime, while every write of the content sets the ctime, which no
+    user call can set back."""
+    return st.st_size, st.st_mtime_ns, st.st_ctime_ns
+
+
 def _stamps(root: Path, suffixes: tuple[str, ...]) -> list:
     """(relative path, size, mtime_ns) of every file under ``root`` whose name ends in ``suffixes``."""
     out = []
@@ -58,7 +66,7 @@ def _stamps(root: Path, suffixes: tuple[str, ...]) -> list:
             if f.endswith(suffixes):
                 p = os.path.join(dirpath, f)
                 st = os.stat(p)
-                out.append((os.path.relpath(p, root), st.st_size, st.st_mtime_ns))
+                out.append((os.path.relpath(p, root), *_stat_stamp(st)))
     return out
 
 
@@ -73,12 +81,12 @@ def _installed(module: str) -> list:
         return [module, None]
     out: list = [module, spec.origin]
     if spec.origin and os.path.exists(spec.origin):
-        out.append(os.stat(spec.origin).st_mtime_ns)
+        out.append(_stat_stamp(os.stat(spec.origin)))
     for loc in spec.submodule_search_locations or []:
         if spec.origin is None:  # namespace package: its portions are the plugins
             for name in sorted(os.listdir(loc)):
                 p = os.path.join(loc, name)
-                out.append((p, os.stat(p).st_mtime_ns))
+                out.append((p, _stat_stamp(os.stat(p))))
     return out
 
 
@@ -97,7 +105,7 @@ def _code() -> list:
         except (ImportError, ValueError):
             origin = None
         st = os.stat(origin) if origin and os.path.exists(origin) else None
-        out.append([name, origin, st.st_size, st.st_mtime_ns] if st else [name, None])
+        out.append([name, origin, *_stat_stamp(st)] if st else [name, None])
     return out
 
 

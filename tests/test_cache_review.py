@@ -43,6 +43,27 @@ def test_an_edit_behind_a_symlinked_group_folder_is_seen(tmp_path, with_hydra):
     assert amplitude(True) == 9.0
 
 
+def test_a_same_size_edit_that_keeps_the_mtime_is_seen(tmp_path):
+    # cp -p, rsync -t, tar x and touch -r keep a file's mtime: a same-size edit made that way keeps
+    # size and mtime, so the stamp holds the ctime too, which every write sets
+    conf = tmp_path / "user_conf"
+    (conf / "trajectory").mkdir(parents=True)
+    mine = conf / "trajectory" / "mine.yaml"
+    mine.write_text(_SINE.format(1.0))
+    st = mine.stat()
+    args = HydraArgs(config_dirs=[str(conf)])
+
+    def amplitude(cached):
+        return compose(["trajectory=mine"], args, cached=cached).trajectory.amplitude
+
+    assert amplitude(True) == 1.0
+    mine.write_text(_SINE.format(9.0))  # the same size
+    os.utime(mine, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert (mine.stat().st_size, mine.stat().st_mtime_ns) == (st.st_size, st.st_mtime_ns)
+    assert amplitude(False) == 9.0
+    assert amplitude(True) == 9.0
+
+
 @pytest.mark.parametrize("with_hydra", [False, True])
 def test_an_environment_variable_in_a_defaults_list_is_part_of_the_key(tmp_path, monkeypatch, with_hydra):
     # Hydra resolves a defaults list's ${oc.env:...} while composing: the choice is the environment's
@@ -198,26 +219,29 @@ def test_a_relative_search_path_is_read_from_the_current_dir(tmp_path, monkeypat
         assert compose(lines, cached=True).trajectory.amplitude == amplitude
 
 
-def test_a_compose_stored_by_other_code_is_a_new_key():
+def test_a_compose_stored_by_other_code_is_a_new_key(tmp_path, monkeypatch):
     # the key's software: Hydra, OmegaConf... and the code that makes a cached compose out of
     # Hydra's (values applied on a groups' compose, run and sweep dirs applied): `git pull` in an
-    # editable install changes no conf/ file, and an entry made by the old code must not be read back
-    import sphere_track.compose as compose_module
+    # editable install changes no conf/ file, and an entry made by the old code must not be read
+    # back.  A module of the tmp dir stands in for that code (rewriting the package's own would
+    # change the keys of the tests running beside this one).
     from sphere_track import config_cache
     from sphere_track.compose import conf_root
+
+    code = tmp_path / "st_review_code.py"
+    code.write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(config_cache, "_CODE", (*config_cache._CODE, "st_review_code"))
 
     def key():
         return config_cache.compose_key(conf_root(), "config", ["seed=01.5"], False)
 
     before = key()
-    path = compose_module.__file__
-    st = os.stat(path)
-    try:
-        os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # as a checkout rewrites it
-        assert key() != before
-    finally:
-        os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert key() == before
+    st = code.stat()
+    code.write_text("X = 2\n")  # the same size, as a checkout rewrites it
+    os.utime(code, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert key() != before
 
 
 _PLUGIN = '''
