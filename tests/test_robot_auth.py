@@ -226,6 +226,10 @@ def test_bad_key_file_content_is_one_line_without_the_content(tmp_path, content,
     assert content.strip()[:16].decode() not in str(info.value)
     with pytest.raises(KeyFileError, match="does not exist"):
         load_key(tmp_path / "missing")
+    key = "5e" * 32  # the key typed where its file's path goes: the error does not print it
+    with pytest.raises(KeyFileError, match="not the key") as info:
+        load_key(key)
+    assert key[:16] not in str(info.value)
     with pytest.raises(KeyFileError, match="not a regular file"):
         (tmp_path / "d").mkdir(mode=0o700)
         load_key(tmp_path / "d")

@@ -21,6 +21,14 @@ class KeyFileError(ValueError):
     """A key file that cannot be used; the message is one line and never contains key material."""
 
 
+def _looks_like_a_key(path: Path) -> bool:
+    """A name that is a key itself, typed where its file's path goes (``backend.key_file=3f9a…``):
+    an error naming that file would print the key to the terminal and the CI log."""
+    name = str(path)
+    return (all(c in "0123456789abcdefABCDEF" for c in name)
+            and 2 * KEY_MIN_BYTES <= len(name) <= 2 * KEY_MAX_BYTES)
+
+
 def load_key(path: str | os.PathLike) -> PreSharedKey:
     """The PSK in ``path``. Refuses a file that group or others may read or write (it must be 0600 or
     0400), a non-regular file, and anything but 128–512 bits of hex."""
@@ -31,6 +39,9 @@ def load_key(path: str | os.PathLike) -> PreSharedKey:
         # regular-file check below refuses it (no effect on reading a regular file)
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
+        if _looks_like_a_key(path):
+            raise KeyFileError("key file does not exist, and its name is a key's length of hexadecimal digits "
+                               "(not shown): give the path of the key's file, not the key") from None
         raise KeyFileError(f"key file {path} does not exist (make one: sphere-track robot-keygen --out {path})") from None
     except OSError as exc:
         raise KeyFileError(f"cannot open key file {path}: {exc.strerror or exc}") from None
