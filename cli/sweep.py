@@ -54,6 +54,14 @@ class JobFiles:
     job_id: str = ""              # hydra.job.id: on SLURM the array task ("12_3") that ran this dir
     log_at: float | None = None   # run.mcap
 
+    @property
+    def failed_after_metrics(self) -> bool:
+        """failed.json as new as the dir's metrics.json or newer: those metrics are an earlier
+        run's, and the dir's last job failed (a dir older versions left: ``run_task`` now removes
+        both files before a job runs)."""
+        metrics_at = self.complete_at if self.complete_at is not None else self.incomplete_at
+        return self.failed_at is not None and metrics_at is not None and self.failed_at >= metrics_at
+
 
 @dataclass
 class Counts:
@@ -84,7 +92,7 @@ def classify(job: JobFiles, since: float, resume: bool) -> str:
     an earlier sphere-track left may still hold the pair): the newer file is this invocation's
     word; killed, beside the log it rewrote."""
     if (job.failed_at is not None and job.failed_at >= since
-            and (job.complete_at is None or job.failed_at >= job.complete_at)):
+            and (job.complete_at is None or job.failed_after_metrics)):
         return "failed"
     if (job.complete_at is not None and job.complete_at < since and job.log_at is not None
             and job.log_at >= since and job.log_at > job.complete_at):
@@ -801,7 +809,8 @@ def print_results(sweep_dir: Path, console: Console, since: float | None = None,
     table.add_column("status", overflow="fold")
     rows = earlier = 0
     for d in sorted(run_dirs(sweep_dir), key=lambda d: _natural(d.name)):
-        state = classify(read_job(d), since, resume) if since is not None else None
+        job = read_job(d)
+        state = classify(job, since, resume) if since is not None else None
         if state == "stale":
             earlier += 1
             continue
@@ -809,9 +818,8 @@ def print_results(sweep_dir: Path, console: Console, since: float | None = None,
             m = json.loads((d / METRICS_FILE).read_text())
         except (OSError, ValueError):
             m = None
-        failed_at, metrics_at = _mtime(d / FAILED_FILE), _mtime(d / METRICS_FILE)
-        if failed_at is not None and metrics_at is not None and failed_at >= metrics_at:
-            m = None  # an earlier run's metrics: this dir's last job failed (``classify``)
+        if job.failed_after_metrics:
+            m = None  # an earlier run's metrics: this dir's last job failed
         if state in ("failed", "running") and isinstance(m, dict) and m.get("complete"):
             m = None  # an earlier run's: this sweep's job ran again and left no result (killed)
         if not isinstance(m, dict):
