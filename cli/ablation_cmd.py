@@ -53,14 +53,15 @@ def _overrides(cond: tuple, planner: str, variant, extra: list[str]) -> list[str
 def _reusable_digests(cond: tuple, planner: str, seed: int, extra: list[str]) -> set[str]:
     """The ``config_sha256`` a run must have recorded to stand for this cell's run: the config the
     ablation would run, with ``log_mcap`` either way (a recording option: ``paper`` logs, the
-    ablation does not; the indicators are the same)."""
+    ablation does not; the indicators are the same).  One compose: the other value is set in the
+    plain config (a config interpolating ``log_mcap`` elsewhere gives no match: run again)."""
     from sphere_track.compose import compose, to_plain
     from sphere_track.config_digest import config_digest
     from sphere_track.report.ablation import DEFAULT, VARIANTS
 
     variant = None if planner == "mpc" else next(v for v in VARIANTS if v.name == DEFAULT)
-    base = _overrides(cond, planner, variant, extra)
-    return {config_digest(to_plain(compose([*base, f"seed={seed}", f"log_mcap={log}"]))) for log in ("true", "false")}
+    plain = to_plain(compose([*_overrides(cond, planner, variant, extra), f"seed={seed}"]))
+    return {config_digest({**plain, "log_mcap": log}) for log in (True, False)}
 
 
 def reused_runs(root: Path, seeds: list[int], extra: list[str] = ()) -> tuple[list[dict], int]:
@@ -82,6 +83,9 @@ def reused_runs(root: Path, seeds: list[int], extra: list[str] = ()) -> tuple[li
             continue
         cond = (m.get("terrain"), m.get("trajectory"), m.get("uncertainty"))
         if m.get("planner") not in PLANNERS or cond not in CONDITIONS or m.get("seed") not in seeds or not m.get("complete"):
+            continue
+        if DIGEST_KEY not in m:  # made before runs recorded their config: not known to be this cell's run
+            set_aside += 1
             continue
         key = (cond, m["planner"], m["seed"])
         if key not in expected:
