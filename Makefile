@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test install clean
+.PHONY: run test test-fast install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,11 @@ TEST_WORKERS ?= 4
 # set it) each one would compile the package's sources afresh (~0.15 s), so it is unset here.
 test: $(STAMP)  ## the whole test suite
 	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -rA -n $(TEST_WORKERS) --dist loadgroup  # -rA: one line per test at the end, so a CI log shows what ran
+
+# The quick loop while changing code: every test but the end-to-end modules (conftest.E2E: SLURM,
+# Chromium, real-time robot links, the sweeps, the wheel, bench). Not what CI runs: `make test`.
+test-fast: $(STAMP)  ## the suite without its end-to-end modules
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup -m "not e2e"
 
 clean:
 	rm -rf $(VENV) build *.egg-info

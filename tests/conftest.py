@@ -266,11 +266,28 @@ FIRST = ["test_slurm.py",        # ~90: the cluster's queue, 2 CPUs for every jo
          "test_bench.py", "test_robot.py", "test_robot_auth.py", "test_live.py"]
 
 
+# The modules whose tests are end to end: real SLURM jobs under slurmd, Chromium, robot links in
+# real time, the pool's and the launchers' sweeps, the installed wheel, `bench`. Marked ``e2e``:
+# `make test` runs them with the rest; `make test-fast` (``-m "not e2e"``) is the quick loop
+# while changing code, not a replacement for it (tests/README.md).
+E2E = {"test_slurm.py", "test_browser.py", "test_robot.py", "test_robot_auth.py", "test_link_review.py",
+       "test_live.py", "test_packaging.py", "test_paper_pool.py", "test_sweeps.py", "test_bench.py"}
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "e2e: an end-to-end test (conftest.E2E); `make test-fast` leaves them out")
+    missing = sorted(m for m in E2E if not (Path(__file__).parent / m).is_file())
+    if missing:  # a renamed module would fall into the quick loop unnoticed
+        raise pytest.UsageError(f"conftest.E2E names modules that are not in tests/: {', '.join(missing)}")
+
+
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(FIRST)))  # stable: file order within
     for item in items:
         module = item.path.name
+        if module in E2E:
+            item.add_marker(pytest.mark.e2e)
         used = sorted(SHARED_FIXTURES.get(module, set()) & set(item.fixturenames))
         if used:
             # one group per module: a test using two of its fixtures joins both to one worker
