@@ -64,15 +64,30 @@ def _reusable_digests(cond: tuple, planner: str, seed: int, extra: list[str]) ->
     return {config_digest({**plain, "log_mcap": log}) for log in (True, False)}
 
 
+def _logged_commit(run_dir: Path) -> str | None:
+    """The commit a run's log records (``run`` metadata: ``git_commit``); None without a readable
+    log (then the run's code is not known)."""
+    from sphere_track.log.reader import read_run
+
+    try:
+        return read_run(run_dir / "run.mcap", topics=()).metadata.get("run", {}).get("git_commit")
+    except (OSError, ValueError):
+        return None
+
+
 def reused_runs(root: Path, seeds: list[int], extra: list[str] = ()) -> tuple[list[dict], int]:
     """Complete runs of the robust default (and MPC) from a `sphere-track paper` output dir:
     the ablation's "all on" and MPC columns are exactly those runs, so they are not run twice.
     A run stands for its cell only when the config it ran (its ``config_sha256``) is the one the
-    ablation would run with these ``extra`` overrides: a paper dir made with other overrides
-    (``trajectory.t_end=5``, another horizon) or by older code is run again.  Returns the runs
-    and how many complete runs of a cell were set aside for that."""
+    ablation would run with these ``extra`` overrides, and the commit its log records is this
+    code's: a paper dir made with other overrides (``trajectory.t_end=5``, another horizon) or by
+    other code is run again.  Returns the runs and how many complete runs of a cell were set
+    aside for that."""
+    from sphere_track.cli.task import _git_commit
     from sphere_track.config_digest import DIGEST_KEY
     from sphere_track.report.ablation import CONDITIONS, PLANNERS
+
+    here = _git_commit()
 
     out, set_aside = [], 0
     expected: dict[tuple, set[str]] = {}
@@ -90,7 +105,7 @@ def reused_runs(root: Path, seeds: list[int], extra: list[str] = ()) -> tuple[li
         key = (cond, m["planner"], m["seed"])
         if key not in expected:
             expected[key] = _reusable_digests(cond, m["planner"], m["seed"], list(extra))
-        if m.get(DIGEST_KEY) not in expected[key]:
+        if m.get(DIGEST_KEY) not in expected[key] or _logged_commit(path.parent) != here:
             set_aside += 1
             continue
         out.append({**{k: m.get(k) for k in ("terrain", "trajectory", "uncertainty", "seed", "t_r", "d_m", "d_mr", "d_fp",
@@ -148,7 +163,7 @@ def ablation(
     jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Worker processes."),
     out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Where ablation.json and ablation.md go (default runs/ablation-<date-time>)."),
     doc: Optional[Path] = typer.Option(None, "--doc", help="Rewrite the ablation section of this Markdown file (e.g. docs/reproduction.md)."),
-    reuse: Optional[Path] = typer.Option(None, "--reuse", help="A `sphere-track paper --seeds K` dir: its runs whose recorded config is the one this ablation would run (same code, same overrides) are the all-on and MPC columns; the others are run again."),
+    reuse: Optional[Path] = typer.Option(None, "--reuse", help="A `sphere-track paper --seeds K` dir: its runs whose recorded config and commit are this ablation's (same overrides, same code) are the all-on and MPC columns; the others are run again."),
 ) -> None:
     """Ablation of the robust options: all off, each alone, all on × 7 conditions × seeds, mean d_m ± 95 % CI."""
     import datetime as dt
@@ -169,8 +184,8 @@ def ablation(
         seed_list = list(range(seeds))
         reused, set_aside = reused_runs(reuse, seed_list, extra) if reuse is not None else ([], 0)
         if set_aside:
-            err.print(f"--reuse: {set_aside} complete run(s) in {reuse} ran another config than this ablation's "
-                      f"(other overrides, or older code): they are run again")
+            err.print(f"--reuse: {set_aside} complete run(s) in {reuse} ran another config or other code than "
+                      f"this ablation's (other overrides, another commit, no log): they are run again")
         have: dict[tuple, set] = {}
         for r in reused:
             have.setdefault(((r["terrain"], r["trajectory"], r["uncertainty"]), r["base_planner"], r["variant"]), set()).add(r["seed"])

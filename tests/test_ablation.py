@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from sphere_track.cli.ablation_cmd import BEGIN, END, _reusable_digests, reused_runs, write_section
+from sphere_track.cli.task import _git_commit
 from sphere_track.config_digest import DIGEST_KEY
 from sphere_track.report import ablation as A
 from sphere_track.report import claims as C
@@ -45,6 +46,17 @@ def test_table_has_every_cell_with_ci_and_a_scoreboard_per_variant():
     assert "| 0/7 | 0/7 |" in score_rows["all off (paper-exact)"]
 
 
+def _log_commit(run_dir, commit: str) -> None:
+    """A run.mcap holding only the ``run`` metadata record a run writes (its commit)."""
+    from mcap.writer import Writer
+
+    with open(run_dir / "run.mcap", "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("run", {"git_commit": commit})
+        w.finish()
+
+
 def test_reuse_reads_complete_default_runs_and_section_is_replaced(tmp_path):
     cond = ("grass", "sine", "none")
     ran = {p: sorted(_reusable_digests(cond, p, 0, []))[0] for p in ("vanmpc", "mpc", "anmpc_large")}
@@ -59,12 +71,18 @@ def test_reuse_reads_complete_default_runs_and_section_is_replaced(tmp_path):
         (d / "metrics.json").write_text(json.dumps({"planner": planner, "terrain": "grass", "trajectory": "sine",
                                                     "uncertainty": "none", "seed": 0, "d_m": 0.4, "complete": complete,
                                                     **({DIGEST_KEY: digest} if digest else {})}))
+        _log_commit(d, _git_commit())
     got, set_aside = reused_runs(tmp_path, [0])
     assert sorted((r["base_planner"], r["variant"]) for r in got) == [("mpc", "shared"), ("vanmpc", "all")]
     assert set_aside == 2
     # the same runs under the overrides they were made with are the ablation's
     got, _ = reused_runs(tmp_path, [0], ["trajectory.t_end=5"])
     assert [r["base_planner"] for r in got] == ["anmpc_large"]
+    # a run of the same config by other code (its log's commit), or without a log, is not
+    _log_commit(tmp_path / "run0", "0" * 40)
+    (tmp_path / "run1" / "run.mcap").unlink()
+    got, set_aside = reused_runs(tmp_path, [0])
+    assert got == [] and set_aside == 4
     doc = tmp_path / "reproduction.md"
     doc.write_text("# Reproduction\n\nintro\n")
     write_section(doc, "first")
