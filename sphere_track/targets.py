@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import math
 import typing
 from collections.abc import Callable, Mapping
 
@@ -62,7 +63,7 @@ def arguments(cfg: Mapping) -> dict:
 def check_arguments(target: Callable, given: Mapping, group: str) -> None:
     """The config's keys against the target's signature: ValueError starting with the key for an
     argument it does not take, one it needs and is not given, or a value of the wrong type."""
-    from pydantic import TypeAdapter, ValidationError
+    from pydantic import PydanticUserError, TypeAdapter, ValidationError
 
     name = getattr(target, "__qualname__", repr(target))
     sig = inspect.signature(target)
@@ -86,10 +87,42 @@ def check_arguments(target: Callable, given: Mapping, group: str) -> None:
     for key, value in given.items():
         if key in hints:
             try:
-                TypeAdapter(hints[key]).validate_python(value)
+                adapter = TypeAdapter(hints[key])
+            except PydanticUserError:  # e.g. np.ndarray: a type pydantic cannot check a YAML value against,
+                adapter = None         # which the target converts itself (a list for an array)
+            try:
+                if adapter is not None:
+                    _validate(adapter, value)
             except ValidationError as exc:
                 e = exc.errors(include_url=False)[0]
                 raise ValueError(f"{key}: {e['msg'][:1].lower()}{e['msg'][1:]} for {name} (got {value!r})") from None
+        if _has_nan(value):  # never a parameter's value (the built-in schema refuses it too)
+            raise ValueError(f"{key}: NaN is not a value for {name} (got {value!r})")
+
+
+def _validate(adapter, value) -> None:
+    """``value`` against an annotation by the built-in schema's rule (schema.types.Schema):
+    strict, so the target gets a value of its annotated type as it is given (lax pydantic passes
+    True for a float, '3' for an int and 'false' for a bool, and the target would be called with
+    those). An int stands for a float, and a YAML list for a tuple (a config holds no tuples)."""
+    from pydantic import ValidationError
+
+    try:
+        adapter.validate_python(value, strict=True)
+    except ValidationError:
+        if not isinstance(value, list):
+            raise
+        adapter.validate_python(tuple(value), strict=True)
+
+
+def _has_nan(value) -> bool:
+    if isinstance(value, float):
+        return math.isnan(value)
+    if isinstance(value, (list, tuple)):
+        return any(_has_nan(v) for v in value)
+    if isinstance(value, Mapping):
+        return any(_has_nan(v) for v in value.values())
+    return False
 
 
 def instantiate(cfg: Mapping, group: str, **context):

@@ -1,0 +1,83 @@
+"""Review findings on the `_target_` extension path: each test failed on the code before its fix."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import plain_config, schema_error
+
+
+@pytest.fixture
+def typed_module(tmp_path, monkeypatch):
+    """A user planner whose constructor annotates its arguments (as the tutorial's does)."""
+    (tmp_path / "typed_mine.py").write_text('''
+class Typed:
+    def __init__(self, trajectory, gain: float = 1.0, horizon: int = 15, flag: bool = False,
+                 box: tuple[float, float] = (0.0, 1.0), weights: list[float] = (1.0,)):
+        self.dt_s = 0.1
+
+    def reset(self, obs):
+        pass
+
+    def step(self, obs, k):
+        raise NotImplementedError
+''')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return tmp_path
+
+
+def _planner(**keys) -> dict:
+    plain = plain_config()
+    plain["planner"] = {"_target_": "typed_mine.Typed", "name": "typed", **keys}
+    return plain
+
+
+@pytest.mark.parametrize("key, value, message", [
+    # a bool is not a number: the target would get True and use it as 1.0, silently
+    ("gain", True, "planner.gain: input should be a valid number for Typed (got True)"),
+    # a quoted number is a string: the target would get '3' (range('3'): a traceback mid-run)
+    ("horizon", "3", "planner.horizon: input should be a valid integer for Typed (got '3')"),
+    ("gain", "1.5", "planner.gain: input should be a valid number for Typed (got '1.5')"),
+    # the string 'false' is truthy: the target would run with the flag on
+    ("flag", "false", "planner.flag: input should be a valid boolean for Typed (got 'false')"),
+    # NaN is no parameter (the built-in schema refuses it too)
+    ("gain", float("nan"), "planner.gain: NaN is not a value for Typed (got nan)"),
+])
+def test_a_user_argument_of_the_wrong_type_is_refused_as_the_built_ins_are(typed_module, key, value, message):
+    """The built-in groups are strict (sphere_track.schema.types.Schema: no silent coercion); a
+    user's target is checked by the same rule, so the value it gets is of its annotated type."""
+    assert schema_error(_planner(**{key: value})) == message
+
+
+def test_values_of_the_annotated_types_still_pass(typed_module):
+    from sphere_track.schema import check
+
+    # an int where a float is asked for, and a YAML list for a tuple, as the built-ins accept
+    check(_planner(gain=2, horizon=10, flag=True, box=[0.0, 2.0], weights=[1.0, 2.0]))
+
+
+def test_an_annotation_pydantic_cannot_check_is_left_to_the_target(tmp_path, monkeypatch, cli):
+    """`W0: np.ndarray` (a list in the YAML, converted by the target) printed pydantic's 80-line
+    schema-generation traceback and exited 1, for `config` and `run` alike; the other keys are
+    still checked."""
+    (tmp_path / "array_mine.py").write_text('''
+import numpy as np
+
+
+class WithArray:
+    def __init__(self, W0: np.ndarray = None, gain: float = 1.0):
+        self.dt_s = 0.1
+
+    def reset(self, obs):
+        pass
+
+    def step(self, obs, k):
+        raise NotImplementedError
+''')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    conf = tmp_path / "c" / "planner"
+    conf.mkdir(parents=True)
+    (conf / "arr.yaml").write_text("_target_: array_mine.WithArray\nname: arr\nW0: [1.0, 2.0]\n")
+    code, _, err = cli("config", "-cd", str(tmp_path / "c"), "planner=arr")
+    assert code == 0, err
+    code, _, err = cli("config", "-cd", str(tmp_path / "c"), "planner=arr", "+planner.gain=true")
+    assert code == 2 and err == "error: planner.gain: input should be a valid number for WithArray (got True)\n"
