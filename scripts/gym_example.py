@@ -35,7 +35,8 @@ def episode(env: gymnasium.Env, policy, seed: int) -> tuple[float, int, dict]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("overrides", nargs="*", help="Hydra overrides, as for `sphere-track run`")
-    ap.add_argument("--seed", type=int, default=0, help="the episodes' seed (the terrain disturbance)")
+    ap.add_argument("--seed", type=int, default=None,
+                    help="the episodes' seed (the terrain disturbance; default: the config's `seed`)")
     ap.add_argument("--log-dir", default=None, help="write each episode's run.mcap and metrics.json here")
     args = ap.parse_args()
     overrides = ["terrain=flat", "trajectory.t_end=10", *args.overrides, "planner=mpc"]
@@ -45,14 +46,16 @@ def main() -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    # both episodes at the seed of the overrides (`seed=3`), as `sphere-track run` would run them
+    seed = int(env.unwrapped.config["seed"]) if args.seed is None else args.seed
     try:
         space = env.action_space
-        space.seed(args.seed)
-        ret, n, m = episode(env, lambda obs, info: space.sample(), args.seed)
+        space.seed(seed)
+        ret, n, m = episode(env, lambda obs, info: space.sample(), seed)
         print(f"random policy: return {ret:9.3f}   d_m {m['d_m']:.4f} m   (-return / steps = {-ret / n:.4f})")
 
         env.unwrapped.policy_name = "mpc-policy"  # labels the next episode's log
-        ret, n, m = episode(env, PlannerPolicy(env.unwrapped.planner), args.seed)
+        ret, n, m = episode(env, PlannerPolicy(env.unwrapped.planner), seed)
         print(f"MPC policy:    return {ret:9.3f}   d_m {m['d_m']:.4f} m   (-return / steps = {-ret / n:.4f})")
     finally:
         env.close()

@@ -3,7 +3,9 @@ the agent.
 
 **Action** ``[v_d, q_rd]`` (m/s, rad), float64, once per planner period (0.1 s, 10 Hz): the
 planner's command. The Box is the planner config's input box ``[u_min, u_max]`` (16d, shared by
-every planner: ``[0, -0.35]`` to ``[1.0, 0.35]`` by default), the range a policy should command.
+every planner: ``[0, -0.35]`` to ``[0.697, 0.35]``, conf/planner/shared/mpc.yaml), the range a
+policy should command; a planner config without a box (a ``_target_`` planner, e.g.
+``pure_pursuit``) gets that shared box.
 The environment does not clip: AN-MPC and VAN-MPC bound the *effective* input u − Δû, so their
 commands leave the box by their estimate, and ``sphere-track run`` passes them on as they are;
 the bottom controllers' torque limits and HTSMC's reachable lean bound what the plant gets.
@@ -126,6 +128,20 @@ def compose_config(overrides: Sequence[str] = (), config_dirs: Sequence[str | Pa
         raise ConfigError(str(exc)) from None
 
 
+def action_box(planner_cfg: dict) -> tuple[list, list]:
+    """[u_min, u_max] of the action Box: the planner config's input box, or, for a planner config
+    without one (a ``_target_`` planner such as ``pure_pursuit``, whose keys are its own), the
+    paper's planners' box (the packaged ``conf/planner/shared/mpc.yaml``)."""
+    if "u_min" in planner_cfg and "u_max" in planner_cfg:
+        return list(planner_cfg["u_min"]), list(planner_cfg["u_max"])
+    from importlib.resources import files
+
+    from omegaconf import OmegaConf
+
+    shared = OmegaConf.create((files("sphere_track.conf") / "planner" / "shared" / "mpc.yaml").read_text())
+    return list(shared["u_min"]), list(shared["u_max"])
+
+
 class SphereTrackEnv(gymnasium.Env):
     """The tracking task of ``sphere-track run`` with the agent as its 10 Hz planner."""
 
@@ -148,12 +164,10 @@ class SphereTrackEnv(gymnasium.Env):
         checked = check(self.config)  # ConfigError (one line) before anything is built
         self._checked = checked.model_dump(by_alias=True)  # a user's component keeps its `_target_` key
         self.components: Components = build(checked)
-        planner_cfg = self._checked["planner"]
-        if "u_min" not in planner_cfg or "u_max" not in planner_cfg:
-            raise ConfigError("planner.u_min/u_max: the environment's action box is the planner's input box")
+        u_min, u_max = action_box(self._checked["planner"])
         self.layout = ObsLayout(int(reference_window))
-        self.action_space = spaces.Box(np.asarray(planner_cfg["u_min"], dtype=np.float64),
-                                       np.asarray(planner_cfg["u_max"], dtype=np.float64), dtype=np.float64)
+        self.action_space = spaces.Box(np.asarray(u_min, dtype=np.float64), np.asarray(u_max, dtype=np.float64),
+                                       dtype=np.float64)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(self.layout.size,), dtype=np.float64)
         self.render_mode = None
         self.policy_name = str(policy_name)

@@ -1,0 +1,71 @@
+"""Review findings on SphereTrack-v0 (sphere_track.gym) and its example script: each test failed
+on the code before its fix."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import gymnasium
+import numpy as np
+from conftest import ENV, REPO
+
+import sphere_track.gym  # noqa: F401  (registers SphereTrack-v0)
+from sphere_track.gym import PlannerPolicy
+
+
+def rollout(env: gymnasium.Env, policy, seed: int | None) -> tuple[list, dict]:
+    obs, info = env.reset(seed=seed)
+    policy.reset(obs, info)
+    rewards = []
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        rewards.append(reward)
+        if terminated or truncated:
+            return rewards, info
+
+
+def test_a_target_planner_without_an_input_box_drives_the_environment(cli, tmp_path):
+    """planner=pure_pursuit (the shipped `_target_` baseline, and the tutorial's planner) has no
+    u_min/u_max: making the environment raised ConfigError, so a user's own planner could not be
+    a policy of SphereTrack-v0 at all. The action box is then the paper's planners' input box,
+    and the episode is the run's."""
+    overrides = ["planner=pure_pursuit", "terrain=grass", "trajectory.t_end=2"]
+    env = gymnasium.make("SphereTrack-v0", overrides=overrides)
+    box = env.unwrapped.config["planner"]
+    assert "u_min" not in box
+    np.testing.assert_array_equal(env.action_space.low, [0.0, -0.35])
+    np.testing.assert_array_equal(env.action_space.high, plain_mpc_box()[1])
+    rewards, info = rollout(env, PlannerPolicy(env.unwrapped.planner), seed=1)
+    env.close()
+    code, _, err = cli("run", *overrides, "seed=1", "log_mcap=false", f"hydra.run.dir={tmp_path / 'run'}")
+    assert code == 0, err
+    run_metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert len(rewards) == 20
+    assert abs(info["metrics"]["d_m"] - run_metrics["d_m"]) <= 1e-6
+
+
+def plain_mpc_box() -> tuple[list, list]:
+    from conftest import plain_config
+
+    p = plain_config("planner=mpc")["planner"]
+    return p["u_min"], p["u_max"]
+
+
+def test_the_example_runs_the_seed_of_its_overrides(tmp_path):
+    """`gym_example.py terrain=grass seed=3` (its docstring's example) ran seed 0: --seed's default
+    overrode the config's seed at every reset, so its MPC episode was not the d_m of `sphere-track
+    run planner=mpc terrain=grass seed=3`, as the docstring says it is."""
+    script = REPO / "scripts" / "gym_example.py"
+    res = subprocess.run([sys.executable, str(script), "terrain=grass", "seed=3", "trajectory.t_end=1",
+                          "--log-dir", str(tmp_path)], capture_output=True, text=True, timeout=240, env=ENV)
+    assert res.returncode == 0, res.stderr
+    seeds = [json.loads((tmp_path / f"episode-000{i}" / "metrics.json").read_text())["seed"] for i in (0, 1)]
+    assert seeds == [3, 3]
+    res = subprocess.run([sys.executable, str(script), "terrain=grass", "seed=3", "trajectory.t_end=1",
+                          "--seed", "4", "--log-dir", str(tmp_path / "s4")], capture_output=True, text=True,
+                         timeout=240, env=ENV)
+    assert res.returncode == 0, res.stderr
+    seeds = [json.loads((tmp_path / "s4" / f"episode-000{i}" / "metrics.json").read_text())["seed"] for i in (0, 1)]
+    assert seeds == [4, 4]  # --seed, when given, is the episodes' seed
