@@ -125,10 +125,29 @@ def _has_nan(value) -> bool:
     return False
 
 
+# What the loop calls on a group's object, where a missing one is worth naming before the run
+# (a planner is the group users write most; the others fail on their first call anyway).
+INTERFACE: dict[str, tuple[str, tuple[str, ...]]] = {
+    "planner": ("sphere_track.interfaces.Planner", ("dt_s", "reset", "step")),
+}
+
+
 def instantiate(cfg: Mapping, group: str, **context):
-    """Call the config's target with its arguments and the context objects it declares."""
+    """Call the config's target with its arguments and the context objects it declares.
+    TypeError (one line) when it returns None (for a terrain, None would be taken for the
+    nominal flat floor, and the run would go on under the user's terrain name), or an object
+    that lacks what the group's interface calls."""
     target = resolve(cfg["_target_"])
     sig = inspect.signature(target)
     wanted = {k: v for k, v in context.items()
               if k in sig.parameters or any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())}
-    return target(**arguments(cfg), **{k: wanted[k] for k in CONTEXT[group] if k in wanted})
+    built = target(**arguments(cfg), **{k: wanted[k] for k in CONTEXT[group] if k in wanted})
+    where = f"{group}._target_ {cfg['_target_']!r}"
+    if built is None:
+        raise TypeError(f"{where} returned None, not a {group} (a return missing?)")
+    if group in INTERFACE:
+        protocol, names = INTERFACE[group]
+        missing = [n for n in names if not hasattr(built, n)]
+        if missing:
+            raise TypeError(f"{where} built a {type(built).__name__} without {', '.join(missing)} ({protocol})")
+    return built

@@ -81,3 +81,50 @@ class WithArray:
     assert code == 0, err
     code, _, err = cli("config", "-cd", str(tmp_path / "c"), "planner=arr", "+planner.gain=true")
     assert code == 2 and err == "error: planner.gain: input should be a valid number for WithArray (got True)\n"
+
+
+@pytest.fixture
+def forgetful_module(tmp_path, monkeypatch):
+    (tmp_path / "forgetful_mine.py").write_text('''
+from sphere_track.terrain import make_terrain
+from conftest import plain_config
+
+
+def soft_floor(robot, seed, rolling_coulomb: float = 0.5):
+    grass = dict(plain_config("terrain=grass")["terrain"], rolling_coulomb=rolling_coulomb)
+    terrain = make_terrain(grass, robot, seed)
+    # ... and no `return terrain`
+
+
+class NotAPlanner:
+    def __init__(self, gain: float = 1.0):
+        self.gain = gain
+''')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return tmp_path
+
+
+def test_a_terrain_target_that_returns_none_is_an_error_not_the_nominal_floor(forgetful_module):
+    """make_terrain reads None as the nominal flat floor: a user's terrain function without its
+    `return` ran on the flat floor under the user's terrain name, exit 0, d_m that of flat."""
+    from sphere_track.experiment import build
+
+    plain = plain_config("planner=pure_pursuit", "trajectory.t_end=1", "log_mcap=false")
+    plain["terrain"] = {"_target_": "forgetful_mine.soft_floor", "name": "soft"}
+    with pytest.raises(TypeError) as exc:
+        build(plain)
+    assert str(exc.value) == ("terrain._target_ 'forgetful_mine.soft_floor' returned None, not a terrain "
+                              "(a return missing?)")
+
+
+def test_a_planner_target_is_checked_for_the_planner_interface(forgetful_module):
+    """An object without dt_s/reset/step got as far as the loop (AttributeError on dt_s inside the
+    period check); it is named once, when it is built."""
+    from sphere_track.experiment import build
+
+    plain = plain_config("trajectory.t_end=1", "log_mcap=false")
+    plain["planner"] = {"_target_": "forgetful_mine.NotAPlanner", "name": "np"}
+    with pytest.raises(TypeError) as exc:
+        build(plain)
+    assert str(exc.value) == ("planner._target_ 'forgetful_mine.NotAPlanner' built a NotAPlanner without "
+                              "dt_s, reset, step (sphere_track.interfaces.Planner)")
