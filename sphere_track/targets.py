@@ -18,11 +18,15 @@ backend        ``robot``, ``terrain`` (the terrain group, a mapping), ``seed``
 What each must return is the group's interface in :mod:`sphere_track.interfaces` (a planner: a
 ``Planner`` with ``dt_s``, ``reset`` and ``step``), a ``sphere_track.trajectories.Trajectory``, a
 ``sphere_track.terrain.Terrain``, an object with ``true_du``/``apply`` like
-``sphere_track.uncertainty.ArtificialUncertainty``, or a ``Backend``.
+``sphere_track.uncertainty.ArtificialUncertainty``, or a ``Backend``; None is an error.
+
+A target may not take the ``name`` of a packaged built-in config of its group (``mpc``,
+``grass``, ``sine``, …): the report tells runs apart by those names alone.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 import inspect
 import math
@@ -125,6 +129,45 @@ def _has_nan(value) -> bool:
     return False
 
 
+LABELLED = ("planner", "terrain", "trajectory", "uncertainty")  # the groups a run's metrics and report rows name
+
+
+def built_in_names(group: str) -> dict[str, str]:
+    """The ``name`` of each packaged config of ``group`` that is not itself a ``_target_``
+    (conf/<group>/*.yaml: the paper's planners, terrains, trajectories), by that name: the
+    labels the report reads as those components'. Read once per process (package data)."""
+    return dict(_built_in_names(group))
+
+
+@functools.lru_cache(maxsize=None)
+def _built_in_names(group: str) -> tuple[tuple[str, str], ...]:
+    from importlib.resources import files
+
+    import yaml
+
+    names: dict[str, str] = {}
+    folder = files("sphere_track.conf") / group
+    for f in folder.iterdir():
+        if f.name.endswith(".yaml"):
+            data = yaml.safe_load(f.read_text()) or {}
+            if isinstance(data, dict) and "_target_" not in data and data.get("name"):
+                names[str(data["name"])] = f.name
+    return tuple(sorted(names.items()))
+
+
+def _check_name(cfg: Mapping, group: str) -> None:
+    """A user's component may not carry a built-in config's name: the report tells the runs apart
+    by their names alone, so a target named ``vanmpc`` would be averaged, bolded and scored as the
+    paper's VAN-MPC."""
+    from sphere_track.schema.errors import ConfigError
+
+    name = str(cfg.get("name", ""))
+    if group in LABELLED and name in built_in_names(group):
+        raise ConfigError(f"{group}.name: {name!r} is the name of the packaged {group} config "
+                          f"{built_in_names(group)[name]} (the report would count these runs as its): "
+                          f"give your {group} a name of its own")
+
+
 # What the loop calls on a group's object, where a missing one is worth naming before the run
 # (a planner is the group users write most; the others fail on their first call anyway).
 INTERFACE: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -137,6 +180,7 @@ def instantiate(cfg: Mapping, group: str, **context):
     TypeError (one line) when it returns None (for a terrain, None would be taken for the
     nominal flat floor, and the run would go on under the user's terrain name), or an object
     that lacks what the group's interface calls."""
+    _check_name(cfg, group)
     target = resolve(cfg["_target_"])
     sig = inspect.signature(target)
     wanted = {k: v for k, v in context.items()

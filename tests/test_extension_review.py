@@ -128,3 +128,30 @@ def test_a_planner_target_is_checked_for_the_planner_interface(forgetful_module)
         build(plain)
     assert str(exc.value) == ("planner._target_ 'forgetful_mine.NotAPlanner' built a NotAPlanner without "
                               "dt_s, reset, step (sphere_track.interfaces.Planner)")
+
+
+@pytest.mark.parametrize("group, name", [("planner", "vanmpc"), ("planner", "mpc"), ("terrain", "grass"),
+                                         ("trajectory", "sine")])
+def test_a_target_cannot_take_a_built_in_configs_name(group, name, tmp_path, monkeypatch):
+    """The report tells planners, terrains and trajectories apart by their names: a pure pursuit
+    named `vanmpc` stood in Table II as the paper's VAN-MPC, bolded as the paper's best, and the
+    claim "VAN-MPC has the lowest d_m" was scored held on it."""
+    from sphere_track.experiment import build
+    from sphere_track.schema import ConfigError
+
+    (tmp_path / "open_mine.py").write_text("def anything(**kwargs):\n    raise AssertionError('built')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    plain = plain_config("planner=pure_pursuit", "terrain=grass", "trajectory.t_end=1", "log_mcap=false")
+    plain[group] = dict(plain[group], name=name)
+    if group != "planner":  # any target will do: the name is refused before it is called
+        plain[group] = {"_target_": "open_mine.anything", "name": name}
+    with pytest.raises(ConfigError) as exc:
+        build(plain)
+    assert str(exc.value).startswith(f"{group}.name: '{name}' is the name of the packaged {group} config "), exc.value
+
+
+def test_the_shipped_target_baseline_keeps_its_name():
+    from sphere_track.experiment import build
+
+    c = build(plain_config("planner=pure_pursuit", "trajectory.t_end=1", "log_mcap=false"))
+    assert c.labels["planner"] == "pure_pursuit"

@@ -69,3 +69,19 @@ def test_the_example_runs_the_seed_of_its_overrides(tmp_path):
     assert res.returncode == 0, res.stderr
     seeds = [json.loads((tmp_path / "s4" / f"episode-000{i}" / "metrics.json").read_text())["seed"] for i in (0, 1)]
     assert seeds == [4, 4]  # --seed, when given, is the episodes' seed
+
+
+def test_a_policy_cannot_be_logged_under_a_built_in_planners_name(tmp_path):
+    """The docstring's promise, "report never passes a policy off as the config's planner", held
+    only for the default label: policy_name="vanmpc" logged a policy's episodes as VAN-MPC runs."""
+    import pytest
+
+    from sphere_track.schema import ConfigError
+
+    with pytest.raises(ConfigError, match="policy_name: 'vanmpc' is the name of the packaged planner"):
+        gymnasium.make("SphereTrack-v0", overrides=["trajectory.t_end=1"], log_dir=tmp_path, policy_name="vanmpc")
+    env = gymnasium.make("SphereTrack-v0", overrides=["trajectory.t_end=1"], log_dir=tmp_path)
+    env.unwrapped.policy_name = "mpc"  # as gym_example.py relabels between episodes
+    with pytest.raises(ConfigError, match="policy_name: 'mpc'"):
+        env.reset(seed=0)
+    env.close()

@@ -54,7 +54,7 @@ The initial state is the config's ``initial_pose`` at rest, the same for every s
 
 **Logging** (``log_dir``): each episode is a run dir ``log_dir/episode-NNNN/`` with ``run.mcap``
 (the same topics as a run's, Foxglove-ready) and ``metrics.json``; its config metadata names the
-planner ``policy_name``, so ``sphere-track report log_dir`` never passes a policy off as the
+planner ``policy_name`` (never a packaged planner's name: ConfigError), so ``sphere-track report log_dir`` never passes a policy off as the
 config's planner. An episode cut short (reset or close before its end) is marked incomplete.
 """
 
@@ -247,7 +247,13 @@ class SphereTrackEnv(gymnasium.Env):
         return summarize(self.components, self._loop.records, time.perf_counter() - self._wall0, self._loop.done)
 
     def _set_labels(self, seed: int) -> None:
-        labels = dict(self.components.labels, planner=self.policy_name, seed=seed)
+        from sphere_track.targets import built_in_names
+
+        name = str(self.policy_name)
+        if name in built_in_names("planner"):  # the report tells planners apart by this label alone
+            raise ConfigError(f"policy_name: {name!r} is the name of the packaged planner config "
+                              f"{built_in_names('planner')[name]}; a policy's episodes need a label of their own")
+        labels = dict(self.components.labels, planner=name, seed=seed)
         self.components = dataclasses.replace(self.components, labels=labels)
 
     def _rebuild_backend(self, seed: int) -> None:
