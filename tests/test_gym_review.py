@@ -85,3 +85,23 @@ def test_a_policy_cannot_be_logged_under_a_built_in_planners_name(tmp_path):
     with pytest.raises(ConfigError, match="policy_name: 'mpc'"):
         env.reset(seed=0)
     env.close()
+
+
+def test_environments_sharing_a_log_dir_keep_every_episode(tmp_path):
+    """Every environment numbered its episodes from episode-0000: the two of a vector env (or a
+    second script run into the same --log-dir) wrote into the same run dir, and all but the last
+    episode's log and metrics were lost without a word."""
+    envs = gymnasium.make_vec("SphereTrack-v0", num_envs=2, vectorization_mode="sync",
+                              overrides=["planner=mpc", "trajectory.t_end=1", "terrain=grass"], log_dir=tmp_path)
+    envs.reset(seed=[1, 2])
+    for _ in range(10):
+        *_, truncated, _ = envs.step(np.array([[0.5, 0.0], [0.2, 0.2]]))
+    assert truncated.all()
+    envs.close()
+    later = gymnasium.make("SphereTrack-v0", overrides=["planner=mpc", "trajectory.t_end=1"], log_dir=tmp_path)
+    later.reset(seed=3)
+    for _ in range(10):
+        later.step(np.array([0.5, 0.0]))
+    later.close()
+    seeds = sorted(json.loads((d / "metrics.json").read_text())["seed"] for d in tmp_path.iterdir())
+    assert seeds == [1, 2, 3]

@@ -52,7 +52,8 @@ The initial state is the config's ``initial_pose`` at rest, the same for every s
 :class:`sphere_track.schema.ConfigError` (a ValueError) with the same one line as the CLI.
 ``progress`` and ``log_mcap`` are ignored: logging is ``log_dir``.
 
-**Logging** (``log_dir``): each episode is a run dir ``log_dir/episode-NNNN/`` with ``run.mcap``
+**Logging** (``log_dir``): each episode is a run dir ``log_dir/episode-NNNN/`` (the first number
+not taken, so environments sharing the log dir never overwrite each other) with ``run.mcap``
 (the same topics as a run's, Foxglove-ready) and ``metrics.json``; its config metadata names the
 planner ``policy_name`` (never a packaged planner's name: ConfigError), so ``sphere-track report log_dir`` never passes a policy off as the
 config's planner. An episode cut short (reset or close before its end) is marked incomplete.
@@ -177,6 +178,7 @@ class SphereTrackEnv(gymnasium.Env):
         self._loop: ClosedLoop | None = None
         self._writer = None
         self._episodes = 0
+        self._next_dir = 0  # the next episode-NNNN of log_dir to try (_new_run_dir)
         self._wall0 = 0.0
 
     # -- the config's planner, for using it as a policy ------------------------------------
@@ -291,15 +293,26 @@ class SphereTrackEnv(gymnasium.Env):
         from sphere_track import __version__
         from sphere_track.log import RunLogWriter
 
-        run_dir = self.log_dir / f"episode-{self._episodes:04d}"
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "metrics.json").unlink(missing_ok=True)
+        run_dir = self._new_run_dir()
         cfg = dict(self.config, seed=seed)
         cfg["planner"] = dict(cfg["planner"], name=self.policy_name)  # the rows are the policy's
         writer = RunLogWriter(run_dir / "run.mcap")
         writer.metadata("run", {"config": OmegaConf.to_yaml(OmegaConf.create(cfg)), "source": ENV_ID,
                                 "episode": str(self._episodes), "version.sphere-track": __version__})
         return writer
+
+    def _new_run_dir(self) -> Path:
+        """The first free ``episode-NNNN`` of the log dir, claimed by creating it: the envs of a
+        vector env, or another script run, that share the log dir never write into one run dir."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        while True:
+            run_dir = self.log_dir / f"episode-{self._next_dir:04d}"
+            self._next_dir += 1
+            try:
+                run_dir.mkdir()
+                return run_dir
+            except FileExistsError:
+                continue
 
     def _finish(self, complete: bool) -> dict:
         """The episode's metrics; with logging on, written beside its run.mcap and the log closed."""
