@@ -39,7 +39,10 @@ step's five 50 Hz samples, t_k + 0.02 j, j = 0..4 — the very samples the paper
 
 **Episode**: ``n_steps = ceil(t_end / 0.1 s)`` steps (30 for ``trajectory.t_end=3``); the last one
 returns ``truncated=True`` (a time limit) and ``info["metrics"]``, the run's ``metrics.json``
-content (the eight indicators). ``terminated`` is always False.
+content (the eight indicators). A policy sends a command and nothing else, so the indicators of
+an estimate Δû (e_rmsv, e_rmsq, t_re, e_rmser) are None, even for an adaptive planner driving the
+environment through :class:`PlannerPolicy` (its d_m, t_r, d_mr and d_fp are the run's; its Δû is
+not recorded). ``terminated`` is always False.
 
 **Seeding**: the seed of an episode is the config's ``seed`` (the terrain's disturbance, the
 only stochastic element of a run). ``reset(seed=s)`` uses s; a reset without a seed uses the
