@@ -105,3 +105,25 @@ def test_environments_sharing_a_log_dir_keep_every_episode(tmp_path):
     later.close()
     seeds = sorted(json.loads((d / "metrics.json").read_text())["seed"] for d in tmp_path.iterdir())
     assert seeds == [1, 2, 3]
+
+
+def test_a_sweep_experiment_is_its_run_or_refused_not_the_defaults():
+    """The paper's experiments choose their terrain and planners in hydra.sweeper.params, which a
+    compose does not apply: experiment=varied made an environment on *grass* (the default), with
+    the varied experiment's trajectory, and experiment=table2 one of its twelve runs silently."""
+    import pytest
+
+    from sphere_track.schema import ConfigError
+
+    env = gymnasium.make("SphereTrack-v0", overrides=["experiment=varied", "planner=mpc"])
+    assert env.unwrapped.config["terrain"]["name"] == "varied"
+    assert env.unwrapped.config["trajectory"]["name"] == "gerono"
+    env.close()
+    with pytest.raises(ConfigError) as exc:
+        gymnasium.make("SphereTrack-v0", overrides=["experiment=table2"])
+    assert str(exc.value) == ("experiment=table2 sweeps terrain (rubber,hollow_tiles,grass), planner "
+                              "(mpc,anmpc_small,anmpc_large,vanmpc): an environment is one run of it, "
+                              "so choose one of each, e.g. terrain=rubber planner=mpc")
+    env = gymnasium.make("SphereTrack-v0", overrides=["experiment=table2", "terrain=rubber", "planner=mpc"])
+    assert env.unwrapped.config["terrain"]["name"] == "rubber"
+    env.close()

@@ -51,7 +51,9 @@ config's ``seed`` on the first episode and then seeds drawn from the environment
 The initial state is the config's ``initial_pose`` at rest, the same for every seed.
 
 **Config**: ``overrides`` are Hydra overrides of ``conf/`` (as on the command line) and
-``config_dirs`` a user's config dirs (``-cd``). A bad override or value raises
+``config_dirs`` a user's config dirs (``-cd``). A packaged sweep experiment is one of its runs:
+``experiment=varied planner=mpc`` (its terrain, varied, applied), and a swept key left open
+(``experiment=table2`` alone: which terrain, which planner?) is an error. A bad override or value raises
 :class:`sphere_track.schema.ConfigError` (a ValueError) with the same one line as the CLI.
 ``progress`` and ``log_mcap`` are ignored: logging is ``log_dir``.
 
@@ -126,10 +128,43 @@ def compose_config(overrides: Sequence[str] = (), config_dirs: Sequence[str | Pa
     for d in dirs:
         if not Path(d).is_dir():
             raise ConfigError(f"config dir {d}: no such directory")
+    overrides = [str(o) for o in overrides]
     try:
-        return to_plain(compose([str(o) for o in overrides], HydraArgs(config_dirs=dirs)))
+        return to_plain(compose(overrides + _sweep_choices(overrides), HydraArgs(config_dirs=dirs)))
     except UserError as exc:
         raise ConfigError(str(exc)) from None
+
+
+def _sweep_choices(overrides: list[str]) -> list[str]:
+    """The overrides that make a packaged sweep experiment (``experiment=varied``) one run: its
+    ``hydra.sweeper.params`` choose its terrain and planners, and a compose applies none of them
+    (``experiment=varied`` alone is the default terrain, grass). A parameter of one value is
+    applied; one of several the overrides do not choose is a ConfigError."""
+    from sphere_track.compose import experiment_sweep
+
+    pairs = [o.split("=", 1) for o in overrides if "=" in o]
+    chosen = {k.lstrip("+~"): v for k, v in pairs}
+    name = chosen.get("experiment")
+    if not name or name == "null":
+        return []
+    try:
+        params = experiment_sweep(name)
+    except OSError:  # not a packaged experiment (a user's, or unknown: the compose names it)
+        return []
+    one, several = [], []
+    for key, values in params.items():
+        if key in chosen:
+            continue
+        if "," in values or "(" in values:
+            several.append((key, values))
+        else:
+            one.append(f"{key}={values}")
+    if several:
+        listed = ", ".join(f"{k} ({v})" for k, v in several)
+        example = " ".join(f"{k}={v.split(',')[0]}" for k, v in several)
+        raise ConfigError(f"experiment={name} sweeps {listed}: an environment is one run of it, "
+                          f"so choose one of each, e.g. {example}")
+    return one
 
 
 def action_box(planner_cfg: dict) -> tuple[list, list]:
