@@ -127,3 +127,15 @@ def test_a_sweep_experiment_is_its_run_or_refused_not_the_defaults():
     env = gymnasium.make("SphereTrack-v0", overrides=["experiment=table2", "terrain=rubber", "planner=mpc"])
     assert env.unwrapped.config["terrain"]["name"] == "rubber"
     env.close()
+
+
+def test_reference_window_is_a_whole_number_of_poses():
+    """reference_window=2.5 was cut to 2 without a word (int()), and 'x' was int()'s message."""
+    import pytest
+
+    for bad in (2.5, "x", True, 0):
+        with pytest.raises(ValueError, match=r"^reference_window must be a whole number >= 1 \(got "):
+            gymnasium.make("SphereTrack-v0", overrides=["trajectory.t_end=1"], reference_window=bad)
+    env = gymnasium.make("SphereTrack-v0", overrides=["trajectory.t_end=1"], reference_window=np.int64(4))
+    assert env.observation_space.shape == (13 + 5 * 4,)
+    env.close()

@@ -197,8 +197,9 @@ class SphereTrackEnv(gymnasium.Env):
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode {render_mode!r}: SphereTrack-v0 has no renderer (log to MCAP and open Foxglove)")
-        if int(reference_window) < 1:
-            raise ValueError(f"reference_window must be >= 1 (got {reference_window})")
+        if isinstance(reference_window, bool) or not isinstance(reference_window, (int, np.integer)) \
+                or reference_window < 1:
+            raise ValueError(f"reference_window must be a whole number >= 1 (got {reference_window!r})")
         self.config = compose_config(overrides, config_dirs)
         checked = check(self.config)  # ConfigError (one line) before anything is built
         self._checked = checked.model_dump(by_alias=True)  # a user's component keeps its `_target_` key
