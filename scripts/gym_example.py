@@ -1,10 +1,12 @@
-"""Drive SphereTrack-v0 with a random policy, then with the config's MPC planner as the policy.
+"""Drive SphereTrack-v0 with a random policy, then with the config's planner (MPC) as the policy.
 
-    python scripts/gym_example.py                       # flat floor, sine, 10 s
+    python scripts/gym_example.py                       # MPC, flat floor, sine, 10 s
     python scripts/gym_example.py terrain=grass seed=3  # any `sphere-track run` override
+    python scripts/gym_example.py planner=vanmpc        # another planner as the policy
     python scripts/gym_example.py --log-dir runs/gym    # one Foxglove-ready run dir per episode
 
-The MPC episode gives the same d_m as `sphere-track run planner=mpc` with the same overrides.
+The planner's episode gives the same d_m as `sphere-track run planner=mpc terrain=flat
+trajectory.t_end=10` with the same overrides.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ def main() -> int:
                     help="the episodes' seed (the terrain disturbance; default: the config's `seed`)")
     ap.add_argument("--log-dir", default=None, help="write each episode's run.mcap and metrics.json here")
     args = ap.parse_args()
-    overrides = ["terrain=flat", "trajectory.t_end=10", *args.overrides, "planner=mpc"]
+    overrides = ["planner=mpc", "terrain=flat", "trajectory.t_end=10", *args.overrides]  # the user's win
     try:
         env = gymnasium.make("SphereTrack-v0", overrides=overrides, log_dir=args.log_dir,
                              policy_name="random")
@@ -52,11 +54,12 @@ def main() -> int:
         space = env.action_space
         space.seed(seed)
         ret, n, m = episode(env, lambda obs, info: space.sample(), seed)
-        print(f"random policy: return {ret:9.3f}   d_m {m['d_m']:.4f} m   (-return / steps = {-ret / n:.4f})")
+        print(f"{'random policy:':14} return {ret:9.3f}   d_m {m['d_m']:.4f} m   (-return / steps = {-ret / n:.4f})")
 
-        env.unwrapped.policy_name = "mpc-policy"  # labels the next episode's log
+        name = env.unwrapped.config["planner"]["name"]
+        env.unwrapped.policy_name = f"{name}-policy"  # labels the next episode's log
         ret, n, m = episode(env, PlannerPolicy(env.unwrapped.planner), seed)
-        print(f"MPC policy:    return {ret:9.3f}   d_m {m['d_m']:.4f} m   (-return / steps = {-ret / n:.4f})")
+        print(f"{name + ' policy:':14} return {ret:9.3f}   d_m {m['d_m']:.4f} m   (-return / steps = {-ret / n:.4f})")
     finally:
         env.close()
     return 0

@@ -186,7 +186,7 @@ def test_the_example_script_drives_both_policies(tmp_path):
                          capture_output=True, text=True, timeout=240, env=ENV)
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
-    assert [ln.split(":")[0] for ln in lines] == ["random policy", "MPC policy"], res.stdout
+    assert [ln.split(":")[0] for ln in lines] == ["random policy", "mpc policy"], res.stdout
     labels = [json.loads((tmp_path / f"episode-000{i}" / "metrics.json").read_text())["planner"] for i in (0, 1)]
     assert labels == ["random", "mpc-policy"]
     bad = subprocess.run([sys.executable, str(script), "terrain=nope"], capture_output=True, text=True,

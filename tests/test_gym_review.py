@@ -139,3 +139,15 @@ def test_reference_window_is_a_whole_number_of_poses():
     env = gymnasium.make("SphereTrack-v0", overrides=["trajectory.t_end=1"], reference_window=np.int64(4))
     assert env.observation_space.shape == (13 + 5 * 4,)
     env.close()
+
+
+def test_the_example_takes_a_planner_override(tmp_path):
+    """`gym_example.py planner=vanmpc` drove the MPC: the script appended planner=mpc after the
+    user's overrides, so "any `sphere-track run` override" silently lost that one."""
+    script = REPO / "scripts" / "gym_example.py"
+    res = subprocess.run([sys.executable, str(script), "planner=pure_pursuit", "trajectory.t_end=1",
+                          "--log-dir", str(tmp_path)], capture_output=True, text=True, timeout=240, env=ENV)
+    assert res.returncode == 0, res.stderr
+    assert [ln.split(":")[0] for ln in res.stdout.splitlines()] == ["random policy", "pure_pursuit policy"]
+    labels = [json.loads((tmp_path / f"episode-000{i}" / "metrics.json").read_text())["planner"] for i in (0, 1)]
+    assert labels == ["random", "pure_pursuit-policy"]
