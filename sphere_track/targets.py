@@ -155,7 +155,7 @@ def _built_in_names(group: str) -> tuple[tuple[str, str], ...]:
     return tuple(sorted(names.items()))
 
 
-def _check_name(cfg: Mapping, group: str) -> None:
+def check_name(cfg: Mapping, group: str) -> None:
     """A user's component may not carry a built-in config's name: the report tells the runs apart
     by their names alone, so a target named ``vanmpc`` would be averaged, bolded and scored as the
     paper's VAN-MPC."""
@@ -180,7 +180,7 @@ def instantiate(cfg: Mapping, group: str, **context):
     TypeError (one line) when it returns None (for a terrain, None would be taken for the
     nominal flat floor, and the run would go on under the user's terrain name), or an object
     that lacks what the group's interface calls."""
-    _check_name(cfg, group)
+    check_name(cfg, group)
     target = resolve(cfg["_target_"])
     sig = inspect.signature(target)
     wanted = {k: v for k, v in context.items()
