@@ -49,14 +49,30 @@ def resolve(path: str) -> Callable:
     if not module:
         raise ValueError(f"_target_ {path!r} must be a dotted path, e.g. my_module.MyPlanner")
     try:
-        obj = getattr(importlib.import_module(module), attr)
+        found = importlib.import_module(module)
     except ImportError as exc:
         raise ValueError(f"_target_ {path!r}: cannot import {module!r} ({exc}); is its folder on PYTHONPATH?") from None
+    except Exception as exc:  # noqa: BLE001 - the user's module fails as it loads: say where, in one line
+        raise ValueError(f"_target_ {path!r}: cannot import {module!r} ({_where(exc)})") from None
+    try:
+        obj = getattr(found, attr)
     except AttributeError:
         raise ValueError(f"_target_ {path!r}: {module!r} has no {attr!r}") from None
     if not callable(obj):
         raise ValueError(f"_target_ {path!r} is not a class or function")
     return obj
+
+
+def _where(exc: BaseException) -> str:
+    """An exception raised while a module loads, with the line that raised it (a SyntaxError
+    names its file and line itself)."""
+    import traceback
+
+    text = f"{type(exc).__name__}: {exc}"
+    frames = traceback.extract_tb(exc.__traceback__)
+    if isinstance(exc, SyntaxError) or not frames:
+        return text
+    return f"{text}, at {frames[-1].filename}:{frames[-1].lineno}"
 
 
 def arguments(cfg: Mapping) -> dict:

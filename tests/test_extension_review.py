@@ -155,3 +155,22 @@ def test_the_shipped_target_baseline_keeps_its_name():
 
     c = build(plain_config("planner=pure_pursuit", "trajectory.t_end=1", "log_mcap=false"))
     assert c.labels["planner"] == "pure_pursuit"
+
+
+@pytest.mark.parametrize("body, message", [
+    ("def f(:\n    pass\n", "cannot import 'broken_mine' (SyntaxError: invalid syntax (broken_mine.py, line 1))"),
+    ("import math\nraise RuntimeError('no licence file')\n",
+     "cannot import 'broken_mine' (RuntimeError: no licence file, at "),
+])
+def test_a_user_module_that_fails_to_import_is_one_line(tmp_path, monkeypatch, cli, body, message):
+    """Only ImportError was caught: a syntax error or an exception in the module's body printed
+    a 70-line traceback through pydantic and exited 1, for `config` as for `run`."""
+    (tmp_path / "broken_mine.py").write_text(body)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    conf = tmp_path / "c" / "planner"
+    conf.mkdir(parents=True)
+    (conf / "bk.yaml").write_text("_target_: broken_mine.Planner\nname: bk\n")
+    code, _, err = cli("config", "-cd", str(tmp_path / "c"), "planner=bk")
+    assert code == 2 and err.count("\n") == 1, err
+    assert message in err, err
+    assert "line 1))" in err or err.endswith("broken_mine.py:2)\n"), err
