@@ -205,6 +205,11 @@ def instantiate(cfg: Mapping, group: str, **context):
     where = f"{group}._target_ {cfg['_target_']!r}"
     if built is None:
         raise TypeError(f"{where} returned None, not a {group} (a return missing?)")
+    if group == "terrain" and getattr(built, "cache_key", None) is not None:
+        # A terrain of make_terrain's carries its config as the key of its compiled plant RHS; a
+        # user's target may change the terrain after building it (a surface replaced), and that
+        # key would load the RHS of the unchanged config. Keyed by its generated code instead.
+        built.cache_key = None
     if group in INTERFACE:
         protocol, names = INTERFACE[group]
         missing = [n for n in names if not hasattr(built, n)]

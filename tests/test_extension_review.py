@@ -174,3 +174,35 @@ def test_a_user_module_that_fails_to_import_is_one_line(tmp_path, monkeypatch, c
     assert code == 2 and err.count("\n") == 1, err
     assert message in err, err
     assert "line 1))" in err or err.endswith("broken_mine.py:2)\n"), err
+
+
+def test_a_terrain_target_changed_after_building_runs_its_own_physics(tmp_path, monkeypatch):
+    """make_terrain keys a terrain's compiled plant RHS by its config: a user's terrain that takes
+    grass and then makes it stickier (a surface replaced) ran the compiled RHS of plain grass —
+    d_m that of grass to the last bit — while the interpreted plant (backend.compiled=false) ran
+    the stickier ground."""
+    from sphere_track.experiment import build, run
+
+    (tmp_path / "sticky_mine.py").write_text('''
+import dataclasses
+
+from sphere_track.terrain import make_terrain
+
+
+def stickier(robot, seed, grass: dict, factor: float = 5.0):
+    t = make_terrain(grass, robot, seed)
+    s = t.surfaces["grass"]
+    t.surfaces["grass"] = dataclasses.replace(s, rolling_coulomb=s.rolling_coulomb * factor)
+    return t
+''')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    base = plain_config("planner=pure_pursuit", "terrain=grass", "trajectory.t_end=3", "log_mcap=false")
+    grass = run(build(base)).metrics["d_m"]
+    d_m = {}
+    for compiled in (True, False):
+        plain = dict(base, terrain={"_target_": "sticky_mine.stickier", "name": "sticky",
+                                    "grass": dict(base["terrain"])},
+                     backend=dict(base["backend"], compiled=compiled))
+        d_m[compiled] = run(build(plain)).metrics["d_m"]
+    assert d_m[True] != grass
+    assert d_m[True] == pytest.approx(d_m[False], abs=1e-9)
