@@ -28,7 +28,9 @@ def episode(env: gymnasium.Env, policy, seed: int) -> tuple[float, int, dict]:
         policy.reset(obs, info)
     total, steps = 0.0, 0
     while True:
-        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        # a planner's whole output, where the policy has one: its Δû and predictions are logged as in a run
+        action = policy.output(obs, info) if hasattr(policy, "output") else policy(obs, info)
+        obs, reward, terminated, truncated, info = env.step(action)
         total, steps = total + reward, steps + 1
         if terminated or truncated:
             return total, steps, info["metrics"]

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import gymnasium
+import pytest
 import numpy as np
 from conftest import ENV, REPO
 
@@ -151,3 +152,27 @@ def test_the_example_takes_a_planner_override(tmp_path):
     assert [ln.split(":")[0] for ln in res.stdout.splitlines()] == ["random policy", "pure_pursuit policy"]
     labels = [json.loads((tmp_path / f"episode-000{i}" / "metrics.json").read_text())["planner"] for i in (0, 1)]
     assert labels == ["random", "pure_pursuit-policy"]
+
+
+def test_an_adaptive_planner_stepping_with_its_output_gives_every_indicator_of_the_run(cli, tmp_path):
+    """A policy's command alone carries no Δû: VAN-MPC as a PlannerPolicy gave the run's d_m but
+    e_rmsv, e_rmsq and e_rmser None where `sphere-track run` has numbers. Stepping with the
+    planner's whole output (PlannerPolicy.output) records its Δû, Γ and solver stats as a run does."""
+    overrides = ["planner=vanmpc", "trajectory.t_end=3", "terrain=flat", "uncertainty=dv02"]
+    code, _, err = cli("run", *overrides, "seed=1", "log_mcap=false", f"hydra.run.dir={tmp_path / 'run'}")
+    assert code == 0, err
+    ran = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    env = gymnasium.make("SphereTrack-v0", overrides=overrides)
+    policy = PlannerPolicy(env.unwrapped.planner)
+    obs, info = env.reset(seed=1)
+    policy.reset(obs, info)
+    while True:
+        out = policy.output(obs, info)
+        obs, reward, terminated, truncated, info = env.step(out)
+        if truncated:
+            break
+    env.close()
+    got = info["metrics"]
+    assert ran["e_rmsv"] is not None and ran["e_rmser"] is not None
+    for key in ("t_r", "d_m", "d_mr", "d_fp", "e_rmsv", "e_rmsq", "t_re", "e_rmser", "solver_failures", "clip_events"):
+        assert got[key] == pytest.approx(ran[key], abs=1e-6), key

@@ -39,10 +39,12 @@ step's five 50 Hz samples, t_k + 0.02 j, j = 0..4 — the very samples the paper
 
 **Episode**: ``n_steps = ceil(t_end / 0.1 s)`` steps (30 for ``trajectory.t_end=3``); the last one
 returns ``truncated=True`` (a time limit) and ``info["metrics"]``, the run's ``metrics.json``
-content (the eight indicators). A policy sends a command and nothing else, so the indicators of
-an estimate Δû (e_rmsv, e_rmsq, t_re, e_rmser) are None, even for an adaptive planner driving the
-environment through :class:`PlannerPolicy` (its d_m, t_r, d_mr and d_fp are the run's; its Δû is
-not recorded). ``terminated`` is always False.
+content (the eight indicators). A policy's action is a command and nothing else, so the
+indicators of an estimate Δû (e_rmsv, e_rmsq, t_re, e_rmser) are None. ``step`` also takes a
+planner's whole :class:`~sphere_track.interfaces.PlannerOutput` (``PlannerPolicy.output``): its
+command is the action, and its Δû, Γ, prediction and solver stats are recorded as a run records
+them, so an adaptive planner's episode has every indicator of ``sphere-track run``.
+``terminated`` is always False.
 
 **Seeding**: the seed of an episode is the config's ``seed`` (the terrain's disturbance, the
 only stochastic element of a run). ``reset(seed=s)`` uses s; a reset without a seed uses the
@@ -260,10 +262,12 @@ class SphereTrackEnv(gymnasium.Env):
             raise RuntimeError("SphereTrack-v0: call reset() before step()")
         if loop.done:
             raise RuntimeError("SphereTrack-v0: the episode is over (truncated); call reset()")
-        command = np.array(action, dtype=np.float64).reshape(2)  # a copy: the caller keeps its array
+        planned = action if isinstance(action, PlannerOutput) else None  # PlannerPolicy.output
+        command = np.array(action if planned is None else planned.command, dtype=np.float64).reshape(2)  # a copy
         if not np.all(np.isfinite(command)):
             raise ValueError(f"SphereTrack-v0: the action must be finite (got {command.tolist()})")
-        obs = loop.step(self._external(command, loop.obs))
+        out = self._external(command, loop.obs) if planned is None else dataclasses.replace(planned, command=command)
+        obs = loop.step(out)
         rec = loop.records
         pose = np.asarray(rec.pose[-loop.n_sub:])[:, :2]
         ref = np.asarray(rec.ref[-loop.n_sub:])[:, :2]

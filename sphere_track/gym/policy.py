@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from sphere_track.gym.env import observation_of
-from sphere_track.interfaces import Planner
+from sphere_track.interfaces import Planner, PlannerOutput
 
 
 class PlannerPolicy:
@@ -20,5 +20,12 @@ class PlannerPolicy:
     def reset(self, obs: np.ndarray, info: dict) -> None:
         self.planner.reset(observation_of(obs, info))
 
+    def output(self, obs: np.ndarray, info: dict) -> PlannerOutput:
+        """The planner's whole step for the observation. Step the environment with it
+        (``env.step(policy.output(obs, info))``) to have its Δû, Γ, prediction and solver stats
+        recorded as a run records them: then every indicator of ``info["metrics"]`` is the run's,
+        the estimate's four included (with the command alone they are None)."""
+        return self.planner.step(observation_of(obs, info), int(info["k"]))
+
     def __call__(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        return np.asarray(self.planner.step(observation_of(obs, info), int(info["k"])).command, dtype=np.float64)
+        return np.array(self.output(obs, info).command, dtype=np.float64)
