@@ -215,4 +215,56 @@ def instantiate(cfg: Mapping, group: str, **context):
         missing = [n for n in names if not hasattr(built, n)]
         if missing:
             raise TypeError(f"{where} built a {type(built).__name__} without {', '.join(missing)} ({protocol})")
+    if group == "planner":
+        return UserPlanner(built, str(cfg["_target_"]))
     return built
+
+
+class UserPlanner:
+    """A user's planner as the loop holds it. It is handed observations of its own: a simulated
+    backend's ``obs.x``, ``obs.q`` and ``obs.qdot`` are views of the plant's state, so a planner
+    writing into them (``x = obs.x; x[:2] -= origin``) would move the simulated robot. And what
+    its ``step`` returns is checked (a PlannerOutput, a command of two finite numbers, poses
+    (n, 3)), so a mistake is named at the step that made it, not by the bottom controllers.
+    Every other attribute is the planner's own (``dt_s``, its parameters)."""
+
+    def __init__(self, planner, target: str) -> None:
+        object.__setattr__(self, "planner", planner)
+        object.__setattr__(self, "_target", target)
+
+    def __getattr__(self, name: str):
+        if name in ("planner", "_target"):  # not set yet (a copy being made): no recursion
+            raise AttributeError(name)
+        return getattr(self.planner, name)
+
+    def __setattr__(self, name: str, value) -> None:
+        setattr(self.planner, name, value)
+
+    def reset(self, obs) -> None:
+        self.planner.reset(_own(obs))
+
+    def step(self, obs, k: int):
+        import numpy as np
+
+        from sphere_track.interfaces import PlannerOutput
+
+        out = self.planner.step(_own(obs), k)
+        said = f"planner {self._target!r}: step(k={k}) returned"
+        if not isinstance(out, PlannerOutput):
+            raise TypeError(f"{said} a {type(out).__name__}, not a PlannerOutput")
+        command = np.asarray(out.command, dtype=float)
+        if command.shape != (2,):
+            raise ValueError(f"{said} a command of shape {command.shape}, not (2,) [v_d, q_rd]")
+        if not np.all(np.isfinite(command)):
+            raise FloatingPointError(f"{said} a non-finite command {command.tolist()}")
+        prediction = np.asarray(out.prediction, dtype=float)
+        if prediction.ndim != 2 or prediction.shape[1] != 3:
+            raise ValueError(f"{said} a prediction of shape {prediction.shape}, not (n, 3) poses")
+        return out
+
+
+def _own(obs):
+    """``obs`` with arrays of its own."""
+    import dataclasses
+
+    return dataclasses.replace(obs, x=obs.x.copy(), q=obs.q.copy(), qdot=obs.qdot.copy(), u=obs.u.copy())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from conftest import plain_config, schema_error
 
@@ -206,3 +207,94 @@ def stickier(robot, seed, grass: dict, factor: float = 5.0):
         d_m[compiled] = run(build(plain)).metrics["d_m"]
     assert d_m[True] != grass
     assert d_m[True] == pytest.approx(d_m[False], abs=1e-9)
+
+
+@pytest.fixture
+def careless_module(tmp_path, monkeypatch):
+    (tmp_path / "careless_mine.py").write_text('''
+import numpy as np
+
+from sphere_track.baselines.pure_pursuit import PurePursuit
+from sphere_track.interfaces import PlannerOutput
+
+
+class LocalFrame(PurePursuit):
+    """Pure pursuit that also keeps its position from the start, computed in obs.x as if that
+    array were its own."""
+
+    def reset(self, obs):
+        self.origin = np.array(obs.x[:2])
+
+    def step(self, obs, k):
+        out = super().step(obs, k)
+        x = self.own(obs.x)
+        x[:2] -= self.origin
+        self.from_start = x[:2]
+        return out
+
+    def own(self, x):
+        return x
+
+
+class Copying(LocalFrame):
+    def own(self, x):
+        return x.copy()
+
+
+class Bad(PurePursuit):
+    def __init__(self, trajectory, robot, what: str = "shape"):
+        super().__init__(trajectory, robot)
+        self.what = what
+
+    def step(self, obs, k):
+        out = super().step(obs, k)
+        if k < 2:
+            return out
+        if self.what == "shape":
+            out.command = np.array([0.3, 0.0, 1.0])
+        elif self.what == "nan":
+            out.command = np.array([np.nan, 0.0])
+        elif self.what == "array":
+            return out.command
+        elif self.what == "prediction":
+            out.prediction = obs.x
+        return out
+''')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return tmp_path
+
+
+def test_a_planner_writing_into_its_observation_does_not_move_the_robot(careless_module):
+    """The backend's obs.x, obs.q, obs.qdot are views of the plant's state: a user's planner that
+    subtracted its origin from obs.x in place (and added it back) teleported the simulated robot
+    by the origin within each planner step — the logged pose at t = 0 was (0, 0), not the initial
+    pose — and the run exited 0 with a wrong d_m. The Gym environment copies its observations, so
+    the same planner as a policy there gave another d_m than `run`."""
+    from sphere_track.experiment import build, run
+
+    base = plain_config("terrain=flat", "trajectory.t_end=3", "initial_pose=[1.0,0.5,0.0]", "log_mcap=false")
+    results = {}
+    for cls in ("LocalFrame", "Copying"):
+        plain = dict(base, planner={"_target_": f"careless_mine.{cls}", "name": cls.lower()})
+        results[cls] = run(build(plain))
+    pose = results["LocalFrame"].records.array("pose")
+    np.testing.assert_array_equal(pose[0], [1.0, 0.5, 0.0])
+    assert results["LocalFrame"].metrics["d_m"] == results["Copying"].metrics["d_m"]
+
+
+@pytest.mark.parametrize("what, error, message", [
+    ("shape", ValueError, "planner 'careless_mine.Bad': step(k=2) returned a command of shape (3,), not (2,) [v_d, q_rd]"),
+    ("nan", FloatingPointError, "planner 'careless_mine.Bad': step(k=2) returned a non-finite command [nan, 0.0]"),
+    ("array", TypeError, "planner 'careless_mine.Bad': step(k=2) returned a ndarray, not a PlannerOutput"),
+    ("prediction", ValueError, "planner 'careless_mine.Bad': step(k=2) returned a prediction of shape (3,), not (n, 3) poses"),
+])
+def test_a_planner_step_that_breaks_the_interface_is_named(careless_module, what, error, message):
+    """They failed later and elsewhere: 'operands could not be broadcast', 'bottom controllers got
+    a non-finite state or command', "'numpy.ndarray' object has no attribute 'command'"."""
+    from sphere_track.experiment import build, run
+
+    plain = plain_config("terrain=flat", "trajectory.t_end=1", "log_mcap=false")
+    plain["planner"] = {"_target_": "careless_mine.Bad", "name": "bad", "what": what}
+    with pytest.raises(error) as exc:
+        run(build(plain))
+    assert str(exc.value) == message
