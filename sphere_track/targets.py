@@ -124,15 +124,37 @@ def _validate(adapter, value) -> None:
     """``value`` against an annotation by the built-in schema's rule (schema.types.Schema):
     strict, so the target gets a value of its annotated type as it is given (lax pydantic passes
     True for a float, '3' for an int and 'false' for a bool, and the target would be called with
-    those). An int stands for a float, and a YAML list for a tuple (a config holds no tuples)."""
+    those). An int stands for a float, and a YAML list for a tuple, at any depth (a config holds
+    no tuples)."""
     from pydantic import ValidationError
 
-    try:
-        adapter.validate_python(value, strict=True)
-    except ValidationError:
-        if not isinstance(value, list):
-            raise
-        adapter.validate_python(tuple(value), strict=True)
+    while True:
+        try:
+            adapter.validate_python(value, strict=True)
+            return
+        except ValidationError as exc:
+            errors = exc.errors(include_url=False)
+            if not all(e["type"] == "tuple_type" for e in errors):
+                raise
+            as_tuples = _lists_as_tuples(value, [tuple(e["loc"]) for e in errors])
+            if as_tuples == value and type(as_tuples) is type(value):  # nothing was a list there
+                raise
+            value = as_tuples
+
+
+def _lists_as_tuples(value, locs: list[tuple]):
+    """``value`` with the lists at the paths ``locs`` (pydantic error locations) made tuples."""
+    if () in locs and isinstance(value, list):
+        value = tuple(value)
+    inner: dict = {}
+    for loc in locs:
+        if loc:
+            inner.setdefault(loc[0], []).append(loc[1:])
+    if isinstance(value, (list, tuple)):
+        return type(value)(_lists_as_tuples(v, inner[i]) if i in inner else v for i, v in enumerate(value))
+    if isinstance(value, dict):
+        return {k: _lists_as_tuples(v, inner[k]) if k in inner else v for k, v in value.items()}
+    return value
 
 
 def _has_nan(value) -> bool:

@@ -13,7 +13,8 @@ def typed_module(tmp_path, monkeypatch):
     (tmp_path / "typed_mine.py").write_text('''
 class Typed:
     def __init__(self, trajectory, gain: float = 1.0, horizon: int = 15, flag: bool = False,
-                 box: tuple[float, float] = (0.0, 1.0), weights: list[float] = (1.0,)):
+                 box: tuple[float, float] = (0.0, 1.0), weights: list[float] = (1.0,),
+                 corners: list[tuple[float, float]] = ()):
         self.dt_s = 0.1
 
     def reset(self, obs):
@@ -53,7 +54,9 @@ def test_values_of_the_annotated_types_still_pass(typed_module):
     from sphere_track.schema import check
 
     # an int where a float is asked for, and a YAML list for a tuple, as the built-ins accept
-    check(_planner(gain=2, horizon=10, flag=True, box=[0.0, 2.0], weights=[1.0, 2.0]))
+    check(_planner(gain=2, horizon=10, flag=True, box=[0.0, 2.0], weights=[1.0, 2.0], corners=[[0, 1], [2.5, 3]]))
+    assert "planner.corners: input should be a valid number" in schema_error(_planner(corners=[[0, "1"]]))
+    assert "planner.box: tuple should have at most 2 items" in schema_error(_planner(box=[0.0, 1.0, 2.0]))
 
 
 def test_an_annotation_pydantic_cannot_check_is_left_to_the_target(tmp_path, monkeypatch, cli):
