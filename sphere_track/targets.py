@@ -217,7 +217,7 @@ def instantiate(cfg: Mapping, group: str, **context):
     """Call the config's target with its arguments and the context objects it declares.
     TypeError (one line) when it returns None (for a terrain, None would be taken for the
     nominal flat floor, and the run would go on under the user's terrain name), or an object
-    that lacks what the group's interface calls."""
+    that lacks what the group's interface calls. A planner comes back as a :class:`UserPlanner`."""
     check_name(cfg, group)
     target = resolve(cfg["_target_"])
     sig = inspect.signature(target)

@@ -286,10 +286,12 @@ def test_a_planner_writing_into_its_observation_does_not_move_the_robot(careless
 
 
 @pytest.mark.parametrize("what, error, message", [
-    ("shape", ValueError, "planner 'careless_mine.Bad': step(k=2) returned a command of shape (3,), not (2,) [v_d, q_rd]"),
+    ("shape", ValueError,
+     "planner 'careless_mine.Bad': step(k=2) returned a command of shape (3,), not (2,) [v_d, q_rd]"),
     ("nan", FloatingPointError, "planner 'careless_mine.Bad': step(k=2) returned a non-finite command [nan, 0.0]"),
     ("array", TypeError, "planner 'careless_mine.Bad': step(k=2) returned a ndarray, not a PlannerOutput"),
-    ("prediction", ValueError, "planner 'careless_mine.Bad': step(k=2) returned a prediction of shape (3,), not (n, 3) poses"),
+    ("prediction", ValueError,
+     "planner 'careless_mine.Bad': step(k=2) returned a prediction of shape (3,), not (n, 3) poses"),
 ])
 def test_a_planner_step_that_breaks_the_interface_is_named(careless_module, what, error, message):
     """They failed later and elsewhere: 'operands could not be broadcast', 'bottom controllers got

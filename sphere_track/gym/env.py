@@ -55,15 +55,16 @@ The initial state is the config's ``initial_pose`` at rest, the same for every s
 **Config**: ``overrides`` are Hydra overrides of ``conf/`` (as on the command line) and
 ``config_dirs`` a user's config dirs (``-cd``). A packaged sweep experiment is one of its runs:
 ``experiment=varied planner=mpc`` (its terrain, varied, applied), and a swept key left open
-(``experiment=table2`` alone: which terrain, which planner?) is an error. A bad override or value raises
-:class:`sphere_track.schema.ConfigError` (a ValueError) with the same one line as the CLI.
+(``experiment=table2`` alone: which terrain, which planner?) is an error. A bad override or value
+raises :class:`sphere_track.schema.ConfigError` (a ValueError) with the same one line as the CLI.
 ``progress`` and ``log_mcap`` are ignored: logging is ``log_dir``.
 
 **Logging** (``log_dir``): each episode is a run dir ``log_dir/episode-NNNN/`` (the first number
 not taken, so environments sharing the log dir never overwrite each other) with ``run.mcap``
 (the same topics as a run's, Foxglove-ready) and ``metrics.json``; its config metadata names the
-planner ``policy_name`` (never a packaged planner's name: ConfigError), so ``sphere-track report log_dir`` never passes a policy off as the
-config's planner. An episode cut short (reset or close before its end) is marked incomplete.
+planner ``policy_name`` (never a packaged planner's name: ConfigError), so ``sphere-track report
+log_dir`` never passes a policy off as the config's planner. An episode cut short (reset or
+close before its end) is marked incomplete.
 """
 
 from __future__ import annotations
