@@ -11,10 +11,13 @@ from conftest import plain_config, schema_error
 def typed_module(tmp_path, monkeypatch):
     """A user planner whose constructor annotates its arguments (as the tutorial's does)."""
     (tmp_path / "typed_mine.py").write_text('''
+import numpy as np
+
+
 class Typed:
     def __init__(self, trajectory, gain: float = 1.0, horizon: int = 15, flag: bool = False,
                  box: tuple[float, float] = (0.0, 1.0), weights: list[float] = (1.0,),
-                 corners: list[tuple[float, float]] = ()):
+                 corners: list[tuple[float, float]] = (), W0: np.ndarray = None):
         self.dt_s = 0.1
 
     def reset(self, obs):
@@ -59,32 +62,17 @@ def test_values_of_the_annotated_types_still_pass(typed_module):
     assert "planner.box: tuple should have at most 2 items" in schema_error(_planner(box=[0.0, 1.0, 2.0]))
 
 
-def test_an_annotation_pydantic_cannot_check_is_left_to_the_target(tmp_path, monkeypatch, cli):
+def test_an_annotation_pydantic_cannot_check_is_left_to_the_target(typed_module, cli):
     """`W0: np.ndarray` (a list in the YAML, converted by the target) printed pydantic's 80-line
     schema-generation traceback and exited 1, for `config` and `run` alike; the other keys are
     still checked."""
-    (tmp_path / "array_mine.py").write_text('''
-import numpy as np
-
-
-class WithArray:
-    def __init__(self, W0: np.ndarray = None, gain: float = 1.0):
-        self.dt_s = 0.1
-
-    def reset(self, obs):
-        pass
-
-    def step(self, obs, k):
-        raise NotImplementedError
-''')
-    monkeypatch.syspath_prepend(str(tmp_path))
-    conf = tmp_path / "c" / "planner"
+    conf = typed_module / "c" / "planner"
     conf.mkdir(parents=True)
-    (conf / "arr.yaml").write_text("_target_: array_mine.WithArray\nname: arr\nW0: [1.0, 2.0]\n")
-    code, _, err = cli("config", "-cd", str(tmp_path / "c"), "planner=arr")
+    (conf / "arr.yaml").write_text("_target_: typed_mine.Typed\nname: arr\nW0: [1.0, 2.0]\n")
+    code, _, err = cli("config", "-cd", str(typed_module / "c"), "planner=arr")
     assert code == 0, err
-    code, _, err = cli("config", "-cd", str(tmp_path / "c"), "planner=arr", "+planner.gain=true")
-    assert code == 2 and err == "error: planner.gain: input should be a valid number for WithArray (got True)\n"
+    code, _, err = cli("config", "-cd", str(typed_module / "c"), "planner=arr", "+planner.gain=true")
+    assert code == 2 and err == "error: planner.gain: input should be a valid number for Typed (got True)\n"
 
 
 @pytest.fixture
