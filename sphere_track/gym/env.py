@@ -3,7 +3,9 @@ the agent.
 
 **Action** ``[v_d, q_rd]`` (m/s, rad), float64, once per planner period (0.1 s, 10 Hz): the
 planner's command. The Box is the planner config's input box ``[u_min, u_max]`` (16d, shared by
-every planner: ``[0, -0.35]`` to ``[1.0, 0.35]`` by default), the range a policy should command.
+every planner: ``[0, -0.35]`` to ``[0.697, 0.35]``, conf/planner/shared/mpc.yaml), the range a
+policy should command; a planner config without a box (a ``_target_`` planner, e.g.
+``pure_pursuit``) gets that shared box.
 The environment does not clip: AN-MPC and VAN-MPC bound the *effective* input u − Δû, so their
 commands leave the box by their estimate, and ``sphere-track run`` passes them on as they are;
 the bottom controllers' torque limits and HTSMC's reachable lean bound what the plant gets.
@@ -37,7 +39,12 @@ step's five 50 Hz samples, t_k + 0.02 j, j = 0..4 — the very samples the paper
 
 **Episode**: ``n_steps = ceil(t_end / 0.1 s)`` steps (30 for ``trajectory.t_end=3``); the last one
 returns ``truncated=True`` (a time limit) and ``info["metrics"]``, the run's ``metrics.json``
-content (the eight indicators). ``terminated`` is always False.
+content (the eight indicators). A policy's action is a command and nothing else, so the
+indicators of an estimate Δû (e_rmsv, e_rmsq, t_re, e_rmser) are None. ``step`` also takes a
+planner's whole :class:`~sphere_track.interfaces.PlannerOutput` (``PlannerPolicy.output``): its
+command is the action, and its Δû, Γ, prediction and solver stats are recorded as a run records
+them, so an adaptive planner's episode has every indicator of ``sphere-track run``.
+``terminated`` is always False.
 
 **Seeding**: the seed of an episode is the config's ``seed`` (the terrain's disturbance, the
 only stochastic element of a run). ``reset(seed=s)`` uses s; a reset without a seed uses the
@@ -46,14 +53,18 @@ config's ``seed`` on the first episode and then seeds drawn from the environment
 The initial state is the config's ``initial_pose`` at rest, the same for every seed.
 
 **Config**: ``overrides`` are Hydra overrides of ``conf/`` (as on the command line) and
-``config_dirs`` a user's config dirs (``-cd``). A bad override or value raises
-:class:`sphere_track.schema.ConfigError` (a ValueError) with the same one line as the CLI.
+``config_dirs`` a user's config dirs (``-cd``). A packaged sweep experiment is one of its runs:
+``experiment=varied planner=mpc`` (its terrain, varied, applied), and a swept key left open
+(``experiment=table2`` alone: which terrain, which planner?) is an error. A bad override or value
+raises :class:`sphere_track.schema.ConfigError` (a ValueError) with the same one line as the CLI.
 ``progress`` and ``log_mcap`` are ignored: logging is ``log_dir``.
 
-**Logging** (``log_dir``): each episode is a run dir ``log_dir/episode-NNNN/`` with ``run.mcap``
+**Logging** (``log_dir``): each episode is a run dir ``log_dir/episode-NNNN/`` (the first number
+not taken, so environments sharing the log dir never overwrite each other) with ``run.mcap``
 (the same topics as a run's, Foxglove-ready) and ``metrics.json``; its config metadata names the
-planner ``policy_name``, so ``sphere-track report log_dir`` never passes a policy off as the
-config's planner. An episode cut short (reset or close before its end) is marked incomplete.
+planner ``policy_name`` (never a packaged planner's name: ConfigError), so ``sphere-track report
+log_dir`` never passes a policy off as the config's planner. An episode cut short (reset or
+close before its end) is marked incomplete.
 """
 
 from __future__ import annotations
@@ -120,10 +131,57 @@ def compose_config(overrides: Sequence[str] = (), config_dirs: Sequence[str | Pa
     for d in dirs:
         if not Path(d).is_dir():
             raise ConfigError(f"config dir {d}: no such directory")
+    overrides = [str(o) for o in overrides]
     try:
-        return to_plain(compose([str(o) for o in overrides], HydraArgs(config_dirs=dirs)))
+        return to_plain(compose(overrides + _sweep_choices(overrides), HydraArgs(config_dirs=dirs)))
     except UserError as exc:
         raise ConfigError(str(exc)) from None
+
+
+def _sweep_choices(overrides: list[str]) -> list[str]:
+    """The overrides that make a packaged sweep experiment (``experiment=varied``) one run: its
+    ``hydra.sweeper.params`` choose its terrain and planners, and a compose applies none of them
+    (``experiment=varied`` alone is the default terrain, grass). A parameter of one value is
+    applied; one of several the overrides do not choose is a ConfigError."""
+    from sphere_track.compose import experiment_sweep
+
+    pairs = [o.split("=", 1) for o in overrides if "=" in o]
+    chosen = {k.lstrip("+~"): v for k, v in pairs}
+    name = chosen.get("experiment")
+    if not name or name == "null":
+        return []
+    try:
+        params = experiment_sweep(name)
+    except OSError:  # not a packaged experiment (a user's, or unknown: the compose names it)
+        return []
+    one, several = [], []
+    for key, values in params.items():
+        if key in chosen:
+            continue
+        if "," in values or "(" in values:
+            several.append((key, values))
+        else:
+            one.append(f"{key}={values}")
+    if several:
+        listed = ", ".join(f"{k} ({v})" for k, v in several)
+        example = " ".join(f"{k}={v.split(',')[0]}" for k, v in several)
+        raise ConfigError(f"experiment={name} sweeps {listed}: an environment is one run of it, "
+                          f"so choose one of each, e.g. {example}")
+    return one
+
+
+def action_box(planner_cfg: dict) -> tuple[list, list]:
+    """[u_min, u_max] of the action Box: the planner config's input box, or, for a planner config
+    without one (a ``_target_`` planner such as ``pure_pursuit``, whose keys are its own), the
+    paper's planners' box (the packaged ``conf/planner/shared/mpc.yaml``)."""
+    if "u_min" in planner_cfg and "u_max" in planner_cfg:
+        return list(planner_cfg["u_min"]), list(planner_cfg["u_max"])
+    from importlib.resources import files
+
+    from omegaconf import OmegaConf
+
+    shared = OmegaConf.create((files("sphere_track.conf") / "planner" / "shared" / "mpc.yaml").read_text())
+    return list(shared["u_min"]), list(shared["u_max"])
 
 
 class SphereTrackEnv(gymnasium.Env):
@@ -142,18 +200,17 @@ class SphereTrackEnv(gymnasium.Env):
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode {render_mode!r}: SphereTrack-v0 has no renderer (log to MCAP and open Foxglove)")
-        if int(reference_window) < 1:
-            raise ValueError(f"reference_window must be >= 1 (got {reference_window})")
+        if isinstance(reference_window, bool) or not isinstance(reference_window, (int, np.integer)) \
+                or reference_window < 1:
+            raise ValueError(f"reference_window must be a whole number >= 1 (got {reference_window!r})")
         self.config = compose_config(overrides, config_dirs)
         checked = check(self.config)  # ConfigError (one line) before anything is built
         self._checked = checked.model_dump(by_alias=True)  # a user's component keeps its `_target_` key
         self.components: Components = build(checked)
-        planner_cfg = self._checked["planner"]
-        if "u_min" not in planner_cfg or "u_max" not in planner_cfg:
-            raise ConfigError("planner.u_min/u_max: the environment's action box is the planner's input box")
+        u_min, u_max = action_box(self._checked["planner"])
         self.layout = ObsLayout(int(reference_window))
-        self.action_space = spaces.Box(np.asarray(planner_cfg["u_min"], dtype=np.float64),
-                                       np.asarray(planner_cfg["u_max"], dtype=np.float64), dtype=np.float64)
+        self.action_space = spaces.Box(np.asarray(u_min, dtype=np.float64), np.asarray(u_max, dtype=np.float64),
+                                       dtype=np.float64)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(self.layout.size,), dtype=np.float64)
         self.render_mode = None
         self.policy_name = str(policy_name)
@@ -163,6 +220,7 @@ class SphereTrackEnv(gymnasium.Env):
         self._loop: ClosedLoop | None = None
         self._writer = None
         self._episodes = 0
+        self._next_dir = 0  # the next episode-NNNN of log_dir to try (_new_run_dir)
         self._wall0 = 0.0
 
     # -- the config's planner, for using it as a policy ------------------------------------
@@ -205,10 +263,12 @@ class SphereTrackEnv(gymnasium.Env):
             raise RuntimeError("SphereTrack-v0: call reset() before step()")
         if loop.done:
             raise RuntimeError("SphereTrack-v0: the episode is over (truncated); call reset()")
-        command = np.array(action, dtype=np.float64).reshape(2)  # a copy: the caller keeps its array
+        planned = action if isinstance(action, PlannerOutput) else None  # PlannerPolicy.output
+        command = np.array(action if planned is None else planned.command, dtype=np.float64).reshape(2)  # a copy
         if not np.all(np.isfinite(command)):
             raise ValueError(f"SphereTrack-v0: the action must be finite (got {command.tolist()})")
-        obs = loop.step(self._external(command, loop.obs))
+        out = self._external(command, loop.obs) if planned is None else dataclasses.replace(planned, command=command)
+        obs = loop.step(out)
         rec = loop.records
         pose = np.asarray(rec.pose[-loop.n_sub:])[:, :2]
         ref = np.asarray(rec.ref[-loop.n_sub:])[:, :2]
@@ -233,7 +293,13 @@ class SphereTrackEnv(gymnasium.Env):
         return summarize(self.components, self._loop.records, time.perf_counter() - self._wall0, self._loop.done)
 
     def _set_labels(self, seed: int) -> None:
-        labels = dict(self.components.labels, planner=self.policy_name, seed=seed)
+        from sphere_track.targets import built_in_names
+
+        name = str(self.policy_name)
+        if name in built_in_names("planner"):  # the report tells planners apart by this label alone
+            raise ConfigError(f"policy_name: {name!r} is the name of the packaged planner config "
+                              f"{built_in_names('planner')[name]}; a policy's episodes need a label of their own")
+        labels = dict(self.components.labels, planner=name, seed=seed)
         self.components = dataclasses.replace(self.components, labels=labels)
 
     def _rebuild_backend(self, seed: int) -> None:
@@ -271,15 +337,26 @@ class SphereTrackEnv(gymnasium.Env):
         from sphere_track import __version__
         from sphere_track.log import RunLogWriter
 
-        run_dir = self.log_dir / f"episode-{self._episodes:04d}"
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "metrics.json").unlink(missing_ok=True)
+        run_dir = self._new_run_dir()
         cfg = dict(self.config, seed=seed)
         cfg["planner"] = dict(cfg["planner"], name=self.policy_name)  # the rows are the policy's
         writer = RunLogWriter(run_dir / "run.mcap")
         writer.metadata("run", {"config": OmegaConf.to_yaml(OmegaConf.create(cfg)), "source": ENV_ID,
                                 "episode": str(self._episodes), "version.sphere-track": __version__})
         return writer
+
+    def _new_run_dir(self) -> Path:
+        """The first free ``episode-NNNN`` of the log dir, claimed by creating it: the envs of a
+        vector env, or another script run, that share the log dir never write into one run dir."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        while True:
+            run_dir = self.log_dir / f"episode-{self._next_dir:04d}"
+            self._next_dir += 1
+            try:
+                run_dir.mkdir()
+                return run_dir
+            except FileExistsError:
+                continue
 
     def _finish(self, complete: bool) -> dict:
         """The episode's metrics; with logging on, written beside its run.mcap and the log closed."""
