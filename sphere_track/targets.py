@@ -193,15 +193,15 @@ def _built_in_names(group: str) -> tuple[tuple[str, str], ...]:
     return tuple(sorted(names.items()))
 
 
-def check_name(cfg: Mapping, group: str) -> None:
+def check_name(cfg: Mapping, group: str, key: str | None = None) -> None:
     """A user's component may not carry a built-in config's name: the report tells the runs apart
     by their names alone, so a target named ``vanmpc`` would be averaged, bolded and scored as the
-    paper's VAN-MPC."""
+    paper's VAN-MPC. ``key``: how the message names the key (the schema adds the group itself)."""
     from sphere_track.schema.errors import ConfigError
 
     name = str(cfg.get("name", ""))
     if group in LABELLED and name in built_in_names(group):
-        raise ConfigError(f"{group}.name: {name!r} is the name of the packaged {group} config "
+        raise ConfigError(f"{key or group + '.name'}: {name!r} is the name of the packaged {group} config "
                           f"{built_in_names(group)[name]} (the report would count these runs as its): "
                           f"give your {group} a name of its own")
 

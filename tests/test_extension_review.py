@@ -137,6 +137,8 @@ def test_a_target_cannot_take_a_built_in_configs_name(group, name, tmp_path, mon
     plain[group] = dict(plain[group], name=name)
     if group != "planner":  # any target will do: the name is refused before it is called
         plain[group] = {"_target_": "open_mine.anything", "name": name}
+    # refused by the schema's check, which builds nothing (exit 2 at the CLI), and by the build
+    assert schema_error(plain).startswith(f"{group}.name: '{name}' is the name of the packaged {group} config ")
     with pytest.raises(ConfigError) as exc:
         build(plain)
     assert str(exc.value).startswith(f"{group}.name: '{name}' is the name of the packaged {group} config "), exc.value

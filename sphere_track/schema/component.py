@@ -20,8 +20,9 @@ class _UserComponent(BaseModel):
 
     @model_validator(mode="after")
     def _signature(self):
-        from sphere_track.targets import check_arguments, resolve
+        from sphere_track.targets import check_arguments, check_name, resolve
 
+        check_name({"name": self.name}, self.group, key="name")  # before the import: refused without running user code
         check_arguments(resolve(self.target), dict(self.model_extra or {}), self.group)
         return self
 
