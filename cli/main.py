@@ -316,7 +316,7 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
     """Hand the validated command line to Hydra, as if it had been typed to a Hydra app: the
     ``composed`` config of one job straight to its run (_run_composed), anything else through
     hydra.main."""
-    from sphere_track.cli.task import LinkLostExit, request_stop, run_task
+    from sphere_track.cli.task import BadBuildExit, LinkLostExit, request_stop, run_task
 
     result: dict = {}
 
@@ -364,6 +364,8 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
         raise typer.Exit(EXIT_INTERRUPTED)
     except LinkLostExit as exc:
         _fail(f"robot link lost: {exc} (metrics.json written with complete: false)", EXIT_LINK_LOST)
+    except BadBuildExit as exc:
+        _fail(str(exc))
     except SystemExit as exc:  # Hydra reports a failed job itself and exits 1
         if exc.code:
             raise typer.Exit(exc.code if isinstance(exc.code, int) else EXIT_FAILED)

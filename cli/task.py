@@ -95,6 +95,13 @@ class LinkLostExit(BaseException):
     exit code 1) to the CLI, which reports it in one line with exit code 3."""
 
 
+class BadBuildExit(BaseException):
+    """Carries a ConfigError that only building a single run finds (a user planner's ``dt_s`` not
+    a multiple of the control period, known once it is built) out of Hydra's task wrapper to the
+    CLI: one line and exit code 2, as for the ones the schema finds.  In a sweep it stays the
+    job's error: the launcher records it and runs the other jobs."""
+
+
 RESUME_ENV = "SPHERE_TRACK_RESUME"
 
 
@@ -181,8 +188,25 @@ def run_task(cfg: DictConfig) -> dict:
         raise
     except Exception as exc:
         _write_failed(out_dir, exc)
+        if _is_config_error(exc) and _single_run():
+            # run.log keeps it (INFO: the console shows warnings up); the CLI prints the one line
+            log.info("job refused: %s: %s", type(exc).__name__, exc)
+            raise BadBuildExit(str(exc)) from None
         log.error("job failed: %s: %s", type(exc).__name__, exc)
         raise
+
+
+def _is_config_error(exc: BaseException) -> bool:
+    from sphere_track.schema.errors import ConfigError
+
+    return isinstance(exc, ConfigError)
+
+
+def _single_run() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.get().mode == RunMode.RUN
 
 
 def _run(cfg: DictConfig, plain: dict, out_dir: Path) -> dict:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from conftest import plain_config, schema_error
@@ -11,6 +13,8 @@ from conftest import plain_config, schema_error
 def typed_module(tmp_path, monkeypatch):
     """A user planner whose constructor annotates its arguments (as the tutorial's does)."""
     (tmp_path / "typed_mine.py").write_text('''
+import json
+
 import numpy as np
 
 
@@ -205,6 +209,8 @@ def stickier(robot, seed, grass: dict, factor: float = 5.0):
 @pytest.fixture
 def careless_module(tmp_path, monkeypatch):
     (tmp_path / "careless_mine.py").write_text('''
+import json
+
 import numpy as np
 
 from sphere_track.baselines.pure_pursuit import PurePursuit
@@ -293,3 +299,24 @@ def test_a_planner_step_that_breaks_the_interface_is_named(careless_module, what
     with pytest.raises(error) as exc:
         run(build(plain))
     assert str(exc.value) == message
+
+
+def test_a_user_planners_rate_known_once_built_is_bad_input_in_one_line(tmp_path, monkeypatch, cli):
+    # a planner whose dt_s the config does not give (a property here) is checked when it is built:
+    # a single run says it in one line with exit 2, as the schema's checks do; run.log and
+    # failed.json keep it
+    (tmp_path / "odd_rate.py").write_text(
+        "from sphere_track.baselines.pure_pursuit import PurePursuit\n\n"
+        "class Odd(PurePursuit):\n"
+        "    dt_s = property(lambda self: 0.03, lambda self, value: None)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    conf = tmp_path / "conf" / "planner"
+    conf.mkdir(parents=True)
+    (conf / "odd.yaml").write_text("_target_: odd_rate.Odd\nname: odd\n")
+    run_dir = tmp_path / "run"
+    code, _, err = cli("run", "-cd", str(tmp_path / "conf"), "planner=odd", "trajectory.t_end=0.2",
+                       "log_mcap=false", f"hydra.run.dir={run_dir}")
+    assert code == 2, err
+    assert err.strip() == "error: planner.dt_s (0.03) must be a whole multiple of controller.dt_s (0.02)"
+    assert json.loads((run_dir / "failed.json").read_text())["type"] == "ConfigError"
+    assert "job refused: ConfigError: planner.dt_s (0.03)" in (run_dir / "run.log").read_text()
