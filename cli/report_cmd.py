@@ -167,8 +167,15 @@ def _plan(name: str, extra: list[str], add_planners: list[str] | None = None) ->
     lacks them (another part of the project may not have written them yet)."""
     from sphere_track.compose import group_choices, sweep_jobs
 
+    from sphere_track.compose import UserError
+
     params = _sweep_params(name)
     if add_planners and "planner" in params:  # the user's planners beside the paper's
+        theirs = [p.strip() for p in params["planner"].split(",")]
+        again = sorted({p for p in add_planners if p in theirs or add_planners.count(p) > 1})
+        if again:  # run twice at the same seeds, a cell would read as a mean over two seeds
+            raise UserError(f"--add-planner {', '.join(again)}: already in {name}'s planners "
+                            f"({', '.join(theirs)}) or given twice; add planners of your own")
         params["planner"] = ",".join([params["planner"], *add_planners])
     have = set(group_choices().get("terrain", []))
     missing: list[str] = []

@@ -239,3 +239,14 @@ def test_cache_command_lists_and_clears(cli, tmp_path, monkeypatch):
     assert root.is_dir()  # listing deletes nothing
     code, out, _ = cli("cache", "--clear")
     assert code == 0 and not root.exists()
+
+
+def test_paper_refuses_to_add_one_of_its_own_planners(cli, tmp_path):
+    # `paper --add-planner mpc` ran MPC twice per condition at the same seeds: Table II's cell
+    # read "MPC | 2 runs", as a mean over two seeds would
+    out = tmp_path / "p"
+    code, _, err = cli("paper", "--add-planner", "mpc", "--only", "table2", "--out", str(out))
+    assert code == 2, err
+    assert err.strip().splitlines() == ["error: --add-planner mpc: already in table2's planners (mpc, anmpc_small, "
+                                        "anmpc_large, vanmpc) or given twice; add planners of your own"]
+    assert not out.exists()
