@@ -233,6 +233,7 @@ def run(
     try:
         jobs = jobs or 1
         overrides, hydra_args = split_hydra_flags(list(ctx.args))
+        _warn_shadowed(hydra_args, overrides)
         overrides += ["live=true"] if live else []
         multirun = multirun or jobs > 1
         if resume and not multirun:
@@ -373,6 +374,18 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
         _print_indicators(result, result.get("_run_dir"))
 
 
+def _warn_shadowed(hydra_args, overrides: list[str]) -> None:
+    """Say which of the user's config files Hydra never reads (compose.shadowed): a user's
+    ``planner/mpc.yaml`` is silently not the ``planner=mpc`` that runs."""
+    from sphere_track.compose import shadowed
+
+    if not hydra_args.config_dirs and not any("hydra.searchpath" in o for o in overrides):
+        return
+    for path, rel in shadowed(hydra_args, overrides):
+        err.print(f"warning: {path} is not read: the packaged {rel} comes first in the search path "
+                  f"(give yours a name of its own)", highlight=False, soft_wrap=True)
+
+
 @app.command(
     context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
     help="Check and print the composed config as YAML for the given overrides, e.g. `sphere-track config planner=mpc` "
@@ -383,6 +396,7 @@ def config(ctx: typer.Context) -> None:
 
     try:
         overrides, hydra_args = split_hydra_flags(list(ctx.args))
+        _warn_shadowed(hydra_args, overrides)
         cfg = compose(overrides, hydra_args, cached=True)
         validate_composed(cfg, cached=True)
         text = OmegaConf.to_yaml(cfg, resolve=True)

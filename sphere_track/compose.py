@@ -65,6 +65,28 @@ class HydraArgs:
         return ["hydra.searchpath=[" + ",".join(f"file://{Path(d).resolve()}" for d in self.config_dirs) + "]"]
 
 
+def shadowed(h: HydraArgs, overrides: list[str]) -> list[tuple[str, str]]:
+    """The config files of the user's dirs (``-cd DIR``, ``hydra.searchpath=[file://...]``) that
+    Hydra never reads: a file the packaged conf/ holds too (``planner/mpc.yaml``) is found there
+    first, as hydra.main's search path puts conf/ before them. Each as (its path, the relative
+    path both share)."""
+    dirs = [Path(d) for d in h.config_dirs]
+    for o in overrides:
+        key, _, value = o.lstrip("+~").partition("=")
+        if key == "hydra.searchpath":
+            dirs += [Path(e.strip().strip("'\"")[len("file://"):])
+                     for e in value.strip().strip("[]").split(",") if e.strip().strip("'\"").startswith("file://")]
+    root, out = conf_root(), []
+    for d in dirs:
+        if not d.is_dir() or d.resolve() == root.resolve():
+            continue
+        for f in sorted(d.rglob("*.yaml")):
+            rel = f.relative_to(d)
+            if (root / rel).is_file():
+                out.append((str(d / rel), rel.as_posix()))
+    return out
+
+
 def split_hydra_flags(args: list[str]) -> tuple[list[str], HydraArgs]:
     """(overrides, Hydra's flags) of a command line; a malformed flag is a UserError."""
     out: list[str] = []

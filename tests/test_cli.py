@@ -250,3 +250,21 @@ def test_paper_refuses_to_add_one_of_its_own_planners(cli, tmp_path):
     assert err.strip().splitlines() == ["error: --add-planner mpc: already in table2's planners (mpc, anmpc_small, "
                                         "anmpc_large, vanmpc) or given twice; add planners of your own"]
     assert not out.exists()
+
+
+def test_a_user_config_file_the_packaged_one_shadows_is_named(cli, tmp_path):
+    # Hydra's search path reads the packaged conf/ before -cd DIR (as hydra.main does): a user's
+    # planner/mpc.yaml is never the planner=mpc that runs, which went unsaid
+    conf = tmp_path / "my_conf"
+    (conf / "planner").mkdir(parents=True)
+    (conf / "planner" / "mpc.yaml").write_text("name: mpc\nhorizon: 5\n")
+    (conf / "planner" / "mine_unique.yaml").write_text("name: mine_unique\n")
+    for args in (["-cd", str(conf)], [f"hydra.searchpath=[file://{conf}]"]):
+        code, out, err = cli("config", *args, "planner=mpc")
+        assert code == 0, err
+        assert err.strip().splitlines() == [f"warning: {conf / 'planner' / 'mpc.yaml'} is not read: the packaged "
+                                            "planner/mpc.yaml comes first in the search path (give yours a name of its own)"]
+        assert "horizon: 15" in out  # the packaged one ran
+    (conf / "planner" / "mpc.yaml").unlink()
+    code, _, err = cli("config", "-cd", str(conf), "planner=mpc")
+    assert code == 0 and err == ""
