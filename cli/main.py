@@ -255,6 +255,15 @@ def run(
             if sweep:  # an experiment file's sweep (experiment=table1) is what the user asked for
                 err.print(f"note: this experiment sweeps {', '.join(sweep)}: running it as a sweep (-m)", highlight=False)
                 multirun, single = True, None
+        elif hydra_args.prints and any(o.lstrip("+").startswith("experiment=") for o in overrides):
+            # Hydra's --cfg shows the config before a sweep's values; the run would apply them
+            given = {o.lstrip("+~").split("=", 1)[0] for o in overrides}  # these win over the sweep's
+            sweep = {k: v for k, v in _sweep_of(compose(overrides, hydra_args, with_hydra=True, cached=True)).items()
+                     if k not in given}
+            if sweep:
+                err.print(f"note: this experiment sweeps {', '.join(f'{k}={v}' for k, v in sweep.items())}; "
+                          "Hydra's --cfg/--info show its config before those values, which its runs apply",
+                          highlight=False, soft_wrap=True)
         if multirun and not hydra_args.prints:
             from sphere_track.cli.sweep import covering
             from sphere_track.cli.sweep import plan as sweep_plan

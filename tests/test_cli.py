@@ -268,3 +268,16 @@ def test_a_user_config_file_the_packaged_one_shadows_is_named(cli, tmp_path):
     (conf / "planner" / "mpc.yaml").unlink()
     code, _, err = cli("config", "-cd", str(conf), "planner=mpc")
     assert code == 0 and err == ""
+
+
+def test_cfg_of_a_sweep_experiment_says_the_sweep_applies_values_it_does_not_show(cli):
+    # `run --cfg job experiment=varied planner=mpc` printed terrain grass, while the run itself
+    # runs varied (the experiment's sweep sets it): said in a note; the command line's own
+    # planner=mpc wins over the sweep's list, so it is not named
+    code, out, err = cli("run", "--cfg", "job", "experiment=varied", "planner=mpc")
+    assert code == 0, err
+    assert err.strip().splitlines() == ["note: this experiment sweeps terrain=varied; Hydra's --cfg/--info show its "
+                                        "config before those values, which its runs apply"]
+    assert "name: mpc" in out
+    code, _, err = cli("run", "--cfg", "job", "planner=mpc")
+    assert code == 0 and err == ""
