@@ -421,6 +421,17 @@ class TableSpec:
                 raise ValueError(f"table {self.name}: view {v.topic} reads unknown columns {missing}")
 
 
+_FLOATS, _INTS, _LISTS = 0, 1, 2
+
+
+def _kind(values: Any) -> int:
+    """How a slot's batch values are turned into tokens: a float matrix, an int matrix, or
+    ready tokens."""
+    if isinstance(values, list):
+        return _LISTS
+    return _INTS if isinstance(values, Ints) else _FLOATS
+
+
 # rough JSON size of one number, for sizing batches before the first one is encoded
 _FLOAT_BYTES, _INT_BYTES, _POSES_BYTES = 19, 10, 2000
 
@@ -447,6 +458,8 @@ class Table:
         self.arrays: list[list] = [[] for _ in spec.arrays]
         self.n = 0
         self._kinds: tuple[list[str], list[str], list[str]] | None = None
+        self._unique = list(dict.fromkeys(self.slots))
+        self._signature: tuple[int, ...] | None = None  # each slot's kind in the layout in use
 
     def add(self, t: float, values: tuple, texts: Sequence, arrays: Sequence) -> None:
         """Copy one row in (checked whole before anything is stored)."""
@@ -509,8 +522,12 @@ class Table:
         tok: Tokens = {"sec": sec.view(Ints), "nsec": nsec.view(Ints), "sim_time_s": b.t}
         for v in self.spec.views:
             v.fill(b, tok)
-        if self._kinds is None:
+        # an int field is an Ints array in a batch of finite values and a token list in one
+        # holding a NaN (``ScalarView.fill``): the layout follows each batch's kinds
+        signature = tuple(_kind(tok[s]) for s in self._unique)
+        if signature != self._signature:
             self._layout(tok)
+            self._signature = signature
         floats, ints, lists = self._kinds
         # all numbers of a kind in one (n, k) matrix and one orjson call: tokens row-major
         F = np.empty((n, len(floats)))
@@ -537,10 +554,10 @@ class Table:
     def _layout(self, tok: Tokens) -> None:
         """Where each slot's token sits in a batch's token list: the floats' matrix, then the
         integers' matrix, then the ready token lists (row i of slot s at base + per_n·n + stride·i)."""
-        names = list(dict.fromkeys(self.slots))
-        floats = [s for s in names if not isinstance(tok[s], list) and not isinstance(tok[s], Ints)]
-        ints = [s for s in names if isinstance(tok[s], Ints)]
-        lists = [s for s in names if isinstance(tok[s], list)]
+        names = self._unique
+        floats = [s for s in names if _kind(tok[s]) == _FLOATS]
+        ints = [s for s in names if _kind(tok[s]) == _INTS]
+        lists = [s for s in names if _kind(tok[s]) == _LISTS]
         base, per_n, stride = [], [], []
         for s in self.slots:
             if s in floats:

@@ -15,9 +15,11 @@ viewer that connects mid-run still draws them.
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 LOOPBACK = "127.0.0.1"
+STOP_WAIT_S = 2.0  # the longest the run's end waits for the live server to stop (LiveSink.close)
 
 
 def port_taken(port: int) -> str | None:
@@ -70,9 +72,15 @@ class LiveSink:
         channel.log(data, log_time=log_time_ns)
 
     def close(self) -> None:
+        """Close the channels and stop the server, waiting at most ``STOP_WAIT_S``: the SDK's
+        ``stop`` returned only after ~47 s with a client subscribed that had stopped reading (a
+        frozen tab, a suspended laptop), and held the run's end (metrics.json) as long.
+        A stop still waiting then finishes on a daemon thread, or ends with the process."""
         for ch in self._channels:
             ch.close()
         self._channels.clear()
-        if self._server is not None:
-            self._server.stop()
-            self._server = None
+        server, self._server = self._server, None
+        if server is not None:
+            stopping = threading.Thread(target=server.stop, name="live-stop", daemon=True)
+            stopping.start()
+            stopping.join(STOP_WAIT_S)

@@ -140,6 +140,7 @@ class _Collector:
     def __init__(self, topics: Iterable[str] | None = None) -> None:
         self.topics = None if topics is None else set(topics)  # None: every topic
         self.rows: dict[str, list[dict[str, Any]]] = {}
+        self.times: dict[str, list[int]] = {}  # log times (ns), one per row
         self.metadata: dict[str, dict[str, str]] = {}
         self.epoch_ns = 0
         self.n_messages = 0
@@ -149,9 +150,9 @@ class _Collector:
             return  # not ours; skip rather than fail the whole run
         if self.topics is not None and channel.topic not in self.topics:
             return
-        row: dict[str, Any] = {"t_ns": message.log_time}  # made relative once the clock is known
-        row.update(_row(schema.name if schema else "", _decode(message)))
-        self.rows.setdefault(channel.topic, []).append(row)
+        # the log time beside the row, not in it: a field may be called anything (t_ns too)
+        self.rows.setdefault(channel.topic, []).append(_row(schema.name if schema else "", _decode(message)))
+        self.times.setdefault(channel.topic, []).append(message.log_time)  # made relative once the clock is known
         self.n_messages += 1
 
     def meta(self, record: Metadata) -> None:
@@ -164,11 +165,12 @@ class _Collector:
         self.metadata[record.name] = dict(record.metadata)
 
     def result(self, complete: bool) -> RunLog:
-        for recs in self.rows.values():
-            for i, row in enumerate(recs):
-                # integer ns first, one float conversion after: no precision lost to the epoch
-                t_s = (row.pop("t_ns") - self.epoch_ns) * 1e-9
-                recs[i] = {"t_s": t_s, **row}
+        for topic, recs in self.rows.items():
+            for i, (row, t_ns) in enumerate(zip(recs, self.times[topic])):
+                # integer ns first, one float conversion after: no precision lost to the epoch.
+                # The time is t_s whatever the message holds (the writer reserves the name).
+                row.pop("t_s", None)
+                recs[i] = {"t_s": (t_ns - self.epoch_ns) * 1e-9, **row}
         return RunLog(metadata=self.metadata, topics=_frames(self.rows), complete_file=complete,
                       epoch_ns=self.epoch_ns)
 

@@ -425,11 +425,13 @@ class RunLogWriter:
         """A flat message of numeric (or string) fields on ``topic``.
 
         The schema is built from the first message on the topic; its name comes from
-        ``schemas.SCALAR_SCHEMA_NAMES`` unless ``schema_name`` is given.  The field name
-        ``timestamp`` is reserved.
+        ``schemas.SCALAR_SCHEMA_NAMES`` unless ``schema_name`` is given.  The field names
+        ``timestamp``, ``sim_time_s`` and ``t_s`` (the time column ``read_run`` gives every topic)
+        are reserved.
         """
-        if "timestamp" in fields or SIM_TIME_FIELD in fields:
-            raise ValueError(f"'timestamp' and '{SIM_TIME_FIELD}' are reserved in scalar messages")
+        reserved = [k for k in ("timestamp", SIM_TIME_FIELD, "t_s") if k in fields]
+        if reserved:
+            raise ValueError(f"'{reserved[0]}' is reserved in scalar messages (timestamp, {SIM_TIME_FIELD}, t_s)")
         clean = {str(k): _scalar(v) for k, v in fields.items()}
         clean[SIM_TIME_FIELD] = _num(t_s)
         if topic not in self._channel_ids:

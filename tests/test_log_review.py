@@ -1,0 +1,112 @@
+"""Review findings on the run log and the live view, each a case that was wrong before its fix:
+
+* an integer field (``/planner/solver`` iterations, success, fallback) that is finite in one batch
+  and NaN in the next (or the other way round) made the batched writer raise: the template layout
+  of the first batch was kept for every later one;
+* ``read_run`` put a scalar field called ``t_s`` in place of the time column and read a field
+  called ``t_ns`` as the message's log time;
+* closing the live sink waited as long as a subscribed viewer that had stopped reading stayed
+  connected (the SDK's ``stop``), and with it the run's end and its metrics.json.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from sphere_track.log import RunLogWriter, read_run
+from sphere_track.log.live import STOP_WAIT_S, LiveSink
+from sphere_track.log.loop_topics import plan_table, tick_table
+
+NAN = float("nan")
+
+
+def _plan_row(w: RunLogWriter, t: float, iterations: float, success: float = 1.0) -> None:
+    """One planner step: u, Δû, Γ, ζ̄, Δu true, then success, iterations, solve_ms, step_ms,
+    clf_slack, fallback (loop_topics.PLAN_COLUMNS)."""
+    w.row(plan_table(), t, [0.3, 0.01], [0.0, 0.0], [1.0, 0.1], [0.0, 0.0], [0.0, 0.0],
+          (success, iterations, 1.5, 2.0, NAN, 0.0), texts=("Solve_Succeeded",), arrays=(np.zeros((4, 3)),))
+
+
+def _solver_messages(path: Path) -> list[dict]:
+    with open(path, "rb") as f:
+        return [json.loads(m.data) for _, _, m in
+                make_reader(f, validate_crcs=True).iter_messages(topics=["/planner/solver"])]
+
+
+@pytest.mark.parametrize("first,then", [(7.0, NAN), (NAN, 7.0)])
+def test_int_field_finite_in_one_batch_and_nan_in_the_next(tmp_path: Path, first: float, then: float) -> None:
+    path = tmp_path / "run.mcap"
+    with RunLogWriter(path) as w:
+        _plan_row(w, 0.0, first)
+        w.flush()  # one batch each: the second batch's int column has the other kind
+        _plan_row(w, 0.1, then)
+        w.flush()
+        _plan_row(w, 0.2, 3.0, success=NAN)
+    got = [m["iterations"] for m in _solver_messages(path)]
+    want = [None if np.isnan(v) else int(v) for v in (first, then)] + [3]
+    assert got == want
+    assert [m["success"] for m in _solver_messages(path)] == [1, 1, None]
+    solver = read_run(path).topics["/planner/solver"]
+    np.testing.assert_array_equal(solver["iterations"].to_numpy(), [first, then, 3.0])
+    assert solver["t_s"].tolist() == pytest.approx([0.0, 0.1, 0.2])
+
+
+def test_a_field_named_t_ns_is_a_column_and_t_s_is_reserved(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with RunLogWriter(path) as w:
+        for i in range(3):
+            w.scalars("/user/clock", 0.5 * i, {"t_ns": 1000 + i, "v": float(i)})
+        with pytest.raises(ValueError, match="'t_s' is reserved"):
+            w.scalars("/user/clock", 2.0, {"t_s": 1.0})
+    df = read_run(path).topics["/user/clock"]
+    assert df["t_s"].tolist() == pytest.approx([0.0, 0.5, 1.0])  # the log's time, not the field's
+    assert df["t_ns"].tolist() == [1000, 1001, 1002]
+    assert df["v"].tolist() == [0.0, 1.0, 2.0]
+
+
+def test_stalled_viewer_does_not_hold_the_end_of_the_run(tmp_path: Path) -> None:
+    """A viewer subscribes to every topic and then never reads again; the run logs ~60 s of
+    rows and closes: close returns within STOP_WAIT_S (before: as long as the viewer stayed)."""
+    from websockets.sync.client import connect
+
+    sink = LiveSink(port=0)
+    w = RunLogWriter(tmp_path / "run.mcap", sinks=[sink])
+    ticks, plan = tick_table(0.2), plan_table()
+    _plan_row(w, 0.0, 1.0)
+    w.row(ticks, 0.0, np.zeros(17))
+    w.sync()  # every channel advertised before the viewer comes
+    with connect(f"ws://127.0.0.1:{sink.port}", subprotocols=["foxglove.sdk.v1"], max_size=None,
+                 open_timeout=5, close_timeout=0.5) as ws:
+        channels: list[int] = []
+        deadline = time.monotonic() + 5
+        while len(channels) < 10 and time.monotonic() < deadline:
+            frame = ws.recv(timeout=1)
+            if isinstance(frame, str) and json.loads(frame).get("op") == "advertise":
+                channels += [c["id"] for c in json.loads(frame)["channels"]]
+        assert len(channels) == 10, channels
+        ws.send(json.dumps({"op": "subscribe",
+                            "subscriptions": [{"id": i + 1, "channelId": c} for i, c in enumerate(channels)]}))
+        time.sleep(0.2)
+        rng = np.random.default_rng(0)
+        for k in range(1, 600):  # the viewer reads nothing more: its queue and socket fill
+            _plan_row(w, 0.1 * k, 5.0)
+            for j in range(5):
+                w.row(ticks, 0.1 * k + 0.02 * j, rng.random(17))
+            w.sync()
+        done = threading.Event()
+        closer = threading.Thread(target=lambda: (w.close(), done.set()), daemon=True)
+        t0 = time.monotonic()
+        closer.start()
+        closer.join(STOP_WAIT_S + 8.0)
+        ws.socket.close()  # the viewer goes away (before asserting: a failure must not hang)
+        assert done.is_set(), "closing the log waited on the stalled viewer"
+        assert time.monotonic() - t0 < STOP_WAIT_S + 5.0
+    with open(tmp_path / "run.mcap", "rb") as f:  # and the file was finished whole
+        assert make_reader(f, validate_crcs=True).get_summary().statistics.message_count > 10_000
