@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 from typing import Optional
@@ -62,6 +63,10 @@ def calibrate(
     extra = list(ctx.args)
     if any("," in o for o in extra):
         _bad("calibrate takes single-valued overrides (no sweeps)")
+    chosen = [o for o in extra if _CELL_GROUP.match(o)]
+    if chosen:
+        _bad(f"{chosen[0]}: each cell fixes its planner (mpc), terrain, trajectory and uncertainty; "
+             "calibrate fits the paper's MPC rows only")
     specs = [stage(n) for n in names]
     from sphere_track import experiment
 
@@ -70,6 +75,7 @@ def calibrate(
         for s in specs:
             for c in s.cells:
                 cfg = to_plain(compose([*BASE_OVERRIDES, *c.overrides, *extra]))
+                _check_cell(cfg, c, extra)
                 try:
                     experiment.build(cfg)
                 except (ValueError, TypeError, KeyError) as exc:
@@ -104,9 +110,14 @@ def calibrate(
                 for cfg in base.values():
                     for k, v in r.best.values.items():
                         set_path(cfg, k, v)
-    repo = source_checkout()
+    try:
+        repo = source_checkout()
+    except UserError:
+        repo = None  # an installed package: the provenance says so (no commit to record)
     prov = P.provenance(results, seed_list, budget, jobs, repo)
     prov["overrides"] = extra
+    prov["command"] = " ".join(["sphere-track calibrate", "--stages", ",".join(names), "--seeds", str(seeds),
+                                "--budget", str(budget), "--jobs", str(jobs), *extra])
     (dest / "calibration.json").write_text(json.dumps(prov, indent=2) + "\n")
     Rep.figure(prov, dest / "calibration.png")
     (dest / "calibration.md").write_text(Rep.to_markdown(prov))
@@ -118,6 +129,24 @@ def calibrate(
     if apply:
         _apply(prov, dest, into)
     out.print(f"calibration: {dest / 'calibration.md'}")
+
+
+# a group choice (planner=vanmpc, +terrain=grass, ...) that would replace what a cell selects, or
+# a key of the cell's artificial uncertainty (uncertainty.xi_v=...: another Table I row)
+_CELL_GROUP = re.compile(r"^[+~]{0,2}((planner|terrain|trajectory|uncertainty)(@[\w.]+)?=|uncertainty\.)")
+
+
+def _check_cell(cfg: dict, cell, extra: list[str]) -> None:
+    """The composed config is the cell's: the paper's MPC on the cell's condition (an override
+    such as planner.kind=... must not put another planner against the MPC rows)."""
+    from sphere_track.compose import UserError
+
+    planner = cfg.get("planner", {})
+    got = (str(cfg["terrain"].get("name")), str(cfg["trajectory"].get("name")), str(cfg["uncertainty"].get("name")))
+    if planner.get("kind") != "mpc" or planner.get("name") != "mpc" or got != tuple(cell.condition):
+        raise UserError(f"overrides {' '.join(extra)}: the cell '{cell.label}' would run planner "
+                        f"{planner.get('name')} ({planner.get('kind')}) on {'/'.join(got)}, not the paper's "
+                        f"MPC on {'/'.join(cell.condition)}")
 
 
 def _apply(prov: dict, src: Path, into: Path | None) -> None:
@@ -146,11 +175,27 @@ def _from_record(path: Path, apply: bool, into: Path | None) -> None:
         _ = [(p["best"], p["targets"]) for s in stages for p in s["parameters"]]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         _bad(f"{path}: not a calibration record ({exc.__class__.__name__}: {exc})")
+    _note_other_code(prov)
     for s in stages:
         out.print(f"  {s['stage']}: objective {s['objective']:.4f}; " +
                   ", ".join(f"{p['name']}={p['best']:.4g}" for p in s["parameters"]))
     if apply:
         _apply(prov, path.parent, into)
+
+
+def _note_other_code(prov: dict) -> None:
+    """Say so when a record was fitted on other code than this (another commit, a dirty tree, an
+    installed package): its values may not reproduce here."""
+    from sphere_track.calibration.provenance import git_commit
+    from sphere_track.compose import UserError, source_checkout
+
+    try:
+        here = git_commit(source_checkout())
+    except UserError:
+        here = git_commit(None)
+    recorded = str(prov.get("commit", "unknown"))
+    if recorded != here or "+dirty" in recorded or "unknown" in recorded:
+        err.print(f"note: the record was fitted at commit {recorded}; this code is at {here}")
 
 
 def register(app: typer.Typer) -> None:

@@ -116,6 +116,10 @@ class StageEvaluator:
 
         if len(self.history) >= self.budget:
             raise BudgetSpent
+        # every trial at the value conf/ would hold: the residuals recorded, the value carried into
+        # the later stages and the value --apply writes are then one and the same
+        bounds = {p.name: (p.low, p.high) for p in self.stage.parameters}
+        values = {k: round_value(v, *bounds[k]) if k in bounds else float(v) for k, v in values.items()}
         jobs = self.configs(values)
         results = self.pool(delayed(run_metrics)(cfg) for _, cfg in jobs)
         by_cell: dict[str, list[dict]] = {}

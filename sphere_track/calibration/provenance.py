@@ -24,7 +24,11 @@ from sphere_track.report.published import published
 MARK = "calibrated (docs/calibration/)"
 
 
-def git_commit(repo: Path) -> str:
+def git_commit(repo: Path | None) -> str:
+    """HEAD of ``repo``, with "+dirty" if a tracked file differs from it; "unknown" outside a
+    checkout (None: an installed package, whose version the record holds beside)."""
+    if repo is None:
+        return "unknown (installed package, not a source checkout)"
     try:
         out = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
         dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
@@ -36,7 +40,10 @@ def git_commit(repo: Path) -> str:
     return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-def provenance(results: Sequence[StageResult], seeds: Sequence[int], budget: int, jobs: int, repo: Path) -> dict:
+def provenance(results: Sequence[StageResult], seeds: Sequence[int], budget: int, jobs: int,
+               repo: Path | None) -> dict:
+    from sphere_track import __version__
+
     stages = []
     for r in results:
         spec = next(s for s in STAGES if s.name == r.stage)
@@ -63,6 +70,7 @@ def provenance(results: Sequence[StageResult], seeds: Sequence[int], budget: int
     return {
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "commit": git_commit(repo),
+        "version": __version__,
         "objective": {"formula": "w_m*ln(d_m/d_m*)^2 + w_fp*ln(d_fp/d_fp*)^2 + w_t*|p_tr - p_tr*| per MPC cell, summed",
                       "w_m": O.W_DM, "w_fp": O.W_FP, "w_t": O.W_TR,
                       "total": sum(s["objective"] for s in stages)},

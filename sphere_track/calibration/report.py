@@ -17,13 +17,17 @@ def _f(v, spec=".3f") -> str:
 
 
 def to_markdown(prov: dict, figure: str | None = "calibration.png") -> str:
+    command = prov.get("command", "sphere-track calibrate")  # records before the command was kept
+    overrides = prov.get("overrides") or []
     lines = [
         "# Calibration of the simulated world",
         "",
-        f"Rebuilt by `sphere-track calibrate --apply` on {prov['date']} at commit `{prov['commit']}`; "
+        f"Fitted by `{command}` on {prov['date']} at commit `{prov['commit']}`; "
         f"seeds {prov['seeds']}, at most {prov['budget_per_stage']} evaluations per stage, "
         f"{prov['jobs']} worker processes. Fitted against {prov['fitted_against']}; the adaptive "
         "planners' rows never enter.",
+        "",
+        "Overrides of every run: " + (", ".join(f"`{o}`" for o in overrides) if overrides else "none") + ".",
         "",
         f"Objective per cell: `{prov['objective']['formula']}` with w_m = {prov['objective']['w_m']}, "
         f"w_fp = {prov['objective']['w_fp']}, w_t = {prov['objective']['w_t']} "

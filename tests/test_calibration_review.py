@@ -1,0 +1,114 @@
+"""Review findings on `sphere-track calibrate`, each a case that was wrong before its fix:
+
+* an extra override could put another planner (``planner=vanmpc``, ``planner.kind=...``) or
+  another condition (``uncertainty=dv04``, ``uncertainty.xi_v=...``) against the paper's MPC rows,
+  and the record still said "fitted against the paper's MPC rows only";
+* the objective was evaluated at the optimiser's raw values, conf/ got them rounded, and the robot
+  stage's raw value was carried into the terrain stages: the recorded residuals were those of
+  values conf/ never holds;
+* from an installed package (no source checkout) the command fitted every stage and then died
+  on the provenance's commit look-up, writing nothing;
+* the record did not say the command nor (in calibration.md) the overrides it ran with, and
+  ``--from`` applied a record fitted on other code without a word.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from sphere_track.calibration.driver import StageEvaluator, round_value
+from sphere_track.calibration.spec import stage
+from sphere_track.report.published import published
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("override", ["planner=vanmpc", "+planner=anmpc_small", "uncertainty=dv04",
+                                      "planner.kind=vanmpc", "uncertainty.xi_v=0.3", "terrain=grass"])
+def test_an_override_cannot_put_another_planner_or_condition_against_the_mpc_rows(cli, tmp_path, override):
+    out = tmp_path / "cal"
+    code, _, err = cli("calibrate", "--stages", "robot", "--budget", "1", "--seeds", "1", "--jobs", "1",
+                       "--out", str(out), "trajectory.t_end=1", override)
+    assert code == 2, err
+    assert err.count("\n") == 1 and "MPC" in err and "Traceback" not in err
+    assert not (out / "calibration.json").exists()
+
+
+class _Pool:
+    """joblib's pool as StageEvaluator calls it (an iterable of delayed calls); each run returns
+    the paper's MPC indicators of its cell, so the objective is 0 exactly when the MPC rows are
+    the ones it compares against."""
+
+    def __init__(self, rows: dict) -> None:
+        self.rows, self.cfgs = rows, []
+
+    def __call__(self, calls):
+        out = []
+        for _func, (cfg,), _ in calls:
+            self.cfgs.append(cfg)
+            out.append({**self.rows[cfg["_cell"]], "seed": cfg["seed"]})
+        return out
+
+
+def _base(st) -> dict:
+    return {c.label: {"_cell": c.label, "seed": 0, "terrain": {"nominal": True}, "backend": {},
+                      "planner": {"u_max": [1.0, 0.35]}} for c in st.cells}
+
+
+def test_the_objective_is_evaluated_at_the_value_conf_gets_and_against_the_mpc_rows():
+    st = stage("robot")
+    rows = {c.label: published(c.condition, "mpc") for c in st.cells}
+    pool = _Pool(rows)
+    ev = StageEvaluator(st, _base(st), seeds=[0, 1], pool=pool, budget=3)
+    raw = 0.8345678
+    objective = ev({"planner.u_max.0": raw})
+    p = st.parameters[0]
+    written = round_value(raw, p.low, p.high)
+    assert written != raw
+    assert {c["planner"]["u_max"][0] for c in pool.cfgs} == {written}  # the runs held conf/'s value
+    assert ev.history[0].values == {"planner.u_max.0": written}
+    assert len(pool.cfgs) == len(st.cells)  # the flat floor is deterministic: one seed per cell
+    assert objective == pytest.approx(0.0)  # our runs equal to the paper's MPC rows: no residual
+    for c in st.cells:  # and not to the adaptive planners' rows, where the paper has them
+        for planner in ("anmpc_small", "vanmpc"):
+            other = published(c.condition, planner)
+            if other.get("d_m") is not None:
+                assert other["d_m"] != rows[c.label]["d_m"]
+
+
+@pytest.mark.timeout(180)
+def test_an_installed_package_still_writes_its_record_and_the_record_says_how_it_was_made(
+        cli, tmp_path, monkeypatch):
+    from sphere_track import compose
+
+    def not_a_checkout():
+        raise compose.UserError("the configs are an installed package, not a source checkout")
+
+    monkeypatch.setattr(compose, "source_checkout", not_a_checkout)
+    out = tmp_path / "cal"
+    code, _, err = cli("calibrate", "--stages", "rubber", "--budget", "1", "--seeds", "1", "--jobs", "1",
+                       "--out", str(out), "trajectory.t_end=1")
+    assert code == 0, err
+    prov = json.loads((out / "calibration.json").read_text())
+    assert prov["commit"].startswith("unknown") and prov["version"]
+    assert prov["command"] == ("sphere-track calibrate --stages rubber --seeds 1 --budget 1 --jobs 1 "
+                               "trajectory.t_end=1")
+    md = (out / "calibration.md").read_text()
+    assert prov["command"] in md and "`trajectory.t_end=1`" in md
+    # --from on that record: it was fitted on other code than this checkout, and says so
+    code, stdout, err = cli("calibrate", "--from", str(out / "calibration.json"))
+    assert code == 0, err
+    assert "note: the record was fitted at commit unknown" in err and "rubber: objective" in stdout
+
+
+def test_from_a_record_of_another_commit_says_so(cli, tmp_path):
+    prov = json.loads((ROOT / "docs" / "calibration" / "calibration.json").read_text())
+    prov["commit"] = "0" * 40
+    record = tmp_path / "calibration.json"
+    record.write_text(json.dumps(prov))
+    code, _, err = cli("calibrate", "--from", str(record))
+    assert code == 0, err
+    assert f"note: the record was fitted at commit {'0' * 40}; this code is at " in err
