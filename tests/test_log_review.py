@@ -6,7 +6,9 @@
 * ``read_run`` put a scalar field called ``t_s`` in place of the time column and read a field
   called ``t_ns`` as the message's log time;
 * closing the live sink waited as long as a subscribed viewer that had stopped reading stayed
-  connected (the SDK's ``stop``), and with it the run's end and its metrics.json.
+  connected (the SDK's ``stop``), and with it the run's end and its metrics.json;
+* a viewer that connected after t = 0 never got the reference path, nor the terrain region
+  until it changed (both written once, and the server sends only to present subscribers).
 """
 
 from __future__ import annotations
@@ -110,3 +112,41 @@ def test_stalled_viewer_does_not_hold_the_end_of_the_run(tmp_path: Path) -> None
         assert time.monotonic() - t0 < STOP_WAIT_S + 5.0
     with open(tmp_path / "run.mcap", "rb") as f:  # and the file was finished whole
         assert make_reader(f, validate_crcs=True).get_summary().statistics.message_count > 10_000
+
+
+def test_a_viewer_that_connects_late_gets_the_topics_written_once(tmp_path: Path) -> None:
+    """The reference path (written at t = 0) and the terrain region (written on a change) reach a
+    viewer that subscribes mid-run, as the file holds them (before: never)."""
+    import asyncio
+
+    from test_live import Client
+
+    sink = LiveSink(port=0)
+    path = tmp_path / "run.mcap"
+    reference = np.c_[np.linspace(0.0, 2.0, 21), np.zeros(21), np.zeros(21)]
+    client = Client(sink.port, {"/reference/path", "/terrain/region", "/robot/pose"})
+    started = threading.Event()
+
+    def write() -> None:
+        with RunLogWriter(path, sinks=[sink]) as w:
+            w.reference_path(0.0, reference)
+            w.scalars("/terrain/region", 0.0, {"region": "rubber"})
+            w.robot_pose(0.0, 0.0, 0.0, 0.0)
+            started.set()
+            for i in range(1, 120):  # the viewer joins while this goes on
+                w.robot_pose(0.02 * i, 0.01 * i, 0.0, 0.0)
+                time.sleep(0.01)
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    assert started.wait(10)
+    asyncio.run(client.run(until=time.monotonic() + 2.5, connect_by=time.monotonic() + 2.0))
+    writer.join(10)
+    (path_msg,) = client.of("/reference/path")
+    (region,) = client.of("/terrain/region")
+    assert region[1]["region"] == "rubber"
+    assert len(client.of("/robot/pose")) >= 10
+    with open(path, "rb") as f:
+        in_file = {c.topic: (m.log_time, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages(
+            topics=["/reference/path", "/terrain/region"])}
+    assert in_file["/reference/path"] == path_msg and in_file["/terrain/region"] == region

@@ -10,7 +10,11 @@ has a context of its own, so two runs in one process (tests, sweeps) never mix t
 
 Messages are sent only to clients subscribed to a channel at that moment; the robot's and the
 ground's shapes are therefore re-sent now and then by the loop (see ``experiment.py``), so a
-viewer that connects mid-run still draws them.
+viewer that connects mid-run still draws them.  Topics written once or only on a change (the
+reference path at t = 0, ``/terrain/region``) would never reach such a viewer: when a client
+subscribes to a channel, the channel's newest message is sent again with the next message the
+run logs (within one planner period), at its own log time.  The other subscribers get that
+copy too: a second copy of the newest message, which changes nothing they show.
 """
 
 from __future__ import annotations
@@ -40,6 +44,17 @@ class LiveError(RuntimeError):
     """The live server could not start (the port is taken, or foxglove-sdk is missing)."""
 
 
+class _Subscriptions:
+    """The server's listener: the ids of channels a client has just subscribed to (appended on
+    the SDK's thread, taken on the run's)."""
+
+    def __init__(self) -> None:
+        self.new: list[int] = []
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.new.append(int(channel.id))
+
+
 class LiveSink:
     """A Foxglove WebSocket server for one run; ``port=0`` takes any free port (see ``.port``)."""
 
@@ -50,13 +65,17 @@ class LiveSink:
             raise LiveError(f"live view needs the foxglove-sdk package ({exc})") from None
         self._fx = foxglove
         self._ctx = foxglove.Context()
+        self._subscriptions = _Subscriptions()
         try:
-            self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self._ctx)
+            self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self._ctx,
+                                                 server_listener=self._subscriptions)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types for bind failures
             raise LiveError(f"cannot serve the live view on {host}:{port} ({exc})") from None
         self.host = host
         self.port = int(self._server.port)
         self._channels: list[Any] = []
+        self._by_id: dict[int, Any] = {}  # channel id -> channel
+        self._newest: dict[Any, tuple[bytes, int]] = {}  # channel -> its newest message, log time
 
     @property
     def url(self) -> str:
@@ -66,10 +85,23 @@ class LiveSink:
         schema = self._fx.Schema(name=schema_name, encoding="jsonschema", data=schema_data)
         channel = self._fx.Channel(topic, schema=schema, message_encoding="json", context=self._ctx)
         self._channels.append(channel)
+        self._by_id[int(channel.id())] = channel
         return channel
 
     def log(self, channel: Any, data: bytes, log_time_ns: int) -> None:
+        if self._subscriptions.new:
+            self._resend_newest()
         channel.log(data, log_time=log_time_ns)
+        self._newest[channel] = (data, log_time_ns)
+
+    def _resend_newest(self) -> None:
+        """The newest message of each channel a client subscribed to since the last call."""
+        new = self._subscriptions.new
+        while new:
+            channel = self._by_id.get(new.pop())
+            last = self._newest.get(channel)
+            if last is not None:
+                channel.log(last[0], log_time=last[1])
 
     def close(self) -> None:
         """Close the channels and stop the server, waiting at most ``STOP_WAIT_S``: the SDK's
@@ -79,6 +111,8 @@ class LiveSink:
         for ch in self._channels:
             ch.close()
         self._channels.clear()
+        self._by_id.clear()
+        self._newest.clear()
         server, self._server = self._server, None
         if server is not None:
             stopping = threading.Thread(target=server.stop, name="live-stop", daemon=True)
