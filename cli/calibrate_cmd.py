@@ -13,7 +13,6 @@ import datetime as dt
 import json
 import os
 import re
-import shutil
 from pathlib import Path
 from typing import Optional
 
@@ -127,7 +126,7 @@ def calibrate(
                       f"ratio {c['d_m_ratio']:.2f}), d_fp {c['ours']['d_fp']:.3f} (paper {c['paper']['d_fp']:.3f}), "
                       f"t_r share {c['ours']['t_r_share']:.2f} (paper {'yes' if c['paper']['t_r'] is not None else 'None'})")
     if apply:
-        _apply(prov, dest, into)
+        _apply(prov, into)
     out.print(f"calibration: {dest / 'calibration.md'}")
 
 
@@ -149,7 +148,7 @@ def _check_cell(cfg: dict, cell, extra: list[str]) -> None:
                         f"MPC on {'/'.join(cell.condition)}")
 
 
-def _apply(prov: dict, src: Path, into: Path | None) -> None:
+def _apply(prov: dict, into: Path | None) -> None:
     from sphere_track.calibration import provenance as P
     from sphere_track.compose import UserError, source_checkout
 
@@ -162,9 +161,21 @@ def _apply(prov: dict, src: Path, into: Path | None) -> None:
     files = P.apply(prov, repo / "conf")
     docs = repo / "docs" / "calibration"
     docs.mkdir(parents=True, exist_ok=True)
-    for name in ("calibration.json", "calibration.md", "calibration.png"):
-        if (src / name).resolve() != (docs / name).resolve():
-            shutil.copyfile(src / name, docs / name)
+    try:
+        previous = json.loads((docs / "calibration.json").read_text())
+    except (OSError, ValueError):
+        previous = None  # none yet (or unreadable: replaced)
+    # the record of stages not fitted again stays, each saying where it comes from; the report is
+    # rebuilt from the record (a --from record may come without its .md and .png)
+    merged = P.with_kept_stages(prov, previous)
+    from sphere_track.calibration import report as Rep
+
+    (docs / "calibration.json").write_text(json.dumps(merged, indent=2) + "\n")
+    Rep.figure(merged, docs / "calibration.png")
+    (docs / "calibration.md").write_text(Rep.to_markdown(merged))
+    kept = [st["stage"] for st in merged["stages"] if "kept_from" in st]
+    if kept:
+        out.print(f"kept the record of stages {', '.join(kept)} from {docs / 'calibration.json'}")
     out.print(f"applied to conf/: {', '.join(files)}; report in {docs}")
 
 
@@ -180,7 +191,7 @@ def _from_record(path: Path, apply: bool, into: Path | None) -> None:
         out.print(f"  {s['stage']}: objective {s['objective']:.4f}; " +
                   ", ".join(f"{p['name']}={p['best']:.4g}" for p in s["parameters"]))
     if apply:
-        _apply(prov, path.parent, into)
+        _apply(prov, into)
 
 
 def _note_other_code(prov: dict) -> None:

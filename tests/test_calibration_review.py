@@ -112,3 +112,52 @@ def test_from_a_record_of_another_commit_says_so(cli, tmp_path):
     code, _, err = cli("calibrate", "--from", str(record))
     assert code == 0, err
     assert f"note: the record was fitted at commit {'0' * 40}; this code is at " in err
+
+
+def test_a_partial_apply_keeps_the_record_of_the_stages_it_did_not_fit(cli, tmp_path):
+    """`--apply` of one stage (here a grass-only record) kept in docs/calibration/ only that stage,
+    while conf/ still held the other stages' values on lines pointing to docs/calibration/."""
+    import shutil
+
+    shutil.copytree(ROOT / "conf", tmp_path / "conf")
+    shutil.copytree(ROOT / "docs" / "calibration", tmp_path / "docs" / "calibration")
+    shipped = json.loads((ROOT / "docs" / "calibration" / "calibration.json").read_text())
+    grass = json.loads(json.dumps(shipped))
+    grass["stages"] = [st for st in grass["stages"] if st["stage"] == "grass"]
+    grass["stages"][0]["parameters"][1]["best"] = 0.25  # lateral_creep fitted anew
+    grass.update(date="2026-12-14T10:00:00+00:00", command="sphere-track calibrate --stages grass")
+    record = tmp_path / "new" / "calibration.json"
+    record.parent.mkdir()
+    record.write_text(json.dumps(grass))
+    for name in ("calibration.md", "calibration.png"):  # as `calibrate --out` leaves them beside it
+        shutil.copyfile(ROOT / "docs" / "calibration" / name, record.parent / name)
+    code, stdout, err = cli("calibrate", "--from", str(record), "--apply", "--into", str(tmp_path))
+    assert code == 0, err
+    kept = json.loads((tmp_path / "docs" / "calibration" / "calibration.json").read_text())
+    assert [st["stage"] for st in kept["stages"]] == ["robot", "rubber", "hollow_tiles", "grass"]
+    for st in kept["stages"][:3]:
+        assert st["kept_from"]["date"] == shipped["date"] and st["kept_from"]["commit"] == shipped["commit"]
+        assert st["parameters"] == next(s for s in shipped["stages"] if s["stage"] == st["stage"])["parameters"]
+    assert "kept_from" not in kept["stages"][3] and kept["stages"][3]["parameters"][1]["best"] == 0.25
+    assert kept["objective"]["total"] == pytest.approx(sum(st["objective"] for st in kept["stages"]))
+    assert "lateral_creep: 0.25 " in (tmp_path / "conf" / "terrain" / "grass.yaml").read_text()
+    assert (tmp_path / "conf" / "planner" / "shared" / "mpc.yaml").read_text() == \
+        (ROOT / "conf" / "planner" / "shared" / "mpc.yaml").read_text()  # only the applied stage is written
+    md = (tmp_path / "docs" / "calibration" / "calibration.md").read_text()
+    assert "Stages kept from an earlier record" in md and f"- robot: fitted on {shipped['date']}" in md
+
+
+def test_from_a_lone_record_applies_and_rebuilds_its_report(cli, tmp_path):
+    """`--from x.json --apply` copied calibration.md and .png from beside the record: a record
+    alone (mailed, kept in git without them) ended in a FileNotFoundError traceback."""
+    import shutil
+
+    shutil.copytree(ROOT / "conf", tmp_path / "conf")
+    record = tmp_path / "mailed.json"
+    shutil.copyfile(ROOT / "docs" / "calibration" / "calibration.json", record)
+    code, _, err = cli("calibrate", "--from", str(record), "--apply", "--into", str(tmp_path))
+    assert code == 0, err
+    docs = tmp_path / "docs" / "calibration"
+    assert json.loads((docs / "calibration.json").read_text()) == json.loads(record.read_text())
+    assert "Table II, grass" in (docs / "calibration.md").read_text()
+    assert (docs / "calibration.png").stat().st_size > 1000

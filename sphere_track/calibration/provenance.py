@@ -143,4 +143,25 @@ def apply(prov: dict, conf: Path) -> list[str]:
     return sorted(changed)
 
 
-__all__ = ["provenance", "apply", "set_yaml_value", "git_commit", "MARK"]
+def with_kept_stages(prov: dict, previous: dict | None) -> dict:
+    """The record docs/calibration/ holds after applying ``prov``: its stages, and every stage of
+    the ``previous`` record that ``prov`` does not fit again (in the order of STAGES), each kept one
+    saying which record it comes from (``kept_from``: date, commit, command, seeds, budget). A
+    partial ``--apply`` (``--stages grass``) would otherwise drop the record of values conf/
+    still holds, on lines that point to docs/calibration/."""
+    if not previous:
+        return prov
+    fitted = {st["stage"] for st in prov["stages"]}
+    origin = {k: previous.get(k) for k in ("date", "commit", "command", "seeds", "budget_per_stage", "overrides")}
+    kept = {st["stage"]: {**st, "kept_from": st.get("kept_from", origin)}
+            for st in previous.get("stages", []) if st["stage"] not in fitted}
+    if not kept:
+        return prov
+    own = {st["stage"]: st for st in prov["stages"]}
+    order = [s.name for s in STAGES]
+    stages = [own.get(n) or kept[n] for n in order if n in own or n in kept]
+    objective = {**prov["objective"], "total": sum(st["objective"] for st in stages)}
+    return {**prov, "objective": objective, "stages": stages}
+
+
+__all__ = ["provenance", "apply", "set_yaml_value", "git_commit", "with_kept_stages", "MARK"]

@@ -43,6 +43,14 @@ def to_markdown(prov: dict, figure: str | None = "calibration.png") -> str:
         for p in s["parameters"]:
             lines.append(f"| {s['stage']} | `{p['name']}` | [{p['low']}, {p['high']}] | {p['start']:.4g} | "
                          f"{p['best']:.4g} | {p['why']} |")
+    kept = [s for s in prov["stages"] if "kept_from" in s]
+    if kept:
+        lines += ["", "Stages kept from an earlier record (not fitted again by this command):", ""]
+        for s in kept:
+            k = s["kept_from"]
+            lines.append(f"- {s['stage']}: fitted on {k.get('date')} at commit `{k.get('commit')}`"
+                         + (f" by `{k['command']}`" if k.get("command") else "")
+                         + f", seeds {k.get('seeds')}, at most {k.get('budget_per_stage')} evaluations")
     lines += ["", "## Cells (MPC only; ours = mean over seeds)", "",
               "| cell | paper t_r | paper d_m | paper d_fp | ours t_r share | ours d_m | ours d_fp | "
               "d_m ratio | residual (start → calibrated) | stage, optimiser, evaluations |",
