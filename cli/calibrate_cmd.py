@@ -51,8 +51,11 @@ def calibrate(
     from sphere_track.calibration.driver import calibrate_stage, set_path
     from sphere_track.calibration.spec import BASE_OVERRIDES, STAGE_NAMES, stage
 
+    if into is not None and not apply:
+        _bad("--into says where --apply writes: give --apply too")
+    target = _apply_target(into) if apply else None
     if from_record is not None:
-        _from_record(from_record, apply, into)
+        _from_record(from_record, target)
         return
     names = [n.strip() for n in stages.split(",")] if stages else list(STAGE_NAMES)
     bad = [n for n in names if n not in STAGE_NAMES]
@@ -125,8 +128,8 @@ def calibrate(
             out.print(f"  {c['cell']:<24} d_m {c['ours']['d_m']:.3f} (paper {c['paper']['d_m']:.3f}, "
                       f"ratio {c['d_m_ratio']:.2f}), d_fp {c['ours']['d_fp']:.3f} (paper {c['paper']['d_fp']:.3f}), "
                       f"t_r share {c['ours']['t_r_share']:.2f} (paper {'yes' if c['paper']['t_r'] is not None else 'None'})")
-    if apply:
-        _apply(prov, into)
+    if target is not None:
+        _apply(prov, target)
     out.print(f"calibration: {dest / 'calibration.md'}")
 
 
@@ -148,8 +151,9 @@ def _check_cell(cfg: dict, cell, extra: list[str]) -> None:
                         f"MPC on {'/'.join(cell.condition)}")
 
 
-def _apply(prov: dict, into: Path | None) -> None:
-    from sphere_track.calibration import provenance as P
+def _apply_target(into: Path | None) -> Path:
+    """The checkout --apply writes into, checked before anything is fitted (a wrong --into, or an
+    installed package, was found only after the whole fit)."""
     from sphere_track.compose import UserError, source_checkout
 
     try:
@@ -158,7 +162,17 @@ def _apply(prov: dict, into: Path | None) -> None:
         _bad(str(exc))
     if not (repo / "conf" / "config.yaml").is_file():
         _bad(f"--into {repo}: no conf/config.yaml there")
-    files = P.apply(prov, repo / "conf")
+    return repo
+
+
+def _apply(prov: dict, repo: Path) -> None:
+    from sphere_track.calibration import provenance as P
+
+    try:  # every file's new text is made before any is written: a miss leaves conf/ as it was
+        files = P.apply(prov, repo / "conf")
+    except (OSError, KeyError) as exc:
+        why = f"{exc.strerror}: {exc.filename}" if isinstance(exc, OSError) else f"key {exc} not found"
+        _bad(f"cannot write the calibrated values into {repo / 'conf'} ({why})")
     docs = repo / "docs" / "calibration"
     docs.mkdir(parents=True, exist_ok=True)
     try:
@@ -179,7 +193,7 @@ def _apply(prov: dict, into: Path | None) -> None:
     out.print(f"applied to conf/: {', '.join(files)}; report in {docs}")
 
 
-def _from_record(path: Path, apply: bool, into: Path | None) -> None:
+def _from_record(path: Path, target: Path | None) -> None:
     try:
         prov = json.loads(path.read_text())
         stages = prov["stages"]
@@ -190,8 +204,8 @@ def _from_record(path: Path, apply: bool, into: Path | None) -> None:
     for s in stages:
         out.print(f"  {s['stage']}: objective {s['objective']:.4f}; " +
                   ", ".join(f"{p['name']}={p['best']:.4g}" for p in s["parameters"]))
-    if apply:
-        _apply(prov, into)
+    if target is not None:
+        _apply(prov, target)
 
 
 def _note_other_code(prov: dict) -> None:

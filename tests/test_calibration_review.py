@@ -9,7 +9,11 @@
 * from an installed package (no source checkout) the command fitted every stage and then died
   on the provenance's commit look-up, writing nothing;
 * the record did not say the command nor (in calibration.md) the overrides it ran with, and
-  ``--from`` applied a record fitted on other code without a word.
+  ``--from`` applied a record fitted on other code without a word;
+* a partial ``--apply`` replaced docs/calibration/ with a record of its stages only, and
+  ``--from x.json --apply`` needed the .md and .png beside the record;
+* a wrong ``--apply`` target was found after the whole fit, ``--into`` alone was ignored, and a
+  conf/ without the record's files ended in a traceback.
 """
 
 from __future__ import annotations
@@ -161,3 +165,27 @@ def test_from_a_lone_record_applies_and_rebuilds_its_report(cli, tmp_path):
     assert json.loads((docs / "calibration.json").read_text()) == json.loads(record.read_text())
     assert "Table II, grass" in (docs / "calibration.md").read_text()
     assert (docs / "calibration.png").stat().st_size > 1000
+
+
+def test_a_wrong_apply_target_is_refused_before_anything_is_fitted(cli, tmp_path, monkeypatch):
+    """`--apply --into DIR` without conf/ there was found only after the whole fit; --into
+    without --apply was ignored; a conf/ lacking a target file ended in a traceback."""
+    from sphere_track.calibration import driver
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("a stage was fitted")
+
+    monkeypatch.setattr(driver, "calibrate_stage", no_fit)
+    out = tmp_path / "cal"
+    code, _, err = cli("calibrate", "--stages", "grass", "--apply", "--into", str(tmp_path / "nowhere"),
+                       "--out", str(out), "trajectory.t_end=1")
+    assert code == 2 and "no conf/config.yaml there" in err and err.count("\n") == 1
+    code, _, err = cli("calibrate", "--stages", "grass", "--into", str(tmp_path), "--out", str(out))
+    assert code == 2 and "give --apply too" in err
+    (tmp_path / "conf").mkdir()
+    (tmp_path / "conf" / "config.yaml").write_text("defaults: []\n")  # a conf/ without the files the record writes
+    code, _, err = cli("calibrate", "--from", str(ROOT / "docs" / "calibration" / "calibration.json"),
+                       "--apply", "--into", str(tmp_path))
+    last = err.splitlines()[-1]  # after the note that the record is of another commit
+    assert code == 2 and "cannot write the calibrated values" in last and "mpc.yaml" in last
+    assert sorted(p.name for p in (tmp_path / "conf").iterdir()) == ["config.yaml"]
