@@ -150,3 +150,55 @@ def test_a_viewer_that_connects_late_gets_the_topics_written_once(tmp_path: Path
         in_file = {c.topic: (m.log_time, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages(
             topics=["/reference/path", "/terrain/region"])}
     assert in_file["/reference/path"] == path_msg and in_file["/terrain/region"] == region
+
+
+def test_a_viewer_that_vanishes_leaves_the_other_viewer_served(tmp_path: Path, caplog) -> None:
+    """Two viewers; one drops its connection mid-run (no close handshake): the other keeps getting
+    every message, and the server finds every callback it calls for the leaving one (the
+    listener that the late viewer's re-send needs must answer the SDK's whole protocol)."""
+    from websockets.sync.client import connect
+
+    sink = LiveSink(port=0)
+    w = RunLogWriter(tmp_path / "run.mcap", sinks=[sink])
+    ticks = tick_table(0.2)
+    w.row(ticks, 0.0, np.zeros(17))
+    w.sync()
+
+    def subscribe(ws) -> None:
+        channels: list[int] = []
+        deadline = time.monotonic() + 5
+        while len(channels) < 6 and time.monotonic() < deadline:
+            frame = ws.recv(timeout=1)
+            if isinstance(frame, str) and json.loads(frame).get("op") == "advertise":
+                channels += [c["id"] for c in json.loads(frame)["channels"]]
+        ws.send(json.dumps({"op": "subscribe",
+                            "subscriptions": [{"id": i + 1, "channelId": c} for i, c in enumerate(channels)]}))
+
+    def drain(ws, timeout: float) -> int:
+        n = 0
+        try:
+            while True:
+                n += isinstance(ws.recv(timeout=timeout), bytes)
+        except TimeoutError:
+            return n
+
+    url = f"ws://127.0.0.1:{sink.port}"
+    with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=5, close_timeout=0.5) as leaving, \
+            connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=5, close_timeout=0.5) as staying:
+        subscribe(leaving)
+        subscribe(staying)
+        time.sleep(0.2)
+        received = 0
+        for k in range(1, 101):
+            for j in range(5):
+                w.row(ticks, 0.1 * k + 0.02 * j, np.full(17, float(k)))
+            w.sync()
+            if k == 30:
+                leaving.socket.close()
+            received += drain(staying, 0.005)
+        deadline = time.monotonic() + 3
+        while received < 100 * 5 * 6 and time.monotonic() < deadline:
+            received += drain(staying, 0.2)
+        w.close()
+    assert received >= 100 * 5 * 6  # every tick's six topics (and the re-sent newest ones)
+    assert not [r for r in caplog.records if "Callback failed" in r.getMessage()]

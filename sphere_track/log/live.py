@@ -44,15 +44,20 @@ class LiveError(RuntimeError):
     """The live server could not start (the port is taken, or foxglove-sdk is missing)."""
 
 
-class _Subscriptions:
-    """The server's listener: the ids of channels a client has just subscribed to (appended on
-    the SDK's thread, taken on the run's)."""
+def _subscriptions() -> Any:
+    """The server's listener: ``.new`` holds the ids of channels a client has just subscribed to
+    (appended on the SDK's thread, taken on the run's). A subclass of the SDK's ServerListener:
+    the server calls every callback of the protocol (on_unsubscribe when a viewer leaves)."""
+    from foxglove.websocket import ServerListener
 
-    def __init__(self) -> None:
-        self.new: list[int] = []
+    class Subscriptions(ServerListener):
+        def __init__(self) -> None:
+            self.new: list[int] = []
 
-    def on_subscribe(self, client: Any, channel: Any) -> None:
-        self.new.append(int(channel.id))
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            self.new.append(int(channel.id))
+
+    return Subscriptions()
 
 
 class LiveSink:
@@ -65,7 +70,7 @@ class LiveSink:
             raise LiveError(f"live view needs the foxglove-sdk package ({exc})") from None
         self._fx = foxglove
         self._ctx = foxglove.Context()
-        self._subscriptions = _Subscriptions()
+        self._subscriptions = _subscriptions()
         try:
             self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self._ctx,
                                                  server_listener=self._subscriptions)
