@@ -42,6 +42,27 @@ def _solver_messages(path: Path) -> list[dict]:
                 make_reader(f, validate_crcs=True).iter_messages(topics=["/planner/solver"])]
 
 
+def _viewer(sink: LiveSink):
+    """A Foxglove WebSocket client of the sink's server (websockets' sync client)."""
+    from websockets.sync.client import connect
+
+    return connect(f"ws://127.0.0.1:{sink.port}", subprotocols=["foxglove.sdk.v1"], max_size=None,
+                   open_timeout=5, close_timeout=0.5)
+
+
+def _subscribe_all(ws, n: int) -> None:
+    """Wait for ``n`` advertised channels and subscribe to all of them."""
+    channels: list[int] = []
+    deadline = time.monotonic() + 5
+    while len(channels) < n and time.monotonic() < deadline:
+        frame = ws.recv(timeout=1)
+        if isinstance(frame, str) and json.loads(frame).get("op") == "advertise":
+            channels += [c["id"] for c in json.loads(frame)["channels"]]
+    assert len(channels) == n, channels
+    ws.send(json.dumps({"op": "subscribe",
+                        "subscriptions": [{"id": i + 1, "channelId": c} for i, c in enumerate(channels)]}))
+
+
 @pytest.mark.parametrize("first,then", [(7.0, NAN), (NAN, 7.0)])
 def test_int_field_finite_in_one_batch_and_nan_in_the_next(tmp_path: Path, first: float, then: float) -> None:
     path = tmp_path / "run.mcap"
@@ -76,25 +97,14 @@ def test_a_field_named_t_ns_is_a_column_and_t_s_is_reserved(tmp_path: Path) -> N
 def test_stalled_viewer_does_not_hold_the_end_of_the_run(tmp_path: Path) -> None:
     """A viewer subscribes to every topic and then never reads again; the run logs ~60 s of
     rows and closes: close returns within STOP_WAIT_S (before: as long as the viewer stayed)."""
-    from websockets.sync.client import connect
-
     sink = LiveSink(port=0)
     w = RunLogWriter(tmp_path / "run.mcap", sinks=[sink])
-    ticks, plan = tick_table(0.2), plan_table()
+    ticks = tick_table(0.2)
     _plan_row(w, 0.0, 1.0)
     w.row(ticks, 0.0, np.zeros(17))
     w.sync()  # every channel advertised before the viewer comes
-    with connect(f"ws://127.0.0.1:{sink.port}", subprotocols=["foxglove.sdk.v1"], max_size=None,
-                 open_timeout=5, close_timeout=0.5) as ws:
-        channels: list[int] = []
-        deadline = time.monotonic() + 5
-        while len(channels) < 10 and time.monotonic() < deadline:
-            frame = ws.recv(timeout=1)
-            if isinstance(frame, str) and json.loads(frame).get("op") == "advertise":
-                channels += [c["id"] for c in json.loads(frame)["channels"]]
-        assert len(channels) == 10, channels
-        ws.send(json.dumps({"op": "subscribe",
-                            "subscriptions": [{"id": i + 1, "channelId": c} for i, c in enumerate(channels)]}))
+    with _viewer(sink) as ws:
+        _subscribe_all(ws, 10)
         time.sleep(0.2)
         rng = np.random.default_rng(0)
         for k in range(1, 600):  # the viewer reads nothing more: its queue and socket fill
@@ -156,23 +166,11 @@ def test_a_viewer_that_vanishes_leaves_the_other_viewer_served(tmp_path: Path, c
     """Two viewers; one drops its connection mid-run (no close handshake): the other keeps getting
     every message, and the server finds every callback it calls for the leaving one (the
     listener that the late viewer's re-send needs must answer the SDK's whole protocol)."""
-    from websockets.sync.client import connect
-
     sink = LiveSink(port=0)
     w = RunLogWriter(tmp_path / "run.mcap", sinks=[sink])
     ticks = tick_table(0.2)
     w.row(ticks, 0.0, np.zeros(17))
     w.sync()
-
-    def subscribe(ws) -> None:
-        channels: list[int] = []
-        deadline = time.monotonic() + 5
-        while len(channels) < 6 and time.monotonic() < deadline:
-            frame = ws.recv(timeout=1)
-            if isinstance(frame, str) and json.loads(frame).get("op") == "advertise":
-                channels += [c["id"] for c in json.loads(frame)["channels"]]
-        ws.send(json.dumps({"op": "subscribe",
-                            "subscriptions": [{"id": i + 1, "channelId": c} for i, c in enumerate(channels)]}))
 
     def drain(ws, timeout: float) -> int:
         n = 0
@@ -182,11 +180,9 @@ def test_a_viewer_that_vanishes_leaves_the_other_viewer_served(tmp_path: Path, c
         except TimeoutError:
             return n
 
-    url = f"ws://127.0.0.1:{sink.port}"
-    with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=5, close_timeout=0.5) as leaving, \
-            connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=5, close_timeout=0.5) as staying:
-        subscribe(leaving)
-        subscribe(staying)
+    with _viewer(sink) as leaving, _viewer(sink) as staying:
+        _subscribe_all(leaving, 6)
+        _subscribe_all(staying, 6)
         time.sleep(0.2)
         received = 0
         for k in range(1, 101):
