@@ -189,3 +189,17 @@ def test_a_wrong_apply_target_is_refused_before_anything_is_fitted(cli, tmp_path
     last = err.splitlines()[-1]  # after the note that the record is of another commit
     assert code == 2 and "cannot write the calibrated values" in last and "mpc.yaml" in last
     assert sorted(p.name for p in (tmp_path / "conf").iterdir()) == ["config.yaml"]
+
+
+def test_kept_stages_in_stage_order_and_none_dropped():
+    from sphere_track.calibration.provenance import with_kept_stages
+
+    previous = {"date": "d0", "commit": "c0", "seeds": [0], "budget_per_stage": 4,
+                "stages": [{"stage": "robot", "objective": 1.0}, {"stage": "grass", "objective": 9.0},
+                           {"stage": "sand", "objective": 2.0}]}  # a stage of some other version
+    new = {"objective": {"total": 0.5}, "stages": [{"stage": "grass", "objective": 0.5}]}
+    merged = with_kept_stages(new, previous)
+    assert [st["stage"] for st in merged["stages"]] == ["robot", "grass", "sand"]
+    assert merged["stages"][1] == {"stage": "grass", "objective": 0.5}  # the new fit replaces the old
+    assert merged["stages"][0]["kept_from"]["commit"] == "c0" and merged["objective"]["total"] == 3.5
+    assert with_kept_stages(new, None) is new and with_kept_stages(new, {"stages": []}) is new

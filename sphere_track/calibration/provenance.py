@@ -159,6 +159,7 @@ def with_kept_stages(prov: dict, previous: dict | None) -> dict:
         return prov
     own = {st["stage"]: st for st in prov["stages"]}
     order = [s.name for s in STAGES]
+    order += [n for n in [*own, *kept] if n not in order]  # a stage this code does not know: kept too
     stages = [own.get(n) or kept[n] for n in order if n in own or n in kept]
     objective = {**prov["objective"], "total": sum(st["objective"] for st in stages)}
     return {**prov, "objective": objective, "stages": stages}
