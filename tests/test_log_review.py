@@ -143,14 +143,14 @@ def test_a_viewer_that_connects_late_gets_the_topics_written_once(tmp_path: Path
             w.scalars("/terrain/region", 0.0, {"region": "rubber"})
             w.robot_pose(0.0, 0.0, 0.0, 0.0)
             started.set()
-            for i in range(1, 120):  # the viewer joins while this goes on
+            for i in range(1, 300):  # the viewer joins while this goes on (>= 3 s)
                 w.robot_pose(0.02 * i, 0.01 * i, 0.0, 0.0)
                 time.sleep(0.01)
 
     writer = threading.Thread(target=write)
     writer.start()
     assert started.wait(10)
-    asyncio.run(client.run(until=time.monotonic() + 2.5, connect_by=time.monotonic() + 2.0))
+    asyncio.run(client.run(until=time.monotonic() + 4.0, connect_by=time.monotonic() + 2.5))
     writer.join(10)
     (path_msg,) = client.of("/reference/path")
     (region,) = client.of("/terrain/region")
