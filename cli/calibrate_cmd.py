@@ -12,7 +12,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
-import shutil
+import re
 from pathlib import Path
 from typing import Optional
 
@@ -51,8 +51,11 @@ def calibrate(
     from sphere_track.calibration.driver import calibrate_stage, set_path
     from sphere_track.calibration.spec import BASE_OVERRIDES, STAGE_NAMES, stage
 
+    if into is not None and not apply:
+        _bad("--into says where --apply writes: give --apply too")
+    target = _apply_target(into) if apply else None
     if from_record is not None:
-        _from_record(from_record, apply, into)
+        _from_record(from_record, target)
         return
     names = [n.strip() for n in stages.split(",")] if stages else list(STAGE_NAMES)
     bad = [n for n in names if n not in STAGE_NAMES]
@@ -62,6 +65,10 @@ def calibrate(
     extra = list(ctx.args)
     if any("," in o for o in extra):
         _bad("calibrate takes single-valued overrides (no sweeps)")
+    chosen = [o for o in extra if _CELL_GROUP.match(o)]
+    if chosen:
+        _bad(f"{chosen[0]}: each cell fixes its planner (mpc), terrain, trajectory and uncertainty; "
+             "calibrate fits the paper's MPC rows only")
     specs = [stage(n) for n in names]
     from sphere_track import experiment
 
@@ -70,6 +77,7 @@ def calibrate(
         for s in specs:
             for c in s.cells:
                 cfg = to_plain(compose([*BASE_OVERRIDES, *c.overrides, *extra]))
+                _check_cell(cfg, c, extra)
                 try:
                     experiment.build(cfg)
                 except (ValueError, TypeError, KeyError) as exc:
@@ -104,9 +112,14 @@ def calibrate(
                 for cfg in base.values():
                     for k, v in r.best.values.items():
                         set_path(cfg, k, v)
-    repo = source_checkout()
+    try:
+        repo = source_checkout()
+    except UserError:
+        repo = None  # an installed package: the provenance says so (no commit to record)
     prov = P.provenance(results, seed_list, budget, jobs, repo)
     prov["overrides"] = extra
+    prov["command"] = " ".join(["sphere-track calibrate", "--stages", ",".join(names), "--seeds", str(seeds),
+                                "--budget", str(budget), "--jobs", str(jobs), *extra])
     (dest / "calibration.json").write_text(json.dumps(prov, indent=2) + "\n")
     Rep.figure(prov, dest / "calibration.png")
     (dest / "calibration.md").write_text(Rep.to_markdown(prov))
@@ -115,13 +128,32 @@ def calibrate(
             out.print(f"  {c['cell']:<24} d_m {c['ours']['d_m']:.3f} (paper {c['paper']['d_m']:.3f}, "
                       f"ratio {c['d_m_ratio']:.2f}), d_fp {c['ours']['d_fp']:.3f} (paper {c['paper']['d_fp']:.3f}), "
                       f"t_r share {c['ours']['t_r_share']:.2f} (paper {'yes' if c['paper']['t_r'] is not None else 'None'})")
-    if apply:
-        _apply(prov, dest, into)
+    if target is not None:
+        _apply(prov, target)
     out.print(f"calibration: {dest / 'calibration.md'}")
 
 
-def _apply(prov: dict, src: Path, into: Path | None) -> None:
-    from sphere_track.calibration import provenance as P
+# a group choice (planner=vanmpc, +terrain=grass, ...) that would replace what a cell selects, or
+# a key of the cell's artificial uncertainty (uncertainty.xi_v=...: another Table I row)
+_CELL_GROUP = re.compile(r"^[+~]{0,2}((planner|terrain|trajectory|uncertainty)(@[\w.]+)?=|uncertainty\.)")
+
+
+def _check_cell(cfg: dict, cell, extra: list[str]) -> None:
+    """The composed config is the cell's: the paper's MPC on the cell's condition (an override
+    such as planner.kind=... must not put another planner against the MPC rows)."""
+    from sphere_track.compose import UserError
+
+    planner = cfg.get("planner", {})
+    got = (str(cfg["terrain"].get("name")), str(cfg["trajectory"].get("name")), str(cfg["uncertainty"].get("name")))
+    if planner.get("kind") != "mpc" or planner.get("name") != "mpc" or got != tuple(cell.condition):
+        raise UserError(f"overrides {' '.join(extra)}: the cell '{cell.label}' would run planner "
+                        f"{planner.get('name')} ({planner.get('kind')}) on {'/'.join(got)}, not the paper's "
+                        f"MPC on {'/'.join(cell.condition)}")
+
+
+def _apply_target(into: Path | None) -> Path:
+    """The checkout --apply writes into, checked before anything is fitted (a wrong --into, or an
+    installed package, was found only after the whole fit)."""
     from sphere_track.compose import UserError, source_checkout
 
     try:
@@ -130,27 +162,65 @@ def _apply(prov: dict, src: Path, into: Path | None) -> None:
         _bad(str(exc))
     if not (repo / "conf" / "config.yaml").is_file():
         _bad(f"--into {repo}: no conf/config.yaml there")
-    files = P.apply(prov, repo / "conf")
+    return repo
+
+
+def _apply(prov: dict, repo: Path) -> None:
+    from sphere_track.calibration import provenance as P
+
+    try:  # every file's new text is made before any is written: a miss leaves conf/ as it was
+        files = P.apply(prov, repo / "conf")
+    except (OSError, KeyError) as exc:
+        why = f"{exc.strerror}: {exc.filename}" if isinstance(exc, OSError) else f"key {exc} not found"
+        _bad(f"cannot write the calibrated values into {repo / 'conf'} ({why})")
     docs = repo / "docs" / "calibration"
     docs.mkdir(parents=True, exist_ok=True)
-    for name in ("calibration.json", "calibration.md", "calibration.png"):
-        if (src / name).resolve() != (docs / name).resolve():
-            shutil.copyfile(src / name, docs / name)
+    try:
+        previous = json.loads((docs / "calibration.json").read_text())
+    except (OSError, ValueError):
+        previous = None  # none yet (or unreadable: replaced)
+    # the record of stages not fitted again stays, each saying where it comes from; the report is
+    # rebuilt from the record (a --from record may come without its .md and .png)
+    merged = P.with_kept_stages(prov, previous)
+    from sphere_track.calibration import report as Rep
+
+    (docs / "calibration.json").write_text(json.dumps(merged, indent=2) + "\n")
+    Rep.figure(merged, docs / "calibration.png")
+    (docs / "calibration.md").write_text(Rep.to_markdown(merged))
+    kept = [st["stage"] for st in merged["stages"] if "kept_from" in st]
+    if kept:
+        out.print(f"kept the record of stages {', '.join(kept)} from {docs / 'calibration.json'}")
     out.print(f"applied to conf/: {', '.join(files)}; report in {docs}")
 
 
-def _from_record(path: Path, apply: bool, into: Path | None) -> None:
+def _from_record(path: Path, target: Path | None) -> None:
     try:
         prov = json.loads(path.read_text())
         stages = prov["stages"]
         _ = [(p["best"], p["targets"]) for s in stages for p in s["parameters"]]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         _bad(f"{path}: not a calibration record ({exc.__class__.__name__}: {exc})")
+    _note_other_code(prov)
     for s in stages:
         out.print(f"  {s['stage']}: objective {s['objective']:.4f}; " +
                   ", ".join(f"{p['name']}={p['best']:.4g}" for p in s["parameters"]))
-    if apply:
-        _apply(prov, path.parent, into)
+    if target is not None:
+        _apply(prov, target)
+
+
+def _note_other_code(prov: dict) -> None:
+    """Say so when a record was fitted on other code than this (another commit, a dirty tree, an
+    installed package): its values may not reproduce here."""
+    from sphere_track.calibration.provenance import git_commit
+    from sphere_track.compose import UserError, source_checkout
+
+    try:
+        here = git_commit(source_checkout())
+    except UserError:
+        here = git_commit(None)
+    recorded = str(prov.get("commit", "unknown"))
+    if recorded != here or "+dirty" in recorded or "unknown" in recorded:
+        err.print(f"note: the record was fitted at commit {recorded}; this code is at {here}")
 
 
 def register(app: typer.Typer) -> None:

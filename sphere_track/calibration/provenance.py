@@ -24,7 +24,11 @@ from sphere_track.report.published import published
 MARK = "calibrated (docs/calibration/)"
 
 
-def git_commit(repo: Path) -> str:
+def git_commit(repo: Path | None) -> str:
+    """HEAD of ``repo``, with "+dirty" if a tracked file differs from it; "unknown" outside a
+    checkout (None: an installed package, whose version the record holds beside)."""
+    if repo is None:
+        return "unknown (installed package, not a source checkout)"
     try:
         out = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
         dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
@@ -36,7 +40,10 @@ def git_commit(repo: Path) -> str:
     return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-def provenance(results: Sequence[StageResult], seeds: Sequence[int], budget: int, jobs: int, repo: Path) -> dict:
+def provenance(results: Sequence[StageResult], seeds: Sequence[int], budget: int, jobs: int,
+               repo: Path | None) -> dict:
+    from sphere_track import __version__
+
     stages = []
     for r in results:
         spec = next(s for s in STAGES if s.name == r.stage)
@@ -63,6 +70,7 @@ def provenance(results: Sequence[StageResult], seeds: Sequence[int], budget: int
     return {
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "commit": git_commit(repo),
+        "version": __version__,
         "objective": {"formula": "w_m*ln(d_m/d_m*)^2 + w_fp*ln(d_fp/d_fp*)^2 + w_t*|p_tr - p_tr*| per MPC cell, summed",
                       "w_m": O.W_DM, "w_fp": O.W_FP, "w_t": O.W_TR,
                       "total": sum(s["objective"] for s in stages)},
@@ -135,4 +143,26 @@ def apply(prov: dict, conf: Path) -> list[str]:
     return sorted(changed)
 
 
-__all__ = ["provenance", "apply", "set_yaml_value", "git_commit", "MARK"]
+def with_kept_stages(prov: dict, previous: dict | None) -> dict:
+    """The record docs/calibration/ holds after applying ``prov``: its stages, and every stage of
+    the ``previous`` record that ``prov`` does not fit again (in the order of STAGES), each kept one
+    saying which record it comes from (``kept_from``: date, commit, command, seeds, budget). A
+    partial ``--apply`` (``--stages grass``) would otherwise drop the record of values conf/
+    still holds, on lines that point to docs/calibration/."""
+    if not previous:
+        return prov
+    fitted = {st["stage"] for st in prov["stages"]}
+    origin = {k: previous.get(k) for k in ("date", "commit", "command", "seeds", "budget_per_stage", "overrides")}
+    kept = {st["stage"]: {**st, "kept_from": st.get("kept_from", origin)}
+            for st in previous.get("stages", []) if st["stage"] not in fitted}
+    if not kept:
+        return prov
+    own = {st["stage"]: st for st in prov["stages"]}
+    order = [s.name for s in STAGES]
+    order += [n for n in [*own, *kept] if n not in order]  # a stage this code does not know: kept too
+    stages = [own.get(n) or kept[n] for n in order if n in own or n in kept]
+    objective = {**prov["objective"], "total": sum(st["objective"] for st in stages)}
+    return {**prov, "objective": objective, "stages": stages}
+
+
+__all__ = ["provenance", "apply", "set_yaml_value", "git_commit", "with_kept_stages", "MARK"]

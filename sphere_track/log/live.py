@@ -10,14 +10,20 @@ has a context of its own, so two runs in one process (tests, sweeps) never mix t
 
 Messages are sent only to clients subscribed to a channel at that moment; the robot's and the
 ground's shapes are therefore re-sent now and then by the loop (see ``experiment.py``), so a
-viewer that connects mid-run still draws them.
+viewer that connects mid-run still draws them.  Topics written once or only on a change (the
+reference path at t = 0, ``/terrain/region``) would never reach such a viewer: when a client
+subscribes to a channel, the channel's newest message is sent again with the next message the
+run logs (within one planner period), at its own log time.  The other subscribers get that
+copy too: a second copy of the newest message, which changes nothing they show.
 """
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 LOOPBACK = "127.0.0.1"
+STOP_WAIT_S = 2.0  # the longest the run's end waits for the live server to stop (LiveSink.close)
 
 
 def port_taken(port: int) -> str | None:
@@ -38,6 +44,22 @@ class LiveError(RuntimeError):
     """The live server could not start (the port is taken, or foxglove-sdk is missing)."""
 
 
+def _subscriptions() -> Any:
+    """The server's listener: ``.new`` holds the ids of channels a client has just subscribed to
+    (appended on the SDK's thread, taken on the run's). A subclass of the SDK's ServerListener:
+    the server calls every callback of the protocol (on_unsubscribe when a viewer leaves)."""
+    from foxglove.websocket import ServerListener
+
+    class Subscriptions(ServerListener):
+        def __init__(self) -> None:
+            self.new: list[int] = []
+
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            self.new.append(int(channel.id))
+
+    return Subscriptions()
+
+
 class LiveSink:
     """A Foxglove WebSocket server for one run; ``port=0`` takes any free port (see ``.port``)."""
 
@@ -48,13 +70,17 @@ class LiveSink:
             raise LiveError(f"live view needs the foxglove-sdk package ({exc})") from None
         self._fx = foxglove
         self._ctx = foxglove.Context()
+        self._subscriptions = _subscriptions()
         try:
-            self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self._ctx)
+            self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self._ctx,
+                                                 server_listener=self._subscriptions)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types for bind failures
             raise LiveError(f"cannot serve the live view on {host}:{port} ({exc})") from None
         self.host = host
         self.port = int(self._server.port)
         self._channels: list[Any] = []
+        self._by_id: dict[int, Any] = {}  # channel id -> channel
+        self._newest: dict[Any, tuple[bytes, int]] = {}  # channel -> its newest message, log time
 
     @property
     def url(self) -> str:
@@ -64,15 +90,36 @@ class LiveSink:
         schema = self._fx.Schema(name=schema_name, encoding="jsonschema", data=schema_data)
         channel = self._fx.Channel(topic, schema=schema, message_encoding="json", context=self._ctx)
         self._channels.append(channel)
+        self._by_id[int(channel.id())] = channel
         return channel
 
     def log(self, channel: Any, data: bytes, log_time_ns: int) -> None:
+        if self._subscriptions.new:
+            self._resend_newest()
         channel.log(data, log_time=log_time_ns)
+        self._newest[channel] = (data, log_time_ns)
+
+    def _resend_newest(self) -> None:
+        """The newest message of each channel a client subscribed to since the last call."""
+        new = self._subscriptions.new
+        while new:
+            channel = self._by_id.get(new.pop())
+            last = self._newest.get(channel)
+            if last is not None:
+                channel.log(last[0], log_time=last[1])
 
     def close(self) -> None:
+        """Close the channels and stop the server, waiting at most ``STOP_WAIT_S``: the SDK's
+        ``stop`` returned only after ~47 s with a client subscribed that had stopped reading (a
+        frozen tab, a suspended laptop), and held the run's end (metrics.json) as long.
+        A stop still waiting then finishes on a daemon thread, or ends with the process."""
         for ch in self._channels:
             ch.close()
         self._channels.clear()
-        if self._server is not None:
-            self._server.stop()
-            self._server = None
+        self._by_id.clear()
+        self._newest.clear()
+        server, self._server = self._server, None
+        if server is not None:
+            stopping = threading.Thread(target=server.stop, name="live-stop", daemon=True)
+            stopping.start()
+            stopping.join(STOP_WAIT_S)
