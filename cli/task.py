@@ -28,13 +28,15 @@ log = logging.getLogger("sphere_track")
 yaml_dump.install()
 
 STOP = threading.Event()
+CLOSING = threading.Event()  # the run's log is being closed: a second signal waits for it
 
 
 def request_stop(signum, frame) -> None:
     """SIGINT/SIGTERM handler: ask the loop to stop at the next planner step (a second signal
     stops at once). Raising from the handler would land inside IPOPT, which CasADi turns into a
-    failed solve and carries on."""
-    if STOP.is_set():
+    failed solve and carries on. Not while the log closes (``CLOSING``: bounded, ~2 s at most
+    with a live viewer): raised there, it would leave run.mcap unfinished and no metrics.json."""
+    if STOP.is_set() and not CLOSING.is_set():
         raise KeyboardInterrupt
     STOP.set()
 
@@ -244,7 +246,11 @@ def _run(cfg: DictConfig, plain: dict, out_dir: Path) -> dict:
             raise
         finally:
             if writer is not None:
-                writer.close()
+                CLOSING.set()
+                try:
+                    writer.close()
+                finally:
+                    CLOSING.clear()
     write_metrics(out_dir / "metrics.json", {**result.metrics, **digest})
     log.info("metrics: %s", result.metrics)
     return result.metrics

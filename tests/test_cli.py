@@ -281,3 +281,27 @@ def test_cfg_of_a_sweep_experiment_says_the_sweep_applies_values_it_does_not_sho
     assert "name: mpc" in out
     code, _, err = cli("run", "--cfg", "job", "planner=mpc")
     assert code == 0 and err == ""
+
+
+def test_a_second_signal_while_the_log_closes_keeps_the_log_and_the_metrics(cli, tmp_path, monkeypatch):
+    # two Ctrl-C while run.mcap is being finished (a live viewer's stop can take up to 2 s): the
+    # second raised inside the close, leaving the file unfinished and no metrics.json
+    import signal as sig
+
+    from sphere_track.cli import task
+    from sphere_track.log import RunLogWriter, read_run
+
+    real = RunLogWriter.close
+
+    def close_with_two_signals(self):
+        task.request_stop(sig.SIGINT, None)
+        task.request_stop(sig.SIGINT, None)
+        real(self)
+
+    monkeypatch.setattr(RunLogWriter, "close", close_with_two_signals)
+    monkeypatch.setattr(task, "STOP", task.threading.Event())
+    run_dir = tmp_path / "r"
+    code, _, err = cli("run", "planner=mpc", "terrain=flat", "trajectory.t_end=0.3", f"hydra.run.dir={run_dir}")
+    assert code == 0, err
+    assert json.loads((run_dir / "metrics.json").read_text())["complete"] is True
+    assert read_run(run_dir / "run.mcap").complete_file
