@@ -149,6 +149,9 @@ def _check_cell(cfg: dict, cell, extra: list[str]) -> None:
         raise UserError(f"overrides {' '.join(extra)}: the cell '{cell.label}' would run planner "
                         f"{planner.get('name')} ({planner.get('kind')}) on {'/'.join(got)}, not the paper's "
                         f"MPC on {'/'.join(cell.condition)}")
+    backend = str((cfg.get("backend") or {}).get("name"))
+    if backend != "sim":  # the robot is no world to fit: its trials would drive it, --jobs at once
+        raise UserError(f"backend={backend}: calibrate fits the simulated world (backend=sim), not a robot")
 
 
 def _apply_target(into: Path | None) -> Path:

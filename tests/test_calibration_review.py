@@ -41,6 +41,16 @@ def test_an_override_cannot_put_another_planner_or_condition_against_the_mpc_row
     assert not (out / "calibration.json").exists()
 
 
+def test_calibrate_refuses_the_robot_backend(cli, tmp_path):
+    # its trials would drive the robot link, --jobs of them at once, and fit "the world" to it
+    out = tmp_path / "cal"
+    code, _, err = cli("calibrate", "--stages", "robot", "--budget", "1", "--seeds", "1", "--jobs", "1",
+                       "--out", str(out), "trajectory.t_end=1", "backend=robot")
+    assert code == 2, err
+    assert err.strip().splitlines() == ["error: backend=robot: calibrate fits the simulated world (backend=sim), not a robot"]
+    assert not (out / "calibration.json").exists()
+
+
 class _Pool:
     """joblib's pool as StageEvaluator calls it (an iterable of delayed calls); each run returns
     the paper's MPC indicators of its cell, so the objective is 0 exactly when the MPC rows are
