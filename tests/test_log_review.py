@@ -13,6 +13,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import json
 import threading
 import time
@@ -198,3 +200,6 @@ def test_a_viewer_that_vanishes_leaves_the_other_viewer_served(tmp_path: Path, c
         w.close()
     assert received >= 100 * 5 * 6  # every tick's six topics (and the re-sent newest ones)
     assert not [r for r in caplog.records if "Callback failed" in r.getMessage()]
+    # the viewer that left is no error of the run: no ERROR lines for each message it missed
+    assert not [r for r in caplog.records if r.levelno >= logging.ERROR and r.name.startswith("foxglove")], \
+        [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]

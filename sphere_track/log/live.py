@@ -60,6 +60,27 @@ def _subscriptions() -> Any:
     return Subscriptions()
 
 
+# The SDK's send/receive loop logs each message it could not send to a viewer that has gone (its
+# tab closed, its process killed) at ERROR: tens of lines on the run's console for what is no
+# error of the run, logged on the SDK's threads even after the run has closed its sink. The
+# server's own INFO lines ("Unregistered client") still say that the viewer left.
+_POLLER_LOGGER = "foxglove.websocket.connected_client.poller"
+_VIEWER_GONE = ("Broken pipe", "Connection reset", "without closing handshake")
+
+
+def _viewer_gone(record) -> bool:
+    """A logging filter: False (dropped) for the SDK's lines about a viewer that has gone."""
+    return not any(s in record.getMessage() for s in _VIEWER_GONE)
+
+
+def _quiet_gone_viewers() -> None:
+    import logging
+
+    poller = logging.getLogger(_POLLER_LOGGER)
+    if _viewer_gone not in poller.filters:
+        poller.addFilter(_viewer_gone)
+
+
 class LiveSink:
     """A Foxglove WebSocket server for one run; ``port=0`` takes any free port (see ``.port``)."""
 
@@ -68,6 +89,7 @@ class LiveSink:
             import foxglove
         except ImportError as exc:  # a dependency; only a broken install lacks it
             raise LiveError(f"live view needs the foxglove-sdk package ({exc})") from None
+        _quiet_gone_viewers()
         self._fx = foxglove
         self._ctx = foxglove.Context()
         self._subscriptions = _subscriptions()
