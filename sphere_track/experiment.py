@@ -73,7 +73,8 @@ def build(cfg) -> Components:
     du_module = (instantiate(d["uncertainty"], "uncertainty") if "uncertainty" in user
                  else ArtificialUncertainty(xi_v=d["uncertainty"]["xi_v"], dq_r=d["uncertainty"]["dq_r"]))
     if "planner" in user:
-        planner = instantiate(d["planner"], "planner", trajectory=trajectory, robot=robot, uncertainty=d["uncertainty"])
+        planner = instantiate(d["planner"], "planner", trajectory=trajectory, robot=robot, uncertainty=d["uncertainty"],
+                              seed=int(d.get("seed", 0)))
     else:
         planner = make_planner(d["planner"], trajectory, robot.R, uncertainty=d["uncertainty"])
     control_dt_s = float(d["controller"]["dt_s"])

@@ -8,7 +8,8 @@ A target is called with the config's keys as keyword arguments (all but ``_targe
 =============  ==========================================================================
 group          context arguments a target may declare
 =============  ==========================================================================
-planner        ``trajectory`` (Trajectory), ``robot`` (RobotParams), ``uncertainty`` (mapping)
+planner        ``trajectory`` (Trajectory), ``robot`` (RobotParams), ``uncertainty`` (mapping),
+               ``seed`` (the run's seed: a stochastic planner follows ``seed=0,1,...``)
 trajectory     ``robot``
 terrain        ``robot``, ``seed``
 uncertainty    (none)
@@ -34,7 +35,7 @@ import typing
 from collections.abc import Callable, Mapping
 
 CONTEXT: dict[str, tuple[str, ...]] = {
-    "planner": ("trajectory", "robot", "uncertainty"),
+    "planner": ("trajectory", "robot", "uncertainty", "seed"),
     "trajectory": ("robot",),
     "terrain": ("robot", "seed"),
     "uncertainty": (),

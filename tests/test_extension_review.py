@@ -320,3 +320,22 @@ def test_a_user_planners_rate_known_once_built_is_bad_input_in_one_line(tmp_path
     assert err.strip() == "error: planner.dt_s (0.03) must be a whole multiple of controller.dt_s (0.02)"
     assert json.loads((run_dir / "failed.json").read_text())["type"] == "ConfigError"
     assert "job refused: ConfigError: planner.dt_s (0.03)" in (run_dir / "run.log").read_text()
+
+
+def test_a_user_planner_may_ask_for_the_runs_seed(tmp_path, monkeypatch):
+    # a stochastic planner (an RL policy's sampling) follows seed=0,1,...: the loop hands it the
+    # run's seed when its signature names one, as it does a terrain's
+    from sphere_track.experiment import build
+
+    (tmp_path / "seeded_mine.py").write_text(
+        "from sphere_track.baselines.pure_pursuit import PurePursuit\n\n"
+        "class Seeded(PurePursuit):\n"
+        "    def __init__(self, trajectory, robot, seed):\n"
+        "        super().__init__(trajectory, robot)\n"
+        "        self.seed_given = seed\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    plain = plain_config("planner=pure_pursuit", "terrain=flat", "trajectory.t_end=1", "log_mcap=false", "seed=7")
+    plain["planner"] = {"_target_": "seeded_mine.Seeded", "name": "seeded"}
+    assert build(plain).planner.seed_given == 7
+    plain["planner"]["seed"] = 3  # the loop's to give, not the config's
+    assert "seed is given by the loop to a planner" in schema_error(plain)
