@@ -75,10 +75,13 @@ class Report:
 Progress = Callable[[str, int, int], None]  # (phase, done, total)
 
 
-def _captions(c: tuple, title: str) -> dict[str, str]:
+def _captions(c: tuple, title: str, thresholds: list[float] | None = None) -> dict[str, str]:
     """What each figure of a condition shows, for report.md and report.html (the images carry no
-    titles, so a paper can use its own captions)."""
+    titles, so a paper can use its own captions); ``thresholds``: the rise thresholds of the
+    condition's drawn runs (``figures.rise_thresholds``), the paper's 0.2 m when not given."""
     fig = F.PAPER_FIGURE.get(c)
+    lines = " and ".join(f"{t:g} m" for t in (thresholds or [0.2]))
+    threshold = f"the {lines} threshold{'s' if len(thresholds or [0.2]) > 1 else ''}"
     rel = F.PAPER_FIGURE_RELERR.get(c)
     cond = title.split("  (")[0]
     paper = f" Paper: {fig}." if fig else ""
@@ -86,7 +89,7 @@ def _captions(c: tuple, title: str) -> dict[str, str]:
         "path": (f"Real path of each planner against the reference (black, dashed) — {cond}. The green arrow "
                  "is the start pose and heading; where the planners' paths overlap at this scale, the right "
                  f"panel zooms on the boxed stretch where they differ most.{paper}"),
-        "distance": (f"Distance to the reference over time — {cond}; dashed: the 0.2 m threshold that defines "
+        "distance": (f"Distance to the reference over time — {cond}; dashed: {threshold} that defines "
                      f"the rise time t_r.{paper}"),
         "relerr": (f"Relative error (Δv̂ − Δv)/|Δv| of the adaptive planners' estimate — {cond}; it first "
                    "reaches zero at t_re." + (f" Paper: {rel}." if rel else "")),
@@ -113,7 +116,7 @@ def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureSt
     specs: list[tuple[str, str, str, tuple | None, list[Run]]] = []
     for c in order:
         rs, s = F.one_per_planner(conditions[c]), F.slug(c)
-        cap = _captions(c, F.condition_title(c))
+        cap = _captions(c, F.condition_title(c), F.rise_thresholds(rs))
         specs += [(kind, f"{kind}_{s}", cap[kind], c, rs) for kind in ("path", "distance", "relerr", "gamma")]
     specs.append(("solve_time", "solve_time", "Planner solve time per step of every run, one histogram per planner; "
                   "dashed: the 100 ms budget of the 10 Hz planner.", None, runs))
@@ -157,6 +160,20 @@ def _runs_table_rows(runs: list[Run]) -> list[list[str]]:
     return rows
 
 
+OTHER_RUNS_TITLE = "Other runs (conditions outside the paper's tables)"
+OTHER_COLUMNS = ["run dir", "planner", "terrain", "trajectory", "uncertainty", *INDICATORS]
+
+
+def _other_runs_rows(runs: list[Run]) -> list[list[str]]:
+    """The runs no table has a row for, each with its indicators: report.md and report.html both
+    list them (report.html had no such list: a condition outside the paper's tables showed its
+    figures but none of its numbers)."""
+    from sphere_track.report.tables import _text
+
+    return [[r.path.name, r.labels["planner"], *r.condition, *(_text(k, r.indicators[k]) for k in INDICATORS)]
+            for r in other_runs(runs)]
+
+
 RUN_COLUMNS = ["run dir", "planner", "terrain", "trajectory", "uncertainty", "seed", "logged to (s)", "status"]
 
 
@@ -183,15 +200,11 @@ def _markdown(rep: Report, root: Path, when: str) -> str:
     lines += ["## Tables", ""]
     for t in rep.tables:
         lines += [to_markdown(t) if t.has_data else f"### {t.spec.title}\n\nNo runs for this table.\n", ""]
-    others = other_runs(c.runs)
+    others = _other_runs_rows(c.runs)
     if others:
-        lines += ["### Other runs (conditions outside the paper's tables)", "",
-                  "| " + " | ".join(["run dir", "planner", "terrain", "trajectory", "uncertainty", *INDICATORS]) + " |",
-                  "|" + "---|" * (5 + len(INDICATORS))]
-        from sphere_track.report.tables import _text
-        for r in others:
-            vals = [_text(k, r.indicators[k]) for k in INDICATORS]
-            lines.append("| " + " | ".join([f"`{r.path.name}`", r.labels["planner"], *r.condition, *vals]) + " |")
+        lines += [f"### {OTHER_RUNS_TITLE}", "", "| " + " | ".join(OTHER_COLUMNS) + " |",
+                  "|" + "---|" * len(OTHER_COLUMNS)]
+        lines += ["| " + " | ".join([f"`{row[0]}`", *row[1:]]) + " |" for row in others]
         lines.append("")
     if _has_seed_statistics(rep):
         lines += [S.to_markdown(rep.seeds), ""]
@@ -278,6 +291,14 @@ def _html(rep: Report, root: Path, when: str) -> str:
     parts.append("<h2>Tables</h2>")
     for t in rep.tables:
         parts.append(_html_table(t) if t.has_data else f"<h3>{html.escape(t.spec.title)}</h3><p>No runs for this table.</p>")
+    others = _other_runs_rows(c.runs)
+    if others:
+        parts.append(f"<h3>{html.escape(OTHER_RUNS_TITLE)}</h3><table><tr>"
+                     + "".join(f'<th class="l">{html.escape(h)}</th>' for h in OTHER_COLUMNS[:5])
+                     + "".join(f"<th>{html.escape(h)}</th>" for h in OTHER_COLUMNS[5:]) + "</tr>"
+                     + "".join("<tr>" + "".join(f'<td class="l">{html.escape(x)}</td>' for x in row[:5])
+                               + "".join(f"<td>{html.escape(x)}</td>" for x in row[5:]) + "</tr>" for row in others)
+                     + "</table>")
     if _has_seed_statistics(rep):
         parts.append(S.to_html(rep.seeds).replace("<table>", '<table class="seeds">'))
     parts.append(C.to_html(rep.claims))  # the paper's claims, scored (report/claims.py)

@@ -89,9 +89,19 @@ def _style(r: Run) -> dict:
 
 
 def _legend_above(fig: plt.Figure, handles: list, labels: list[str]) -> None:
-    """One legend for the figure, above the axes (constrained layout makes room for it)."""
+    """One legend for the figure, above the axes (constrained layout makes room for it), in as
+    many columns as fit the figure's width: constrained layout adds rows above the axes but never
+    narrows a legend, so one wider than the figure was cut at both edges (the solve-time legend's
+    "AN-MPC (Small) (median 0.5 ms)" entries in a 3.5 in column figure)."""
     ncol = min(len(labels), 3 if fig.get_figwidth() < 5 else 6)
-    fig.legend(handles, labels, loc="outside upper center", ncol=ncol)
+    room_px = fig.get_figwidth() * fig.dpi * 0.98  # a margin for the PDF backend's text metrics
+    renderer = fig.canvas.get_renderer()
+    while True:
+        legend = fig.legend(handles, labels, loc="outside upper center", ncol=ncol)
+        if ncol == 1 or legend.get_window_extent(renderer).width <= room_px:
+            return
+        legend.remove()
+        ncol -= 1
 
 
 def _handles(ax: plt.Axes) -> tuple[list, list[str]]:
@@ -167,13 +177,22 @@ def path_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Fig
     return fig
 
 
-def distance_figure(condition, runs: list[Run], threshold_m: float = 0.2, st: FigureStyle = SCREEN) -> plt.Figure:
-    """Tracking distance d(t) of every planner (the paper's "Tracking distance" panels)."""
+def rise_thresholds(runs: list[Run]) -> list[float]:
+    """The rise thresholds (``metrics.rise_threshold_m``) the drawn runs' t_r were computed with,
+    ascending: the line a distance figure marks is the one its table's t_r used, not the paper's
+    0.2 m whatever the runs were configured with."""
+    return sorted({float(r.params.rise_threshold_m) for r in one_per_planner(runs)})
+
+
+def distance_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Figure:
+    """Tracking distance d(t) of every planner (the paper's "Tracking distance" panels), with the
+    rise threshold(s) the runs' t_r use."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=st.size())
     for r in one_per_planner(runs):
         ax.plot(r.series.t, r.series.distance, label=_label(r), **_style(r))
-    ax.axhline(threshold_m, color="k", ls="--", lw=0.7, label=f"{threshold_m:g} m (rise threshold)")
+    for threshold_m in rise_thresholds(runs):
+        ax.axhline(threshold_m, color="k", ls="--", lw=0.7, label=f"{threshold_m:g} m (rise threshold)")
     ax.set(xlabel="time (s)", ylabel="distance to reference (m)", ylim=(0, None))
     _legend_above(fig, *_handles(ax))
     return fig

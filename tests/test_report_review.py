@@ -1,0 +1,103 @@
+"""A review of the report's figures, tables and documents: what each prints against the runs'
+own numbers and against each other, on runs built in this process (their series and configs
+are what a log gives ``collect``; no log is read)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sphere_track import metrics
+from sphere_track.report import figures as F
+from sphere_track.report.collect import Collection, Run
+from sphere_track.report.series import RunSeries, indicators_of
+from sphere_track.report.style import PAPER, SCREEN
+
+
+def _run(planner: str, condition=("flat", "sine", "none"), seed: int = 0, threshold_m: float = 0.2,
+         solve_ms: float = 0.5, name: str | None = None) -> Run:
+    """A complete 10 s run at 50 Hz whose distance falls from 0.9 m to 0.1 m, with a planner
+    step every fifth sample."""
+    t = np.arange(500) * 0.02
+    d = 0.9 - 0.08 * t
+    ref = np.stack([t, np.zeros_like(t)], axis=1)
+    pos = ref + np.stack([np.zeros_like(t), d], axis=1)
+    adaptive = planner != "mpc"
+    series = RunSeries(
+        t=t, pos=pos, ref=ref, heading=np.zeros_like(t),
+        du_hat=np.full((t.size, 2), 0.01 if adaptive else 0.0), du_true=np.zeros((t.size, 2)),
+        Gamma=np.full((t.size, 2), 0.3 if adaptive else 0.0),
+        solve_ms=np.full(100, solve_ms), step_ms=np.full(100, solve_ms), reference_path=ref)
+    params = metrics.MetricParams(rise_threshold_m=threshold_m)
+    terrain, trajectory, uncertainty = condition
+    config = (f"planner: {{name: {planner}}}\nterrain: {{name: {terrain}}}\ntrajectory: {{name: {trajectory}, "
+              f"t_end: 10.0}}\nuncertainty: {{name: {uncertainty}}}\nseed: {seed}\n"
+              f"metrics: {{rise_threshold_m: {threshold_m}}}\n")
+    return Run(path=Path(name or f"{planner}_{'_'.join(condition)}_s{seed}"),
+               labels={"planner": planner, "terrain": terrain, "trajectory": trajectory,
+                       "uncertainty": uncertainty, "seed": seed},
+               indicators=indicators_of(series, params), series=series, params=params, complete=True,
+               config_yaml=config)
+
+
+def _drawn(draw, st):
+    """A figure drawn in a style, laid out as when it is saved."""
+    plt = F._pyplot()
+    with plt.rc_context(st.rc):
+        fig = draw(st)
+        fig.canvas.draw()
+    return fig
+
+
+@pytest.mark.parametrize("st", [PAPER, SCREEN], ids=lambda s: s.name)
+def test_solve_time_legend_fits_the_figure(st) -> None:
+    """The solve-time legend names every planner with its median: in three columns it was wider
+    than a 3.5 in column figure, and its first and last entries were cut at the figure's edges."""
+    runs = [_run(p) for p in ("mpc", "anmpc_small", "anmpc_large", "vanmpc", "mpc_oracle")]
+    fig = _drawn(lambda st: F.solve_time_figure(runs, st=st), st)
+    try:
+        (legend,) = fig.legends
+        box = legend.get_window_extent()
+        assert box.x0 >= 0 and box.x1 <= fig.bbox.width, (box, fig.bbox.width)
+        assert len(legend.get_texts()) == 5  # every planner still named
+    finally:
+        F._pyplot().close(fig)
+
+
+def test_distance_figure_marks_the_threshold_its_t_r_uses() -> None:
+    """A run made with metrics.rise_threshold_m=0.5 has its t_r where the distance falls below
+    0.5 m; its distance figure drew the paper's 0.2 m as "(rise threshold)", and the caption said
+    0.2 m, so the table's t_r and the figure's crossing disagreed."""
+    from sphere_track.report.document import _captions
+
+    run = _run("vanmpc", threshold_m=0.5)
+    assert run.indicators["t_r"] == pytest.approx(5.0, abs=0.03)  # 0.9 - 0.08 t = 0.5
+    fig = _drawn(lambda st: F.distance_figure(run.condition, [run], st=st), SCREEN)
+    try:
+        marks = [ln for ln in fig.axes[0].get_lines() if ln.get_label().endswith("(rise threshold)")]
+        assert [ln.get_label() for ln in marks] == ["0.5 m (rise threshold)"]
+        assert list(marks[0].get_ydata()) == [0.5, 0.5]
+    finally:
+        F._pyplot().close(fig)
+    caption = _captions(run.condition, "flat", F.rise_thresholds([run]))["distance"]
+    assert "the 0.5 m threshold" in caption and "0.2 m" not in caption
+
+
+def test_html_lists_the_runs_outside_the_papers_tables_as_markdown_does() -> None:
+    """A run of a condition no table holds (flat floor, Gerono) had its indicators in report.md's
+    'Other runs' list only; report.html showed its figures and no number of it."""
+    from sphere_track.report import seed_tables as S
+    from sphere_track.report.document import Report, _html, _markdown
+    from sphere_track.report.tables import TABLES, _text, build_table
+
+    run = _run("vanmpc", condition=("flat", "gerono", "none"), name="7_vanmpc_gerono")
+    rep = Report(out=Path("."), collection=Collection(runs=[run], skipped=[], warnings=[]),
+                 tables=[build_table(spec, [run]) for spec in TABLES], seeds=S.seed_report([run]))
+    d_m = _text("d_m", run.indicators["d_m"])
+    md, page = _markdown(rep, Path("r"), "now"), _html(rep, Path("r"), "now")
+    for text in (md, page):
+        assert "Other runs (conditions outside the paper" in text
+        assert "7_vanmpc_gerono" in text and "gerono" in text
+    assert f"<td>{d_m}</td>" in page and f"| {d_m} |" in md
