@@ -93,10 +93,16 @@ def _print_paired(rep) -> None:
         return
     t = RichTable(title="VAN-MPC vs each planner, d_m paired over seeds (Δ < 0: VAN-MPC closer)",
                   title_justify="left")
+    rows = [S.pair_cells(p) for p in rep.seeds.pairs]
+    # each number keeps its whole width (an 80-column terminal cut the CI to "[-4.86E-0…"): the
+    # headers and the condition and planner names wrap instead
     for i, h in enumerate(S.pair_header()):
-        t.add_column(h, justify="left" if i < 2 else "right")
-    for p in rep.seeds.pairs:
-        t.add_row(*S.pair_cells(p))
+        if i < 2:
+            t.add_column(h, justify="left", overflow="fold")
+        else:
+            t.add_column(h, justify="right", min_width=max(len(r[i]) for r in rows))
+    for r in rows:
+        t.add_row(*r)
     out.print(t)
 
 

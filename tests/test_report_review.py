@@ -17,11 +17,11 @@ from sphere_track.report.style import PAPER, SCREEN
 
 
 def _run(planner: str, condition=("flat", "sine", "none"), seed: int = 0, threshold_m: float = 0.2,
-         solve_ms: float = 0.5, name: str | None = None) -> Run:
-    """A complete 10 s run at 50 Hz whose distance falls from 0.9 m to 0.1 m, with a planner
-    step every fifth sample."""
+         solve_ms: float = 0.5, name: str | None = None, offset_m: float = 0.0) -> Run:
+    """A complete 10 s run at 50 Hz whose distance falls from 0.9 m to 0.1 m (plus ``offset_m``),
+    with a planner step every fifth sample."""
     t = np.arange(500) * 0.02
-    d = 0.9 - 0.08 * t
+    d = 0.9 - 0.08 * t + offset_m
     ref = np.stack([t, np.zeros_like(t)], axis=1)
     pos = ref + np.stack([np.zeros_like(t), d], axis=1)
     adaptive = planner != "mpc"
@@ -101,3 +101,27 @@ def test_html_lists_the_runs_outside_the_papers_tables_as_markdown_does() -> Non
         assert "Other runs (conditions outside the paper" in text
         assert "7_vanmpc_gerono" in text and "gerono" in text
     assert f"<td>{d_m}</td>" in page and f"| {d_m} |" in md
+
+
+def test_console_paired_table_prints_each_interval_whole_in_80_columns(monkeypatch) -> None:
+    """`report` and `paper` print VAN-MPC's paired d_m comparison: in an 80-column terminal rich
+    shortened the 95 % CI column to "[-4.86E-0…", the one number the table is printed for."""
+    import io
+
+    from rich.console import Console
+
+    from sphere_track.cli import report_cmd
+    from sphere_track.report import seed_tables as S
+
+    runs = [_run(p, condition=c, seed=s, offset_m=(-4.9e-4 - 1e-5 * s) if p == "vanmpc" else 0.0)
+            for c in (("flat", "sine", "none"), ("flat", "sine", "dv02"))
+            for p in ("mpc", "anmpc_small", "anmpc_large", "vanmpc", "mpc_oracle") for s in (0, 1)]
+    rep = type("Rep", (), {"seeds": S.seed_report(runs)})()
+    screen = Console(file=io.StringIO(), width=80, soft_wrap=True, highlight=False)
+    monkeypatch.setattr(report_cmd, "out", screen)
+    report_cmd._print_paired(rep)
+    text = screen.file.getvalue()
+    cis = [S.pair_cells(p)[4] for p in rep.seeds.pairs]
+    assert len(cis) == 8 and all(ci.startswith("[-") and ci.count("E-04") == 2 for ci in cis)
+    assert all(ci in text for ci in cis), text
+    assert "…" not in text
