@@ -125,3 +125,21 @@ def test_console_paired_table_prints_each_interval_whole_in_80_columns(monkeypat
     assert len(cis) == 8 and all(ci.startswith("[-") and ci.count("E-04") == 2 for ci in cis)
     assert all(ci in text for ci in cis), text
     assert "…" not in text
+
+
+def test_bold_marks_every_planner_tied_at_the_printed_precision() -> None:
+    """Two means that print alike (2.05E-04 and 2.05E-04, from 2.053E-04 and 2.046E-04: a real
+    e_rmsq pair of a 2 s sweep) were one bold and one not; bold = best must be readable from the
+    digits shown, in every format of the table."""
+    from sphere_track.report.tables import TABLES, build_table, to_csv, to_latex, to_markdown
+
+    runs = [_run("mpc", offset_m=0.3), _run("anmpc_small", offset_m=2.0e-5), _run("vanmpc"),
+            _run("anmpc_large", offset_m=0.01)]
+    table = build_table(TABLES[0], runs)
+    rows = {r.planner: r for r in table.rows if r.condition == ("flat", "sine", "none")}
+    assert rows["anmpc_small"].values["d_m"] != rows["vanmpc"].values["d_m"]  # apart in the 5th decimal
+    assert {p for p, r in rows.items() if "d_m" in r.bold} == {"anmpc_small", "vanmpc"}
+    md, tex = to_markdown(table), to_latex(table)
+    d_m = f"{rows['vanmpc'].values['d_m']:.4f}"
+    assert md.count(f"**{d_m}**") == 2 and tex.count(rf"\textbf{{{d_m}}}") == 2
+    assert to_csv(table).count(repr(rows["anmpc_small"].values["d_m"])) == 1  # the CSV keeps every digit

@@ -202,9 +202,11 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
         for k in INDICATORS:
             nums = [r.values[k] for r in rivals if isinstance(r.values[k], float)]
             if len(nums) >= 2:  # "best" needs a rival; one number alone is not bolded
-                best = min(nums)
+                # a tie as printed is a tie: 2.05E-04 and 2.05E-04 were one bold and one not
+                # (2.046E-04 < 2.053E-04), a bold no reader of the table can check
+                best = _text(k, min(nums))
                 for r in rivals:
-                    if r.values[k] == best:
+                    if isinstance(r.values[k], float) and _text(k, r.values[k]) == best:
                         r.bold.add(k)
         rows.extend(block)
         found = settings_warnings(condition, here, block, spec.source != "none") + mixed
