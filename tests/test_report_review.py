@@ -61,7 +61,7 @@ def test_solve_time_legend_fits_the_figure(st) -> None:
         (legend,) = fig.legends
         box = legend.get_window_extent()
         assert box.x0 >= 0 and box.x1 <= fig.bbox.width, (box, fig.bbox.width)
-        assert len(legend.get_texts()) == 5  # every planner still named
+        assert len(legend.get_texts()) == 6  # every planner still named, and the budget
     finally:
         F._pyplot().close(fig)
 
@@ -143,3 +143,29 @@ def test_bold_marks_every_planner_tied_at_the_printed_precision() -> None:
     d_m = f"{rows['vanmpc'].values['d_m']:.4f}"
     assert md.count(f"**{d_m}**") == 2 and tex.count(rf"\textbf{{{d_m}}}") == 2
     assert to_csv(table).count(repr(rows["anmpc_small"].values["d_m"])) == 1  # the CSV keeps every digit
+
+
+def test_solve_time_figure_never_hides_a_solve_over_the_budget() -> None:
+    """One solve of 400 ms among 0.5 ms ones: the axis ended at ~0.6 ms, the 400 ms solve was drawn
+    in the last bin below 1 ms and the 100 ms budget line (the caption's "dashed") was left out, so
+    the figure showed a planner within its budget that had overrun it."""
+    slow = _run("vanmpc")
+    ms = slow.series.solve_ms.copy()
+    ms[-1] = 400.0
+    import dataclasses
+
+    slow = dataclasses.replace(slow, series=dataclasses.replace(slow.series, solve_ms=ms))
+    fig = _drawn(lambda st: F.solve_time_figure([_run("mpc"), slow], st=st), SCREEN)
+    try:
+        ax = fig.axes[0]
+        assert ax.get_xlim()[1] > 100.0
+        budget = [ln for ln in ax.get_lines() if "budget" in ln.get_label()]
+        assert len(budget) == 1 and list(budget[0].get_xdata()) == [100.0, 100.0]
+    finally:
+        F._pyplot().close(fig)
+    fast = _drawn(lambda st: F.solve_time_figure([_run("mpc")], st=st), SCREEN)
+    try:  # all under the budget: the legend says where the line went
+        labels = [t.get_text() for t in fast.legends[0].get_texts()]
+        assert any("100 ms budget" in x and "off the axis" in x for x in labels), labels
+    finally:
+        F._pyplot().close(fast)

@@ -241,6 +241,8 @@ def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle
     fig, ax = plt.subplots(figsize=st.size())
     every = np.concatenate([np.concatenate(v) for v in by_planner.values()])
     top = max(float(np.percentile(every, 99.5)) * 1.1, 1.0)
+    if float(every.max()) > budget_ms:  # a solve over the budget is what this figure is read for:
+        top = max(top, budget_ms * 1.1)  # never clipped into a bin below the budget line
     bins = np.linspace(0.0, top, 50)
     for planner in sorted(by_planner, key=_order):
         ms = np.concatenate(by_planner[planner])
@@ -248,6 +250,12 @@ def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle
                 label=f"{PLANNER_LABELS.get(planner, planner)} (median {np.median(ms):.1f} ms)")
     if budget_ms <= top:
         ax.axvline(budget_ms, color="k", ls="--", lw=0.7, label=f"{budget_ms:g} ms budget (10 Hz)")
+    else:  # off the axis: said, so that the caption's dashed line is not looked for in vain
+        ax.plot([], [], color="k", ls="--", lw=0.7,
+                label=f"{budget_ms:g} ms budget (10 Hz), off the axis: the slowest solve {float(every.max()):.3g} ms")
+    above = int(np.sum(every > top))
+    if above:  # the tail beyond the axis sits in the last bin
+        ax.plot([], [], ls="none", label=f"{above} step(s) over {top:.2g} ms counted in the last bin")
     ax.set(xlabel="planner solve time per step (ms)", ylabel="planner steps")
     _legend_above(fig, *_handles(ax))
     return fig
