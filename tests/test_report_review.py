@@ -169,3 +169,25 @@ def test_solve_time_figure_never_hides_a_solve_over_the_budget() -> None:
         assert any("100 ms budget" in x and "off the axis" in x for x in labels), labels
     finally:
         F._pyplot().close(fast)
+
+
+def test_runs_gathered_by_symbolic_links_are_found_once(tmp_path: Path) -> None:
+    """A dir of links to the runs to compare had "no runs (run.mcap)": rglob does not enter a
+    linked dir.  Now each linked run is found, a run reached twice (its dir and a link to it)
+    once, and a link loop ends."""
+    from sphere_track.report.collect import find_failures, find_logs
+
+    sweep = tmp_path / "sweep"
+    for name in ("0_mpc", "1_vanmpc"):
+        (sweep / name).mkdir(parents=True)
+        (sweep / name / "run.mcap").write_bytes(b"")
+    (sweep / "1_vanmpc" / "failed.json").write_text('{"error": "boom", "type": "RuntimeError"}')
+    pick = tmp_path / "pick"
+    pick.mkdir()
+    (pick / "a").symlink_to(sweep / "0_mpc")
+    (pick / "b").symlink_to(sweep / "1_vanmpc")
+    assert find_logs(pick) == [pick / "a" / "run.mcap", pick / "b" / "run.mcap"]
+    assert [f.path for f in find_failures(pick)] == [pick / "b"]
+    (sweep / "again").symlink_to(sweep / "0_mpc")  # the same run twice under one root
+    (sweep / "0_mpc" / "loop").symlink_to(sweep)  # and a loop back to the root
+    assert find_logs(sweep) == [sweep / "0_mpc" / "run.mcap", sweep / "1_vanmpc" / "run.mcap"]

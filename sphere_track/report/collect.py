@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,17 +72,37 @@ class Collection:
     failed: list[Failure] = field(default_factory=list)
 
 
+def _files_named(root: Path, name: str) -> list[Path]:
+    """Every file called ``name`` under root, in path order, through symbolic links to
+    directories too: a dir of links to the runs one wants to compare is a usual way to gather
+    them, and ``Path.rglob`` (Python < 3.13) does not enter a linked dir, so such a dir had "no
+    runs".  A directory reached twice (a link to a dir also under root, a link loop) is walked
+    once, and a file reached by two paths is kept once, so no run is counted twice."""
+    found: dict[str, Path] = {}
+    walked: set[str] = set()
+    for here, dirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(here)
+        if real in walked:
+            dirs[:] = []
+            continue
+        walked.add(real)
+        dirs.sort()
+        if name in files and os.path.isfile(os.path.join(here, name)):
+            found.setdefault(os.path.join(real, name), Path(here) / name)
+    return sorted(found.values())
+
+
 def find_logs(root: Path) -> list[Path]:
     """Every run.mcap under root (root itself may be a run dir), in a stable order."""
     if (root / "run.mcap").is_file():
         return [root / "run.mcap"]
-    return sorted(root.rglob("run.mcap"))
+    return _files_named(root, "run.mcap")
 
 
 def find_failures(root: Path) -> list[Failure]:
     """Every failed job under root, from the failed.json each leaves (cli.task writes them)."""
     out = []
-    for f in sorted(root.rglob("failed.json")):
+    for f in _files_named(root, "failed.json"):
         try:
             info = json.loads(f.read_text())
             out.append(Failure(f.parent, str(info.get("error", "")), str(info.get("type", ""))))

@@ -267,7 +267,7 @@ def legend(table: Table) -> str:
     src = (f"'paper' columns: the published values (Liu et al., {table.spec.source})."
            if table.spec.source != "none" else "The paper publishes no numbers for this experiment.")
     return (f"{src} Bold: best (smallest) of {best_of(table)} in the condition, where two or more have a value "
-            "over complete runs (a row with an incomplete run does not compete). "
+            "over complete runs (a row with an incomplete run does not compete; equal as printed, all bold). "
             "None: the quantity does not exist for the run (as in the paper). —: no such run in the "
             "directory (or not reported by the paper). 'incomplete': the run stopped before the "
             "trajectory's end; its indicators cover what was logged. Several runs: mean over seeds. "
