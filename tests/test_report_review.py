@@ -191,3 +191,17 @@ def test_runs_gathered_by_symbolic_links_are_found_once(tmp_path: Path) -> None:
     (sweep / "again").symlink_to(sweep / "0_mpc")  # the same run twice under one root
     (sweep / "0_mpc" / "loop").symlink_to(sweep)  # and a loop back to the root
     assert find_logs(sweep) == [sweep / "0_mpc" / "run.mcap", sweep / "1_vanmpc" / "run.mcap"]
+
+
+def test_seed_statistics_name_each_indicators_unit_as_the_tables_do() -> None:
+    """The seed statistics' header named the indicators bare (d_m, e_rmsv): pasted alone, its
+    e_rmsv gave no hint that it is m/s where the paper's tables print m."""
+    from sphere_track.report import seed_tables as S
+    from sphere_track.report.tables import header
+
+    runs = [_run(p, seed=s) for p in ("mpc", "vanmpc") for s in (0, 1)]
+    rep = S.seed_report(runs)
+    units = [h for h in header() if "(" in h and not h.startswith("paper")]
+    assert S.group_header()[4:] == units
+    md, page = S.to_markdown(rep), S.to_html(rep)
+    assert "| e_rmsv (m/s) |" in md and "<th>e_rmsv (m/s)</th>" in page

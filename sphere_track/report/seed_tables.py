@@ -96,7 +96,10 @@ def _pct(v: float | None) -> str:
 
 
 def group_header() -> list[str]:
-    return ["Condition", "Planner", "seeds", "t_r exists", *INDICATORS]
+    """With each indicator's unit, as the tables print it (e_rmsv is m/s, not the paper's m)."""
+    from sphere_track.report.tables import UNITS
+
+    return ["Condition", "Planner", "seeds", "t_r exists", *(f"{k} ({UNITS[k]})" for k in INDICATORS)]
 
 
 def group_cells(g: GroupStats) -> list[str]:
