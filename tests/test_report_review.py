@@ -205,3 +205,25 @@ def test_seed_statistics_name_each_indicators_unit_as_the_tables_do() -> None:
     assert S.group_header()[4:] == units
     md, page = S.to_markdown(rep), S.to_html(rep)
     assert "| e_rmsv (m/s) |" in md and "<th>e_rmsv (m/s)</th>" in page
+
+
+def test_every_planner_of_a_figure_is_drawn_apart_from_the_papers() -> None:
+    """A planner with no colour of its own (a paper-exact variant, a user's planner) took
+    matplotlib's cycle: anmpc_small_paper came out in VAN-MPC's blue, vanmpc_paper in AN-MPC
+    (Small)'s orange, a third in the start arrow's green: two legend entries, one look."""
+    planners = ("mpc", "anmpc_small", "anmpc_large", "vanmpc", "mpc_oracle", "anmpc_small_paper",
+                "vanmpc_paper", "pure_pursuit", "my_planner")
+    runs = [_run(p, offset_m=0.01 * i) for i, p in enumerate(planners)]
+    fig = _drawn(lambda st: F.distance_figure(runs[0].condition, runs, st=st), SCREEN)
+    try:
+        from matplotlib.colors import to_hex
+
+        looks = {ln.get_label(): (to_hex(ln.get_color()), ln.get_linestyle())
+                 for ln in fig.axes[0].get_lines() if "threshold" not in ln.get_label()}
+    finally:
+        F._pyplot().close(fig)
+    assert len(looks) == len(planners) and len(set(looks.values())) == len(planners), looks
+    ours = {c for p, c in F.COLORS.items()} | {F.START_COLOR}
+    assert looks["pure_pursuit"][0] not in ours and looks["my_planner"][0] not in ours
+    assert looks["vanmpc_paper"] == (F.COLORS["vanmpc"], "-.")  # its base planner's colour, dash-dotted
+    assert F.planner_color("my_planner") == F.planner_color("my_planner")  # the same in every figure

@@ -42,6 +42,30 @@ def _pyplot():
 COLORS = {"mpc": "#d62728", "anmpc_small": "#ff7f0e", "anmpc_large": "#9467bd", "vanmpc": "#1f77b4",
           "mpc_oracle": "#7f7f7f"}
 START_COLOR = "#2ca02c"
+# Any other planner (a user's, an ablation's) gets one of these, by a hash of its name so that it
+# keeps it in every figure; with no colour given matplotlib took its cycle's first colours, which
+# are VAN-MPC's blue, AN-MPC (Small)'s orange and the start arrow's green.
+EXTRA_COLORS = ("#8c564b", "#e377c2", "#bcbd22", "#17becf", "#393b79", "#637939", "#843c39", "#7b4173")
+PAPER_EXACT_SUFFIX = "_paper"  # conf/planner/*_paper.yaml: the paper-exact variant of a planner
+
+
+def planner_color(planner: str) -> str:
+    """The planner's colour in every figure: its own, its base planner's for a paper-exact
+    variant (drawn dash-dotted, ``_style``), else one of ``EXTRA_COLORS``, never a paper planner's."""
+    import zlib
+
+    if planner in COLORS:
+        return COLORS[planner]
+    base = planner.removesuffix(PAPER_EXACT_SUFFIX)
+    if base != planner and base in COLORS:
+        return COLORS[base]
+    return EXTRA_COLORS[zlib.crc32(planner.encode()) % len(EXTRA_COLORS)]
+
+
+def planner_linestyle(planner: str) -> str:
+    if planner == "mpc_oracle":
+        return ":"
+    return "-." if planner.endswith(PAPER_EXACT_SUFFIX) and planner.removesuffix(PAPER_EXACT_SUFFIX) in COLORS else "-"
 # Paper figure numbers of each condition (path + distance), Fig. 16 for the relative error.
 PAPER_FIGURE = {
     ("flat", "sine", "none"): "Fig. 13", ("flat", "sine", "dv02"): "Fig. 14",
@@ -84,8 +108,7 @@ def _label(r: Run) -> str:
 
 
 def _style(r: Run) -> dict:
-    return {"color": COLORS.get(r.labels["planner"]),
-            "ls": ":" if r.labels["planner"] == "mpc_oracle" else "-"}
+    return {"color": planner_color(r.labels["planner"]), "ls": planner_linestyle(r.labels["planner"])}
 
 
 def _legend_above(fig: plt.Figure, handles: list, labels: list[str]) -> None:
@@ -246,7 +269,8 @@ def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle
     bins = np.linspace(0.0, top, 50)
     for planner in sorted(by_planner, key=_order):
         ms = np.concatenate(by_planner[planner])
-        ax.hist(np.clip(ms, 0, top), bins=bins, histtype="step", color=COLORS.get(planner),
+        ax.hist(np.clip(ms, 0, top), bins=bins, histtype="step", color=planner_color(planner),
+                ls=planner_linestyle(planner),
                 label=f"{PLANNER_LABELS.get(planner, planner)} (median {np.median(ms):.1f} ms)")
     if budget_ms <= top:
         ax.axvline(budget_ms, color="k", ls="--", lw=0.7, label=f"{budget_ms:g} ms budget (10 Hz)")
