@@ -227,3 +227,26 @@ def test_every_planner_of_a_figure_is_drawn_apart_from_the_papers() -> None:
     assert looks["pure_pursuit"][0] not in ours and looks["my_planner"][0] not in ours
     assert looks["vanmpc_paper"] == (F.COLORS["vanmpc"], "-.")  # its base planner's colour, dash-dotted
     assert F.planner_color("my_planner") == F.planner_color("my_planner")  # the same in every figure
+
+
+def test_a_row_says_when_its_runs_had_another_uncertainty_than_its_label() -> None:
+    """`uncertainty=dv02 uncertainty.xi_v=0.35` keeps the name dv02: its runs were reported as
+    "Δv = 0.2v" beside the paper's 0.2v values with no ⚠ row, and the claims scored on them."""
+    import dataclasses
+
+    from sphere_track.report import claims as C
+    from sphere_track.report.tables import TABLES, build_table, to_markdown
+
+    def with_xi(r: Run, xi: float) -> Run:
+        cfg = r.config_yaml.replace("uncertainty: {name: dv02}", f"uncertainty: {{name: dv02, xi_v: {xi}, dq_r: 0.0}}")
+        return dataclasses.replace(r, config_yaml=cfg)
+
+    dv02 = ("flat", "sine", "dv02")
+    odd = [with_xi(_run(p, condition=dv02), 0.35) for p in ("mpc", "vanmpc")]
+    (w,) = [w for w in build_table(TABLES[0], odd).warnings[dv02] if "xi_v" in w]
+    assert w.startswith("Runs with uncertainty.xi_v 0.35 against the paper's 0.2")
+    assert "xi_v 0.35" in to_markdown(build_table(TABLES[0], odd))
+    assert any("another Δu" in c for c in C.caveats(odd))
+    paper_like = [with_xi(_run(p, condition=dv02), 0.2) for p in ("mpc", "vanmpc")]
+    assert not [w for w in build_table(TABLES[0], paper_like).warnings.get(dv02, []) if "xi_v" in w]
+    assert not any("another Δu" in c for c in C.caveats(paper_like))

@@ -216,11 +216,11 @@ def caveats(runs: Sequence) -> tuple[str, ...]:
     the paper's, runs of one condition that differ in more than the planner and the seed
     (``cell_settings``), and incomplete runs the mean tables leave out.  Empty for the paper's set."""
     from sphere_track.report import cell_settings
-    from sphere_track.report.tables import PAPER_DURATION_S, _s, _t_end
+    from sphere_track.report.tables import PAPER_DURATION_S, _s, _t_end, uncertainty_departures
 
     out = []
     lengths: dict[str, list[str]] = {}
-    mixed, incomplete = [], 0
+    mixed, incomplete, departed = [], 0, []
     for c in SEVEN:
         here = [r for r in runs if r.condition == c]
         incomplete += sum(not r.complete for r in here)
@@ -233,6 +233,8 @@ def caveats(runs: Sequence) -> tuple[str, ...]:
         if short:
             lengths.setdefault(f"{', '.join(_s(t) for t in short)} s against the paper's {_s(paper_t)} s",
                                []).append(LABEL[c])
+        if uncertainty_departures(c, here):
+            departed.append(LABEL[c])
         cells = [(p, [r for r in here if r.labels["planner"] == p]) for p in sorted({r.labels["planner"] for r in here})]
         if cell_settings.condition_warnings(cells):
             mixed.append(LABEL[c])
@@ -240,6 +242,8 @@ def caveats(runs: Sequence) -> tuple[str, ...]:
     if mixed:
         out.append(f"runs that differ in more than the planner and the seed, or repeat a seed ({', '.join(mixed)}; "
                    "the tables' ⚠ rows say in what)")
+    if departed:
+        out.append(f"runs of another Δu than the condition's ({', '.join(departed)}; the tables' ⚠ rows say which)")
     if incomplete:
         out.append(f"{incomplete} incomplete run(s) left out")
     return tuple(out)

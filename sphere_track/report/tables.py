@@ -46,6 +46,10 @@ UNITS_NOTE = ("Units: e_rmsv in m/s (a velocity), e_rmsq in rad (an angle), e_rm
 # lemniscate of Gerono (Section IV.C).  One experiment per cell.
 PAPER_DURATION_S = {"sine": 12 * math.pi, "gerono": 32 * math.pi}
 PAPER_RUNS_PER_CELL = 1
+# The artificial Δu of Fig. 12 each uncertainty row is labelled with (conf/uncertainty/*.yaml):
+# Δv = xi_v · v_d and Δq_r, in the paper 0, 0.2v and 0.4v with no Δq_r.
+PAPER_UNCERTAINTY = {"none": {"xi_v": 0.0, "dq_r": 0.0}, "dv02": {"xi_v": 0.2, "dq_r": 0.0},
+                     "dv04": {"xi_v": 0.4, "dq_r": 0.0}}
 
 
 @dataclass(frozen=True)
@@ -132,6 +136,28 @@ def _t_end(r: Run) -> float | None:
         return None
 
 
+def uncertainty_departures(condition: Condition, here: list[Run]) -> list[str]:
+    """The Δu settings in which runs of a condition are not what its row's label says: a run of
+    ``uncertainty=dv02 uncertainty.xi_v=0.35`` keeps the name dv02, and was reported as
+    "Δv = 0.2v" beside the paper's 0.2v values without a word."""
+    wanted = PAPER_UNCERTAINTY.get(condition[2])
+    if wanted is None:
+        return []
+    out = []
+    for key, paper_value in wanted.items():
+        seen = set()
+        for r in here:
+            try:
+                value = (config_of(r.config_yaml) or {})["uncertainty"][key]
+            except (yaml.YAMLError, KeyError, TypeError):
+                continue
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and abs(float(value) - paper_value) > 1e-12:
+                seen.add(float(value))
+        if seen:
+            out.append(f"uncertainty.{key} {', '.join(f'{v:g}' for v in sorted(seen))} against the paper's {paper_value:g}")
+    return out
+
+
 def _s(x: float) -> str:
     return f"{x:.1f}".rstrip("0").rstrip(".")
 
@@ -147,6 +173,9 @@ def settings_warnings(condition: Condition, here: list[Run], rows: list[Row], ha
         if short:
             out.append(f"Runs of {', '.join(_s(t) for t in short)} s against the paper's {_s(paper_t)} s: "
                        "the indicators cover a different run length and are not comparable with the paper's values.")
+    departed = uncertainty_departures(condition, here)
+    if departed:
+        out.append(f"Runs with {'; '.join(departed)}: not the condition this row names, nor the paper's.")
     counts = {r.planner: r.n_runs for r in rows if r.n_runs}
     if counts and has_paper and max(counts.values()) > PAPER_RUNS_PER_CELL:
         out.append(f"Means over seeds ({', '.join(f'{PLANNER_LABELS.get(p, p)} {n}' for p, n in counts.items())}); "
