@@ -126,6 +126,8 @@ def report(
     from sphere_track.report.collect import find_failures, find_logs
     from sphere_track.report.document import NoRuns
 
+    if directory.exists() and not directory.is_dir():  # e.g. the run.mcap itself: "no such directory" misled
+        _bad(f"not a directory: {directory} (give the run dir or sweep dir that holds the run.mcap files)")
     if not directory.is_dir():
         _bad(f"no such directory: {directory}")
     if not find_logs(directory):

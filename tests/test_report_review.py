@@ -250,3 +250,13 @@ def test_a_row_says_when_its_runs_had_another_uncertainty_than_its_label() -> No
     paper_like = [with_xi(_run(p, condition=dv02), 0.2) for p in ("mpc", "vanmpc")]
     assert not [w for w in build_table(TABLES[0], paper_like).warnings.get(dv02, []) if "xi_v" in w]
     assert not any("another Δu" in c for c in C.caveats(paper_like))
+
+
+def test_report_of_a_file_says_it_is_not_a_directory(cli, tmp_path: Path) -> None:
+    """`report RUN/run.mcap` said "no such directory" of a file that is there."""
+    log = tmp_path / "run.mcap"
+    log.write_bytes(b"")
+    code, _, err = cli("report", str(log))
+    assert code == 2
+    assert err.strip().splitlines() == [f"error: not a directory: {log} (give the run dir or sweep dir that holds "
+                                        "the run.mcap files)"]
