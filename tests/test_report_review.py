@@ -260,3 +260,34 @@ def test_report_of_a_file_says_it_is_not_a_directory(cli, tmp_path: Path) -> Non
     assert code == 2
     assert err.strip().splitlines() == [f"error: not a directory: {log} (give the run dir or sweep dir that holds "
                                         "the run.mcap files)"]
+
+
+def test_the_papers_values_are_printed_as_the_paper_prints_them() -> None:
+    """The 'paper' columns reformatted the published values in our format: 1.113 read 1.1130,
+    6.5 read 6.50, 0.859049 read 0.8590, digits the paper never printed (or dropped)."""
+    import csv
+    import io
+
+    from sphere_track.metrics import INDICATORS
+    from sphere_track.report import published as P
+    from sphere_track.report.tables import TABLES, UNITS, build_table, header, to_latex, to_markdown
+
+    PRINTED = {(r["terrain"], r["trajectory"], r["uncertainty"], r["planner"]): {k: v for k, v in r.items() if v}
+               for r in csv.DictReader(io.StringIO(P._TABLES))}  # the transcription, as typed
+    seen = 0
+    for spec in TABLES[:2]:
+        table = build_table(spec, [])
+        lines = to_markdown(table).splitlines()
+        rows = [ln.strip("|").split("|") for ln in lines if ln.startswith("| ") and "paper" not in ln]
+        tex = to_latex(table)
+        cols = header()
+        for row, cells in zip(table.rows, rows):
+            want = PRINTED[(*row.condition, row.planner)]
+            for k in INDICATORS:
+                got = cells[cols.index(f"{k} ({UNITS[k]})") + 1].strip()  # the column after ours
+                assert got == want.get(k, "—"), (row.condition, row.planner, k)
+                seen += k in want
+        assert "0.859049" in tex or spec.name != "table1"
+    assert seen == 12 * 8 + 12 * 6
+    html_row = build_table(TABLES[0], []).rows[0]
+    assert html_row.paper_text("t_r") == "6.5" and html_row.paper_text("e_rmsv") == "None"

@@ -256,7 +256,7 @@ def _html_table(t: Table) -> str:
         for k in KEYS:
             v = html.escape(_text(k, row.values[k]))
             v = f"<b>{v}</b>" if k in row.bold else v
-            cells.append(f"<td>{v}<span class='paper'>{html.escape(_text(k, row.paper[k]))}</span></td>")
+            cells.append(f"<td>{v}<span class='paper'>{html.escape(row.paper_text(k))}</span></td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
     return (f"<h3>{html.escape(t.spec.title)}</h3><table><tr>{head}</tr>{''.join(body)}</table>"
             f'<p class="note">{html.escape(legend(t))}</p><p class="note">{html.escape(footnote())}</p>')

@@ -64,9 +64,26 @@ def _load() -> dict[tuple[str, str, str, str], dict[str, float | None]]:
     return out
 
 
+def _load_printed() -> dict[tuple[str, str, str, str], dict[str, str]]:
+    out: dict[tuple[str, str, str, str], dict[str, str]] = {}
+    for row in csv.DictReader(io.StringIO(_TABLES)):
+        key = (row.pop("terrain"), row.pop("trajectory"), row.pop("uncertainty"), row.pop("planner"))
+        row.pop("table")
+        out[key] = {k: v for k, v in row.items() if v != ""}
+    return out
+
+
 PUBLISHED = _load()
+PRINTED = _load_printed()  # the same cells as the paper prints them: 1.113, 6.5, 9.10E-5
 
 
 def published(condition: Condition, planner: str) -> dict[str, float | None]:
     """The paper's indicators for this condition and planner; keys absent where not reported."""
     return dict(PUBLISHED.get((*condition, planner), {}))
+
+
+def printed(condition: Condition, planner: str) -> dict[str, str]:
+    """``published``'s cells as the paper prints them, digit for digit (a table that shows the
+    published value beside ours shows it so: reformatted, 1.113 read 1.1130 and 6.5 read 6.50,
+    digits the paper never gave)."""
+    return dict(PRINTED.get((*condition, planner), {}))

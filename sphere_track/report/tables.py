@@ -27,7 +27,7 @@ import yaml
 from sphere_track.metrics import INDICATORS
 from sphere_track.report import cell_settings
 from sphere_track.report.collect import Run, config_of
-from sphere_track.report.published import Condition, published
+from sphere_track.report.published import Condition, printed, published
 
 MISSING = object()  # no run in the directory (distinct from None: "does not exist for the run")
 
@@ -90,6 +90,14 @@ class Row:
     n_runs: int
     n_incomplete: int
     bold: set[str] = field(default_factory=set)
+    paper_printed: dict[str, str] = field(default_factory=dict)  # the paper's cells as it prints them
+
+    def paper_text(self, key: str) -> str:
+        """The paper's value of ``key`` as the paper prints it ("None" included); "—" where the
+        paper does not report it."""
+        if key in self.paper_printed:
+            return self.paper_printed[key]
+        return _text(key, self.paper[key]) if key in self.paper else fmt(MISSING)
 
     @property
     def planner_label(self) -> str:
@@ -222,7 +230,7 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
             block.append(Row(
                 condition=condition, condition_label=label, planner=planner,
                 values={k: _mean([r.indicators[k] for r in mine]) for k in INDICATORS},
-                paper={k: pub.get(k, MISSING) for k in INDICATORS},
+                paper={k: pub.get(k, MISSING) for k in INDICATORS}, paper_printed=printed(condition, planner),
                 n_runs=len(mine), n_incomplete=sum(not r.complete for r in mine),
             ))
         # bold: smallest among the paper's planners that have a number over complete runs only (a
@@ -279,7 +287,7 @@ def _cells(row: Row, bold: str) -> list[str]:
     out = [row.condition_label, row.planner_label, str(row.n_runs)]
     for k in INDICATORS:
         text = _text(k, row.values[k])
-        out += [bold.format(text) if k in row.bold else text, _text(k, row.paper[k])]
+        out += [bold.format(text) if k in row.bold else text, row.paper_text(k)]
     return out
 
 
