@@ -291,3 +291,24 @@ def test_the_papers_values_are_printed_as_the_paper_prints_them() -> None:
     assert seen == 12 * 8 + 12 * 6
     html_row = build_table(TABLES[0], []).rows[0]
     assert html_row.paper_text("t_r") == "6.5" and html_row.paper_text("e_rmsv") == "None"
+
+
+def test_solve_time_budget_is_the_runs_planner_period() -> None:
+    """The budget line was 100 ms "(10 Hz)" whatever planner.dt_s the runs had: at 20 Hz a 70 ms
+    solve overran a 50 ms budget and was drawn under a 100 ms line."""
+    import dataclasses
+
+    r = _run("vanmpc")
+    fast = dataclasses.replace(r, config_yaml=r.config_yaml.replace("planner: {name: vanmpc}",
+                                                                     "planner: {name: vanmpc, dt_s: 0.05}"),
+                               series=dataclasses.replace(r.series, solve_ms=np.r_[r.series.solve_ms, 70.0]))
+    fig = _drawn(lambda st: F.solve_time_figure([fast], st=st), SCREEN)
+    try:
+        (line,) = [ln for ln in fig.axes[0].get_lines() if "budget" in ln.get_label()]
+        assert line.get_label() == "50 ms budget (20 Hz)" and list(line.get_xdata()) == [50.0, 50.0]
+        assert fig.axes[0].get_xlim()[1] > 50.0  # the line on the axis, the overrun past it:
+        labels = [t.get_text() for t in fig.legends[0].get_texts()]
+        assert "1 step(s) over 55 ms counted in the last bin" in labels, labels
+    finally:
+        F._pyplot().close(fig)
+    assert F.planner_periods_ms([fast]) == [50.0] and F.planner_periods_ms([_run("mpc")]) == [100.0]

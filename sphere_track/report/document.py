@@ -119,7 +119,8 @@ def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureSt
         cap = _captions(c, F.condition_title(c), F.rise_thresholds(rs))
         specs += [(kind, f"{kind}_{s}", cap[kind], c, rs) for kind in ("path", "distance", "relerr", "gamma")]
     specs.append(("solve_time", "solve_time", "Planner solve time per step of every run, one histogram per planner; "
-                  "dashed: the 100 ms budget of the 10 Hz planner (the legend says when it lies beyond the axis).",
+                  "dashed: the planner period the runs ran at, its budget (the paper's 100 ms at 10 Hz; the legend "
+                  "says when it lies beyond the axis).",
                   None, runs))
     on_each = (lambda i, n: progress("figures", i, n)) if progress else None
     # handed out the costliest kinds first, so a pool's last tasks are short ones that even out

@@ -252,8 +252,25 @@ def gamma_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Fi
     return fig
 
 
-def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle = SCREEN) -> plt.Figure | None:
-    """Histogram of planner solve times per planner, over every run; the 10 Hz budget marked."""
+def planner_periods_ms(runs: list[Run]) -> list[float]:
+    """The planner periods (``planner.dt_s``, ms) the runs were configured with, ascending; the
+    paper's 100 ms (10 Hz) where no run's config says."""
+    from sphere_track.report.collect import config_of
+
+    periods = set()
+    for r in runs:
+        try:
+            dt_s = (config_of(r.config_yaml) or {})["planner"]["dt_s"]
+        except Exception:  # noqa: BLE001 - a config without it (a user's planner): the paper's rate
+            continue
+        if isinstance(dt_s, (int, float)) and not isinstance(dt_s, bool) and dt_s > 0:
+            periods.add(round(float(dt_s) * 1000.0, 6))
+    return sorted(periods) or [100.0]
+
+
+def solve_time_figure(runs: list[Run], budget_ms: float | None = None, st: FigureStyle = SCREEN) -> plt.Figure | None:
+    """Histogram of planner solve times per planner, over every run; each planner period the runs
+    ran at (``planner_periods_ms``; ``budget_ms`` to give one) marked as the budget."""
     plt = _pyplot()
     by_planner: dict[str, list[np.ndarray]] = {}
     for r in runs:
@@ -261,22 +278,25 @@ def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle
             by_planner.setdefault(r.labels["planner"], []).append(r.series.solve_ms)
     if not by_planner:
         return None
+    budgets = [float(budget_ms)] if budget_ms is not None else planner_periods_ms(runs)
     fig, ax = plt.subplots(figsize=st.size())
     every = np.concatenate([np.concatenate(v) for v in by_planner.values()])
     top = max(float(np.percentile(every, 99.5)) * 1.1, 1.0)
-    if float(every.max()) > budget_ms:  # a solve over the budget is what this figure is read for:
-        top = max(top, budget_ms * 1.1)  # never clipped into a bin below the budget line
+    if float(every.max()) > budgets[0]:  # a solve over the budget is what this figure is read for:
+        top = max(top, max(b for b in budgets if b < float(every.max())) * 1.1)  # never clipped below its line
     bins = np.linspace(0.0, top, 50)
     for planner in sorted(by_planner, key=_order):
         ms = np.concatenate(by_planner[planner])
         ax.hist(np.clip(ms, 0, top), bins=bins, histtype="step", color=planner_color(planner),
                 ls=planner_linestyle(planner),
                 label=f"{PLANNER_LABELS.get(planner, planner)} (median {np.median(ms):.1f} ms)")
-    if budget_ms <= top:
-        ax.axvline(budget_ms, color="k", ls="--", lw=0.7, label=f"{budget_ms:g} ms budget (10 Hz)")
-    else:  # off the axis: said, so that the caption's dashed line is not looked for in vain
-        ax.plot([], [], color="k", ls="--", lw=0.7,
-                label=f"{budget_ms:g} ms budget (10 Hz), off the axis: the slowest solve {float(every.max()):.3g} ms")
+    for b in budgets:
+        name = f"{b:g} ms budget ({1000.0 / b:.3g} Hz)"
+        if b <= top:
+            ax.axvline(b, color="k", ls="--", lw=0.7, label=name)
+        else:  # off the axis: said, so that the caption's dashed line is not looked for in vain
+            ax.plot([], [], color="k", ls="--", lw=0.7,
+                    label=f"{name}, off the axis: the slowest solve {float(every.max()):.3g} ms")
     above = int(np.sum(every > top))
     if above:  # the tail beyond the axis sits in the last bin
         ax.plot([], [], ls="none", label=f"{above} step(s) over {top:.2g} ms counted in the last bin")
