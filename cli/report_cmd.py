@@ -144,6 +144,8 @@ def report(
             pool = WorkerPool(jobs, init=worker_init, preload=PRELOAD)
         rep = build(directory, dest, style, pool.starmap if pool is not None else None)
     except NoRuns as exc:
+        for path, why in exc.skipped:  # why no log could be read: the error alone did not say
+            err.print(f"[yellow]warning:[/] skipped {path}: {why}")
         _bad(str(exc))
     except OSError as exc:
         _bad(f"cannot write the report into {dest}: {exc.strerror or exc}")

@@ -312,3 +312,15 @@ def test_solve_time_budget_is_the_runs_planner_period() -> None:
     finally:
         F._pyplot().close(fig)
     assert F.planner_periods_ms([fast]) == [50.0] and F.planner_periods_ms([_run("mpc")]) == [100.0]
+
+
+def test_no_readable_runs_says_why_each_log_was_skipped(cli, tmp_path: Path) -> None:
+    """Every run.mcap unreadable: the error was "no readable runs" and nothing said why (the
+    skipped logs' reasons are printed after a built report only)."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "run.mcap").write_bytes(b"")
+    code, _, err = cli("report", str(tmp_path))
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert lines[0].startswith(f"warning: skipped {tmp_path / 'a' / 'run.mcap'}: unreadable MCAP"), lines
+    assert lines[-1] == f"error: no readable runs (run.mcap) under {tmp_path}"

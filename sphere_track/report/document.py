@@ -41,7 +41,12 @@ from sphere_track.metrics import INDICATORS
 
 
 class NoRuns(Exception):
-    """Nothing to report under the given directory (one line, exit code 2 in the CLI)."""
+    """Nothing to report under the given directory (one line, exit code 2 in the CLI);
+    ``skipped``: each unreadable log with why, for the CLI to say before it."""
+
+    def __init__(self, message: str, skipped: list[tuple[Path, str]] | None = None) -> None:
+        super().__init__(message)
+        self.skipped = list(skipped or [])
 
 
 @dataclass
@@ -365,7 +370,7 @@ def build_report(root: Path, out: Path, progress: Progress | None = None, style:
     collection = collect(root, on_progress=(lambda i, n: progress("reading runs", i, n)) if progress else None,
                          mapper=mapper, preread=preread)
     if not collection.runs:
-        raise NoRuns(f"no readable runs (run.mcap) under {root}")
+        raise NoRuns(f"no readable runs (run.mcap) under {root}", collection.skipped)
     lap("reading")
     rep = Report(out=out, collection=collection, tables=[])
     if mapper is serial_map:
