@@ -324,3 +324,19 @@ def test_no_readable_runs_says_why_each_log_was_skipped(cli, tmp_path: Path) -> 
     lines = err.strip().splitlines()
     assert lines[0].startswith(f"warning: skipped {tmp_path / 'a' / 'run.mcap'}: unreadable MCAP"), lines
     assert lines[-1] == f"error: no readable runs (run.mcap) under {tmp_path}"
+
+
+def test_seed_statistics_say_when_seeds_repeat_one_experiment() -> None:
+    """On the flat floor every seed is the same run: the paired table read "2/2 (100 %)" wins and a
+    CI of width 0, as if two seeds had been two experiments, and nothing said otherwise."""
+    from sphere_track.report import seed_tables as S
+
+    copies = [_run(p, seed=s, offset_m=-0.001 if p == "vanmpc" else 0.0) for p in ("mpc", "vanmpc") for s in (0, 1)]
+    rep = S.seed_report(copies)
+    assert S.pair_cells(rep.pairs[0])[-1] == "2/2 (100 %)"
+    assert "its seeds repeat one experiment" in S.legend(rep)
+    from sphere_track.report.seed_stats import Interval, Paired
+
+    drawn = S.SeedReport(groups=[], pairs=[Paired(("grass", "sine", "none"), "mpc", 2, Interval(2, -0.01, 0.004), 2)],
+                         n_excluded=0)
+    assert "repeat one experiment" not in S.legend(drawn)  # seeds that differ: no such note

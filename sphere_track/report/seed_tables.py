@@ -119,8 +119,17 @@ def pair_cells(p: Paired) -> list[str]:
             _signed(p.diff.mean), ci, wins]
 
 
+def _repeats(rep: SeedReport) -> bool:
+    """Whether some interval of two or more seeds has width 0: its seeds gave one value."""
+    ivs = [iv for g in rep.groups for iv in g.values.values()] + [p.diff for p in rep.pairs]
+    return any(iv.n >= 2 and iv.half == 0.0 for iv in ivs)
+
+
 def legend(rep: SeedReport) -> str:
     excluded = f" {rep.n_excluded} incomplete run(s) left out." if rep.n_excluded else ""
+    if _repeats(rep):  # "± 0.0000" and "2/2 wins" over copies read as the evidence of n seeds
+        excluded += (" ± 0 (a CI of width 0): every seed gave the same value, as in a condition without a "
+                     "stochastic element (the flat floor): its seeds repeat one experiment, and n counts copies.")
     return (f"Mean ± half-width of the {int(LEVEL * 100)} % t-interval over seeds (complete runs only); n=1: one "
             "seed, no interval. An indicator's mean is over the seeds in which it exists (t_r exists: in how "
             f"many). Paired: Δ{PAIRED_ON} = {PAIRED_ON}(VAN-MPC) − {PAIRED_ON}(other) at the same seed (same "
