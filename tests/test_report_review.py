@@ -247,6 +247,8 @@ def test_a_row_says_when_its_runs_had_another_uncertainty_than_its_label() -> No
     assert w.startswith("Runs with uncertainty.xi_v 0.35 against the paper's 0.2")
     assert "xi_v 0.35" in to_markdown(build_table(TABLES[0], odd))
     assert any("another Δu" in c for c in C.caveats(odd))
+    two = C.caveats([*odd, *[with_xi(_run(p, condition=("flat", "sine", "dv04")), 0.5) for p in ("mpc", "vanmpc")]])
+    assert "(flat, 0.2v / flat, 0.4v" in " ".join(two), two  # each label has a comma: "/" between them
     paper_like = [with_xi(_run(p, condition=dv02), 0.2) for p in ("mpc", "vanmpc")]
     assert not [w for w in build_table(TABLES[0], paper_like).warnings.get(dv02, []) if "xi_v" in w]
     assert not any("another Δu" in c for c in C.caveats(paper_like))

@@ -238,12 +238,12 @@ def caveats(runs: Sequence) -> tuple[str, ...]:
         cells = [(p, [r for r in here if r.labels["planner"] == p]) for p in sorted({r.labels["planner"] for r in here})]
         if cell_settings.condition_warnings(cells):
             mixed.append(LABEL[c])
-    out += [f"runs of {what} ({', '.join(where)})" for what, where in lengths.items()]
+    out += [f"runs of {what} ({' / '.join(where)})" for what, where in lengths.items()]
     if mixed:
-        out.append(f"runs that differ in more than the planner and the seed, or repeat a seed ({', '.join(mixed)}; "
+        out.append(f"runs that differ in more than the planner and the seed, or repeat a seed ({' / '.join(mixed)}; "
                    "the tables' ⚠ rows say in what)")
     if departed:
-        out.append(f"runs of another Δu than the condition's ({', '.join(departed)}; the tables' ⚠ rows say which)")
+        out.append(f"runs of another Δu than the condition's ({' / '.join(departed)}; the tables' ⚠ rows say which)")
     if incomplete:
         out.append(f"{incomplete} incomplete run(s) left out")
     return tuple(out)
