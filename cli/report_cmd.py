@@ -93,10 +93,16 @@ def _print_paired(rep) -> None:
         return
     t = RichTable(title="VAN-MPC vs each planner, d_m paired over seeds (Δ < 0: VAN-MPC closer)",
                   title_justify="left")
+    rows = [S.pair_cells(p) for p in rep.seeds.pairs]
+    # each number keeps its whole width (an 80-column terminal cut the CI to "[-4.86E-0…"): the
+    # headers and the condition and planner names wrap instead
     for i, h in enumerate(S.pair_header()):
-        t.add_column(h, justify="left" if i < 2 else "right")
-    for p in rep.seeds.pairs:
-        t.add_row(*S.pair_cells(p))
+        if i < 2:
+            t.add_column(h, justify="left", overflow="fold")
+        else:
+            t.add_column(h, justify="right", min_width=max(len(r[i]) for r in rows))
+    for r in rows:
+        t.add_row(*r)
     out.print(t)
 
 
@@ -120,6 +126,8 @@ def report(
     from sphere_track.report.collect import find_failures, find_logs
     from sphere_track.report.document import NoRuns
 
+    if directory.exists() and not directory.is_dir():  # e.g. the run.mcap itself: "no such directory" misled
+        _bad(f"not a directory: {directory} (give the run dir or sweep dir that holds the run.mcap files)")
     if not directory.is_dir():
         _bad(f"no such directory: {directory}")
     if not find_logs(directory):
@@ -136,6 +144,8 @@ def report(
             pool = WorkerPool(jobs, init=worker_init, preload=PRELOAD)
         rep = build(directory, dest, style, pool.starmap if pool is not None else None)
     except NoRuns as exc:
+        for path, why in exc.skipped:  # why no log could be read: the error alone did not say
+            err.print(f"[yellow]warning:[/] skipped {path}: {why}")
         _bad(str(exc))
     except OSError as exc:
         _bad(f"cannot write the report into {dest}: {exc.strerror or exc}")

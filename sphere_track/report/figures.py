@@ -42,6 +42,30 @@ def _pyplot():
 COLORS = {"mpc": "#d62728", "anmpc_small": "#ff7f0e", "anmpc_large": "#9467bd", "vanmpc": "#1f77b4",
           "mpc_oracle": "#7f7f7f"}
 START_COLOR = "#2ca02c"
+# Any other planner (a user's, an ablation's) gets one of these, by a hash of its name so that it
+# keeps it in every figure; with no colour given matplotlib took its cycle's first colours, which
+# are VAN-MPC's blue, AN-MPC (Small)'s orange and the start arrow's green.
+EXTRA_COLORS = ("#8c564b", "#e377c2", "#bcbd22", "#17becf", "#393b79", "#637939", "#843c39", "#7b4173")
+PAPER_EXACT_SUFFIX = "_paper"  # conf/planner/*_paper.yaml: the paper-exact variant of a planner
+
+
+def planner_color(planner: str) -> str:
+    """The planner's colour in every figure: its own, its base planner's for a paper-exact
+    variant (drawn dash-dotted, ``_style``), else one of ``EXTRA_COLORS``, never a paper planner's."""
+    import zlib
+
+    if planner in COLORS:
+        return COLORS[planner]
+    base = planner.removesuffix(PAPER_EXACT_SUFFIX)
+    if base != planner and base in COLORS:
+        return COLORS[base]
+    return EXTRA_COLORS[zlib.crc32(planner.encode()) % len(EXTRA_COLORS)]
+
+
+def planner_linestyle(planner: str) -> str:
+    if planner == "mpc_oracle":
+        return ":"
+    return "-." if planner.endswith(PAPER_EXACT_SUFFIX) and planner.removesuffix(PAPER_EXACT_SUFFIX) in COLORS else "-"
 # Paper figure numbers of each condition (path + distance), Fig. 16 for the relative error.
 PAPER_FIGURE = {
     ("flat", "sine", "none"): "Fig. 13", ("flat", "sine", "dv02"): "Fig. 14",
@@ -84,14 +108,23 @@ def _label(r: Run) -> str:
 
 
 def _style(r: Run) -> dict:
-    return {"color": COLORS.get(r.labels["planner"]),
-            "ls": ":" if r.labels["planner"] == "mpc_oracle" else "-"}
+    return {"color": planner_color(r.labels["planner"]), "ls": planner_linestyle(r.labels["planner"])}
 
 
 def _legend_above(fig: plt.Figure, handles: list, labels: list[str]) -> None:
-    """One legend for the figure, above the axes (constrained layout makes room for it)."""
+    """One legend for the figure, above the axes (constrained layout makes room for it), in as
+    many columns as fit the figure's width: constrained layout adds rows above the axes but never
+    narrows a legend, so one wider than the figure was cut at both edges (the solve-time legend's
+    "AN-MPC (Small) (median 0.5 ms)" entries in a 3.5 in column figure)."""
     ncol = min(len(labels), 3 if fig.get_figwidth() < 5 else 6)
-    fig.legend(handles, labels, loc="outside upper center", ncol=ncol)
+    room_px = fig.get_figwidth() * fig.dpi * 0.98  # a margin for the PDF backend's text metrics
+    renderer = fig.canvas.get_renderer()
+    while True:
+        legend = fig.legend(handles, labels, loc="outside upper center", ncol=ncol)
+        if ncol == 1 or legend.get_window_extent(renderer).width <= room_px:
+            return
+        legend.remove()
+        ncol -= 1
 
 
 def _handles(ax: plt.Axes) -> tuple[list, list[str]]:
@@ -167,13 +200,22 @@ def path_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Fig
     return fig
 
 
-def distance_figure(condition, runs: list[Run], threshold_m: float = 0.2, st: FigureStyle = SCREEN) -> plt.Figure:
-    """Tracking distance d(t) of every planner (the paper's "Tracking distance" panels)."""
+def rise_thresholds(runs: list[Run]) -> list[float]:
+    """The rise thresholds (``metrics.rise_threshold_m``) the drawn runs' t_r were computed with,
+    ascending: the line a distance figure marks is the one its table's t_r used, not the paper's
+    0.2 m whatever the runs were configured with."""
+    return sorted({float(r.params.rise_threshold_m) for r in one_per_planner(runs)})
+
+
+def distance_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Figure:
+    """Tracking distance d(t) of every planner (the paper's "Tracking distance" panels), with the
+    rise threshold(s) the runs' t_r use."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=st.size())
     for r in one_per_planner(runs):
         ax.plot(r.series.t, r.series.distance, label=_label(r), **_style(r))
-    ax.axhline(threshold_m, color="k", ls="--", lw=0.7, label=f"{threshold_m:g} m (rise threshold)")
+    for threshold_m in rise_thresholds(runs):
+        ax.axhline(threshold_m, color="k", ls="--", lw=0.7, label=f"{threshold_m:g} m (rise threshold)")
     ax.set(xlabel="time (s)", ylabel="distance to reference (m)", ylim=(0, None))
     _legend_above(fig, *_handles(ax))
     return fig
@@ -210,8 +252,25 @@ def gamma_figure(condition, runs: list[Run], st: FigureStyle = SCREEN) -> plt.Fi
     return fig
 
 
-def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle = SCREEN) -> plt.Figure | None:
-    """Histogram of planner solve times per planner, over every run; the 10 Hz budget marked."""
+def planner_periods_ms(runs: list[Run]) -> list[float]:
+    """The planner periods (``planner.dt_s``, ms) the runs were configured with, ascending; the
+    paper's 100 ms (10 Hz) where no run's config says."""
+    from sphere_track.report.collect import config_of
+
+    periods = set()
+    for r in runs:
+        try:
+            dt_s = (config_of(r.config_yaml) or {})["planner"]["dt_s"]
+        except Exception:  # noqa: BLE001 - a config without it (a user's planner): the paper's rate
+            continue
+        if isinstance(dt_s, (int, float)) and not isinstance(dt_s, bool) and dt_s > 0:
+            periods.add(round(float(dt_s) * 1000.0, 6))
+    return sorted(periods) or [100.0]
+
+
+def solve_time_figure(runs: list[Run], budget_ms: float | None = None, st: FigureStyle = SCREEN) -> plt.Figure | None:
+    """Histogram of planner solve times per planner, over every run; each planner period the runs
+    ran at (``planner_periods_ms``; ``budget_ms`` to give one) marked as the budget."""
     plt = _pyplot()
     by_planner: dict[str, list[np.ndarray]] = {}
     for r in runs:
@@ -219,16 +278,28 @@ def solve_time_figure(runs: list[Run], budget_ms: float = 100.0, st: FigureStyle
             by_planner.setdefault(r.labels["planner"], []).append(r.series.solve_ms)
     if not by_planner:
         return None
+    budgets = [float(budget_ms)] if budget_ms is not None else planner_periods_ms(runs)
     fig, ax = plt.subplots(figsize=st.size())
     every = np.concatenate([np.concatenate(v) for v in by_planner.values()])
     top = max(float(np.percentile(every, 99.5)) * 1.1, 1.0)
+    if float(every.max()) > budgets[0]:  # a solve over the budget is what this figure is read for:
+        top = max(top, max(b for b in budgets if b < float(every.max())) * 1.1)  # never clipped below its line
     bins = np.linspace(0.0, top, 50)
     for planner in sorted(by_planner, key=_order):
         ms = np.concatenate(by_planner[planner])
-        ax.hist(np.clip(ms, 0, top), bins=bins, histtype="step", color=COLORS.get(planner),
+        ax.hist(np.clip(ms, 0, top), bins=bins, histtype="step", color=planner_color(planner),
+                ls=planner_linestyle(planner),
                 label=f"{PLANNER_LABELS.get(planner, planner)} (median {np.median(ms):.1f} ms)")
-    if budget_ms <= top:
-        ax.axvline(budget_ms, color="k", ls="--", lw=0.7, label=f"{budget_ms:g} ms budget (10 Hz)")
+    for b in budgets:
+        name = f"{b:g} ms budget ({1000.0 / b:.3g} Hz)"
+        if b <= top:
+            ax.axvline(b, color="k", ls="--", lw=0.7, label=name)
+        else:  # off the axis: said, so that the caption's dashed line is not looked for in vain
+            ax.plot([], [], color="k", ls="--", lw=0.7,
+                    label=f"{name}, off the axis: the slowest solve {float(every.max()):.3g} ms")
+    above = int(np.sum(every > top))
+    if above:  # the tail beyond the axis sits in the last bin
+        ax.plot([], [], ls="none", label=f"{above} step(s) over {top:.2g} ms counted in the last bin")
     ax.set(xlabel="planner solve time per step (ms)", ylabel="planner steps")
     _legend_above(fig, *_handles(ax))
     return fig

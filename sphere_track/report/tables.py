@@ -27,7 +27,7 @@ import yaml
 from sphere_track.metrics import INDICATORS
 from sphere_track.report import cell_settings
 from sphere_track.report.collect import Run, config_of
-from sphere_track.report.published import Condition, published
+from sphere_track.report.published import Condition, printed, published
 
 MISSING = object()  # no run in the directory (distinct from None: "does not exist for the run")
 
@@ -46,6 +46,10 @@ UNITS_NOTE = ("Units: e_rmsv in m/s (a velocity), e_rmsq in rad (an angle), e_rm
 # lemniscate of Gerono (Section IV.C).  One experiment per cell.
 PAPER_DURATION_S = {"sine": 12 * math.pi, "gerono": 32 * math.pi}
 PAPER_RUNS_PER_CELL = 1
+# The artificial Δu of Fig. 12 each uncertainty row is labelled with (conf/uncertainty/*.yaml):
+# Δv = xi_v · v_d and Δq_r, in the paper 0, 0.2v and 0.4v with no Δq_r.
+PAPER_UNCERTAINTY = {"none": {"xi_v": 0.0, "dq_r": 0.0}, "dv02": {"xi_v": 0.2, "dq_r": 0.0},
+                     "dv04": {"xi_v": 0.4, "dq_r": 0.0}}
 
 
 @dataclass(frozen=True)
@@ -86,6 +90,14 @@ class Row:
     n_runs: int
     n_incomplete: int
     bold: set[str] = field(default_factory=set)
+    paper_printed: dict[str, str] = field(default_factory=dict)  # the paper's cells as it prints them
+
+    def paper_text(self, key: str) -> str:
+        """The paper's value of ``key`` as the paper prints it ("None" included); "—" where the
+        paper does not report it."""
+        if key in self.paper_printed:
+            return self.paper_printed[key]
+        return _text(key, self.paper[key]) if key in self.paper else fmt(MISSING)
 
     @property
     def planner_label(self) -> str:
@@ -132,6 +144,28 @@ def _t_end(r: Run) -> float | None:
         return None
 
 
+def uncertainty_departures(condition: Condition, here: list[Run]) -> list[str]:
+    """The Δu settings in which runs of a condition are not what its row's label says: a run of
+    ``uncertainty=dv02 uncertainty.xi_v=0.35`` keeps the name dv02, and was reported as
+    "Δv = 0.2v" beside the paper's 0.2v values without a word."""
+    wanted = PAPER_UNCERTAINTY.get(condition[2])
+    if wanted is None:
+        return []
+    out = []
+    for key, paper_value in wanted.items():
+        seen = set()
+        for r in here:
+            try:
+                value = (config_of(r.config_yaml) or {})["uncertainty"][key]
+            except (yaml.YAMLError, KeyError, TypeError):
+                continue
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and abs(float(value) - paper_value) > 1e-12:
+                seen.add(float(value))
+        if seen:
+            out.append(f"uncertainty.{key} {', '.join(f'{v:g}' for v in sorted(seen))} against the paper's {paper_value:g}")
+    return out
+
+
 def _s(x: float) -> str:
     return f"{x:.1f}".rstrip("0").rstrip(".")
 
@@ -147,6 +181,9 @@ def settings_warnings(condition: Condition, here: list[Run], rows: list[Row], ha
         if short:
             out.append(f"Runs of {', '.join(_s(t) for t in short)} s against the paper's {_s(paper_t)} s: "
                        "the indicators cover a different run length and are not comparable with the paper's values.")
+    departed = uncertainty_departures(condition, here)
+    if departed:
+        out.append(f"Runs with {'; '.join(departed)}: not the condition this row names, nor the paper's.")
     counts = {r.planner: r.n_runs for r in rows if r.n_runs}
     if counts and has_paper and max(counts.values()) > PAPER_RUNS_PER_CELL:
         out.append(f"Means over seeds ({', '.join(f'{PLANNER_LABELS.get(p, p)} {n}' for p, n in counts.items())}); "
@@ -193,7 +230,7 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
             block.append(Row(
                 condition=condition, condition_label=label, planner=planner,
                 values={k: _mean([r.indicators[k] for r in mine]) for k in INDICATORS},
-                paper={k: pub.get(k, MISSING) for k in INDICATORS},
+                paper={k: pub.get(k, MISSING) for k in INDICATORS}, paper_printed=printed(condition, planner),
                 n_runs=len(mine), n_incomplete=sum(not r.complete for r in mine),
             ))
         # bold: smallest among the paper's planners that have a number over complete runs only (a
@@ -202,9 +239,11 @@ def build_table(spec: TableSpec, runs: list[Run]) -> Table:
         for k in INDICATORS:
             nums = [r.values[k] for r in rivals if isinstance(r.values[k], float)]
             if len(nums) >= 2:  # "best" needs a rival; one number alone is not bolded
-                best = min(nums)
+                # a tie as printed is a tie: 2.05E-04 and 2.05E-04 were one bold and one not
+                # (2.046E-04 < 2.053E-04), a bold no reader of the table can check
+                best = _text(k, min(nums))
                 for r in rivals:
-                    if r.values[k] == best:
+                    if isinstance(r.values[k], float) and _text(k, r.values[k]) == best:
                         r.bold.add(k)
         rows.extend(block)
         found = settings_warnings(condition, here, block, spec.source != "none") + mixed
@@ -248,7 +287,7 @@ def _cells(row: Row, bold: str) -> list[str]:
     out = [row.condition_label, row.planner_label, str(row.n_runs)]
     for k in INDICATORS:
         text = _text(k, row.values[k])
-        out += [bold.format(text) if k in row.bold else text, _text(k, row.paper[k])]
+        out += [bold.format(text) if k in row.bold else text, row.paper_text(k)]
     return out
 
 
@@ -265,7 +304,7 @@ def legend(table: Table) -> str:
     src = (f"'paper' columns: the published values (Liu et al., {table.spec.source})."
            if table.spec.source != "none" else "The paper publishes no numbers for this experiment.")
     return (f"{src} Bold: best (smallest) of {best_of(table)} in the condition, where two or more have a value "
-            "over complete runs (a row with an incomplete run does not compete). "
+            "over complete runs (a row with an incomplete run does not compete; equal as printed, all bold). "
             "None: the quantity does not exist for the run (as in the paper). —: no such run in the "
             "directory (or not reported by the paper). 'incomplete': the run stopped before the "
             "trajectory's end; its indicators cover what was logged. Several runs: mean over seeds. "
