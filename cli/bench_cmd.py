@@ -86,6 +86,14 @@ def _print(result: dict) -> None:
             out.print(f"one run from the command line, cache {label}: {_fmt(r['wall_s'], '.2f')} s"
                       + (f" ({r['note']})" if r.get("note") else ""), highlight=False)
     out.print(f"paper sweep: {_fmt(result['paper_wall_s'], '.1f')} s ({result['paper_note']})", highlight=False)
+    # a number of the interpreter's is not the compiled default's: say where the bench got one
+    fell = {name: r.get("compiled_missing") for name, r in [*result["planner_ms"].items(), *result["variants"].items(),
+                                                            ("do-mpc side by side", result["peer"]),
+                                                            ("closed loop", result["closed_loop"])]}
+    fell = {k: v for k, v in fell.items() if v}
+    if fell:
+        out.print("[yellow]not compiled[/] (interpreted instead, slower than the default): "
+                  + "; ".join(f"{k}: {', '.join(v)}" for k, v in fell.items()), highlight=False)
     missed = [k for k, v in result["targets"].items() if v["met"] is False]
     note = " (quick: 3 s of start transient, not the targets' conditions)" if result["quick"] else ""
     out.print("targets missed: " + (", ".join(missed) if missed else "none") + note, highlight=False)

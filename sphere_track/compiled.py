@@ -73,6 +73,9 @@ POLICIES = ("background", "wait", "off")
 STALE_BUILD_S = 600.0  # a background build marker older than this is a compiler that died
 _warned: set[str] = set()
 _live: dict[str, int] = {}  # library path -> Functions handed out and not yet collected (memory slots)
+# name -> how often this process asked for a compiled function and got None (the interpreter ran
+# it): a measurement (the bench) says which of its numbers are not the compiled path's
+_fallbacks: dict[str, int] = {}
 
 
 class CompileError(RuntimeError):
@@ -106,6 +109,16 @@ def source_hash(modules: Iterable[str]) -> str:
 
 def library_path(name: str, key: str) -> Path:
     return cache_dir() / "compiled" / f"{name}-{key}.so"
+
+
+def fallbacks() -> dict[str, int]:
+    """How often each function asked for compiled in this process was evaluated through the
+    interpreter instead (a copy: compare two to see what one measurement fell back on)."""
+    return dict(_fallbacks)
+
+
+def _fell_back(name: str) -> None:
+    _fallbacks[name] = _fallbacks.get(name, 0) + 1
 
 
 def _release(path: str) -> None:
@@ -264,12 +277,14 @@ def sibling(name: str, library: Path) -> "ca.Function | None":
 
     if _live.get(str(library), 0) >= SLOTS:
         _warn_once(f"{SLOTS} holders of {library.name} are alive in this process", f"loading {name}")
+        _fell_back(name)
         return None
     try:
         fn = ca.external(name, str(library))
     except RuntimeError as exc:
         _warn_once(f"{library.name} has no function {name} ({str(exc).splitlines()[0] if str(exc) else ''})",
                    f"loading {name}")
+        _fell_back(name)
         return None
     _live[str(library)] = _live.get(str(library), 0) + 1
     weakref.finalize(fn, _release, str(library))
@@ -300,10 +315,12 @@ def load(
         # each evaluation buffer holds one of the library's SLOTS memory slots; one more would
         # evaluate out of bounds, so this holder gets the interpreter instead
         _warn_once(f"{SLOTS} holders of {so.name} are alive in this process", f"compiling {name}")
+        _fell_back(name)
         return None
     try:
         so = _library_by_policy(name, key, generate, patch, cc)
         if so is None:
+            _fell_back(name)
             return None
         try:
             fn = ca.external(name, str(so))
@@ -319,6 +336,7 @@ def load(
         _warn_once(str(exc), f"compiling {name}")
     except (OSError, RuntimeError) as exc:  # unwritable cache, a library CasADi cannot load
         _warn_once(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", f"compiling {name}")
+    _fell_back(name)
     return None
 
 
@@ -423,12 +441,15 @@ class Extension:
 
     def module(self):
         if self._final:
+            if self._module is None:
+                _fell_back(self.name)
             return self._module
         import sysconfig
 
         include = sysconfig.get_paths().get("include")
         if not include or not (Path(include) / "Python.h").is_file():
             self._final = True
+            _fell_back(self.name)
             return None
         key = {"python": sysconfig.get_python_version(), "soabi": sysconfig.get_config_var("SOABI"), "include": include}
         self._module = load_extension(self.name, key, self.sources, self.generate, flags=(f"-I{include}",),
@@ -457,6 +478,7 @@ def load_extension(
     try:
         so = _library_by_policy(name, key, generate, None, None, flags)
         if so is None:
+            _fell_back(name)
             return None
         loader = importlib.machinery.ExtensionFileLoader(name, str(so))
         spec = importlib.util.spec_from_file_location(name, str(so), loader=loader)
@@ -468,4 +490,5 @@ def load_extension(
     except (OSError, ImportError) as exc:  # unwritable cache, a library Python cannot load
         _warn_once(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", f"compiling {name}",
                    instead)
+    _fell_back(name)
     return None

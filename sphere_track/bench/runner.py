@@ -9,23 +9,28 @@
    compiled path off (``INTERPRETED``) beside it, its peer;
 4. that run from the command line (`sphere-track run ...` in a process of its own), with the compiled
    artefacts' cache warm and cold (an empty cache: every library compiled in that run).
-The configs come from the caller (composed by Hydra), so the bench times what `run` runs.
+The configs come from the caller (composed by Hydra), so the bench times what `run` runs, with
+one difference: a compiled library missing from the cache is compiled before the measurement that
+needs it (``compiled_first``), not in the background while an interpreted run is timed as the
+compiled default; ``compiled_missing`` names what ran interpreted after all.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import platform
 import tempfile
 import time
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from sphere_track import compiled
 from sphere_track.bench import peer_dompc
 from sphere_track.bench.timing import CpuSampled, Stopwatch, TimedProxy, percentiles_ms
 from sphere_track.experiment import build, run
@@ -85,14 +90,42 @@ def _load() -> float | None:
         return None
 
 
+@contextlib.contextmanager
+def compiled_first() -> Iterator[list[str]]:
+    """The compile policy of one in-process measurement: the default ``background`` becomes
+    ``wait``, so a cold cache is compiled before the timing instead of the run being timed on
+    CasADi's interpreter while its libraries compile on the other core (a first bench reported
+    VAN-MPC at 2.6 ms of CPU a step, the compiled step is 0.55 ms); ``off`` (or a value
+    ``compiled`` refuses) is left as it is. Yields a list that names, once the block is done, the
+    functions that were asked for compiled and ran interpreted all the same (no compiler, ``off``,
+    a failed build)."""
+    saved = os.environ.get(compiled.POLICY_ENV)
+    try:
+        if compiled.policy() == "background":
+            os.environ[compiled.POLICY_ENV] = "wait"
+    except compiled.CompileError:
+        pass  # every load warns about the bad value and interprets: compiled_missing says so
+    before = compiled.fallbacks()
+    missing: list[str] = []
+    try:
+        yield missing
+    finally:
+        missing.extend(sorted(k for k, n in compiled.fallbacks().items() if n > before.get(k, 0)))
+        if saved is None:
+            os.environ.pop(compiled.POLICY_ENV, None)
+        else:
+            os.environ[compiled.POLICY_ENV] = saved
+
+
 def planner_steps(compose: ComposeFn, planner: str, extra: list[str]) -> dict[str, Any]:
     """Step times (ms) of one planner over a closed loop with logging off."""
     cfg = compose([f"planner={planner}", *LOOP, *extra])
-    t0 = time.perf_counter()
-    c = build(cfg)
-    build_s = time.perf_counter() - t0
-    sampled = CpuSampled(c.planner)
-    res = run(dataclasses.replace(c, planner=sampled))
+    with compiled_first() as missing:
+        t0 = time.perf_counter()
+        c = build(cfg)
+        build_s = time.perf_counter() - t0  # with the compile of a library the cache lacked
+        sampled = CpuSampled(c.planner)
+        res = run(dataclasses.replace(c, planner=sampled))
     stats: dict[str, Any] = percentiles_ms(res.records.step_ms)
     stats.update({
         "cpu": percentiles_ms(sampled.cpu_ms),
@@ -103,6 +136,7 @@ def planner_steps(compose: ComposeFn, planner: str, extra: list[str]) -> dict[st
         "d_m": res.metrics["d_m"],
         "d_mr": res.metrics["d_mr"],
         "t_r": res.metrics["t_r"],
+        "compiled_missing": missing,
     })
     return stats
 
@@ -112,15 +146,17 @@ def peer_side_by_side(compose: ComposeFn, extra: list[str]) -> dict[str, Any]:
     if not peer_dompc.available():
         return {"available": False, "note": "do-mpc not installed (pip install 'sphere-track[bench]')"}
     cfg = compose(["planner=mpc", *LOOP, *extra])
-    c = build(cfg)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # do-mpc's "rterm not set" (none is intended) and casadi notices
-        peer = peer_dompc.DoMPCPlanner(MPCSettings.from_cfg(cfg["planner"]), c.trajectory, c.robot.R)
-        sbs = SideBySide(c.planner, peer)
-        run(dataclasses.replace(c, planner=sbs))
+    with compiled_first() as missing:
+        c = build(cfg)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # do-mpc's "rterm not set" (none is intended) and casadi notices
+            peer = peer_dompc.DoMPCPlanner(MPCSettings.from_cfg(cfg["planner"]), c.trajectory, c.robot.R)
+            sbs = SideBySide(c.planner, peer)
+            run(dataclasses.replace(c, planner=sbs))
     diff = np.asarray(sbs.diff)
     return {
         "available": True,
+        "compiled_missing": missing,
         "ours_ms": percentiles_ms(sbs.ours_ms),
         "peer_ms": percentiles_ms(sbs.peer_ms, ("p50", "p95", "max")),
         "agreement": {
@@ -139,9 +175,14 @@ def peer_side_by_side(compose: ComposeFn, extra: list[str]) -> dict[str, Any]:
 def closed_loop_split(compose: ComposeFn, extra: list[str]) -> dict[str, Any]:
     """Real-time factor and time split of one full run (the default planner on flat/sine/dv02)
     with its MCAP log written, as `sphere-track run` writes it."""
+    cfg = compose([*LOOP, *extra])
+    with compiled_first() as missing:
+        return _closed_loop_split(cfg, missing)
+
+
+def _closed_loop_split(cfg: dict, missing: list[str]) -> dict[str, Any]:
     from sphere_track.log import RunLogWriter
 
-    cfg = compose([*LOOP, *extra])
     c = build(cfg)
     w = {k: Stopwatch() for k in ("planner", "controllers", "plant", "logging")}
     timed = dataclasses.replace(
@@ -170,6 +211,7 @@ def closed_loop_split(compose: ComposeFn, extra: list[str]) -> dict[str, Any]:
         "plant_calls": w["plant"].calls,
         "plant_ms_per_call": 1e3 * w["plant"].total_s / max(w["plant"].calls, 1),
         "controller_us_per_call": 1e6 * w["controllers"].total_s / max(w["controllers"].calls, 1),
+        "compiled_missing": missing,  # filled when the measurement is done (compiled_first)
     }
 
 
