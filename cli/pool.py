@@ -15,7 +15,8 @@ Why a pool of our own rather than Hydra's joblib launcher, or joblib's reusable 
 - Ctrl-C is ours to order: workers ignore SIGINT, and the parent, on the first Ctrl-C, stops
   handing out tasks and sends each busy worker ONE SIGTERM, which the task's own handler turns into
   "stop at the next step" (`cli.task.request_stop`); the tasks in flight then return normally.  A
-  second Ctrl-C kills the workers.
+  second Ctrl-C kills the workers.  During ``run`` the parent's Ctrl-C is an event its wait
+  watches, not an exception raised wherever it lands (``_InterruptsAsEvents``).
 - The parent always knows which task each worker holds (one pipe per worker), and needs no
   dependency beyond the standard library.
 
@@ -150,6 +151,62 @@ def _stop_fork_server(unused: bool = False) -> None:
     stop()
 
 
+class _InterruptsAsEvents:
+    """For the length of a ``run``: SIGINT, and SIGTERM where it means the same
+    (``signal.default_int_handler``, as `paper` sets it), counted and written to a pipe that the
+    run's ``wait`` watches, instead of raised as KeyboardInterrupt wherever the parent happens to
+    be.  Raised, an interrupt that landed in the bookkeeping between two waits (receiving a
+    result, the caller's ``on_done``, a worker's start) left the pool's loop without telling the
+    busy workers: ``close`` then waited 10 s and killed them, their runs with unfinished logs and
+    no metrics.json.  Only on the main thread (the only one Python runs signal handlers on);
+    elsewhere the KeyboardInterrupt path stays."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.waitable: list[int] = []
+        self._saved: dict[int, Any] = {}
+        self._fds: tuple[int, int] | None = None
+
+    def __enter__(self) -> "_InterruptsAsEvents":
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        ours = [s for s in self.SIGNALS if signal.getsignal(s) is signal.default_int_handler]
+        if ours:
+            r, w = os.pipe()
+            os.set_blocking(r, False)
+            os.set_blocking(w, False)
+            self._fds, self.waitable = (r, w), [r]
+            for s in ours:
+                self._saved[s] = signal.signal(s, self._on_signal)
+        return self
+
+    def _on_signal(self, signum, frame) -> None:
+        self.count += 1
+        try:
+            os.write(self._fds[1], b"\0")
+        except OSError:
+            pass  # the pipe is full: the wait wakes already
+
+    def drain(self) -> None:
+        if self._fds is not None:
+            try:
+                os.read(self._fds[0], 4096)
+            except (BlockingIOError, OSError):
+                pass
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._saved.items():
+            signal.signal(s, h)
+        if self._fds is not None:
+            for fd in self._fds:
+                os.close(fd)
+        self._fds, self.waitable = None, []
+
+
 class _Worker:
     def __init__(self, ctx, env: dict[str, str], log_path: str | None, init) -> None:
         self.conn, child = ctx.Pipe()
@@ -210,11 +267,16 @@ class WorkerPool:
         A Ctrl-C (KeyboardInterrupt in this process) stops the hand-out: busy workers get one
         SIGTERM each and are waited for, the rest is CANCELLED and ``interrupted`` is set; a second
         Ctrl-C kills the busy workers (their tasks LOST) and returns at once."""
+        with _InterruptsAsEvents() as signals:
+            return self._run(tasks, on_done, signals)
+
+    def _run(self, tasks, on_done, signals: "_InterruptsAsEvents") -> list[Outcome]:
         if tasks:
             self._start_workers()
         out: list[Outcome | None] = [None] * len(tasks)
         queue = list(range(len(tasks)))
         queue.reverse()  # pop() from the end = the first task first
+        seen = 0  # interrupts acted on
 
         def finish(i: int, o: Outcome) -> None:
             out[i] = o
@@ -222,6 +284,14 @@ class WorkerPool:
                 on_done(i, o)
 
         while True:
+            if signals.count > seen:  # an interrupt that came while this process did its bookkeeping
+                seen = signals.count
+                busy = [w for w in self.workers if w.task is not None]
+                if self.interrupted or seen > 1:
+                    self.interrupted = True
+                    self._kill(busy, finish)
+                    break
+                self._interrupt(busy)
             if not self.interrupted:
                 for k, w in enumerate(self.workers):
                     if w.task is not None or not queue:
@@ -241,19 +311,14 @@ class WorkerPool:
             if not busy:
                 break
             try:
-                ready = wait([w.conn for w in busy] + [w.proc.sentinel for w in busy])
-            except KeyboardInterrupt:
+                ready = wait([w.conn for w in busy] + [w.proc.sentinel for w in busy] + signals.waitable)
+            except KeyboardInterrupt:  # a handler of someone else's raised (or run() is not on the main thread)
                 if self.interrupted:
                     self._kill(busy, finish)
                     break
-                self.interrupted = True
-                for w in busy:
-                    if w.proc.pid is not None:
-                        try:
-                            os.kill(w.proc.pid, signal.SIGTERM)
-                        except ProcessLookupError:
-                            pass
+                self._interrupt(busy)
                 continue
+            signals.drain()
             for w in busy:
                 if w.conn not in ready and w.proc.sentinel not in ready:
                     continue
@@ -279,6 +344,16 @@ class WorkerPool:
             if o is None:
                 out[i] = Outcome(CANCELLED)
         return out  # type: ignore[return-value]
+
+    def _interrupt(self, busy: list[_Worker]) -> None:
+        """The first interrupt: no more hand-out, and each busy worker's task told to stop (SIGTERM)."""
+        self.interrupted = True
+        for w in busy:
+            if w.proc.pid is not None:
+                try:
+                    os.kill(w.proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
 
     def _kill(self, busy: list[_Worker], finish) -> None:
         for w in busy:

@@ -70,3 +70,62 @@ def test_a_bench_measurement_that_ran_interpreted_says_so(fresh_cache, monkeypat
     r = runner.planner_steps(small_compose, "mpc", [])
     assert {"tracking_nlp", "bottom_controllers", "sphere_rhs"} <= set(r["compiled_missing"])
     assert not (fresh_cache / "compiled").exists() or not list((fresh_cache / "compiled").glob("*.so"))
+
+
+# --- a Ctrl-C between two of the pool's waits left the runs in flight to be killed ----------------
+#
+# Reproduced (a script: a pool of 2, a quick task and one that stops on SIGTERM, SIGINT sent while
+# the parent ran its on_done callback): "KeyboardInterrupt escaped pool.run after 0.7 s", then
+# "close took 10.02 s" and the stoppable task was killed, never told to stop. In `paper` that
+# task is a run: killed mid-run, run.mcap unfinished and no metrics.json, where a Ctrl-C that
+# lands in the wait stops it cleanly. Only the wait was guarded; receiving a result, on_done and
+# a replacement worker's start were not.
+
+_STOP: list[int] = []
+
+
+def _stop_on_term() -> None:
+    signal.signal(signal.SIGTERM, lambda *_: _STOP.append(1))
+
+
+def _quick(x: int) -> int:
+    time.sleep(0.3)
+    return x
+
+
+def _until_stopped(limit_s: float) -> str:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < limit_s:
+        if _STOP:
+            return "stopped"
+        time.sleep(0.05)
+    return "ran to its end"
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_an_interrupt_during_the_pools_bookkeeping_stops_the_tasks_in_flight(sig):
+    from sphere_track.cli import pool as P
+
+    # `paper` makes SIGTERM (a batch system's stop) mean what Ctrl-C does
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        def on_done(i: int, o) -> None:
+            if i == 0:  # the signal arrives while the parent is in the caller's callback
+                os.kill(os.getpid(), sig)
+                time.sleep(0.2)
+
+        t0 = time.monotonic()
+        with P.WorkerPool(2, init=_stop_on_term) as pool:
+            try:
+                out = pool.run([(_quick, (0,)), (_until_stopped, (30.0,))], on_done=on_done)
+            except KeyboardInterrupt:
+                pytest.fail("the interrupt escaped pool.run without stopping the task in flight")
+            assert pool.interrupted
+            assert [(o.status, o.value) for o in out] == [(P.OK, 0), (P.OK, "stopped")]
+        assert time.monotonic() - t0 < 15  # close did not wait for a worker to be killed
+        # the handlers are the caller's again
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert signal.getsignal(signal.SIGTERM) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGTERM, previous)
