@@ -9,8 +9,9 @@ step is a few hundred microseconds of straight C (docs/bench.md has the numbers)
 The library lives in ``<cache>/compiled/<name>-<key>.so`` (``sphere_track.cache.cache_dir``:
 ``$SPHERE_TRACK_CACHE`` or the user's cache dir). The key hashes everything the code derives from:
 the caller's description of the model and settings, the source of the modules that build it
-(``sources``), CasADi's version, the compiler and its flags. Generating and compiling happens once
-per key, under a file lock, so the workers of a sweep wait for one compile instead of racing.
+(``sources``), CasADi's version, the compiler's flags and the machine's type (``machine``).
+Generating and compiling happens once per key, under a file lock, so the workers of a sweep wait
+for one compile instead of racing.
 
 When a library is not in the cache yet, ``$SPHERE_TRACK_COMPILE`` says what happens:
 
@@ -90,6 +91,15 @@ def compiler() -> str | None:
             if path:
                 return path
     return None
+
+
+def machine() -> list[str]:
+    """What a library's machine code is for: the OS and the processor type (a cluster's nodes
+    may share one cache, ``$HOME/.cache``, across partitions of different processors)."""
+    import platform
+    import sys
+
+    return [sys.platform, platform.machine()]
 
 
 def source_hash(modules: Iterable[str]) -> str:
@@ -308,8 +318,10 @@ def load(
     import casadi as ca
 
     cc = compiler()
-    # not the compiler's name: a node without one still loads what another compiled into a shared cache
-    key = key_of(name, key_parts, source_hash([*sources, __name__]), ca.__version__, FLAGS)
+    # not the compiler's name: a node without one still loads what another compiled into a shared cache;
+    # but the machine's type: an aarch64 node's library of the same key is one this x86_64 node cannot
+    # load, and removed it (below), and the other node this one's, every run interpreted on both
+    key = key_of(name, key_parts, source_hash([*sources, __name__]), ca.__version__, FLAGS, machine())
     so = library_path(name, key)
     if _live.get(str(so), 0) >= SLOTS:
         # each evaluation buffer holds one of the library's SLOTS memory slots; one more would

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import signal
+import textwrap
 import struct
 import time
 import warnings
@@ -129,3 +130,57 @@ def test_an_interrupt_during_the_pools_bookkeeping_stops_the_tasks_in_flight(sig
         assert signal.getsignal(signal.SIGTERM) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+# --- two processor types sharing one cache removed each other's libraries -------------------------
+#
+# Reproduced (a script, two processes on one cache dir: the first installs a library for a key
+# and rewrites its ELF machine field to aarch64, as an aarch64 node's build of the same key is;
+# the second is this x86_64 node): "this node: interpreted | ... could not be loaded and was
+# removed; the next run rebuilds it", "the other node's library: DELETED"; the next run here
+# built an x86_64 one at that key, which the other node then removes in turn. The key held no
+# machine type, so a cluster whose partitions of two processor types share $HOME/.cache ran
+# interpreted every other run on both.
+
+_TOY = """
+import casadi as ca
+from sphere_track import compiled
+x = ca.SX.sym("x", 2)
+def toy():
+    return ca.Function("review_toy", [x], [ca.sin(x) * 2])
+"""
+
+
+def _toy():
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    return ca.Function("review_toy", [x], [ca.sin(x) * 2])
+
+
+@pytest.mark.timeout(120)
+def test_a_library_built_for_another_processor_in_a_shared_cache_is_left_alone(fresh_cache, monkeypatch):
+    import subprocess
+    import sys
+
+    monkeypatch.setenv(compiled.POLICY_ENV, "wait")
+    # the other node, in a process of its own (a library once loaded here would be found again by path)
+    other = _TOY + textwrap.dedent("""
+        import os, platform, struct
+        platform.machine = lambda: "aarch64"
+        fn, so = compiled.load("review_toy", {"k": 1}, [], toy)
+        b = bytearray(so.read_bytes())
+        struct.pack_into("<H", b, 18, 183)  # e_machine: EM_AARCH64, what that node's gcc makes
+        tmp = so.with_name("other.tmp")
+        tmp.write_bytes(bytes(b))
+        os.replace(tmp, so)
+        print(so)
+    """)
+    proc = subprocess.run([sys.executable, "-c", other], capture_output=True, text=True, timeout=100, env=os.environ)
+    assert proc.returncode == 0, proc.stderr
+    theirs = Path(proc.stdout.strip().splitlines()[-1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no "could not be loaded and was removed"
+        got = compiled.load("review_toy", {"k": 1}, [], _toy)
+    assert got is not None and got[1] != theirs  # this node's own library, compiled
+    assert theirs.is_file() and struct.unpack_from("<H", theirs.read_bytes(), 18)[0] == 183  # theirs kept
