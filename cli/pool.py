@@ -340,6 +340,8 @@ class WorkerPool:
                 w.task = None
                 w.conn.close()
                 self.workers[self.workers.index(w)] = self._start()
+        if signals.count > seen:  # pressed as the last task ended: still the caller's interrupt
+            self.interrupted = True
         for i, o in enumerate(out):
             if o is None:
                 out[i] = Outcome(CANCELLED)

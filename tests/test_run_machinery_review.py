@@ -184,3 +184,35 @@ def test_a_library_built_for_another_processor_in_a_shared_cache_is_left_alone(f
         got = compiled.load("review_toy", {"k": 1}, [], _toy)
     assert got is not None and got[1] != theirs  # this node's own library, compiled
     assert theirs.is_file() and struct.unpack_from("<H", theirs.read_bytes(), 18)[0] == 183  # theirs kept
+
+
+def _ignoring_stop(limit_s: float) -> str:
+    time.sleep(limit_s)  # a task that does not stop when told (SIGTERM is ignored below)
+    return "ran to its end"
+
+
+def _ignore_term() -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+@pytest.mark.timeout(60)
+def test_a_second_interrupt_during_the_bookkeeping_kills_the_tasks_in_flight_at_once():
+    from sphere_track.cli import pool as P
+
+    def on_done(i: int, o) -> None:
+        if i == 0:  # two Ctrl-Cs while the parent is in the caller's callback
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)
+
+    t0 = time.monotonic()
+    with P.WorkerPool(2, init=_ignore_term) as pool:
+        try:
+            out = pool.run([(_quick, (0,)), (_ignoring_stop, (30.0,)), (_quick, (2,))], on_done=on_done)
+        except KeyboardInterrupt:
+            pytest.fail("the interrupt escaped pool.run")
+        assert pool.interrupted
+        assert [o.status for o in out] == [P.OK, P.LOST, P.CANCELLED]
+        assert "second interrupt" in out[1].value
+    assert time.monotonic() - t0 < 15
