@@ -20,8 +20,8 @@ When a library is not in the cache yet, ``$SPHERE_TRACK_COMPILE`` says what happ
   interpreter; the next run finds the library. A first run is never held up by the compiler
   (~15 s for the planner's solver), and nothing differs but speed: the compiled and interpreted
   functions give the same numbers (tests/test_compiled.py);
-* ``wait``: compile now and use the library in this run (the bench's cold run; a sweep's parent
-  before it starts its workers);
+* ``wait``: compile now and use the library in this run (what the bench's own measurements do,
+  ``bench.runner.compiled_first``, so that none times the interpreter as the compiled path);
 * ``off``: never compile; evaluate through the interpreter.
 
 The same cache and policy build Python extensions of our own (``load_extension``, ``Extension``),
