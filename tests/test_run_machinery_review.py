@@ -18,19 +18,13 @@ import pytest
 from sphere_track import compiled
 from sphere_track.compose import compose, to_plain
 
+from test_compiled import fresh_cache  # noqa: F401 - an empty cache of the test's own (the fixture alone)
+
 SMALL = ["planner.horizon=3", "trajectory.t_end=1", "progress=false", "log_mcap=false"]
 
 
 def small_compose(overrides: list[str]) -> dict:
     return to_plain(compose([*overrides, *SMALL]))
-
-
-@pytest.fixture
-def fresh_cache(tmp_path, monkeypatch) -> Path:
-    path = tmp_path / "cache"
-    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(path))
-    monkeypatch.setattr(compiled, "_warned", set())
-    return path
 
 
 def _wait_for_background_builds(cache: Path, timeout_s: float = 120.0) -> None:
