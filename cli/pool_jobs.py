@@ -99,15 +99,34 @@ def run_hydra_job(master: DictConfig, config_dirs: tuple[str, ...], idx: int, ov
         cfg.hydra.job.id = f"{cfg.hydra.job.name}_{idx}"
         cfg.hydra.job.num = idx
     HydraConfig.instance().set_config(cfg)
-    ret = run_job(hydra_context=HydraContext(config_loader=h.config_loader, callbacks=Callbacks(cfg)),
-                  task_function=run_task, config=cfg, job_dir_key="hydra.sweep.dir",
-                  job_subdir_key="hydra.sweep.subdir")
+    try:
+        ret = run_job(hydra_context=HydraContext(config_loader=h.config_loader, callbacks=Callbacks(cfg)),
+                      task_function=run_task, config=cfg, job_dir_key="hydra.sweep.dir",
+                      job_subdir_key="hydra.sweep.subdir")
+    finally:
+        _close_job_logs()
     run_dir = str(ret.hydra_cfg.hydra.runtime.output_dir) if ret.hydra_cfg is not None else ""
     error = ""
     if ret.status == JobStatus.FAILED:
         exc = ret._return_value
         error = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
     return {"run_dir": run_dir, "status": ret.status.name, "error": error}
+
+
+def _close_job_logs() -> None:
+    """Take the file handlers that Hydra's ``run_job`` gave the loggers (the job's run.log) off
+    them again and close them. A launcher's job process ends with its job; a pool worker goes on
+    to other tasks, and everything they logged went into the last job's run.log: the report's
+    figure rendering put ~300 fontTools lines into a finished run's log, and appended them to a run
+    that ``--resume`` had skipped, whose run.log is to stay as the run left it."""
+    import logging
+
+    for logger in [logging.getLogger(), *logging.Logger.manager.loggerDict.values()]:
+        if not isinstance(logger, logging.Logger):
+            continue  # a placeholder of the logging tree
+        for handler in [h for h in logger.handlers if isinstance(h, logging.FileHandler)]:
+            logger.removeHandler(handler)
+            handler.close()
 
 
 def run_hydra_job_and_read(master: DictConfig, config_dirs: tuple[str, ...], idx: int, overrides: list[str]) -> dict:

@@ -210,3 +210,43 @@ def test_a_second_interrupt_during_the_bookkeeping_kills_the_tasks_in_flight_at_
         assert [o.status for o in out] == [P.OK, P.LOST, P.CANCELLED]
         assert "second interrupt" in out[1].value
     assert time.monotonic() - t0 < 15
+
+
+# --- a pool worker's later tasks logged into the last job's run.log ------------------------------
+#
+# Reproduced: `paper --only varied --jobs 2 trajectory.t_end=2`, then
+# varied/2_anmpc_large_varied_gerono_none_s0/run.log: its metrics line at 10:02:26, then 318 lines of
+# "[fontTools.subset][INFO] - ... pruned" from 10:02:28 on, the report's figures rendered by the
+# same worker (1_anmpc_small: 162 such lines). Hydra's run_job gives the root logger a file
+# handler on the job's run.log and leaves it there; a launcher's job process ends, a pool worker
+# runs on. The same handler appended to the run.log of a job that --resume skipped.
+
+
+def _log_info(message: str) -> None:
+    import logging
+
+    logging.getLogger("sphere_track.review").info(message)
+
+
+@pytest.mark.timeout(120)
+def test_what_a_pool_worker_logs_after_a_job_stays_out_of_the_jobs_run_log(tmp_path, monkeypatch):
+    from hydra.core.global_hydra import GlobalHydra
+
+    from sphere_track.cli import pool as P
+    from sphere_track.cli import pool_jobs as PJ
+
+    GlobalHydra.instance().clear()
+    PJ._HYDRA.clear()
+    try:
+        spec = PJ.prepare_sweep("varied", ["experiment=varied", "seed=0", "trajectory.t_end=1"], tmp_path / "varied")
+    finally:
+        GlobalHydra.instance().clear()  # as `paper` leaves it: the workers compose for themselves
+        PJ._HYDRA.clear()
+    with P.WorkerPool(1, env={"SPHERE_TRACK_NO_PROGRESS": "1"}) as pool:
+        out = pool.run([(PJ.run_hydra_job, (spec.master, (), 0, spec.jobs[0])),
+                        (_log_info, ("a record of the worker's next task",))])
+    assert [o.status for o in out] == [P.OK, P.OK], out
+    assert out[0].value["status"] == "COMPLETED", out[0].value
+    text = (Path(out[0].value["run_dir"]) / "run.log").read_text()
+    assert "metrics:" in text                                   # the job's own records are there
+    assert "a record of the worker's next task" not in text      # and nothing after it
