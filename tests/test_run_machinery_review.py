@@ -250,3 +250,50 @@ def test_what_a_pool_worker_logs_after_a_job_stays_out_of_the_jobs_run_log(tmp_p
     text = (Path(out[0].value["run_dir"]) / "run.log").read_text()
     assert "metrics:" in text                                   # the job's own records are there
     assert "a record of the worker's next task" not in text      # and nothing after it
+
+
+# --- a background compile killed by a signal was recorded as failed, for good ----------------------
+#
+# Reproduced (a script, a toy function, $CC a compiler that is SIGKILLed as by the OOM killer):
+# run 1 interpreted, leaving toy_fail-<key>.failed; runs 2 and 3, memory back and gcc the compiler:
+# "an earlier compile of toy_fail failed (...failed): Killed", interpreted, never compiled again
+# until the user clears the cache.
+
+
+def _toy_fail():
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    return ca.Function("review_killed", [x], [ca.cos(x)])
+
+
+@pytest.mark.timeout(120)
+def test_a_background_compile_killed_by_a_signal_is_tried_again(fresh_cache, tmp_path, monkeypatch):
+    killed = tmp_path / "killed-cc"
+    killed.write_text("#!/bin/sh\nkill -9 $$\n")
+    killed.chmod(0o755)
+    monkeypatch.setenv(compiled.POLICY_ENV, "background")
+    monkeypatch.setenv("CC", str(killed))
+    assert compiled.load("review_killed", {"k": 1}, [], _toy_fail) is None  # interpreted, compiling meanwhile
+    _wait_for_background_builds(fresh_cache)
+    assert not list((fresh_cache / "compiled").glob("*.failed"))  # a killed compiler is no verdict on the code
+    monkeypatch.delenv("CC")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no "an earlier compile ... failed"
+        assert compiled.load("review_killed", {"k": 1}, [], _toy_fail) is None  # a new build started
+    _wait_for_background_builds(fresh_cache)
+    got = compiled.load("review_killed", {"k": 1}, [], _toy_fail)
+    assert got is not None and got[1].is_file()
+
+
+@pytest.mark.timeout(60)
+def test_a_background_compile_that_fails_on_the_code_is_still_recorded(fresh_cache, tmp_path, monkeypatch):
+    failing = tmp_path / "failing-cc"
+    failing.write_text("#!/bin/sh\necho 'error: the code does not compile' >&2\nexit 1\n")
+    failing.chmod(0o755)
+    monkeypatch.setenv(compiled.POLICY_ENV, "background")
+    monkeypatch.setenv("CC", str(failing))
+    assert compiled.load("review_killed", {"k": 2}, [], _toy_fail) is None
+    _wait_for_background_builds(fresh_cache)
+    (failed,) = (fresh_cache / "compiled").glob("*.failed")
+    assert "the code does not compile" in failed.read_text()
