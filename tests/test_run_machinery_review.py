@@ -267,15 +267,20 @@ def _toy_fail():
     return ca.Function("review_killed", [x], [ca.cos(x)])
 
 
+def _background_build_with(compiler_script: str, key: int, tmp_path: Path, monkeypatch) -> None:
+    """A background build of the toy with ``$CC`` a shell script of this body; returns once it is over."""
+    cc = tmp_path / f"cc-{key}"
+    cc.write_text("#!/bin/sh\n" + compiler_script)
+    cc.chmod(0o755)
+    monkeypatch.setenv(compiled.POLICY_ENV, "background")
+    monkeypatch.setenv("CC", str(cc))
+    assert compiled.load("review_killed", {"k": key}, [], _toy_fail) is None  # interpreted, compiling meanwhile
+    _wait_for_background_builds(Path(os.environ["SPHERE_TRACK_CACHE"]))
+
+
 @pytest.mark.timeout(120)
 def test_a_background_compile_killed_by_a_signal_is_tried_again(fresh_cache, tmp_path, monkeypatch):
-    killed = tmp_path / "killed-cc"
-    killed.write_text("#!/bin/sh\nkill -9 $$\n")
-    killed.chmod(0o755)
-    monkeypatch.setenv(compiled.POLICY_ENV, "background")
-    monkeypatch.setenv("CC", str(killed))
-    assert compiled.load("review_killed", {"k": 1}, [], _toy_fail) is None  # interpreted, compiling meanwhile
-    _wait_for_background_builds(fresh_cache)
+    _background_build_with("kill -9 $$\n", 1, tmp_path, monkeypatch)  # as the OOM killer does it
     assert not list((fresh_cache / "compiled").glob("*.failed"))  # a killed compiler is no verdict on the code
     monkeypatch.delenv("CC")
     with warnings.catch_warnings():
@@ -288,12 +293,6 @@ def test_a_background_compile_killed_by_a_signal_is_tried_again(fresh_cache, tmp
 
 @pytest.mark.timeout(60)
 def test_a_background_compile_that_fails_on_the_code_is_still_recorded(fresh_cache, tmp_path, monkeypatch):
-    failing = tmp_path / "failing-cc"
-    failing.write_text("#!/bin/sh\necho 'error: the code does not compile' >&2\nexit 1\n")
-    failing.chmod(0o755)
-    monkeypatch.setenv(compiled.POLICY_ENV, "background")
-    monkeypatch.setenv("CC", str(failing))
-    assert compiled.load("review_killed", {"k": 2}, [], _toy_fail) is None
-    _wait_for_background_builds(fresh_cache)
+    _background_build_with("echo 'error: the code does not compile' >&2\nexit 1\n", 2, tmp_path, monkeypatch)
     (failed,) = (fresh_cache / "compiled").glob("*.failed")
     assert "the code does not compile" in failed.read_text()
