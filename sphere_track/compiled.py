@@ -9,8 +9,9 @@ step is a few hundred microseconds of straight C (docs/bench.md has the numbers)
 The library lives in ``<cache>/compiled/<name>-<key>.so`` (``sphere_track.cache.cache_dir``:
 ``$SPHERE_TRACK_CACHE`` or the user's cache dir). The key hashes everything the code derives from:
 the caller's description of the model and settings, the source of the modules that build it
-(``sources``), CasADi's version, the compiler and its flags. Generating and compiling happens once
-per key, under a file lock, so the workers of a sweep wait for one compile instead of racing.
+(``sources``), CasADi's version, the compiler's flags and the machine's type (``machine``).
+Generating and compiling happens once per key, under a file lock, so the workers of a sweep wait
+for one compile instead of racing.
 
 When a library is not in the cache yet, ``$SPHERE_TRACK_COMPILE`` says what happens:
 
@@ -19,8 +20,8 @@ When a library is not in the cache yet, ``$SPHERE_TRACK_COMPILE`` says what happ
   interpreter; the next run finds the library. A first run is never held up by the compiler
   (~15 s for the planner's solver), and nothing differs but speed: the compiled and interpreted
   functions give the same numbers (tests/test_compiled.py);
-* ``wait``: compile now and use the library in this run (the bench's cold run; a sweep's parent
-  before it starts its workers);
+* ``wait``: compile now and use the library in this run (what the bench's own measurements do,
+  ``bench.runner.compiled_first``, so that none times the interpreter as the compiled path);
 * ``off``: never compile; evaluate through the interpreter.
 
 The same cache and policy build Python extensions of our own (``load_extension``, ``Extension``),
@@ -36,7 +37,8 @@ kept per library).
 Fallback: with no C compiler (``$CC``, else ``cc``/``gcc`` on PATH) or a failed compile, ``load``
 returns None once with a warning naming the reason, and the caller evaluates the same function
 through CasADi's interpreter: the same numbers, only slower. A background compile that failed
-leaves ``<name>-<key>.failed`` (the compiler's output) and is not retried.
+leaves ``<name>-<key>.failed`` (the compiler's output) and is not retried; one whose compiler was
+killed by a signal leaves nothing, and the next run tries again.
 """
 
 from __future__ import annotations
@@ -73,6 +75,9 @@ POLICIES = ("background", "wait", "off")
 STALE_BUILD_S = 600.0  # a background build marker older than this is a compiler that died
 _warned: set[str] = set()
 _live: dict[str, int] = {}  # library path -> Functions handed out and not yet collected (memory slots)
+# name -> how often this process asked for a compiled function and got None (the interpreter ran
+# it): a measurement (the bench) says which of its numbers are not the compiled path's
+_fallbacks: dict[str, int] = {}
 
 
 class CompileError(RuntimeError):
@@ -87,6 +92,15 @@ def compiler() -> str | None:
             if path:
                 return path
     return None
+
+
+def machine() -> list[str]:
+    """What a library's machine code is for: the OS and the processor type (a cluster's nodes
+    may share one cache, ``$HOME/.cache``, across partitions of different processors)."""
+    import platform
+    import sys
+
+    return [sys.platform, platform.machine()]
 
 
 def source_hash(modules: Iterable[str]) -> str:
@@ -106,6 +120,16 @@ def source_hash(modules: Iterable[str]) -> str:
 
 def library_path(name: str, key: str) -> Path:
     return cache_dir() / "compiled" / f"{name}-{key}.so"
+
+
+def fallbacks() -> dict[str, int]:
+    """How often each function asked for compiled in this process was evaluated through the
+    interpreter instead (a copy: compare two to see what one measurement fell back on)."""
+    return dict(_fallbacks)
+
+
+def _fell_back(name: str) -> None:
+    _fallbacks[name] = _fallbacks.get(name, 0) + 1
 
 
 def _release(path: str) -> None:
@@ -196,8 +220,11 @@ def compile_in_background(
         raise
     tmp = work / so.name
     q = shlex.quote
-    script = (f"if {shlex.join(_compile_argv(cc, src, tmp, flags))} 2> {q(str(failed) + '.tmp')}; "
-              f"then mv -f {q(str(tmp))} {q(str(so))}; rm -f {q(str(failed) + '.tmp')}; "
+    # A compiler killed by a signal (the OOM killer, the machine going down) says nothing about the
+    # code: no .failed then, and a later run tries again (it was recorded "Killed", never retried).
+    script = (f"{shlex.join(_compile_argv(cc, src, tmp, flags))} 2> {q(str(failed) + '.tmp')}; rc=$?; "
+              f"if [ $rc -eq 0 ]; then mv -f {q(str(tmp))} {q(str(so))}; rm -f {q(str(failed) + '.tmp')}; "
+              f"elif [ $rc -gt 128 ]; then rm -f {q(str(failed) + '.tmp')} {q(str(tmp))}; "
               f"else mv -f {q(str(failed) + '.tmp')} {q(str(failed))}; rm -f {q(str(tmp))}; fi; "
               f"rm -rf {q(str(work))}; rm -f {q(str(marker))}")
     # At a lower priority: the run that started it (interpreted meanwhile) keeps its core, and the
@@ -264,12 +291,14 @@ def sibling(name: str, library: Path) -> "ca.Function | None":
 
     if _live.get(str(library), 0) >= SLOTS:
         _warn_once(f"{SLOTS} holders of {library.name} are alive in this process", f"loading {name}")
+        _fell_back(name)
         return None
     try:
         fn = ca.external(name, str(library))
     except RuntimeError as exc:
         _warn_once(f"{library.name} has no function {name} ({str(exc).splitlines()[0] if str(exc) else ''})",
                    f"loading {name}")
+        _fell_back(name)
         return None
     _live[str(library)] = _live.get(str(library), 0) + 1
     weakref.finalize(fn, _release, str(library))
@@ -293,17 +322,21 @@ def load(
     import casadi as ca
 
     cc = compiler()
-    # not the compiler's name: a node without one still loads what another compiled into a shared cache
-    key = key_of(name, key_parts, source_hash([*sources, __name__]), ca.__version__, FLAGS)
+    # not the compiler's name: a node without one still loads what another compiled into a shared cache;
+    # but the machine's type: an aarch64 node's library of the same key is one this x86_64 node cannot
+    # load, and removed it (below), and the other node this one's, every run interpreted on both
+    key = key_of(name, key_parts, source_hash([*sources, __name__]), ca.__version__, FLAGS, machine())
     so = library_path(name, key)
     if _live.get(str(so), 0) >= SLOTS:
         # each evaluation buffer holds one of the library's SLOTS memory slots; one more would
         # evaluate out of bounds, so this holder gets the interpreter instead
         _warn_once(f"{SLOTS} holders of {so.name} are alive in this process", f"compiling {name}")
+        _fell_back(name)
         return None
     try:
         so = _library_by_policy(name, key, generate, patch, cc)
         if so is None:
+            _fell_back(name)
             return None
         try:
             fn = ca.external(name, str(so))
@@ -319,6 +352,7 @@ def load(
         _warn_once(str(exc), f"compiling {name}")
     except (OSError, RuntimeError) as exc:  # unwritable cache, a library CasADi cannot load
         _warn_once(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", f"compiling {name}")
+    _fell_back(name)
     return None
 
 
@@ -423,12 +457,15 @@ class Extension:
 
     def module(self):
         if self._final:
+            if self._module is None:
+                _fell_back(self.name)
             return self._module
         import sysconfig
 
         include = sysconfig.get_paths().get("include")
         if not include or not (Path(include) / "Python.h").is_file():
             self._final = True
+            _fell_back(self.name)
             return None
         key = {"python": sysconfig.get_python_version(), "soabi": sysconfig.get_config_var("SOABI"), "include": include}
         self._module = load_extension(self.name, key, self.sources, self.generate, flags=(f"-I{include}",),
@@ -457,6 +494,7 @@ def load_extension(
     try:
         so = _library_by_policy(name, key, generate, None, None, flags)
         if so is None:
+            _fell_back(name)
             return None
         loader = importlib.machinery.ExtensionFileLoader(name, str(so))
         spec = importlib.util.spec_from_file_location(name, str(so), loader=loader)
@@ -468,4 +506,5 @@ def load_extension(
     except (OSError, ImportError) as exc:  # unwritable cache, a library Python cannot load
         _warn_once(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", f"compiling {name}",
                    instead)
+    _fell_back(name)
     return None
