@@ -139,7 +139,7 @@ def _run_help() -> str:
 
 
 _INDICATOR_ROWS = (
-    ("t_r", "s", "first fall of the distance below 0.2 m"),
+    ("t_r", "s", "first fall of the distance below {rise} m"),
     ("d_m", "m", "mean distance"),
     ("d_mr", "m", "mean distance after t_r"),
     ("d_fp", "m", "first peak of the distance"),
@@ -152,7 +152,8 @@ _INDICATOR_ROWS = (
 )
 
 
-def _print_indicators(metrics: dict, run_dir: str | None = None, plain: bool | None = None) -> None:
+def _print_indicators(metrics: dict, run_dir: str | None = None, plain: bool | None = None,
+                      rise_threshold_m: float = 0.2) -> None:
     """The run's indicators as a table (the paper's value beside ours on a paper cell): rich's
     on a terminal, aligned plain text otherwise (``plain``; default: stdout is not a terminal), as
     a pipe, a log or a script wants it, and without importing rich (~45 ms of a run)."""
@@ -166,7 +167,8 @@ def _print_indicators(metrics: dict, run_dir: str | None = None, plain: bool | N
     paper = published(condition, str(metrics["planner"]).removesuffix("_paper"))
     fmt = lambda v: "None" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))  # noqa: E731
     header = ["indicator", "value", *(["paper"] if paper else []), "unit", "meaning"]
-    rows = [[key, fmt(metrics[key]), *([fmt(paper[key]) if key in paper else "—"] if paper else []), unit, meaning]
+    rows = [[key, fmt(metrics[key]), *([fmt(paper[key]) if key in paper else "—"] if paper else []), unit,
+             meaning.format(rise=f"{rise_threshold_m:g}")]  # the run's own threshold (metrics.rise_threshold_m)
             for key, unit, meaning in _INDICATOR_ROWS]
     if plain if plain is not None else not sys.stdout.isatty():
         right = {1, 2} if paper else {1}  # the numbers' columns, right-aligned as in the rich table
@@ -335,6 +337,7 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
 
         result.update(run_task(cfg) or {})
         result["_run_dir"] = HydraConfig.get().runtime.output_dir
+        result["_rise_threshold_m"] = float(cfg.metrics.rise_threshold_m)
 
     if composed is None:
         import hydra
@@ -380,7 +383,7 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
         if exc.code:
             raise typer.Exit(exc.code if isinstance(exc.code, int) else EXIT_FAILED)
     if result:
-        _print_indicators(result, result.get("_run_dir"))
+        _print_indicators(result, result.get("_run_dir"), rise_threshold_m=result.get("_rise_threshold_m", 0.2))
 
 
 def _warn_shadowed(hydra_args, overrides: list[str]) -> None:

@@ -305,3 +305,11 @@ def test_a_second_signal_while_the_log_closes_keeps_the_log_and_the_metrics(cli,
     assert code == 0, err
     assert json.loads((run_dir / "metrics.json").read_text())["complete"] is True
     assert read_run(run_dir / "run.mcap").complete_file
+
+
+def test_the_indicator_table_names_the_runs_own_rise_threshold(cli, tmp_path):
+    # t_r's meaning said "below 0.2 m" whatever metrics.rise_threshold_m the run used
+    code, out, err = cli("run", "planner=mpc", "terrain=flat", "trajectory.t_end=0.3", "log_mcap=false",
+                         "metrics.rise_threshold_m=0.5", f"hydra.run.dir={tmp_path / 'r'}")
+    assert code == 0, err
+    assert "first fall of the distance below 0.5 m" in out and "0.2 m" not in out
