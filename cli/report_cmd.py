@@ -322,11 +322,18 @@ def paper(
             failed = _run_sweeps(plans, dest, launcher, jobs, extra, seed_override, hydra_args, resume, total, show)
         run_s = time.perf_counter() - t0
         mapper = pool.starmap if pool is not None else None
+        from sphere_track.report.document import NoRuns  # build imports it: no extra cost
+
         try:
             rep = build(dest, dest / "report", style, mapper, preread) if any(dest.rglob("run.mcap")) else None
         except KeyboardInterrupt:
             err.print(f"interrupted while building the report; `sphere-track report {dest}` builds it")
             raise typer.Exit(EXIT_INTERRUPTED)
+        except NoRuns as exc:  # every run's log unreadable: the runs failed, say why (exit 1 below)
+            for path, why in exc.skipped:
+                err.print(f"[yellow]warning:[/] skipped {path}: {why}")
+            err.print(f"[bold red]error:[/] {exc}: no report built")
+            rep = None
     except KeyboardInterrupt:  # between the pool's own handling (set-up, summaries)
         _interrupted(dest)
     finally:

@@ -313,3 +313,20 @@ def test_the_indicator_table_names_the_runs_own_rise_threshold(cli, tmp_path):
                          "metrics.rise_threshold_m=0.5", f"hydra.run.dir={tmp_path / 'r'}")
     assert code == 0, err
     assert "first fall of the distance below 0.5 m" in out and "0.2 m" not in out
+
+
+def test_paper_whose_logs_are_all_unreadable_says_why_and_exits_1(cli, tmp_path, monkeypatch):
+    # the report step's NoRuns escaped `paper` as a traceback
+    from sphere_track.cli import report_cmd
+    from sphere_track.report.document import NoRuns
+
+    def unreadable(root, *a, **k):
+        raise NoRuns(f"no readable runs (run.mcap) under {root}", [(root / "x" / "run.mcap", "truncated")])
+
+    monkeypatch.setattr(report_cmd, "build", unreadable)
+    out = tmp_path / "p"
+    code, _, err = cli("paper", "--only", "varied", "--launcher", "joblib", "--jobs", "1", "--out", str(out),
+                       "trajectory.t_end=0.2", "planner=mpc")
+    assert code == 1, err
+    assert f"skipped {out / 'x' / 'run.mcap'}: truncated" in err and "no report built" in err
+    assert "Traceback" not in err and (out / "paper.json").is_file()
