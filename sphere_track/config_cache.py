@@ -50,19 +50,14 @@ def _stat_stamp(st: os.stat_result) -> tuple[int, int, int]:
 
 
 def _stamps(root: Path, suffixes: tuple[str, ...]) -> list:
-    """(relative path, size, mtime_ns) of every file under ``root`` whose name ends in ``suffixes``."""
+    """(relative path, size, mtime, ctime) of every file under ``root`` whose name ends in ``suffixes``."""
+    from sphere_track.linked_walk import walk_linked
+
     out = []
-    seen = set()
     # symlinked folders followed, as Hydra reads through them (a group folder linked from a shared
     # one); each real folder once, so a link cycle ends
-    for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
-        real = os.path.realpath(dirpath)
-        if real in seen:
-            dirnames[:] = []
-            continue
-        seen.add(real)
-        dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
-        for f in sorted(filenames):
+    for dirpath, _, filenames in walk_linked(root, skip=frozenset({"__pycache__"})):
+        for f in filenames:
             if f.endswith(suffixes):
                 p = os.path.join(dirpath, f)
                 st = os.stat(p)

@@ -78,15 +78,10 @@ def _files_named(root: Path, name: str) -> list[Path]:
     them, and ``Path.rglob`` (Python < 3.13) does not enter a linked dir, so such a dir had "no
     runs".  A directory reached twice (a link to a dir also under root, a link loop) is walked
     once, and a file reached by two paths is kept once, so no run is counted twice."""
+    from sphere_track.linked_walk import walk_linked
+
     found: dict[str, Path] = {}
-    walked: set[str] = set()
-    for here, dirs, files in os.walk(root, followlinks=True):
-        real = os.path.realpath(here)
-        if real in walked:
-            dirs[:] = []
-            continue
-        walked.add(real)
-        dirs.sort()
+    for here, real, files in walk_linked(root):
         if name in files and os.path.isfile(os.path.join(here, name)):
             found.setdefault(os.path.join(real, name), Path(here) / name)
     return sorted(found.values())
