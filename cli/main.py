@@ -328,7 +328,7 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
     """Hand the validated command line to Hydra, as if it had been typed to a Hydra app: the
     ``composed`` config of one job straight to its run (_run_composed), anything else through
     hydra.main."""
-    from sphere_track.cli.task import BadBuildExit, LinkLostExit, request_stop, run_task
+    from sphere_track.cli.task import request_stop, run_task
 
     result: dict = {}
 
@@ -360,8 +360,19 @@ def _launch(overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, r
             _run_composed(composed, task)
 
     # Ctrl-C and SIGTERM stop a run at the next planner step: metrics complete=false, exit 130.
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
+    # The caller's handlers come back afterwards (an in-process caller: Typer's runner, a notebook).
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        _launch_entry(_entry, overrides, hydra_args, multirun, plan, resume, result)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _launch_entry(_entry, overrides: list[str], hydra_args: HydraArgs, multirun: bool, plan, resume: bool,
+                  result: dict) -> None:
+    from sphere_track.cli.task import BadBuildExit, LinkLostExit
+
     sys.argv = ["sphere-track", *hydra_args.flags, *(["--multirun"] if multirun else []), *overrides]
     if plan is not None:
         from sphere_track.cli.sweep import run_sweep

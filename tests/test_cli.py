@@ -315,6 +315,18 @@ def test_the_indicator_table_names_the_runs_own_rise_threshold(cli, tmp_path):
     assert "first fall of the distance below 0.5 m" in out and "0.2 m" not in out
 
 
+def test_an_in_process_run_gives_the_callers_signal_handlers_back(cli, tmp_path):
+    # run set SIGINT and SIGTERM to its stop request for good: a caller's Ctrl-C (a notebook, the
+    # pool that `paper` starts next in the same process) no longer raised KeyboardInterrupt
+    import signal as sig
+
+    before = sig.getsignal(sig.SIGINT), sig.getsignal(sig.SIGTERM)
+    code, _, err = cli("run", "planner=mpc", "terrain=flat", "trajectory.t_end=0.2", "log_mcap=false",
+                       f"hydra.run.dir={tmp_path / 'r'}")
+    assert code == 0, err
+    assert (sig.getsignal(sig.SIGINT), sig.getsignal(sig.SIGTERM)) == before
+
+
 def test_paper_whose_logs_are_all_unreadable_says_why_and_exits_1(cli, tmp_path, monkeypatch):
     # the report step's NoRuns escaped `paper` as a traceback
     from sphere_track.cli import report_cmd
