@@ -38,7 +38,7 @@ Fallback: with no C compiler (``$CC``, else ``cc``/``gcc`` on PATH) or a failed 
 returns None once with a warning naming the reason, and the caller evaluates the same function
 through CasADi's interpreter: the same numbers, only slower. A background compile that failed
 leaves ``<name>-<key>.failed`` (the compiler's output) and is not retried; one whose compiler was
-killed by a signal leaves nothing, and the next run tries again.
+killed by a signal, or found the disk full, leaves nothing, and the next run tries again.
 """
 
 from __future__ import annotations
@@ -222,9 +222,11 @@ def compile_in_background(
     q = shlex.quote
     # A compiler killed by a signal (the OOM killer, the machine going down) says nothing about the
     # code: no .failed then, and a later run tries again (it was recorded "Killed", never retried).
+    # Nor does a full disk (the compiler exits 1 saying so): tried again once there is room.
     script = (f"{shlex.join(_compile_argv(cc, src, tmp, flags))} 2> {q(str(failed) + '.tmp')}; rc=$?; "
               f"if [ $rc -eq 0 ]; then mv -f {q(str(tmp))} {q(str(so))}; rm -f {q(str(failed) + '.tmp')}; "
-              f"elif [ $rc -gt 128 ]; then rm -f {q(str(failed) + '.tmp')} {q(str(tmp))}; "
+              f"elif [ $rc -gt 128 ] || grep -q 'No space left on device' {q(str(failed) + '.tmp')}; "
+              f"then rm -f {q(str(failed) + '.tmp')} {q(str(tmp))}; "
               f"else mv -f {q(str(failed) + '.tmp')} {q(str(failed))}; rm -f {q(str(tmp))}; fi; "
               f"rm -rf {q(str(work))}; rm -f {q(str(marker))}")
     # At a lower priority: the run that started it (interpreted meanwhile) keeps its core, and the

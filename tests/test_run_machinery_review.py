@@ -292,6 +292,14 @@ def test_a_background_compile_killed_by_a_signal_is_tried_again(fresh_cache, tmp
 
 
 @pytest.mark.timeout(60)
+def test_a_background_compile_on_a_full_disk_is_tried_again(fresh_cache, tmp_path, monkeypatch):
+    # gcc exits 1 on a full disk: no verdict on the code either (it was recorded, never retried)
+    _background_build_with("echo 'cc1: fatal error: out.o: No space left on device' >&2\nexit 1\n", 3,
+                           tmp_path, monkeypatch)
+    assert not list((fresh_cache / "compiled").glob("*.failed"))
+
+
+@pytest.mark.timeout(60)
 def test_a_background_compile_that_fails_on_the_code_is_still_recorded(fresh_cache, tmp_path, monkeypatch):
     _background_build_with("echo 'error: the code does not compile' >&2\nexit 1\n", 2, tmp_path, monkeypatch)
     (failed,) = (fresh_cache / "compiled").glob("*.failed")
