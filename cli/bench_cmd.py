@@ -34,6 +34,11 @@ def _paper_wall() -> tuple[Optional[float], str]:
     names = {c.name or (c.callback.__name__ if c.callback else "") for c in app.registered_commands}
     if "paper" not in names | set(LAZY_COMMANDS):
         return None, "`sphere-track paper` does not exist in this checkout"
+    # the paper's libraries compiled first, untimed: on a cold cache its first runs would otherwise
+    # be timed on CasADi's interpreter while they compile (sphere_track/warm_cache.py)
+    from sphere_track.warm_cache import build_compiled, paper_jobs
+
+    made = build_compiled(paper_jobs())
     with tempfile.TemporaryDirectory(prefix="sphere_track_bench_paper_") as tmp:
         cmd = [sys.executable, "-m", "sphere_track.cli.main", "paper", "--jobs", "2", "--out", str(Path(tmp) / "paper")]
         env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
@@ -43,7 +48,8 @@ def _paper_wall() -> tuple[Optional[float], str]:
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
         return None, f"`sphere-track paper --jobs 2` failed (exit {proc.returncode}): {tail[0]}"
-    return wall, "sphere-track paper --jobs 2 (every run of the paper set and its report)"
+    first = f"; {made} libraries it lacked compiled first, untimed" if made else ""
+    return wall, f"sphere-track paper --jobs 2 (every run of the paper set and its report{first})"
 
 
 def _fmt(v: Any, spec: str = ".3f") -> str:

@@ -22,10 +22,18 @@ def _size(n: float) -> str:
 
 def cache(
     clear: bool = typer.Option(False, "--clear", help="Delete everything in the cache (it is rebuilt as runs need it)."),
+    build: bool = typer.Option(False, "--build", help="Compile now every library the paper's set of runs uses "
+                               "(minutes on an empty cache), so a first sweep runs none of them interpreted."),
 ) -> None:
     """Show where the cache is and what it holds: the compiled planner solvers, plant right-hand
     sides and controllers (sphere_track.compiled), and cached derived values."""
     from sphere_track.cache import cache_dir
+
+    if clear and build:
+        Console(stderr=True).print("error: --clear and --build: one at a time", highlight=False)
+        raise typer.Exit(2)
+    if build:
+        _build()
 
     root = cache_dir()
     files = [p for p in root.rglob("*") if p.is_file()] if root.is_dir() else []
@@ -45,6 +53,23 @@ def cache(
     if clear and root.is_dir():
         shutil.rmtree(root, ignore_errors=True)
         out.print(f"cleared {root}", highlight=False)
+
+
+def _build() -> None:
+    import time
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from sphere_track.warm_cache import build_compiled, paper_jobs
+
+    jobs = paper_jobs()
+    t0 = time.perf_counter()
+    with Progress(TextColumn("[bold]compiling"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task("runs", total=len(jobs))
+        made = build_compiled(jobs, lambda done, total: bar.update(task, completed=done))
+    out.print(f"built the components of the paper's {len(jobs)} distinct runs: {made} "
+              f"librar{'y' if made == 1 else 'ies'} compiled in {time.perf_counter() - t0:.0f} s", highlight=False)
 
 
 def register(app: typer.Typer) -> None:
