@@ -83,11 +83,11 @@ def reused_runs(root: Path, seeds: list[int], extra: list[str] = ()) -> tuple[li
     code's: a paper dir made with other overrides (``trajectory.t_end=5``, another horizon) or by
     other code is run again.  Returns the runs and how many complete runs of a cell were set
     aside for that."""
-    from sphere_track.cli.task import _git_commit
+    from sphere_track.source_commit import this_code
     from sphere_track.config_digest import DIGEST_KEY
     from sphere_track.report.ablation import CONDITIONS, PLANNERS
 
-    here = _git_commit()
+    here = this_code()
 
     out, set_aside = [], 0
     expected: dict[tuple, set[str]] = {}
@@ -171,7 +171,7 @@ def ablation(
     from joblib import Parallel, delayed
 
     from sphere_track.compose import UserError, validate
-    from sphere_track.calibration.provenance import git_commit
+    from sphere_track.source_commit import this_code
     from sphere_track.report.ablation import to_markdown
 
     extra = list(ctx.args)
@@ -228,7 +228,7 @@ def ablation(
     stamp = (f"Rebuilt by `sphere-track ablation --seeds {seeds} --jobs {jobs}"
              + (f" --doc {doc}" if doc else "") + (f" --reuse {reuse}" if reuse else "")
              + (" " + " ".join(extra) if extra else "") + "` on "
-             f"{dt.datetime.now():%Y-%m-%d %H:%M} at commit `{git_commit(Path(__file__).resolve().parents[1])}` "
+             f"{dt.datetime.now():%Y-%m-%d %H:%M} at commit `{this_code()}` "
              f"({len(job_list)} runs, {wall:.0f} s"
              + (f"; the all-on and MPC columns are the {len(reused)} runs of `{reuse}`" if reused else "") + ").\n\n")
     (dest / "ablation.json").write_text(json.dumps({"seeds": seeds, "overrides": extra, "runs": results}, indent=1) + "\n")

@@ -8,7 +8,6 @@ import json
 import logging
 import os
 import platform
-import subprocess
 import sys
 import threading
 import traceback
@@ -19,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from sphere_track import yaml_dump
 from sphere_track.compose import to_plain
 from sphere_track.config_digest import DIGEST_KEY, config_digest
+from sphere_track.source_commit import this_code
 
 log = logging.getLogger("sphere_track")
 
@@ -39,18 +39,6 @@ def request_stop(signum, frame) -> None:
     if STOP.is_set() and not CLOSING.is_set():
         raise KeyboardInterrupt
     STOP.set()
-
-
-@functools.cache  # once per process: a pool worker's jobs all run the code it loaded
-def _git_commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-            cwd=Path(__file__).resolve().parents[1],
-        )
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 # distribution -> the module whose __version__ it is (every one of them is imported by a run)
@@ -226,7 +214,7 @@ def _run(cfg: DictConfig, plain: dict, out_dir: Path) -> dict:
     if writer is not None:
         writer.metadata("run", {
             "config": OmegaConf.to_yaml(cfg, resolve=True),
-            "git_commit": _git_commit(),
+            "git_commit": this_code(),
             **{f"version.{k}": v for k, v in _versions().items()},
         })
     show = shows_progress(plain)

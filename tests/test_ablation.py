@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from sphere_track.cli.ablation_cmd import BEGIN, END, _reusable_digests, reused_runs, write_section
-from sphere_track.cli.task import _git_commit
+from sphere_track.source_commit import this_code
 from sphere_track.config_digest import DIGEST_KEY
 from sphere_track.report import ablation as A
 from sphere_track.report import claims as C
@@ -71,7 +71,7 @@ def test_reuse_reads_complete_default_runs_and_section_is_replaced(tmp_path):
         (d / "metrics.json").write_text(json.dumps({"planner": planner, "terrain": "grass", "trajectory": "sine",
                                                     "uncertainty": "none", "seed": 0, "d_m": 0.4, "complete": complete,
                                                     **({DIGEST_KEY: digest} if digest else {})}))
-        _log_commit(d, _git_commit())
+        _log_commit(d, this_code())
     got, set_aside = reused_runs(tmp_path, [0])
     assert sorted((r["base_planner"], r["variant"]) for r in got) == [("mpc", "shared"), ("vanmpc", "all")]
     assert set_aside == 2

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import datetime as dt
 import re
-import subprocess
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -20,24 +19,9 @@ from sphere_track.calibration import objective as O
 from sphere_track.calibration.driver import StageResult, round_value
 from sphere_track.calibration.spec import STAGES
 from sphere_track.report.published import published
+from sphere_track.source_commit import git_commit  # noqa: F401 - part of this module's interface (__all__)
 
 MARK = "calibrated (docs/calibration/)"
-
-
-def git_commit(repo: Path | None) -> str:
-    """HEAD of ``repo``, with "+dirty" if a tracked file differs from it; "unknown" outside a
-    checkout (None: an installed package, whose version the record holds beside)."""
-    if repo is None:
-        return "unknown (installed package, not a source checkout)"
-    try:
-        out = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    if out.returncode != 0:
-        return "unknown"
-    return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
 def provenance(results: Sequence[StageResult], seeds: Sequence[int], budget: int, jobs: int,
