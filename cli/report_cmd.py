@@ -210,15 +210,21 @@ def _plan(name: str, extra: list[str], add_planners: list[str] | None = None) ->
 
 def _plans(names: list[str], extra: list[str], seed_override: list[str], add_planner: list[str],
            hydra_args) -> tuple[list, dict[str, float]]:
-    """Each sweep's overrides and number of jobs, one job per sweep (and per added planner)
-    composed and checked against the schema (through the config cache `run` uses: a config
-    composed and checked before is not again); each sweep's run length, so the pool starts the
-    longest runs first.  Exits 2 on a bad input."""
-    from sphere_track.compose import UserError, validate
+    """Each sweep's overrides and number of jobs, checked before anything runs: per sweep, jobs
+    that between them hold every value of the extra overrides (``covering``, as `run -m` checks a
+    sweep; one job when nothing extra is swept), and one per added planner, composed and checked
+    against the schema (through the config cache `run` uses: a config composed and checked before
+    is not again); each sweep's run length, so the pool starts the longest runs first.  Exits 2
+    on a bad input."""
+    from sphere_track.cli.sweep import covering
+    from sphere_track.compose import UserError, sweep_jobs, validate
 
     plans = []
     t_end: dict[str, float] = {}
     try:
+        # a swept extra value (trajectory.t_end=10,-1) is checked too: it used to be left out of
+        # the check, so its jobs ran and failed (exit 1) instead of exit 2 before any run
+        extra_jobs = covering(sweep_jobs(extra)) if extra else [[]]
         for name in names:
             overrides, n, missing = _plan(name, extra + seed_override, add_planner)
             if missing:
@@ -226,11 +232,11 @@ def _plans(names: list[str], extra: list[str], seed_override: list[str], add_pla
                           f"{'sweep skipped' if n == 0 else 'those rows left out'}")
             if n == 0:
                 continue
-            fixed = [o for o in extra if "=" in o and "," not in o]
-            plain = validate([f"experiment={name}", *fixed], hydra_args, cached=True)
-            t_end[name] = float((plain.get("trajectory") or {}).get("t_end") or 0.0)
+            for job in extra_jobs:
+                plain = validate([f"experiment={name}", *job], hydra_args, cached=True)
+                t_end[name] = max(t_end.get(name, 0.0), float((plain.get("trajectory") or {}).get("t_end") or 0.0))
             for p in add_planner:
-                validate([f"experiment={name}", *fixed, f"planner={p}"], hydra_args, cached=True)
+                validate([f"experiment={name}", *extra_jobs[0], f"planner={p}"], hydra_args, cached=True)
             plans.append((name, overrides, n))
     except UserError as exc:
         _bad(str(exc))

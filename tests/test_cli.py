@@ -252,6 +252,21 @@ def test_paper_refuses_to_add_one_of_its_own_planners(cli, tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("override, message", [
+    ("trajectory.t_end=1,-1", "trajectory.t_end: input should be greater than 0 (got -1)"),
+    ("planner.R=[10,-1]", "planner.R[1]: input should be greater than 0 (got -1)"),
+])
+def test_paper_checks_every_value_of_its_extra_overrides_before_any_run(cli, tmp_path, override, message):
+    # docs/sweeps.md: the parent checks one job per override value, as `run -m` does; an extra
+    # override with a comma (a swept value, a list) was left out of the check, so its jobs ran
+    # and failed (exit 1, after the runs)
+    out = tmp_path / "p"
+    code, _, err = cli("paper", "--only", "varied", "--out", str(out), override)
+    assert code == 2, err
+    assert err.strip().splitlines() == [f"error: {message}"]
+    assert not out.exists()
+
+
 def test_a_user_config_file_the_packaged_one_shadows_is_named(cli, tmp_path):
     # Hydra's search path reads the packaged conf/ before -cd DIR (as hydra.main does): a user's
     # planner/mpc.yaml is never the planner=mpc that runs, which went unsaid
