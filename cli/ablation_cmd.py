@@ -176,7 +176,9 @@ def ablation(
 
     extra = list(ctx.args)
     try:
-        if any("," in o for o in extra):
+        from sphere_track.compose import sweep_jobs
+
+        if extra and len(sweep_jobs(extra)) > 1:  # a list value (planner.R=[10,50]) is one value
             raise UserError("ablation takes single-valued overrides (no sweeps)")
         validate(["planner=vanmpc", *extra])
         if reuse is not None and not reuse.is_dir():

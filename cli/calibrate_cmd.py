@@ -63,7 +63,7 @@ def calibrate(
         _bad(f"unknown stage '{bad[0]}' (choose from: {', '.join(STAGE_NAMES)})")
     names = [n for n in STAGE_NAMES if n in names]  # the fixed order: robot first
     extra = list(ctx.args)
-    if any("," in o for o in extra):
+    if _is_sweep(extra):  # a list value (planner.R=[10,50]) is one value, a,b or range() a sweep
         _bad("calibrate takes single-valued overrides (no sweeps)")
     chosen = [o for o in extra if _CELL_GROUP.match(o)]
     if chosen:
@@ -136,6 +136,15 @@ def calibrate(
 # a group choice (planner=vanmpc, +terrain=grass, ...) that would replace what a cell selects, or
 # a key of the cell's artificial uncertainty (uncertainty.xi_v=...: another Table I row)
 _CELL_GROUP = re.compile(r"^[+~]{0,2}((planner|terrain|trajectory|uncertainty)(@[\w.]+)?=|uncertainty\.)")
+
+
+def _is_sweep(overrides: list[str]) -> bool:
+    from sphere_track.compose import UserError, sweep_jobs
+
+    try:
+        return len(sweep_jobs(overrides)) > 1
+    except UserError as exc:
+        _bad(str(exc))
 
 
 def _check_cell(cfg: dict, cell, extra: list[str]) -> None:

@@ -357,3 +357,14 @@ def test_paper_whose_logs_are_all_unreadable_says_why_and_exits_1(cli, tmp_path,
     assert code == 1, err
     assert f"skipped {out / 'x' / 'run.mcap'}: truncated" in err and "no report built" in err
     assert "Traceback" not in err and (out / "paper.json").is_file()
+
+
+@pytest.mark.parametrize("command", [["calibrate", "--stages", "robot", "--budget", "1", "--seeds", "1", "--jobs", "1"],
+                                     ["ablation", "--seeds", "1"]], ids=["calibrate", "ablation"])
+def test_a_list_value_is_not_a_sweep_for_calibrate_and_ablation(cli, tmp_path, command):
+    # any override holding a comma was refused as a sweep: planner.x_min=[...] is one value
+    out = ["--out", str(tmp_path / "o")]
+    code, _, err = cli(*command, *out, "trajectory.t_end=1,2")
+    assert code == 2 and "single-valued overrides (no sweeps)" in err
+    code, _, err = cli(*command, *out, "planner.x_min=[0,0]")  # past the sweep check, to the schema's
+    assert code == 2 and err.strip().startswith("error: planner.x_min: list should have at least 3 items"), err
