@@ -129,6 +129,16 @@ def split_hydra_flags(args: list[str]) -> tuple[list[str], HydraArgs]:
             raise UserError("--config-path replaces the packaged configs; add yours with -cd DIR instead")
         h.prints = h.prints or name in ("--cfg", "--info", "--shell-completion")
         h.flags += [name] + ([value] if value is not None else [])
+    # Hydra's `--cfg hydra` keeps only the hydra node, so `--resolve` then fails on hydra.run.dir's
+    # ${planner.name} (a traceback, exit 1): the whole config, resolved, and its hydra package
+    # (or the part of it `--package hydra.X` names)
+    at = h.flags.index("--cfg") if "--cfg" in h.flags else -1
+    if at >= 0 and h.flags[at + 1] == "hydra" and "--resolve" in h.flags:
+        given = h.flags[h.flags.index("--package") + 1] if "--package" in h.flags else None
+        if given is None:
+            h.flags[at + 1:at + 2] = ["all", "--package", "hydra"]
+        elif given == "hydra" or given.startswith("hydra."):
+            h.flags[at + 1] = "all"
     return out, h
 
 

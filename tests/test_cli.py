@@ -123,6 +123,16 @@ def test_cfg_job_prints_the_config_and_runs_nothing(cli, tmp_path):
     assert code == 0 and "hydra:" in out and "sweeper:" in out
 
 
+def test_cfg_hydra_resolve_prints_the_resolved_run_dir(cli):
+    """hydra.run.dir interpolates the job's keys, which Hydra's `--cfg hydra` leaves out: resolving
+    it was an InterpolationKeyError traceback, exit 1."""
+    code, out, err = cli("run", "--cfg", "hydra", "--resolve", "planner=mpc", "terrain=flat")
+    assert code == 0, err
+    assert "_mpc_flat_sine_none" in out and "${" not in out and "Traceback" not in err
+    code, out, err = cli("run", "--cfg", "hydra", "--resolve", "-p", "hydra.run", "planner=mpc")
+    assert code == 0 and "# @package hydra.run" in out and "_mpc_grass_sine_none" in out, err
+
+
 def test_a_print_flag_with_a_sweep_is_one_line_exit_2(cli):
     """--cfg/--info print one job's config; with -m or --jobs Hydra itself would raise a
     ValueError (a traceback, exit 1): one line, exit 2."""
