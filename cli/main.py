@@ -70,6 +70,20 @@ def _main(
                                  help="Print the version and exit."),
 ) -> None:
     """Trajectory tracking of pendulum-driven spherical robots on multiple terrains."""
+    _check_compile_policy()
+
+
+def _check_compile_policy() -> None:
+    """``$SPHERE_TRACK_COMPILE`` is the user's input too: a value it cannot take is bad input,
+    said once before anything runs (each load would warn and run interpreted, exit 0; with every
+    library cached, nothing said it at all)."""
+    value = os.environ.get("SPHERE_TRACK_COMPILE")
+    if value is None:
+        return
+    from sphere_track.compiled import POLICIES
+
+    if (value.strip().lower() or "background") not in POLICIES:
+        _fail(f"$SPHERE_TRACK_COMPILE must be one of {', '.join(POLICIES)} (got {value!r})")
 
 
 def _fail(message: str, code: int = EXIT_BAD_INPUT) -> None:

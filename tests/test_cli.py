@@ -378,3 +378,12 @@ def test_a_list_value_is_not_a_sweep_for_calibrate_and_ablation(cli, tmp_path, c
     assert code == 2 and "single-valued overrides (no sweeps)" in err
     code, _, err = cli(*command, *out, "planner.x_min=[0,0]")  # past the sweep check, to the schema's
     assert code == 2 and err.strip().startswith("error: planner.x_min: list should have at least 3 items"), err
+
+
+def test_a_bad_compile_policy_is_bad_input_before_anything_runs(cli, tmp_path, monkeypatch):
+    # SPHERE_TRACK_COMPILE=bogus warned at each load and ran interpreted with exit 0, or, with
+    # every library cached, said nothing
+    monkeypatch.setenv("SPHERE_TRACK_COMPILE", "bogus")
+    code, _, err = cli("run", "trajectory.t_end=0.2", f"hydra.run.dir={tmp_path / 'r'}")
+    assert code == 2 and err.strip() == "error: $SPHERE_TRACK_COMPILE must be one of background, wait, off (got 'bogus')"
+    assert not (tmp_path / "r").exists()
