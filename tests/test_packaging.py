@@ -18,6 +18,10 @@ def test_every_package_folder_is_listed_in_pyproject():
     listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     on_disk = {".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "sphere_track").rglob("__init__.py")}
     on_disk |= {"sphere_track.cli", "sphere_track.conf"}
+    # conf/'s group folders (YAML only): unlisted, setuptools warns at each build that each one is
+    # "absent from the packages configuration"
+    on_disk |= {".".join(("sphere_track", *p.relative_to(REPO).parts)) for p in (REPO / "conf").rglob("*")
+                if p.is_dir() and p.name != "__pycache__"}
     assert on_disk == listed
 
 
