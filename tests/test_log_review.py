@@ -203,3 +203,28 @@ def test_a_viewer_that_vanishes_leaves_the_other_viewer_served(tmp_path: Path, c
     # the viewer that left is no error of the run: no ERROR lines for each message it missed
     assert not [r for r in caplog.records if r.levelno >= logging.ERROR and r.name.startswith("foxglove")], \
         [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+
+
+def test_a_viewer_that_lags_seconds_behind_loses_no_message(tmp_path: Path) -> None:
+    # the SDK's default backlog (1024 messages, ~3 s of a run) dropped the oldest messages of a
+    # viewer that fell behind: in the suite, under load, a viewer got every pose but no scene
+    sink = LiveSink(port=0)
+    w = RunLogWriter(tmp_path / "run.mcap", sinks=[sink])
+    ticks = tick_table(0.2)
+    w.row(ticks, 0.0, np.zeros(17))
+    w.sync()
+    with _viewer(sink) as slow:
+        _subscribe_all(slow, 6)
+        time.sleep(0.2)
+        for k in range(1, 2501):  # 15000 messages, all sent while the viewer reads nothing
+            w.row(ticks, 0.02 * k, np.full(17, float(k)))
+            w.sync()
+        time.sleep(0.5)
+        received = 0
+        try:
+            while True:
+                received += isinstance(slow.recv(timeout=1.0), bytes)
+        except TimeoutError:
+            pass
+        w.close()
+    assert received >= 2500 * 6, received

@@ -23,6 +23,11 @@ import threading
 from typing import Any
 
 LOOPBACK = "127.0.0.1"
+# Messages the server buffers for each viewer before it drops the oldest (the SDK's default is 1024):
+# a run sends ~350 a second (six topics at the 50 Hz control rate, four at the planner's), so the
+# default lost data once a viewer lagged 3 s (a busy laptop's browser; in the suite, a viewer that
+# got every pose but none of the 1 s scene updates); 16384 is ~45 s of lag, a few MB per viewer.
+BACKLOG = 16384
 STOP_WAIT_S = 2.0  # the longest the run's end waits for the live server to stop (LiveSink.close)
 
 
@@ -95,7 +100,8 @@ class LiveSink:
         self._subscriptions = _subscriptions()
         try:
             self._server = foxglove.start_server(name=name, host=host, port=int(port), context=self._ctx,
-                                                 server_listener=self._subscriptions)
+                                                 server_listener=self._subscriptions,
+                                                 message_backlog_size=BACKLOG)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types for bind failures
             raise LiveError(f"cannot serve the live view on {host}:{port} ({exc})") from None
         self.host = host
