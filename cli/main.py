@@ -77,13 +77,14 @@ def _check_compile_policy() -> None:
     """``$SPHERE_TRACK_COMPILE`` is the user's input too: a value it cannot take is bad input,
     said once before anything runs (each load would warn and run interpreted, exit 0; with every
     library cached, nothing said it at all)."""
-    value = os.environ.get("SPHERE_TRACK_COMPILE")
-    if value is None:
-        return
-    from sphere_track.compiled import POLICIES
+    if os.environ.get("SPHERE_TRACK_COMPILE") is None:
+        return  # the default: nothing to import
+    from sphere_track.compiled import CompileError, policy
 
-    if (value.strip().lower() or "background") not in POLICIES:
-        _fail(f"$SPHERE_TRACK_COMPILE must be one of {', '.join(POLICIES)} (got {value!r})")
+    try:
+        policy()
+    except CompileError as exc:
+        _fail(str(exc))
 
 
 def _fail(message: str, code: int = EXIT_BAD_INPUT) -> None:

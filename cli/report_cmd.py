@@ -76,11 +76,16 @@ def build(root: Path, dest: Path, style: str = "screen", mapper=None, preread=No
         rep = build_report(root, dest, progress=step, style=style, mapper=mapper or serial_map, preread=preread)
     for f in rep.collection.failed:  # first: a failed job is a hole in the tables
         err.print(f"[bold red]failed job:[/] {f.path}: {f.type}: {f.error}")
-    for path, why in rep.collection.skipped:
-        err.print(f"[yellow]warning:[/] skipped {path}: {why}")
+    _warn_skipped(rep.collection.skipped)
     for line in rep.collection.warnings:
         err.print(f"[yellow]warning:[/] {line}")
     return rep
+
+
+def _warn_skipped(skipped) -> None:
+    """One warning line per log the report could not read, with why."""
+    for path, why in skipped:
+        err.print(f"[yellow]warning:[/] skipped {path}: {why}")
 
 
 def _print_paired(rep) -> None:
@@ -144,8 +149,7 @@ def report(
             pool = WorkerPool(jobs, init=worker_init, preload=PRELOAD)
         rep = build(directory, dest, style, pool.starmap if pool is not None else None)
     except NoRuns as exc:
-        for path, why in exc.skipped:  # why no log could be read: the error alone did not say
-            err.print(f"[yellow]warning:[/] skipped {path}: {why}")
+        _warn_skipped(exc.skipped)  # why no log could be read: the error alone did not say
         _bad(str(exc))
     except OSError as exc:
         _bad(f"cannot write the report into {dest}: {exc.strerror or exc}")
@@ -336,8 +340,7 @@ def paper(
             err.print(f"interrupted while building the report; `sphere-track report {dest}` builds it")
             raise typer.Exit(EXIT_INTERRUPTED)
         except NoRuns as exc:  # every run's log unreadable: the runs failed, say why (exit 1 below)
-            for path, why in exc.skipped:
-                err.print(f"[yellow]warning:[/] skipped {path}: {why}")
+            _warn_skipped(exc.skipped)
             err.print(f"[bold red]error:[/] {exc}: no report built")
             rep = None
     except KeyboardInterrupt:  # between the pool's own handling (set-up, summaries)

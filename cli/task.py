@@ -161,8 +161,9 @@ def run_task(cfg: DictConfig) -> dict:
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     _stop_on_sigterm_in_cluster_jobs()
     plain = to_plain(cfg)
+    digest = config_digest(plain)
     if os.environ.get(RESUME_ENV) == "1":
-        done = _complete_metrics(out_dir, config_digest(plain))
+        done = _complete_metrics(out_dir, digest)
         if done is not None:
             return done  # nothing logged: run.log must stay as the finished run left it
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -172,7 +173,7 @@ def run_task(cfg: DictConfig) -> dict:
     (out_dir / "failed.json").unlink(missing_ok=True)
     (out_dir / "metrics.json").unlink(missing_ok=True)
     try:
-        return _run(cfg, plain, out_dir)
+        return _run(cfg, plain, digest, out_dir)
     except LinkLostExit as exc:
         _write_failed(out_dir, exc)
         raise
@@ -199,11 +200,11 @@ def _single_run() -> bool:
     return HydraConfig.get().mode == RunMode.RUN
 
 
-def _run(cfg: DictConfig, plain: dict, out_dir: Path) -> dict:
+def _run(cfg: DictConfig, plain: dict, digest: str, out_dir: Path) -> dict:
     from sphere_track.experiment import build, run, write_metrics
     from sphere_track.interfaces import LinkLost
 
-    digest = {DIGEST_KEY: config_digest(plain)}
+    digest = {DIGEST_KEY: digest}
     components = build(plain)
     from sphere_track.experiment import open_log
 

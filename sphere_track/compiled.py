@@ -43,6 +43,7 @@ killed by a signal, or found the disk full, leaves nothing, and the next run tri
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -52,7 +53,7 @@ import tempfile
 import time
 import warnings
 import weakref
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -154,6 +155,26 @@ def _compile_argv(cc: str, src: Path, out: Path, flags: tuple[str, ...] = ()) ->
     """The one compiler command line, for the foreground and the background build alike
     (``flags``: a Python extension's include dir)."""
     return [cc, *FLAGS, *flags, str(src), "-o", str(out), "-lm"]
+
+
+@contextlib.contextmanager
+def waiting() -> Iterator[None]:
+    """For the block, the default ``background`` policy is ``wait``: a missing library is compiled
+    before its first use (a measurement, a warm-up), not in the background while the block runs
+    interpreted. ``off``, or a value ``policy`` refuses, is left as it is. The caller's setting comes back."""
+    saved = os.environ.get(POLICY_ENV)
+    try:
+        if policy() == "background":
+            os.environ[POLICY_ENV] = "wait"
+    except CompileError:
+        pass  # each load warns about the bad value and interprets
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(POLICY_ENV, None)
+        else:
+            os.environ[POLICY_ENV] = saved
 
 
 def policy() -> str:

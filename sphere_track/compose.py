@@ -70,20 +70,18 @@ def shadowed(h: HydraArgs, overrides: list[str]) -> list[tuple[str, str]]:
     Hydra never reads: a file the packaged conf/ holds too (``planner/mpc.yaml``) is found there
     first, as hydra.main's search path puts conf/ before them. Each as (its path, the relative
     path both share)."""
-    dirs = [Path(d) for d in h.config_dirs]
-    for o in overrides:
-        key, _, value = o.lstrip("+~").partition("=")
-        if key == "hydra.searchpath":
-            dirs += [Path(e.strip().strip("'\"")[len("file://"):])
-                     for e in value.strip().strip("[]").split(",") if e.strip().strip("'\"").startswith("file://")]
+    from sphere_track.config_cache import _search_dirs
+    from sphere_track.linked_walk import walk_linked
+
     root, out = conf_root(), []
-    for d in dirs:
+    for d in (_search_dirs(root, h.search_overrides() + list(overrides)) or [root])[1:]:
         if not d.is_dir() or d.resolve() == root.resolve():
             continue
-        for f in sorted(d.rglob("*.yaml")):
-            rel = f.relative_to(d)
-            if (root / rel).is_file():
-                out.append((str(d / rel), rel.as_posix()))
+        for here, _, files in walk_linked(d):  # through linked folders, as Hydra reads them
+            for f in files:
+                rel = (Path(here) / f).relative_to(d)
+                if f.endswith(".yaml") and (root / rel).is_file():
+                    out.append((str(d / rel), rel.as_posix()))
     return out
 
 

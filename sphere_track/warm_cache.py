@@ -8,7 +8,6 @@ Building each job's components once with the ``wait`` policy compiles all of the
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
 
 PAPER_SWEEPS = ("table1", "table2", "varied")  # `sphere-track paper`'s set
@@ -35,24 +34,16 @@ def _libraries() -> set[str]:
 
 def build_compiled(jobs: Sequence[Sequence[str]], progress: Callable[[int, int], None] | None = None) -> int:
     """Builds each job's components (planner, plant, controllers) with the compile policy
-    ``wait``, so each library they need is in the cache after; the number of libraries compiled.
-    ``$SPHERE_TRACK_COMPILE=off`` is kept: then nothing is compiled."""
+    ``wait`` (``compiled.waiting``), so each library they need is in the cache after; the number
+    of libraries compiled. ``$SPHERE_TRACK_COMPILE=off`` is kept: then nothing is compiled."""
     from sphere_track import compiled
     from sphere_track.compose import compose, to_plain
     from sphere_track.experiment import build
 
-    saved = os.environ.get(compiled.POLICY_ENV)
     before = _libraries()
-    try:
-        if compiled.policy() != "off":
-            os.environ[compiled.POLICY_ENV] = "wait"
+    with compiled.waiting():
         for i, job in enumerate(jobs):
             build(to_plain(compose(list(job))))
             if progress is not None:
                 progress(i + 1, len(jobs))
-    finally:
-        if saved is None:
-            os.environ.pop(compiled.POLICY_ENV, None)
-        else:
-            os.environ[compiled.POLICY_ENV] = saved
     return len(_libraries() - before)

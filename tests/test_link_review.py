@@ -63,17 +63,27 @@ def test_a_second_v1_run_on_the_same_bridge_opens_a_new_session_and_drives_the_r
     assert sum("session:" in line for line in said) == 2, said
 
 
+def _driving(port, emu) -> RobotBackend:
+    """A backend of the bridge, reset and five commands into a run (the caller closes it)."""
+    be = RobotBackend(_link(port, emu), R=0.4)
+    try:
+        be.reset(np.zeros(3))
+        for _ in range(5):
+            be.apply(np.array(TAU), 0.02)
+    except BaseException:
+        be.close()
+        raise
+    return be
+
+
 def test_a_run_whose_bridge_latched_stop_fails_instead_of_finishing_blind(v1_bridge):
     """A STOP the run did not send (on v1 anyone on the link can send one; a delayed STOP of an
     earlier run; a bridge's own emergency stop) leaves the bridge ignoring every command while its
     state frames keep coming, flagged STOP latched. The run must not go on as if it were driving the
     robot: it stops with LinkLost (exit 3), not with a complete run of a robot that never obeyed."""
     emu, plant, port, said = v1_bridge
-    be = RobotBackend(_link(port, emu), R=0.4)
-    be.reset(np.zeros(3))
+    be = _driving(port, emu)
     try:
-        for _ in range(5):
-            be.apply(np.array(TAU), 0.02)
         # through the backend's own socket: the address the bridge obeys, as a v1 spoofer's would be
         be._sock.sendto(p.encode_stop(be._seq + 1000, 0.0, p.StopReason.SHUTDOWN), emu.address)
         with pytest.raises(LinkLost, match="STOP"):
@@ -113,11 +123,8 @@ def test_a_run_whose_commands_stop_reaching_the_bridge_fails_though_state_keeps_
     of its commands: LinkLost within about link_timeout_ms of the first command that was never
     acknowledged (a state echoes the newest command the bridge accepted)."""
     emu, plant, port, said = v1_bridge
-    be = RobotBackend(_link(port, emu), R=0.4)
-    be.reset(np.zeros(3))
+    be = _driving(port, emu)
     try:
-        for _ in range(5):
-            be.apply(np.array(TAU), 0.02)
         emu._in.push = lambda *args: None  # every datagram to the bridge is lost from now on
         with pytest.raises(LinkLost, match="acknowledged"):
             for _ in range(75):  # 1.5 s: three times the link timeout

@@ -99,22 +99,13 @@ def compiled_first() -> Iterator[list[str]]:
     ``compiled`` refuses) is left as it is. Yields a list that names, once the block is done, the
     functions that were asked for compiled and ran interpreted all the same (no compiler, ``off``,
     a failed build)."""
-    saved = os.environ.get(compiled.POLICY_ENV)
-    try:
-        if compiled.policy() == "background":
-            os.environ[compiled.POLICY_ENV] = "wait"
-    except compiled.CompileError:
-        pass  # every load warns about the bad value and interprets: compiled_missing says so
     before = compiled.fallbacks()
     missing: list[str] = []
-    try:
-        yield missing
-    finally:
-        missing.extend(sorted(k for k, n in compiled.fallbacks().items() if n > before.get(k, 0)))
-        if saved is None:
-            os.environ.pop(compiled.POLICY_ENV, None)
-        else:
-            os.environ[compiled.POLICY_ENV] = saved
+    with compiled.waiting():
+        try:
+            yield missing
+        finally:
+            missing.extend(sorted(k for k, n in compiled.fallbacks().items() if n > before.get(k, 0)))
 
 
 def planner_steps(compose: ComposeFn, planner: str, extra: list[str]) -> dict[str, Any]:

@@ -143,7 +143,7 @@ def _sweep_choices(overrides: list[str]) -> list[str]:
     ``hydra.sweeper.params`` choose its terrain and planners, and a compose applies none of them
     (``experiment=varied`` alone is the default terrain, grass). A parameter of one value is
     applied; one of several the overrides do not choose is a ConfigError."""
-    from sphere_track.compose import experiment_sweep
+    from sphere_track.compose import experiment_sweep, sweep_jobs
 
     pairs = [o.split("=", 1) for o in overrides if "=" in o]
     chosen = {k.lstrip("+~"): v for k, v in pairs}
@@ -158,7 +158,7 @@ def _sweep_choices(overrides: list[str]) -> list[str]:
     for key, values in params.items():
         if key in chosen:
             continue
-        if "," in values or "(" in values:
+        if len(sweep_jobs([f"{key}={values}"])) > 1:  # a,b or range(): Hydra's parser says
             several.append((key, values))
         else:
             one.append(f"{key}={values}")
@@ -293,12 +293,10 @@ class SphereTrackEnv(gymnasium.Env):
         return summarize(self.components, self._loop.records, time.perf_counter() - self._wall0, self._loop.done)
 
     def _set_labels(self, seed: int) -> None:
-        from sphere_track.targets import built_in_names
+        from sphere_track.targets import check_name
 
         name = str(self.policy_name)
-        if name in built_in_names("planner"):  # the report tells planners apart by this label alone
-            raise ConfigError(f"policy_name: {name!r} is the name of the packaged planner config "
-                              f"{built_in_names('planner')[name]}; a policy's episodes need a label of their own")
+        check_name({"name": name}, "planner", key="policy_name")  # the report tells planners apart by it alone
         labels = dict(self.components.labels, planner=name, seed=seed)
         self.components = dataclasses.replace(self.components, labels=labels)
 

@@ -24,9 +24,9 @@ from typing import Any
 
 LOOPBACK = "127.0.0.1"
 # Messages the server buffers for each viewer before it drops the oldest (the SDK's default is 1024):
-# a run sends ~350 a second (six topics at the 50 Hz control rate, four at the planner's), so the
-# default lost data once a viewer lagged 3 s (a busy laptop's browser; in the suite, a viewer that
-# got every pose but none of the 1 s scene updates); 16384 is ~45 s of lag, a few MB per viewer.
+# a run sends some 340 a second (six topics at the 50 Hz control rate, four at the planner's 10 Hz),
+# so the default lost data once a viewer lagged ~3 s (a busy laptop's browser; in one suite run, a
+# viewer that got poses but none of the 1 s scene updates); 16384 holds ~45 s of lag.
 BACKLOG = 16384
 STOP_WAIT_S = 2.0  # the longest the run's end waits for the live server to stop (LiveSink.close)
 
