@@ -91,6 +91,10 @@ def _print(result: dict) -> None:
         if r is not None:
             out.print(f"one run from the command line, cache {label}: {_fmt(r['wall_s'], '.2f')} s"
                       + (f" ({r['note']})" if r.get("note") else ""), highlight=False)
+    c = result["config"]
+    out.print(f"sphere-track config: a group combination never composed {_fmt(c['new_combination_s'], '.2f')} s, "
+              f"seen before {_fmt(c.get('seen_before_s'), '.2f')} s, a new seed of it {_fmt(c.get('new_value_s'), '.2f')} s"
+              + (f" ({c['note']})" if c.get("note") else ""), highlight=False)
     out.print(f"paper sweep: {_fmt(result['paper_wall_s'], '.1f')} s ({result['paper_note']})", highlight=False)
     # a number of the interpreter's is not the compiled default's: say where the bench got one
     fell = {name: r.get("compiled_missing") for name, r in [*result["planner_ms"].items(), *result["variants"].items(),

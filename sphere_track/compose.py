@@ -621,12 +621,15 @@ def validate(overrides: list[str], hydra_args: HydraArgs | None = None, cached: 
     return validate_composed(compose(overrides, hydra_args, cached=cached), cached=cached)
 
 
-def validate_composed(cfg: DictConfig, cached: bool = False) -> dict:
+def validate_composed(cfg: DictConfig, cached: bool = False, checker=None) -> dict:
     """A composed config checked against the typed schema; its plain form. ``cached``: a config
-    that passed before (same config, same code; sphere_track.config_cache) is not checked again."""
+    that passed before (same config, same code; sphere_track.config_cache) is not checked again.
+    ``checker``: that cached check done another way (sphere_track.forked_check), raising UserError."""
     plain = to_plain(cfg)
     try:
-        if cached:
+        if checker is not None:
+            checker(plain)
+        elif cached:
             from sphere_track import config_cache
 
             config_cache.checked(plain)
@@ -634,6 +637,8 @@ def validate_composed(cfg: DictConfig, cached: bool = False) -> dict:
             from sphere_track.schema import check
 
             check(plain)
+    except UserError:
+        raise
     except Exception as exc:
         # the schema's error class imported only now: importing it builds every model (~60 ms)
         from sphere_track.schema.errors import ConfigError

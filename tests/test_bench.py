@@ -59,7 +59,14 @@ def test_quick_bench_writes_every_key(quick_bench):
     assert _positive(b["one_run_wall_s"]) and b["one_run"]["warm"]["command"].startswith("sphere-track run")
     assert b["one_run"]["cold"] is None  # --quick skips the cold run (it compiles everything)
     assert set(b["targets"]) == {"realtime_factor_ge_100", "vanmpc_p50_le_0.3ms", "vanmpc_p99_le_1ms",
-                                 "speedup_ge_20", "one_run_le_1.2s", "paper_wall_le_30s"}
+                                 "speedup_ge_20", "one_run_le_1.2s", "paper_wall_le_30s",
+                                 "config_new_combination_lt_0.6s"}
+    c = b["config"]  # issue #12: `config` from the command line, each case its own process
+    assert len(c["new_combination_walls_s"]) == 2 and all(_positive(w) for w in c["new_combination_walls_s"])
+    assert _positive(c["seen_before_s"]) and _positive(c["new_value_s"])
+    assert c["seen_before_s"] < c["new_combination_s"]  # remembered: no compose, no schema
+    assert b["targets"]["config_new_combination_lt_0.6s"]["measured"] == c["new_combination_s"]
+    assert "sphere-track config: a group combination never composed" in stdout
     assert b["targets"]["paper_wall_le_30s"]["met"] is None
     assert b["quick"] is True
     assert "real-time factor" in stdout and "planner step" in stdout

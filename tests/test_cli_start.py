@@ -49,11 +49,12 @@ def test_every_command_is_listed_and_runs_its_help(cli):
             assert code == 0 and "Usage" in out, (name, err)
 
 
-def _config_imports(*heavy: str, env: dict | None = None) -> tuple[str, list[str]]:
+def _config_imports(*heavy: str, env: dict | None = None, fork: bool = True) -> tuple[str, list[str]]:
     code = ("import sys, importlib.metadata as md\n"
             "groups, scan = [], md.entry_points\n"
             "md.entry_points = lambda **kw: groups.append(kw.get('group')) or scan(**kw)\n"
             "from sphere_track.cli.main import main\n"
+            + ("" if fork else "from sphere_track import forked_check\nforked_check._forkable = lambda: False\n") +
             "try:\n    main(['config', 'planner=mpc'])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
             "print('SCANNED', groups, file=sys.stderr)\n"
             f"print('HEAVY', sorted({{m.split('.')[0] if not m.startswith('sphere_track') else m for m in sys.modules if m.startswith({heavy!r})}}), file=sys.stderr)\n")
@@ -68,10 +69,14 @@ def _config_imports(*heavy: str, env: dict | None = None) -> tuple[str, list[str
 def test_config_imports_no_other_command_nor_rich(tmp_path):
     heavy = ("rich", "sphere_track.cli.report_cmd", "sphere_track.cli.bench_cmd", "sphere_track.cli.robot_cmd",
              "scipy", "casadi", "pandas", "hydra", "pydantic")  # pydantic: Typer's options (cli/unset_options.py)
-    env = {"SPHERE_TRACK_CACHE": str(tmp_path / "cache")}
-    out, cold = _config_imports(*heavy, env=env)  # an empty cache: Hydra composes, the schema checks (the model's roll gain)
+    # an empty cache, the check in this process (no fork): Hydra composes, the schema checks
+    out, cold = _config_imports(*heavy, env={"SPHERE_TRACK_CACHE": str(tmp_path / "here")}, fork=False)
     assert "horizon:" in out and "pydantic" in cold  # the schema was built (and scanned for no plugin: above)
     assert "rich" not in cold and "cli" not in cold, cold
+    # an empty cache, as the command runs: the schema is built in the child (sphere_track/forked_check.py)
+    env = {"SPHERE_TRACK_CACHE": str(tmp_path / "cache")}
+    out_forked, forked = _config_imports(*heavy, env=env)
+    assert out_forked == out and forked == "['hydra', 'hydra_plugins']", forked
     out_warm, warm = _config_imports(*heavy, env=env)  # warm: the composed config and its passed check
     assert out_warm == out
     assert warm == "[]", warm

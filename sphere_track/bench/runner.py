@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import os
 import platform
 import tempfile
@@ -255,6 +256,52 @@ def one_run_cli(extra: list[str], cold: bool, repeats: int = 3) -> dict[str, Any
             "command": "sphere-track run " + " ".join([*ONE_RUN, *extra])}
 
 
+# `sphere-track config` (issue #12: under 0.6 s): group combinations never composed, each in a cache
+# whose YAML parses are on disk (sphere_track/yaml_memo.py) from the priming composes, which use
+# every file of the measured ones but none of their combinations: what a user's second day meets
+CONFIG_NEW = [["planner=mpc", "terrain=rubber"], ["planner=anmpc_small", "terrain=flat"],
+              ["planner=anmpc_large", "terrain=hollow_tiles", "uncertainty=dv02"],
+              ["planner=vanmpc_paper", "trajectory=gerono", "uncertainty=dv04"]]
+CONFIG_PRIMING = [["planner=mpc"], ["planner=anmpc_small"], ["planner=anmpc_large"], ["planner=vanmpc_paper"],
+                  ["terrain=rubber"], ["terrain=flat"], ["terrain=hollow_tiles", "trajectory=gerono"],
+                  ["uncertainty=dv02"], ["uncertainty=dv04"]]
+
+
+def config_cli(quick: bool = False) -> dict[str, Any]:
+    """Wall seconds of `sphere-track config ...` in a process of its own, in a cache of its own:
+    a group combination never composed (Hydra composes, the schema checks), the same command again
+    (both remembered) and a new seed of it (the values applied to the cached compose, then checked)."""
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).with_name("sphere-track")
+    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "sphere_track.cli.main"]
+    combos = CONFIG_NEW[:2] if quick else CONFIG_NEW
+    with tempfile.TemporaryDirectory(prefix="sphere_track_bench_config_") as tmp:
+        env = {**os.environ, "SPHERE_TRACK_CACHE": str(Path(tmp) / "cache")}
+        # checked too: the schema's roll-gain bound is computed once per cache (roll-gain-ratio-*.json)
+        prime = ("import json, sys\nfrom sphere_track.compose import compose, validate_composed\n"
+                 "for o in json.loads(sys.argv[1]): validate_composed(compose(o, cached=True), cached=True)\n")
+        proc = subprocess.run([sys.executable, "-c", prime, json.dumps(CONFIG_PRIMING)],
+                              capture_output=True, text=True, env=env)
+        if proc.returncode != 0:
+            return {"new_combination_s": None, "note": f"priming failed: {(proc.stderr.strip().splitlines() or ['?'])[-1]}"}
+
+        def timed(overrides: list[str]) -> float | None:
+            t0 = time.perf_counter()
+            done = subprocess.run([*cmd, "config", *overrides], capture_output=True, text=True, env=env)
+            return time.perf_counter() - t0 if done.returncode == 0 else None
+
+        new = [timed(o) for o in combos]
+        seen = [timed(o) for o in combos]
+        new_seed = [timed([*o, "seed=5"]) for o in combos]
+    if None in new + seen + new_seed:
+        return {"new_combination_s": None, "note": "a `config` command failed"}
+    return {"new_combination_s": float(np.median(new)), "new_combination_walls_s": new,
+            "seen_before_s": float(np.median(seen)), "new_value_s": float(np.median(new_seed)),
+            "commands": ["sphere-track config " + " ".join(o) for o in combos]}
+
+
 def bench(
     compose: ComposeFn,
     quick: bool = False,
@@ -288,6 +335,8 @@ def bench(
     if not quick:
         progress("one run from the command line, cache cold")
         run_cold = one_run_cli(extra, cold=True)
+    progress("sphere-track config")
+    config = config_cli(quick)
     paper_wall, paper_note = (None, "not run (pass --paper)")
     if paper is not None:
         progress("paper sweep")
@@ -309,9 +358,11 @@ def bench(
         "closed_loop_interpreted": loop_peer,
         "one_run_wall_s": run_warm["wall_s"],
         "one_run": {"warm": run_warm, "cold": run_cold},
+        "config": config,
         "paper_wall_s": paper_wall,
         "paper_note": paper_note,
-        "targets": _targets(planner_ms, speedup, loop["realtime_factor"], paper_wall, run_warm["wall_s"]),
+        "targets": _targets(planner_ms, speedup, loop["realtime_factor"], paper_wall, run_warm["wall_s"],
+                            config["new_combination_s"]),
         "solver": solver,
         "quick": quick,
         "machine": {
@@ -326,8 +377,8 @@ def bench(
 
 
 def _targets(planner_ms: Mapping, speedup: float | None, rtf: float | None, paper_wall: float | None,
-             one_run: float | None) -> dict:
-    """Issue #13's targets, each with the measured value and whether it is met (None: not measured)."""
+             one_run: float | None, config_new: float | None = None) -> dict:
+    """Issue #13's targets and #12's `config` one, each with the measured value and whether it is met (None: not measured)."""
     v = planner_ms["vanmpc"]
     met = lambda ok, measured: {"measured": measured, "met": ok}  # noqa: E731
     return {
@@ -337,4 +388,5 @@ def _targets(planner_ms: Mapping, speedup: float | None, rtf: float | None, pape
         "speedup_ge_20": met(None if speedup is None else speedup >= 20.0, speedup),
         "one_run_le_1.2s": met(None if one_run is None else one_run <= 1.2, one_run),
         "paper_wall_le_30s": met(None if paper_wall is None else paper_wall <= 30.0, paper_wall),
+        "config_new_combination_lt_0.6s": met(None if config_new is None else config_new < 0.6, config_new),
     }

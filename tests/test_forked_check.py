@@ -1,0 +1,90 @@
+"""`sphere-track config` checks the schema in a child forked before the compose
+(sphere_track/forked_check.py): the same output, the same one-line errors and the same remembered
+checks as the check in-process, and the check in-process whenever the child cannot give them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+from conftest import ENV, REPO, run_cli
+
+# One process (the fork is the point: a pytest worker runs threads, where the CLI does not fork),
+# four cases in the order the parent's modules allow: the schema must stay out of the parent for
+# the first three to show that the child did the check.
+SCRIPT = textwrap.dedent("""
+    import io, json, os, sys
+    from contextlib import redirect_stdout, redirect_stderr
+    from sphere_track.cli.main import main
+    from sphere_track import config_cache, forked_check
+    from sphere_track.compose import compose, to_plain
+
+    def config(*args):
+        out, err = io.StringIO(), io.StringIO()
+        with redirect_stdout(out), redirect_stderr(err):
+            try:
+                main(["config", *args])
+                code = 0
+            except SystemExit as exc:
+                code = exc.code or 0
+        try:
+            os.waitpid(-1, os.WNOHANG)
+            children = "left"
+        except ChildProcessError:
+            children = "none"
+        remembered = code == 0 and config_cache.passed_before(config_cache.check_key(to_plain(compose(list(args), cached=True))))
+        return {"code": code, "out": out.getvalue(), "err": err.getvalue(), "children": children,
+                "schema_here": "sphere_track.schema.run" in sys.modules, "remembered": remembered}
+
+    import threading
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    res = {"beside_a_thread": forked_check._forkable()}
+    stop.set()
+    other.join()
+    res["forkable"] = forked_check._forkable()
+    res["valid"] = config("planner=anmpc_large", "terrain=rubber", "seed=11")
+    res["bad"] = config("planner=mpc", "planner.horizon=-1")
+    res["again"] = config("planner=anmpc_large", "terrain=rubber", "seed=11")
+    forked_check._child_main = lambda requests, replies: os._exit(3)  # a child that dies unanswered
+    res["died_bad"] = config("planner=vanmpc", "planner.horizon=-2")
+    res["died_valid"] = config("planner=mpc", "terrain=flat", "seed=12")
+    print(json.dumps(res))
+""")
+
+
+def test_the_forked_check_is_the_check_in_process(tmp_path):
+    env = {**ENV, "SPHERE_TRACK_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["beside_a_thread"] is False and res["forkable"] is True  # a fork copies no thread
+
+    # the same YAML as the check in this process gives (a pytest worker: no fork), and the schema
+    # was never imported into the parent: the child checked it, and left the check remembered
+    code, out, err = run_cli("config", "planner=anmpc_large", "terrain=rubber", "seed=11")
+    assert (res["valid"]["code"], res["valid"]["out"]) == (0, out) and code == 0
+    assert res["valid"]["schema_here"] is False and res["valid"]["remembered"] is True
+    assert res["valid"]["children"] == "none"
+
+    # a schema error: exit 2 and the in-process check's one line, from the child
+    code, _, err = run_cli("config", "planner=mpc", "planner.horizon=-1")
+    assert code == 2 and "planner.horizon" in err
+    assert res["bad"]["code"] == 2 and res["bad"]["err"] == err
+    assert res["bad"]["schema_here"] is False and res["bad"]["children"] == "none"
+
+    # remembered: the child is stopped unused, and none is left behind
+    assert res["again"]["out"] == res["valid"]["out"] and res["again"]["children"] == "none"
+    assert res["again"]["schema_here"] is False
+
+    # a child that died unanswered: the check runs in the parent and says what it says
+    code, _, err = run_cli("config", "planner=vanmpc", "planner.horizon=-2")
+    assert code == 2 and res["died_bad"]["code"] == 2 and res["died_bad"]["err"] == err
+    assert res["died_bad"]["schema_here"] is True
+    code, out, _ = run_cli("config", "planner=mpc", "terrain=flat", "seed=12")
+    assert code == 0 and res["died_valid"]["code"] == 0 and res["died_valid"]["out"] == out
+    assert res["died_valid"]["children"] == "none"
+
