@@ -9,8 +9,9 @@ the plain config it is sent, exactly as :func:`sphere_track.config_cache.checked
 
 The child is used only where it gives the same result as the check in this process:
 - a config the cache remembers as checked needs no schema at all: the child is stopped unused;
-- a config the cache does not remember (one with a user's ``_target_``, or the cache switched
-  off) runs its check here, so user code runs, prints and fails in this process as before;
+- a config with a ``_target_`` outside this package runs its check here, so user code runs,
+  prints and fails in this process as before (a packaged one, the pure-pursuit baseline, is
+  checked in the child: its check is never remembered, and imports NumPy);
 - anything else the child cannot do (it died, it raised something other than the schema's
   ConfigError) makes the check run here, which then raises what it raises.
 No fork where it is unsafe or useless: without ``os.fork``, on macOS (system libraries that are not
@@ -35,6 +36,18 @@ def _forkable() -> bool:
 
     return (hasattr(os, "fork") and sys.platform != "darwin" and threading.active_count() == 1
             and "sphere_track.schema.run" not in sys.modules)
+
+
+def _user_code(value) -> bool:
+    """Whether ``value`` names a ``_target_`` outside this package: the check imports it."""
+    if isinstance(value, dict):
+        target = value.get("_target_")
+        if isinstance(target, str) and not target.startswith("sphere_track."):
+            return True
+        return any(_user_code(v) for v in value.values())
+    if isinstance(value, list):
+        return any(_user_code(v) for v in value)
+    return False
 
 
 def _read_all(fd: int) -> bytes:
@@ -130,7 +143,7 @@ def started() -> Iterator[Checker]:
 
         key = config_cache.check_key(plain)
         dump = config_cache.checked_dump(key) if key is not None else None
-        if child is None or key is None or dump is not None:
+        if child is None or dump is not None or _user_code(plain):
             if child is not None:
                 child.close()
             return dump if dump is not None else config_cache.checked(plain)

@@ -49,6 +49,7 @@ SCRIPT = textwrap.dedent("""
     res["valid"] = config("planner=anmpc_large", "terrain=rubber", "seed=11")
     res["bad"] = config("planner=mpc", "planner.horizon=-1")
     res["again"] = config("planner=anmpc_large", "terrain=rubber", "seed=11")
+    res["pursuit"] = config("planner=pure_pursuit", "terrain=rubber")  # a packaged _target_: the child's
     forked_check._child_main = lambda requests, replies: os._exit(3)  # a child that dies unanswered
     res["died_bad"] = config("planner=vanmpc", "planner.horizon=-2")
     res["died_valid"] = config("planner=mpc", "terrain=flat", "seed=12")
@@ -80,6 +81,11 @@ def test_the_forked_check_is_the_check_in_process(tmp_path):
     assert res["again"]["out"] == res["valid"]["out"] and res["again"]["children"] == "none"
     assert res["again"]["schema_here"] is False
 
+    # a packaged _target_ (never remembered: it imports the target) is checked in the child too
+    code, out, _ = run_cli("config", "planner=pure_pursuit", "terrain=rubber")
+    assert code == 0 and (res["pursuit"]["code"], res["pursuit"]["out"]) == (0, out)
+    assert res["pursuit"]["schema_here"] is False and res["pursuit"]["children"] == "none"
+
     # a child that died unanswered: the check runs in the parent and says what it says
     code, _, err = run_cli("config", "planner=vanmpc", "planner.horizon=-2")
     assert code == 2 and res["died_bad"]["code"] == 2 and res["died_bad"]["err"] == err
@@ -88,3 +94,31 @@ def test_the_forked_check_is_the_check_in_process(tmp_path):
     assert code == 0 and res["died_valid"]["code"] == 0 and res["died_valid"]["out"] == out
     assert res["died_valid"]["children"] == "none"
 
+
+
+def test_a_users_target_is_checked_in_this_process(monkeypatch):
+    """User code imported by the check runs (prints, fails) in the command's process, never in the
+    child: the child is stopped unasked."""
+    import pytest
+
+    from conftest import plain_config
+    from sphere_track import forked_check
+    from sphere_track.schema import ConfigError
+
+    calls = []
+
+    class Child:
+        def ask(self, plain):
+            calls.append("ask")
+
+        def close(self):
+            calls.append("close")
+
+    monkeypatch.setattr(forked_check, "_forkable", lambda: True)
+    monkeypatch.setattr(forked_check, "_Child", Child)
+    plain = plain_config("planner=mpc")
+    plain["planner"] = {"_target_": "no_such_lab_module.Planner", "name": "mine"}
+    assert forked_check._user_code(plain) and not forked_check._user_code(plain_config("planner=pure_pursuit"))
+    with forked_check.started() as checker, pytest.raises(ConfigError, match="no_such_lab_module"):
+        checker(plain)
+    assert calls[0] == "close" and "ask" not in calls
