@@ -2,7 +2,8 @@
 
 Exit codes: 0 success; 1 a run failed (a bug or a numerical failure: see run.log); 2 bad input
 (unknown group option or key, wrong type or value); 3 the robot link was lost; 130 interrupted (Ctrl-C or SIGTERM; the run's
-metrics.json says ``complete: false``).
+metrics.json says ``complete: false``). A closed output pipe (`| head`) ends a command quietly with 1,
+as Typer does (cli/closed_pipe.py).
 """
 
 from __future__ import annotations
@@ -466,7 +467,10 @@ unset_options.install()  # options not given build no pydantic adapters (cli/uns
 
 
 def main(argv: Optional[list[str]] = None) -> None:
-    app(argv)
+    from sphere_track.cli import closed_pipe
+
+    with closed_pipe.quiet():  # `sphere-track run --info | head`: no logging traceback per line
+        app(argv)
 
 
 if __name__ == "__main__":

@@ -387,3 +387,23 @@ def test_a_bad_compile_policy_is_bad_input_before_anything_runs(cli, tmp_path, m
     code, _, err = cli("run", "trajectory.t_end=0.2", f"hydra.run.dir={tmp_path / 'r'}")
     assert code == 2 and err.strip() == "error: $SPHERE_TRACK_COMPILE must be one of background, wait, off (got 'bogus')"
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("args", [["run", "--info"], ["run", "--cfg", "job"], ["config"]])
+def test_output_to_a_closed_pipe_ends_quietly_with_exit_1(args):
+    """`sphere-track run --info | head`: Hydra prints through logging, whose handlers printed a
+    traceback on stderr for each line written after the reader left (~4,000 lines), and exited 0
+    (cli/closed_pipe.py). The pipe's reader is gone before the command writes anything."""
+    import os
+    import subprocess
+
+    from conftest import ENV, EXE
+
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        proc = subprocess.run([EXE, *args], stdout=write, stderr=subprocess.PIPE, text=True, env=ENV, timeout=60)
+    finally:
+        os.close(write)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert proc.stderr == "", proc.stderr[-2000:]
