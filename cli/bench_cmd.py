@@ -99,7 +99,8 @@ def _print(result: dict) -> None:
     # a number of the interpreter's is not the compiled default's: say where the bench got one
     fell = {name: r.get("compiled_missing") for name, r in [*result["planner_ms"].items(), *result["variants"].items(),
                                                             ("do-mpc side by side", result["peer"]),
-                                                            ("closed loop", result["closed_loop"])]}
+                                                            ("closed loop", result["closed_loop"]),
+                                                            ("one run, cache warm", result["one_run"]["warm"])]}
     fell = {k: v for k, v in fell.items() if v}
     if fell:
         out.print("[yellow]not compiled[/] (interpreted instead, slower than the default): "

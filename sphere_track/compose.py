@@ -14,6 +14,7 @@ import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -194,9 +195,16 @@ def group_defaults() -> dict[str, str]:
     return out
 
 
-def experiment_sweep(name: str) -> dict[str, str]:
-    """``hydra.sweeper.params`` of a packaged experiment file (the paper's sweeps)."""
+def experiment_sweep(name: str, config_dirs: Sequence[str] = ()) -> dict[str, str]:
+    """``hydra.sweeper.params`` of an experiment file: the packaged one of that name (the paper's
+    sweeps), else the first in the user's ``config_dirs`` (``-cd``), in Hydra's order (the packaged
+    configs come first). OSError when there is none."""
     path = conf_root() / "experiment" / f"{name}.yaml"
+    if not path.is_file():
+        for d in config_dirs:
+            if (Path(d) / "experiment" / f"{name}.yaml").is_file():
+                path = Path(d) / "experiment" / f"{name}.yaml"
+                break
     cfg = OmegaConf.create(path.read_text())
     params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
     return {str(k): str(v) for k, v in params.items()}

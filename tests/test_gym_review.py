@@ -176,3 +176,23 @@ def test_an_adaptive_planner_stepping_with_its_output_gives_every_indicator_of_t
     assert ran["e_rmsv"] is not None and ran["e_rmser"] is not None
     for key in ("t_r", "d_m", "d_mr", "d_fp", "e_rmsv", "e_rmsq", "t_re", "e_rmser", "solver_failures", "clip_events"):
         assert got[key] == pytest.approx(ran[key], abs=1e-6), key
+
+
+def test_a_users_sweep_experiment_in_a_config_dir_is_its_run_or_refused(tmp_path):
+    """Only the packaged experiments' sweeps were read: a user's experiment/two.yaml in a -cd dir,
+    sweeping planner over mpc,vanmpc, gave an environment with the default planner, silently."""
+    import pytest
+
+    from sphere_track.schema import ConfigError
+
+    (tmp_path / "experiment").mkdir()
+    (tmp_path / "experiment" / "two.yaml").write_text(
+        "# @package _global_\ntrajectory:\n  t_end: 0.5\n"
+        "hydra:\n  sweeper:\n    params:\n      planner: mpc,vanmpc\n      terrain: flat\n")
+    with pytest.raises(ConfigError) as exc:
+        gymnasium.make("SphereTrack-v0", overrides=["experiment=two"], config_dirs=[tmp_path])
+    assert str(exc.value).startswith("experiment=two sweeps planner (mpc,vanmpc)")
+    env = gymnasium.make("SphereTrack-v0", overrides=["experiment=two", "planner=mpc"], config_dirs=[tmp_path])
+    assert env.unwrapped.config["terrain"]["name"] == "flat"  # the sweep's one value, applied
+    assert env.unwrapped.config["planner"]["name"] == "mpc"
+    env.close()

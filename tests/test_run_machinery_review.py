@@ -67,6 +67,20 @@ def test_a_bench_measurement_that_ran_interpreted_says_so(fresh_cache, monkeypat
     assert not (fresh_cache / "compiled").exists() or not list((fresh_cache / "compiled").glob("*.so"))
 
 
+def test_the_warm_command_line_run_compiles_first_or_says_it_ran_interpreted(fresh_cache, monkeypatch):
+    """bench's warm `sphere-track run` was labelled warm whatever the cache held: under
+    $SPHERE_TRACK_COMPILE=off on a cache without the run's libraries every timed run was the
+    interpreter's, and bench.json and its summary said nothing of it (found reviewing, session 9)."""
+    from sphere_track.bench import runner
+
+    timed = []
+    monkeypatch.setattr(runner, "one_run_cli", lambda extra, cold, repeats: timed.append(extra) or {"wall_s": 1.0})
+    monkeypatch.setenv(compiled.POLICY_ENV, "off")
+    r = runner.one_run_warm(small_compose, [])
+    assert timed == [[]] and {"tracking_nlp", "bottom_controllers", "sphere_rhs"} <= set(r["compiled_missing"])
+    assert not list((fresh_cache / "compiled").glob("*.so"))  # off: nothing compiled behind the user's back
+
+
 # --- a Ctrl-C between two of the pool's waits left the runs in flight to be killed ----------------
 #
 # Reproduced (a script: a pool of 2, a quick task and one that stops on SIGTERM, SIGINT sent while

@@ -302,6 +302,16 @@ def config_cli(quick: bool = False) -> dict[str, Any]:
             "commands": ["sphere-track config " + " ".join(o) for o in combos]}
 
 
+def one_run_warm(compose: ComposeFn, extra: list[str], repeats: int = 3) -> dict[str, Any]:
+    """:func:`one_run_cli` with the cache warm: the run's libraries compiled first, as for the
+    in-process measurements (``compiled_first``: a first bench under the default policy timed the
+    priming run's background compiles' leftovers as warm), and ``compiled_missing`` naming what
+    ran interpreted all the same (``$SPHERE_TRACK_COMPILE=off`` on a cache without them)."""
+    with compiled_first() as missing:
+        build(compose([*ONE_RUN, *extra]))
+    return {**one_run_cli(extra, cold=False, repeats=repeats), "compiled_missing": missing}
+
+
 def bench(
     compose: ComposeFn,
     quick: bool = False,
@@ -330,7 +340,7 @@ def bench(
     progress("closed loop, interpreted (its peer)")
     loop_peer = closed_loop_split(compose, [*extra, *INTERPRETED])
     progress("one run from the command line, cache warm")
-    run_warm = one_run_cli(extra, cold=False, repeats=1 if quick else 3)
+    run_warm = one_run_warm(compose, extra, repeats=1 if quick else 3)
     run_cold = None
     if not quick:
         progress("one run from the command line, cache cold")

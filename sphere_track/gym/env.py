@@ -53,7 +53,8 @@ config's ``seed`` on the first episode and then seeds drawn from the environment
 The initial state is the config's ``initial_pose`` at rest, the same for every seed.
 
 **Config**: ``overrides`` are Hydra overrides of ``conf/`` (as on the command line) and
-``config_dirs`` a user's config dirs (``-cd``). A packaged sweep experiment is one of its runs:
+``config_dirs`` a user's config dirs (``-cd``). A sweep experiment (packaged, or a user's in
+``config_dirs``) is one of its runs:
 ``experiment=varied planner=mpc`` (its terrain, varied, applied), and a swept key left open
 (``experiment=table2`` alone: which terrain, which planner?) is an error. A bad override or value
 raises :class:`sphere_track.schema.ConfigError` (a ValueError) with the same one line as the CLI.
@@ -133,13 +134,14 @@ def compose_config(overrides: Sequence[str] = (), config_dirs: Sequence[str | Pa
             raise ConfigError(f"config dir {d}: no such directory")
     overrides = [str(o) for o in overrides]
     try:
-        return to_plain(compose(overrides + _sweep_choices(overrides), HydraArgs(config_dirs=dirs)))
+        return to_plain(compose(overrides + _sweep_choices(overrides, dirs), HydraArgs(config_dirs=dirs)))
     except UserError as exc:
         raise ConfigError(str(exc)) from None
 
 
-def _sweep_choices(overrides: list[str]) -> list[str]:
-    """The overrides that make a packaged sweep experiment (``experiment=varied``) one run: its
+def _sweep_choices(overrides: list[str], config_dirs: Sequence[str] = ()) -> list[str]:
+    """The overrides that make a sweep experiment (``experiment=varied``, or a user's in
+    ``config_dirs``) one run: its
     ``hydra.sweeper.params`` choose its terrain and planners, and a compose applies none of them
     (``experiment=varied`` alone is the default terrain, grass). A parameter of one value is
     applied; one of several the overrides do not choose is a ConfigError."""
@@ -151,8 +153,8 @@ def _sweep_choices(overrides: list[str]) -> list[str]:
     if not name or name == "null":
         return []
     try:
-        params = experiment_sweep(name)
-    except OSError:  # not a packaged experiment (a user's, or unknown: the compose names it)
+        params = experiment_sweep(name, config_dirs)
+    except OSError:  # no such experiment file: the compose names it
         return []
     one, several = [], []
     for key, values in params.items():
