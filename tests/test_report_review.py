@@ -342,3 +342,31 @@ def test_seed_statistics_say_when_seeds_repeat_one_experiment() -> None:
     drawn = S.SeedReport(groups=[], pairs=[Paired(("grass", "sine", "none"), "mpc", 2, Interval(2, -0.01, 0.004), 2)],
                          n_excluded=0)
     assert "repeat one experiment" not in S.legend(drawn)  # seeds that differ: no such note
+
+
+def test_two_planners_of_ones_own_are_told_apart_in_every_figure(tmp_path, monkeypatch) -> None:
+    """A user's planners took an extra colour by a hash of their names, 8 colours: my_pursuit and
+    lab_mpc hash alike, so a report comparing them drew both in one colour (found reviewing the
+    figures, session 9). A report now hands its planners the extra colours in name order."""
+    import zlib
+
+    from matplotlib.colors import to_hex
+
+    from sphere_track.report import document as D
+
+    n = len(F.EXTRA_COLORS)
+    assert zlib.crc32(b"my_pursuit") % n == zlib.crc32(b"lab_mpc") % n  # the collision this test is about
+    runs = [_run(p, offset_m=0.01 * i) for i, p in enumerate(("vanmpc", "my_pursuit", "lab_mpc"))]
+    drawn: dict[str, dict] = {}
+
+    def keep(fig, out_dir, stem, st=SCREEN):  # the figure as render_kind saves it, its lines' colours
+        drawn[stem] = {ln.get_label(): to_hex(ln.get_color()) for ax in fig.axes for ln in ax.get_lines()
+                       if ln.get_label() in ("my_pursuit", "lab_mpc")}
+        F._pyplot().close(fig)
+        return None
+
+    monkeypatch.setattr(F, "save", keep)
+    D._figures(runs, tmp_path, None)
+    assert {"distance_flat_sine_none", "path_flat_sine_none"} <= set(drawn)
+    for stem in ("distance_flat_sine_none", "path_flat_sine_none"):
+        assert drawn[stem] == {"lab_mpc": F.EXTRA_COLORS[0], "my_pursuit": F.EXTRA_COLORS[1]}, (stem, drawn[stem])

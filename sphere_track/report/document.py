@@ -131,7 +131,8 @@ def _figures(runs: list[Run], out: Path, progress: Progress | None, st: FigureSt
     # handed out the costliest kinds first, so a pool's last tasks are short ones that even out
     # its workers; the figures and their order in the report stay the same
     order = sorted(range(len(specs)), key=lambda i: _RENDER_COST_RANK.get(specs[i][0], 0))
-    tasks = [(kind, c, rs, out / "figures", stem, st) for kind, stem, _, c, rs in (specs[i] for i in order)]
+    colors = F.extra_colors(r.labels["planner"] for r in runs)  # one per planner across the report
+    tasks = [(kind, c, rs, out / "figures", stem, st, colors) for kind, stem, _, c, rs in (specs[i] for i in order)]
     pngs: list = [None] * len(specs)
     for i, png in zip(order, mapper(F.render_kind, tasks, on_each)):
         pngs[i] = png

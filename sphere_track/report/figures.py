@@ -10,7 +10,8 @@ report), and every legend sits above the axes, off the data.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Mapping
+from contextvars import ContextVar
 from pathlib import Path
 
 from typing import TYPE_CHECKING
@@ -42,24 +43,41 @@ def _pyplot():
 COLORS = {"mpc": "#d62728", "anmpc_small": "#ff7f0e", "anmpc_large": "#9467bd", "vanmpc": "#1f77b4",
           "mpc_oracle": "#7f7f7f"}
 START_COLOR = "#2ca02c"
-# Any other planner (a user's, an ablation's) gets one of these, by a hash of its name so that it
-# keeps it in every figure; with no colour given matplotlib took its cycle's first colours, which
-# are VAN-MPC's blue, AN-MPC (Small)'s orange and the start arrow's green.
+# Any other planner (a user's, an ablation's) gets one of these; with no colour given matplotlib
+# took its cycle's first colours, which are VAN-MPC's blue, AN-MPC (Small)'s orange and the start
+# arrow's green. A report hands them out in name order over all its planners (``extra_colors``), so
+# up to eight such planners are told apart and each keeps its colour in every figure; a figure
+# drawn outside a report picks one by a hash of the name (two planners may then share one).
 EXTRA_COLORS = ("#8c564b", "#e377c2", "#bcbd22", "#17becf", "#393b79", "#637939", "#843c39", "#7b4173")
 PAPER_EXACT_SUFFIX = "_paper"  # conf/planner/*_paper.yaml: the paper-exact variant of a planner
+_report_colors: ContextVar[Mapping[str, str]] = ContextVar("report_colors", default={})
+
+
+def _own_color(planner: str) -> str | None:
+    if planner in COLORS:
+        return COLORS[planner]
+    base = planner.removesuffix(PAPER_EXACT_SUFFIX)
+    return COLORS[base] if base != planner and base in COLORS else None
+
+
+def extra_colors(planners: Iterable[str]) -> dict[str, str]:
+    """The ``EXTRA_COLORS`` of a report's planners that have no colour of their own, in name order
+    (a ninth takes the first again)."""
+    others = sorted({p for p in planners if _own_color(p) is None})
+    return {p: EXTRA_COLORS[i % len(EXTRA_COLORS)] for i, p in enumerate(others)}
 
 
 def planner_color(planner: str) -> str:
     """The planner's colour in every figure: its own, its base planner's for a paper-exact
-    variant (drawn dash-dotted, ``_style``), else one of ``EXTRA_COLORS``, never a paper planner's."""
+    variant (drawn dash-dotted, ``_style``), else one of ``EXTRA_COLORS`` (the report's, while
+    :func:`render_kind` draws with them), never a paper planner's."""
     import zlib
 
-    if planner in COLORS:
-        return COLORS[planner]
-    base = planner.removesuffix(PAPER_EXACT_SUFFIX)
-    if base != planner and base in COLORS:
-        return COLORS[base]
-    return EXTRA_COLORS[zlib.crc32(planner.encode()) % len(EXTRA_COLORS)]
+    own = _own_color(planner)
+    if own is not None:
+        return own
+    given = _report_colors.get().get(planner)
+    return given if given is not None else EXTRA_COLORS[zlib.crc32(planner.encode()) % len(EXTRA_COLORS)]
 
 
 def planner_linestyle(planner: str) -> str:
@@ -345,10 +363,15 @@ DRAW = {"path": path_figure, "distance": distance_figure, "relerr": relative_err
 
 
 def render_kind(kind: str, condition, runs: list[Run], out_dir: Path, stem: str,
-                st: FigureStyle = SCREEN) -> Path | None:
+                st: FigureStyle = SCREEN, colors: Mapping[str, str] | None = None) -> Path | None:
     """One figure of the report by name (``DRAW``'s kinds per condition, or ``solve_time`` over
-    every run), drawn and saved: a picklable task, so figures can be rendered in worker processes."""
-    if kind == "solve_time":
-        return render(lambda st: solve_time_figure(runs, st=st), out_dir, stem, st)
-    draw = DRAW[kind]
-    return render(lambda st: draw(condition, runs, st=st), out_dir, stem, st)
+    every run), drawn and saved: a picklable task, so figures can be rendered in worker processes.
+    ``colors``: the report's :func:`extra_colors`."""
+    token = _report_colors.set(dict(colors or {}))
+    try:
+        if kind == "solve_time":
+            return render(lambda st: solve_time_figure(runs, st=st), out_dir, stem, st)
+        draw = DRAW[kind]
+        return render(lambda st: draw(condition, runs, st=st), out_dir, stem, st)
+    finally:
+        _report_colors.reset(token)
