@@ -1,8 +1,10 @@
-"""`sphere-track cache`: what the on-disk cache holds (compiled libraries, derived values) and how to
-empty it. Nothing depends on the cache but speed: an emptied cache is rebuilt as runs need it."""
+"""`sphere-track cache`: what the on-disk cache holds (compiled libraries, derived values), how to
+prune what is no longer used (sphere_track.cache_prune) and how to empty it. Nothing depends on the
+cache but speed: an emptied cache is rebuilt as runs need it."""
 
 from __future__ import annotations
 
+import math
 import shutil
 from collections import Counter
 
@@ -24,14 +26,30 @@ def cache(
     clear: bool = typer.Option(False, "--clear", help="Delete everything in the cache (it is rebuilt as runs need it)."),
     build: bool = typer.Option(False, "--build", help="Compile now every library the paper's set of runs uses "
                                "(minutes on an empty cache), so a first sweep runs none of them interpreted."),
+    prune: bool = typer.Option(False, "--prune", help="Delete what no run has used for --older-than days "
+                               "(default 14), then, with --max-size, the least recently used until the cache "
+                               "fits; never a library a running process loaded, nor a build in progress."),
+    older_than: float = typer.Option(None, "--older-than", metavar="DAYS", show_default=False,
+                                     help="With --prune: the age of last use past which an entry goes (default 14)."),
+    max_size: float = typer.Option(None, "--max-size", metavar="MB", show_default=False,
+                                   help="With --prune: then remove the least recently used until the cache holds at most MB."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="With --prune: say what would be removed, remove nothing."),
 ) -> None:
     """Show where the cache is and what it holds: the compiled planner solvers, plant right-hand
-    sides and controllers (sphere_track.compiled), and cached derived values."""
+    sides and controllers (sphere_track.compiled), and cached derived values. Each run marks what
+    it uses; --prune deletes what has not been used for a while (see --dry-run first)."""
     from sphere_track.cache import cache_dir
 
-    if clear and build:
-        Console(stderr=True).print("error: --clear and --build: one at a time", highlight=False)
-        raise typer.Exit(2)
+    given = [name for name, on in (("--clear", clear), ("--build", build), ("--prune", prune)) if on]
+    if len(given) > 1:
+        _fail(f"{', '.join(given[:-1])} and {given[-1]}: one at a time")
+    if not prune:
+        for name, value in (("--older-than", older_than), ("--max-size", max_size), ("--dry-run", dry_run or None)):
+            if value is not None:
+                _fail(f"{name} is an option of --prune")
+    if prune:
+        _prune(_days(older_than), _megabytes(max_size), dry_run)
+        return
     if build:
         _build()
 
@@ -50,9 +68,65 @@ def cache(
     for p in failed:
         first = (p.read_text(errors="replace").strip().splitlines() or ["(no output)"])[0]
         out.print(f"  failed: {p.name}: {first}", highlight=False, soft_wrap=True)
+    if not clear and files:
+        from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
+
+        stale = prune(DEFAULT_DAYS * DAY_S, dry_run=True)
+        t = stale.total(stale.removed)
+        if t.files:
+            out.print(f"  not used in {DEFAULT_DAYS:g} days: {t.files} files ({_size(t.bytes)}); "
+                      "`sphere-track cache --prune` removes them", highlight=False, soft_wrap=True)
     if clear and root.is_dir():
         shutil.rmtree(root, ignore_errors=True)
         out.print(f"cleared {root}", highlight=False)
+
+
+def _fail(message: str) -> None:
+    Console(stderr=True).print(f"error: {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(2)
+
+
+def _days(value: float | None) -> float:
+    from sphere_track.cache_prune import DEFAULT_DAYS
+
+    if value is None:
+        return DEFAULT_DAYS
+    if not math.isfinite(value) or value < 0:
+        _fail(f"--older-than must be a number of days >= 0 (got {value:g})")
+    return value
+
+
+def _megabytes(value: float | None) -> int | None:
+    if value is None:
+        return None
+    if not math.isfinite(value) or value < 0:
+        _fail(f"--max-size must be a number of MB >= 0 (got {value:g})")
+    return int(value * 1024 * 1024)
+
+
+def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
+    from sphere_track.cache_prune import DAY_S, prune
+
+    done = prune(days * DAY_S, max_bytes, dry_run)
+    gone, kept = done.total(done.removed), done.total(done.kept)
+    verb = "would remove" if dry_run else "removed"
+    bound = f" and beyond {_size(max_bytes)}" if max_bytes is not None else ""
+    out.print(f"cache: {done.root}: {verb} {gone.files} files ({_size(gone.bytes)}) not used in {days:g} "
+              f"day{'' if days == 1 else 's'}{bound}; kept {kept.files} files ({_size(kept.bytes)})", highlight=False,
+              soft_wrap=True)
+    kinds = sorted(set(done.removed) | set(done.kept))
+    if kinds:
+        width = max(len(k) for k in kinds)
+        out.print(f"  {'':{width}}  {verb:>20}  {'kept':>20}", highlight=False)
+    for kind in kinds:
+        r, k = done.removed.get(kind), done.kept.get(kind)
+        cell = lambda t: f"{t.files:>6} {_size(t.bytes):>10}" if t else f"{'-':>17}"  # noqa: E731
+        out.print(f"  {kind:{width}}  {cell(r):>20}  {cell(k):>20}", highlight=False)
+    notes = [f"{n} {what}" for n, what in ((done.in_use, "libraries held by running processes"),
+                                           (done.building, "builds in progress"),
+                                           (done.links, "symbolic links, not followed")) if n]
+    if notes:
+        out.print(f"  kept whatever their age: {'; '.join(notes)}", highlight=False)
 
 
 def _build() -> None:

@@ -3,6 +3,12 @@
 Lives under ``$SPHERE_TRACK_CACHE`` or the user's cache dir (``$XDG_CACHE_HOME/sphere-track``,
 default ``~/.cache/sphere-track``). A cache that cannot be read or written is simply recomputed:
 nothing depends on it but speed.
+
+What a process uses it marks used, once per process per file: the access time is set to now and
+the modification time, the build time, is left as it is (``mark_used``; a compiled library also
+stays locked shared for as long as the process lives, ``hold``). The mount's atime option
+(relatime, noatime) only changes what plain reads add to that, never what the mark sets, so
+``sphere-track cache --prune`` (sphere_track.cache_prune) can tell what was used recently.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ import fcntl
 import hashlib
 import json
 import os
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -42,6 +49,74 @@ def write_atomic(path: Path, data: bytes) -> bool:
         return False
 
 
+_marked: set[str] = set()  # per process: the cache files marked used (mark_used)
+_held: dict[str, tuple[int, int, int]] = {}  # per process: library path -> (fd, device, inode) held shared (hold)
+
+
+def _mark(target: int | str, mtime_ns: int) -> None:
+    """Access time now, modification time as it was: a cache file marked used. Quietly nothing on
+    a cache this process may not change (another user's, a read-only mount)."""
+    try:
+        os.utime(target, ns=(time.time_ns(), mtime_ns))
+    except OSError:
+        pass
+
+
+def mark_used(path: Path) -> None:
+    """Record that ``path``, an entry of the cache this process just read, is in use: at most one
+    ``utime`` per process per file (a few microseconds)."""
+    key = str(path)
+    if key in _marked:
+        return
+    _marked.add(key)
+    try:
+        _mark(key, os.stat(key).st_mtime_ns)
+    except OSError:
+        pass
+
+
+def hold(path: Path) -> bool:
+    """Mark the compiled library ``path`` used and hold it shared (``flock``) for the rest of this
+    process (and of its forked children), before it is loaded: a prune takes each library
+    exclusively and without waiting, so it never removes one that a living process loaded, or
+    may open again by its path (``ctypes``, ``compiled.sibling``). Once per process per file
+    (after, a ``stat``). False when ``path`` is gone, or was removed or replaced while this
+    waited for a prune's moment on it: then it is to be looked up again."""
+    key = str(path)
+    try:
+        st = os.stat(key)
+    except OSError:
+        return False
+    held = _held.get(key)
+    if held is not None and held[1:] == (st.st_dev, st.st_ino):
+        return True
+    try:
+        fd = os.open(key, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH)  # waits only while a prune holds this file (one unlink)
+        fst, now = os.fstat(fd), os.stat(key)
+    except OSError:
+        os.close(fd)
+        return False
+    if (fst.st_dev, fst.st_ino) != (now.st_dev, now.st_ino):  # removed or replaced meanwhile
+        os.close(fd)
+        return False
+    _mark(fd, fst.st_mtime_ns)
+    if held is not None:  # the file was rebuilt since this process held the old one
+        os.close(held[0])
+    _held[key] = (fd, fst.st_dev, fst.st_ino)
+    return True
+
+
+def release(path: Path) -> None:
+    """Stop holding ``path`` (``hold``): a library this process could not load after all."""
+    held = _held.pop(str(path), None)
+    if held is not None:
+        os.close(held[0])
+
+
 def cache_dir() -> Path:
     env = os.environ.get("SPHERE_TRACK_CACHE")
     if env:
@@ -63,9 +138,12 @@ def cached_json(kind: str, key: str, compute: Callable[[], object]):
     """``compute()``'s JSON value, from ``<cache>/<kind>-<key>.json`` when it is there."""
     path = cache_dir() / f"{kind}-{key}.json"
     try:
-        return json.loads(path.read_text())
+        value = json.loads(path.read_text())
     except (OSError, ValueError):
         pass
+    else:
+        mark_used(path)
+        return value
     value = compute()
     write_atomic(path, json.dumps(value).encode())
     return value

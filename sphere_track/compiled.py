@@ -39,6 +39,11 @@ returns None once with a warning naming the reason, and the caller evaluates the
 through CasADi's interpreter: the same numbers, only slower. A background compile that failed
 leaves ``<name>-<key>.failed`` (the compiler's output) and is not retried; one whose compiler was
 killed by a signal, or found the disk full, leaves nothing, and the next run tries again.
+
+Nothing here deletes an old key's library: ``sphere-track cache --prune`` does
+(sphere_track.cache_prune). So that it can tell what is in use, a process that loads a library
+marks it used and holds it shared for as long as it lives (``sphere_track.cache.hold``: one
+``open``, ``flock`` and ``futimens`` per library per process).
 """
 
 from __future__ import annotations
@@ -57,7 +62,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
-from sphere_track.cache import cache_dir, file_lock, key_of
+from sphere_track.cache import cache_dir, file_lock, hold, key_of, release
 
 if TYPE_CHECKING:
     import casadi as ca
@@ -278,7 +283,8 @@ def build_library(
             return so
         t0 = time.perf_counter()
         log.info("compiling %s to C once (cached in %s)", name, so.parent)
-        with tempfile.TemporaryDirectory(prefix=f"{name}-", dir=so.parent) as tmp:
+        # named after the key, like a background build's: a prune keeps it while the lock is held
+        with tempfile.TemporaryDirectory(prefix=f".{so.stem}-", dir=so.parent) as tmp:
             c_file = Path(tmp) / f"{name}.c"
             _write_source(c_file, generate, patch)
             out = Path(tmp) / so.name
@@ -304,6 +310,17 @@ def _library_by_policy(name: str, key: str, generate, patch, cc: str | None, fla
         compile_in_background(name, key, generate, patch, cc, flags)
         return None
     return build_library(name, key, generate, patch, cc, flags)
+
+
+def _held_library(name: str, key: str, generate, patch, cc: str | None, flags: tuple[str, ...] = ()) -> Path | None:
+    """``_library_by_policy``'s library, marked used and held by this process for its lifetime
+    (``cache.hold``: what ``sphere-track cache --prune`` keeps). Looked up once more when a prune
+    removed it in the moment between finding it and holding it."""
+    for _ in range(2):
+        so = _library_by_policy(name, key, generate, patch, cc, flags)
+        if so is None or hold(so):
+            return so
+    return None
 
 
 def sibling(name: str, library: Path) -> "ca.Function | None":
@@ -357,7 +374,7 @@ def load(
         _fell_back(name)
         return None
     try:
-        so = _library_by_policy(name, key, generate, patch, cc)
+        so = _held_library(name, key, generate, patch, cc)
         if so is None:
             _fell_back(name)
             return None
@@ -366,6 +383,7 @@ def load(
         except RuntimeError:
             # a library CasADi cannot load (truncated by a full disk, another CasADi build):
             # drop it, so that the next run builds it again, and use the interpreter now
+            release(so)
             so.unlink(missing_ok=True)
             raise CompileError(f"{so} could not be loaded and was removed; the next run rebuilds it") from None
         _live[str(so)] = _live.get(str(so), 0) + 1
@@ -515,7 +533,7 @@ def load_extension(
 
     key = key_of(name, key_parts, source_hash([*sources, __name__]), FLAGS, flags)
     try:
-        so = _library_by_policy(name, key, generate, None, None, flags)
+        so = _held_library(name, key, generate, None, None, flags)
         if so is None:
             _fell_back(name)
             return None

@@ -1,0 +1,310 @@
+"""What ``sphere-track cache --prune`` removes from the on-disk cache, and what it keeps.
+
+Nothing else deletes an old entry: a compiled library (sphere_track.compiled) is keyed by the code
+and settings it derives from, so every edit of a planner's or the plant's source and every upgrade
+makes new keys and leaves the old libraries unused for good; font subsets and derived values
+likewise. (The config cache's kinds are bounded already, 512 entries each: config_cache.)
+
+The policy, over every file of the cache (``sphere_track.cache.cache_dir``):
+
+1. an entry not used for ``older_than_s`` goes (the command's default: ``DEFAULT_DAYS``);
+2. then, with ``max_bytes``, the least recently used of the rest go until the cache fits.
+
+*Used* is the later of its modification time (when it was written) and its access time, which a
+process sets when it uses the entry (``cache.hold`` for a library, ``cache.mark_used``): real use,
+whatever the mount's atime option (which can only add reads to it, never take a use away).
+
+Kept whatever the policy says:
+
+* a library a living process holds (``cache.hold``, for as long as it lives): each library is
+  taken exclusively and without waiting for the moment of its removal, so a loader waits at most
+  that moment and then finds it gone (and builds it again) or kept;
+* a build in progress: its ``.building`` marker younger than ``compiled.STALE_BUILD_S``, its
+  ``.lock`` held by a builder, and their work folders; a temporary file of that age;
+* a symbolic link: never followed, never removed (the cache's own folder may be a link: that one
+  is resolved, once). Nothing outside the cache's folder is touched.
+
+A library's ``.lock`` goes with it; what a dead process left (a stale marker, an unheld lock of no
+library, a work folder of no build, an old temporary file) goes whatever its age.
+Libraries used only by an install older than this module look unused: it did not mark them.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import re
+import shutil
+import stat
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+DEFAULT_DAYS = 14.0  # a library unused for two weeks is an old key's: rebuilding one costs ~15 s
+DAY_S = 86400.0
+
+_KEYED = re.compile(r"(.+)-[0-9a-f]{16,}")  # <kind>-<key>, as sphere_track.cache.key_of names entries
+_WORK = re.compile(r"\.(.+-[0-9a-f]{16,})-[^-]+")  # a build's work folder: .<name>-<key>-<random>
+LINKS = "symbolic links (not followed)"
+
+
+@dataclass
+class Tally:
+    files: int = 0
+    bytes: int = 0
+
+    def add(self, item: _Item) -> None:
+        self.files += item.files
+        self.bytes += item.size
+
+
+@dataclass
+class Pruned:
+    """What a prune removed (or, dry, would remove) and kept, per kind of entry."""
+
+    root: Path
+    dry_run: bool
+    removed: dict[str, Tally] = field(default_factory=dict)
+    kept: dict[str, Tally] = field(default_factory=dict)
+    in_use: int = 0  # libraries kept because a living process holds them
+    building: int = 0  # builds in progress (markers, held locks, their work folders)
+    links: int = 0
+
+    def total(self, which: dict[str, Tally]) -> Tally:
+        t = Tally()
+        for v in which.values():
+            t.files += v.files
+            t.bytes += v.bytes
+        return t
+
+
+@dataclass
+class _Item:
+    path: Path
+    kind: str
+    role: str  # library | lock | marker | tmp | work | entry | link
+    size: int
+    used: float
+    files: int = 1
+
+
+def _kind(rel: Path, role: str) -> str:
+    if role == "link":
+        return LINKS
+    folder = rel.parent.as_posix() if rel.parent != Path(".") else ""
+    if folder == "compiled":
+        if role == "library":
+            return f"compiled/{rel.name[:-3].rsplit('-', 1)[0]}"
+        if rel.name.endswith(".failed"):
+            return "compiled (failed builds)"
+        if role in ("lock", "marker", "tmp", "work"):
+            return "compiled (build files)"
+    stem = rel.name.split(".", 1)[0] if not rel.name.startswith(".") else rel.name
+    m = _KEYED.fullmatch(stem)
+    name = m.group(1) if m else stem
+    if role == "tmp":
+        name = "temporary files"
+    return f"{folder}/{name}" if folder else name
+
+
+def _used(st: os.stat_result) -> float:
+    return max(st.st_mtime, st.st_atime)
+
+
+def _tree(path: Path) -> tuple[int, int, float]:
+    """(files, bytes, last change) of a build's work folder, no link followed. Modification times
+    only: listing a folder or reading a link (even to stat through it) sets their access times."""
+    files, size, used = 0, 0, os.lstat(path).st_mtime
+    stack = [path]
+    while stack:
+        try:
+            entries = list(os.scandir(stack.pop()))
+        except OSError:
+            continue
+        for e in entries:
+            try:
+                s = e.stat(follow_symlinks=False)
+            except OSError:
+                continue
+            if e.is_dir(follow_symlinks=False):
+                stack.append(Path(e.path))
+            files, size, used = files + 1, size + s.st_size, max(used, s.st_mtime)
+    return files, size, used
+
+
+def _items(root: Path) -> list[_Item]:
+    """Every entry of the cache: the files of its top folder and of each folder in it, and each
+    folder below those as one unit (a build's work folder). Links are items, never followed."""
+    out: list[_Item] = []
+
+    def visit(folder: Path, depth: int) -> None:
+        try:
+            entries = list(os.scandir(folder))
+        except OSError:
+            return
+        for e in entries:
+            path = Path(e.path)
+            rel = path.relative_to(root)
+            try:
+                st = os.lstat(path)
+            except OSError:
+                continue  # gone meanwhile
+            if stat.S_ISLNK(st.st_mode):
+                out.append(_Item(path, _kind(rel, "link"), "link", st.st_size, st.st_mtime))
+            elif stat.S_ISDIR(st.st_mode):
+                if depth == 0:
+                    visit(path, 1)
+                else:
+                    files, size, used = _tree(path)
+                    out.append(_Item(path, _kind(rel, "work"), "work", size, used, max(files, 1)))
+            elif stat.S_ISREG(st.st_mode):
+                name = e.name
+                role = ("library" if name.endswith(".so") and rel.parent.as_posix() == "compiled"
+                        else "lock" if name.endswith(".lock")
+                        else "marker" if name.endswith(".building")
+                        else "tmp" if name.endswith(".tmp") else "entry")
+                out.append(_Item(path, _kind(rel, role), role, st.st_size, _used(st)))
+
+    visit(root, 0)
+    return out
+
+
+def _try_exclusive(path: Path, dry_run: bool, remove: bool) -> bool | None:
+    """Take ``path`` exclusively without waiting; with ``remove`` (and not ``dry_run``) unlink it
+    while holding it. None when another process holds it (a loader, a builder), or it is gone or
+    no longer the file that was taken; True when removed (or removable, dry)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return None
+        try:
+            now, mine = os.lstat(path), os.fstat(fd)
+        except OSError:
+            return None
+        if (now.st_dev, now.st_ino) != (mine.st_dev, mine.st_ino):
+            return None  # replaced meanwhile (rebuilt): a new library, not this one
+        if remove and not dry_run:
+            os.unlink(path)
+        return True
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _remove(item: _Item, dry_run: bool) -> bool:
+    if item.role == "library":
+        return bool(_try_exclusive(item.path, dry_run, remove=True))
+    if dry_run:
+        return True
+    try:
+        if item.role == "work":
+            shutil.rmtree(item.path)  # unlinks links inside, never follows them
+        else:
+            os.unlink(item.path)
+        return True
+    except FileNotFoundError:
+        return True
+    except OSError:
+        return False
+
+
+def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = False,
+          root: Path | None = None, now: float | None = None) -> Pruned:
+    """Apply the policy (module docstring) to the cache at ``root`` (default: ``cache_dir()``)."""
+    from sphere_track.cache import cache_dir
+    from sphere_track.compiled import STALE_BUILD_S
+
+    root = Path(root if root is not None else cache_dir())
+    if os.path.islink(root):
+        root = root.resolve()  # the cache's own folder may be a link; links inside it are not followed
+    result = Pruned(root, dry_run)
+    if not root.is_dir():
+        return result
+    now = time.time() if now is None else now
+    items = _items(root)
+    removed: list[_Item] = []
+    kept: list[_Item] = []
+
+    def remove(item: _Item) -> bool:
+        if _remove(item, dry_run):
+            removed.append(item)
+            return True
+        return False
+
+    compiled = root / "compiled"
+    live_markers = {i.path.name[: -len(".building")] for i in items
+                    if i.role == "marker" and i.path.parent == compiled and now - i.used < STALE_BUILD_S}
+    held_locks = {i.path.name[: -len(".lock")] for i in items
+                  if i.role == "lock" and i.path.parent == compiled and _try_exclusive(i.path, True, False) is None}
+    building = live_markers | held_locks
+
+    candidates: list[_Item] = []
+    for item in items:
+        if item.role == "link":
+            kept.append(item)
+            result.links += 1
+        elif item.role == "marker":
+            if now - item.used < STALE_BUILD_S or not remove(item):  # a stale one: its compiler died
+                kept.append(item)
+        elif item.role in ("tmp", "work"):
+            m = _WORK.fullmatch(item.path.name) if item.role == "work" else None
+            active = (m is not None and m.group(1) in building) or now - item.used < STALE_BUILD_S
+            if active:
+                kept.append(item)
+            elif not remove(item):
+                kept.append(item)
+        elif item.role == "lock":
+            continue  # decided after the libraries
+        else:
+            candidates.append(item)
+    result.building = len(building)
+
+    in_use: list[_Item] = []
+    rest: list[_Item] = []
+    cutoff = now - older_than_s
+    for item in candidates:
+        if item.used < cutoff:
+            if remove(item):
+                continue
+            (in_use if item.role == "library" else kept).append(item)
+        else:
+            rest.append(item)
+    if max_bytes is not None:
+        size = sum(i.size for i in rest + kept + in_use)
+        for item in sorted(rest, key=lambda i: i.used):
+            if size <= max_bytes:
+                break
+            if remove(item):
+                size -= item.size
+                rest.remove(item)
+    for item in rest:
+        if item.role == "library" and _try_exclusive(item.path, True, False) is None:
+            in_use.append(item)
+        else:
+            kept.append(item)
+    result.in_use = sum(1 for i in in_use if i.role == "library")
+    kept += in_use
+
+    gone = {i.path.name[:-3] for i in removed if i.role == "library"}
+    present = {i.path.name[:-3] for i in kept if i.role == "library"}
+    for item in (i for i in items if i.role == "lock"):
+        stem = item.path.name[: -len(".lock")]
+        if item.path.parent == compiled and (stem in present or stem in held_locks):
+            kept.append(item)  # its library's, or a builder's now
+        elif stem in gone or now - item.used >= STALE_BUILD_S:
+            # a lock is taken to be removed (a builder that opened it meanwhile builds once more at worst)
+            if _try_exclusive(item.path, dry_run, remove=True):
+                removed.append(item)
+            else:
+                kept.append(item)
+        else:
+            kept.append(item)
+
+    for which, tally in ((removed, result.removed), (kept, result.kept)):
+        for item in which:
+            tally.setdefault(item.kind, Tally()).add(item)
+    return result
