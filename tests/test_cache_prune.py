@@ -44,6 +44,13 @@ def backdate(path: Path, days: float) -> None:
     os.utime(path, (t, t), follow_symlinks=False)
 
 
+def backdate_tree(folder: Path, days: float) -> None:
+    """A build's work folder and all in it as if written ``days`` ago (a compile that long)."""
+    for p in folder.rglob("*"):
+        backdate(p, days)
+    backdate(folder, days)
+
+
 def built(name: str) -> Path:
     """A library compiled into the cache by a process that is gone: built and not held (this
     process lets go of what ``load`` holds), last used 30 days ago."""
@@ -92,15 +99,15 @@ def test_an_old_unused_library_goes_with_its_lock_and_a_fresh_one_stays(root, cl
 def test_a_library_a_run_loaded_marks_itself_used_and_is_kept(root, cli):
     used, unused = built("prune_used"), built("prune_unused")
     build_time = used.stat().st_mtime_ns
-    # a run, in a process of its own that has ended (its hold on the library is gone with it)
-    script = ("import sys\nfrom sphere_track import compiled\n"
+    # a run, in a process of its own that has ended (its hold on the library went with it)
+    script = ("import sys\nfrom sphere_track import cache, compiled\n"
               "got = compiled.load('prune_used', {'test': 'prune'}, [], lambda: sys.exit('built again'))\n"
-              "print(got[1])\n")
+              "print(got[1], sorted(cache._held))\n")
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
                           env={**os.environ, "SPHERE_TRACK_CACHE": str(root), compiled.POLICY_ENV: "wait"})
-    assert proc.returncode == 0 and proc.stdout.strip() == str(used), proc.stderr  # loaded, not rebuilt
-    st = used.stat()
-    assert st.st_mtime_ns == build_time and time.time() - st.st_atime < 60  # marked used, build time kept
+    assert proc.returncode == 0 and proc.stdout.split(None, 1) == [str(used), f"{[str(used)]}\n"], proc.stderr
+    st = used.stat()  # loaded, not rebuilt, and held (hold marks: test_holding_or_marking_...)
+    assert st.st_mtime_ns == build_time and time.time() - st.st_atime < 60  # used now, build time kept
     code, out, err = cli("cache", "--prune", "--older-than", "7")
     assert code == 0, err
     assert used.is_file() and not unused.exists()
@@ -133,7 +140,7 @@ def test_a_foreground_build_in_progress_is_kept(root, cli):
         assert inside.wait(60)
         work = [p for p in (root / "compiled").iterdir() if p.is_dir()]
         assert len(work) == 1
-        backdate(work[0], 1)
+        backdate_tree(work[0], 1)
         backdate(root / "compiled" / "prune_fg-00112233445566778899.lock", 1)
         code, out, _ = cli("cache", "--prune", "--older-than", "0")
         assert code == 0 and work[0].is_dir() and "1 builds in progress" in out
@@ -155,7 +162,7 @@ def test_a_background_build_in_progress_is_kept_and_a_dead_ones_leftovers_go(roo
     folder = root / "compiled"
     marker, = folder.glob("prune_bg-*.building")
     work, = (p for p in folder.iterdir() if p.is_dir())
-    backdate(work, 1)
+    backdate_tree(work, 1)
     # a build whose compiler died an hour ago: its marker and work folder are leftovers
     dead = entry(root, "compiled/prune_dead-0123456789abcdef0123.building", size=0, days=1 / 24)
     dead_work = folder / ".prune_dead-0123456789abcdef0123-k2j3h4"
@@ -230,12 +237,31 @@ def test_max_size_removes_the_least_recently_used_first(root, cli):
     assert "beyond 1.5 MB" in out
 
 
-def test_a_value_read_from_the_cache_marks_itself_used(root, cli):
+def test_holding_or_marking_sets_the_access_time_only_once_per_process(root):
+    """Without reading the file: what a read adds depends on the mount (relatime adds one a day,
+    noatime none), the mark does not."""
+    lib, value = entry(root, "compiled/prune_mark-0123456789abcdef0123.so"), entry(root, "prune-probe-0123456789abcdef0123.json")
+    built_ns = {p: p.stat().st_mtime_ns for p in (lib, value)}
+    assert cache.hold(lib)
+    cache.mark_used(value)
+    for p in (lib, value):
+        st = p.stat()
+        assert time.time() - st.st_atime < 60 and st.st_mtime_ns == built_ns[p]
+    backdate(lib, 30)
+    backdate(value, 30)
+    assert cache.hold(lib)
+    cache.mark_used(value)
+    assert all(time.time() - p.stat().st_atime > 29 * DAY_S for p in (lib, value))  # once per process
+    cache.release(lib)
+
+
+def test_a_value_read_from_the_cache_is_marked_used(root, cli):
     key = cache.key_of("prune-test")
     assert cache.cached_json("prune-probe", key, lambda: 1.5) == 1.5
     path = root / f"prune-probe-{key}.json"
     backdate(path, 30)
     assert cache.cached_json("prune-probe", key, lambda: pytest.fail("recomputed")) == 1.5
+    assert str(path) in cache._marked  # the mark of the test above
     code, _, _ = cli("cache", "--prune")
     assert code == 0 and path.is_file()
 
