@@ -66,7 +66,7 @@ class Pruned:
     dry_run: bool
     removed: dict[str, Tally] = field(default_factory=dict)
     kept: dict[str, Tally] = field(default_factory=dict)
-    in_use: int = 0  # libraries kept because a living process holds them
+    in_use: int = 0  # libraries the policy would remove, kept because a living process holds them
     building: int = 0  # builds in progress (markers, held locks, their work folders)
     links: int = 0
 
@@ -80,7 +80,9 @@ class Pruned:
 
 @dataclass
 class _Item:
-    path: Path
+    path: str
+    folder: str  # relative to the cache's folder: "" (its top), "compiled", "fonts", ...
+    name: str
     kind: str
     role: str  # library | lock | marker | tmp | work | entry | link
     size: int
@@ -88,23 +90,23 @@ class _Item:
     files: int = 1
 
 
-def _kind(rel: Path, role: str) -> str:
+def _kind(folder: str, name: str, role: str) -> str:
     if role == "link":
         return LINKS
-    folder = rel.parent.as_posix() if rel.parent != Path(".") else ""
     if folder == "compiled":
         if role == "library":
-            return f"compiled/{rel.name[:-3].rsplit('-', 1)[0]}"
-        if rel.name.endswith(".failed"):
+            return f"compiled/{name[:-3].rsplit('-', 1)[0]}"
+        if name.endswith(".failed"):
             return "compiled (failed builds)"
         if role in ("lock", "marker", "tmp", "work"):
             return "compiled (build files)"
-    stem = rel.name.split(".", 1)[0] if not rel.name.startswith(".") else rel.name
-    m = _KEYED.fullmatch(stem)
-    name = m.group(1) if m else stem
     if role == "tmp":
-        name = "temporary files"
-    return f"{folder}/{name}" if folder else name
+        label = "temporary files"
+    else:
+        stem = name.split(".", 1)[0] if not name.startswith(".") else name
+        m = _KEYED.fullmatch(stem)
+        label = m.group(1) if m else stem
+    return f"{folder}/{label}" if folder else label
 
 
 def _used(st: os.stat_result) -> float:
@@ -137,39 +139,37 @@ def _items(root: Path) -> list[_Item]:
     folder below those as one unit (a build's work folder). Links are items, never followed."""
     out: list[_Item] = []
 
-    def visit(folder: Path, depth: int) -> None:
+    def visit(folder: str, rel: str) -> None:
         try:
             entries = list(os.scandir(folder))
         except OSError:
             return
         for e in entries:
-            path = Path(e.path)
-            rel = path.relative_to(root)
             try:
-                st = os.lstat(path)
+                st = e.stat(follow_symlinks=False)
             except OSError:
                 continue  # gone meanwhile
+            name = e.name
             if stat.S_ISLNK(st.st_mode):
-                out.append(_Item(path, _kind(rel, "link"), "link", st.st_size, st.st_mtime))
+                out.append(_Item(e.path, rel, name, _kind(rel, name, "link"), "link", st.st_size, st.st_mtime))
             elif stat.S_ISDIR(st.st_mode):
-                if depth == 0:
-                    visit(path, 1)
+                if not rel:
+                    visit(e.path, name)
                 else:
-                    files, size, used = _tree(path)
-                    out.append(_Item(path, _kind(rel, "work"), "work", size, used, max(files, 1)))
+                    files, size, used = _tree(Path(e.path))
+                    out.append(_Item(e.path, rel, name, _kind(rel, name, "work"), "work", size, used, max(files, 1)))
             elif stat.S_ISREG(st.st_mode):
-                name = e.name
-                role = ("library" if name.endswith(".so") and rel.parent.as_posix() == "compiled"
+                role = ("library" if rel == "compiled" and name.endswith(".so")
                         else "lock" if name.endswith(".lock")
                         else "marker" if name.endswith(".building")
                         else "tmp" if name.endswith(".tmp") else "entry")
-                out.append(_Item(path, _kind(rel, role), role, st.st_size, _used(st)))
+                out.append(_Item(e.path, rel, name, _kind(rel, name, role), role, st.st_size, _used(st)))
 
-    visit(root, 0)
+    visit(str(root), "")
     return out
 
 
-def _try_exclusive(path: Path, dry_run: bool, remove: bool) -> bool | None:
+def _try_exclusive(path: str, dry_run: bool, remove: bool) -> bool | None:
     """Take ``path`` exclusively without waiting; with ``remove`` (and not ``dry_run``) unlink it
     while holding it. None when another process holds it (a loader, a builder), or it is gone or
     no longer the file that was taken; True when removed (or removable, dry)."""
@@ -235,11 +235,13 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             return True
         return False
 
-    compiled = root / "compiled"
-    live_markers = {i.path.name[: -len(".building")] for i in items
-                    if i.role == "marker" and i.path.parent == compiled and now - i.used < STALE_BUILD_S}
-    held_locks = {i.path.name[: -len(".lock")] for i in items
-                  if i.role == "lock" and i.path.parent == compiled and _try_exclusive(i.path, True, False) is None}
+    live_markers = {i.name[: -len(".building")] for i in items
+                    if i.role == "marker" and i.folder == "compiled" and now - i.used < STALE_BUILD_S}
+    libraries = {i.name[:-3] for i in items if i.role == "library"}
+    # a builder holds a lock while its library is not there yet (build_library): only those are probed
+    held_locks = {i.name[: -len(".lock")] for i in items
+                  if i.role == "lock" and i.folder == "compiled" and i.name[: -len(".lock")] not in libraries
+                  and _try_exclusive(i.path, True, False) is None}
     building = live_markers | held_locks
 
     candidates: list[_Item] = []
@@ -251,7 +253,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             if now - item.used < STALE_BUILD_S or not remove(item):  # a stale one: its compiler died
                 kept.append(item)
         elif item.role in ("tmp", "work"):
-            m = _WORK.fullmatch(item.path.name) if item.role == "work" else None
+            m = _WORK.fullmatch(item.name) if item.role == "work" else None
             active = (m is not None and m.group(1) in building) or now - item.used < STALE_BUILD_S
             if active:
                 kept.append(item)
@@ -275,25 +277,22 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             rest.append(item)
     if max_bytes is not None:
         size = sum(i.size for i in rest + kept + in_use)
-        for item in sorted(rest, key=lambda i: i.used):
-            if size <= max_bytes:
-                break
-            if remove(item):
+        over: list[_Item] = []
+        for item in sorted(rest, key=lambda i: i.used):  # least recently used first
+            if size > max_bytes and remove(item):
                 size -= item.size
-                rest.remove(item)
-    for item in rest:
-        if item.role == "library" and _try_exclusive(item.path, True, False) is None:
-            in_use.append(item)
-        else:
-            kept.append(item)
-    result.in_use = sum(1 for i in in_use if i.role == "library")
+            else:
+                over.append(item)
+        rest = over
+    kept += rest
+    result.in_use = sum(1 for i in in_use if i.role == "library")  # that would have gone, but for a holder
     kept += in_use
 
-    gone = {i.path.name[:-3] for i in removed if i.role == "library"}
-    present = {i.path.name[:-3] for i in kept if i.role == "library"}
+    gone = {i.name[:-3] for i in removed if i.role == "library"}
+    present = {i.name[:-3] for i in kept if i.role == "library"}
     for item in (i for i in items if i.role == "lock"):
-        stem = item.path.name[: -len(".lock")]
-        if item.path.parent == compiled and (stem in present or stem in held_locks):
+        stem = item.name[: -len(".lock")]
+        if item.folder == "compiled" and (stem in present or stem in held_locks):
             kept.append(item)  # its library's, or a builder's now
         elif stem in gone or now - item.used >= STALE_BUILD_S:
             # a lock is taken to be removed (a builder that opened it meanwhile builds once more at worst)
