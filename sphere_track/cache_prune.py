@@ -10,9 +10,13 @@ The policy, over every file of the cache (``sphere_track.cache.cache_dir``):
 1. an entry not used for ``older_than_s`` goes (the command's default: ``DEFAULT_DAYS``);
 2. then, with ``max_bytes``, the least recently used of the rest go until the cache fits.
 
-*Used* is the later of its modification time (when it was written) and its access time, which a
-process sets when it uses the entry (``cache.hold`` for a library, ``cache.mark_used``): real use,
-whatever the mount's atime option (which can only add reads to it, never take a use away).
+*Used* is the later of its modification time (when it was written) and its access time. A process
+that loads a compiled library, or reads a value through ``cache.cached_json``, sets that access
+time itself (``cache.hold``, ``cache.mark_used``, once per process): real use whatever the mount's
+atime option, which can only add reads to it, never take a use away. The config cache's entries and
+the report's font subsets are not marked by their readers (their modules are not this one's): on
+a relatime mount (Linux's default) a read still sets the access time once a day; on a noatime
+one they count as used when written, and a pruned one costs one recompute.
 
 Kept whatever the policy says:
 

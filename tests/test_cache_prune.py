@@ -222,6 +222,9 @@ def test_dry_run_removes_nothing_and_says_what_prune_then_removes(root, cli):
     code, out, _ = cli("cache", "--prune", "--dry-run")
     assert code == 0 and tree(root) == before
     assert "would remove 5 files (9.8 KB)" in out and "kept 1 files (2.9 KB)" in out
+    code, out, _ = cli("cache")  # the listing says so too
+    assert code == 0 and tree(root) == before
+    assert "not used in 14 days: 5 files (9.8 KB); `sphere-track cache --prune` removes them" in out
     code, out, _ = cli("cache", "--prune")
     assert code == 0 and "removed 5 files (9.8 KB)" in out
     assert [p[0] for p in tree(root) if len(p) > 1] == ["fonts/subset-fedcba9876543210fedc.bin"]
