@@ -77,7 +77,14 @@ def cache(
             out.print(f"  not used in {DEFAULT_DAYS:g} days: {t.files} files ({_size(t.bytes)}); "
                       "`sphere-track cache --prune` removes them", highlight=False, soft_wrap=True)
     if clear and root.is_dir():
-        shutil.rmtree(root, ignore_errors=True)
+        if root.is_symlink():  # the cache moved by a link: its contents go, the link stays (rmtree refuses a link)
+            for child in root.iterdir():
+                if child.is_dir() and not child.is_symlink():
+                    shutil.rmtree(child, ignore_errors=True)
+                else:
+                    child.unlink(missing_ok=True)
+        else:
+            shutil.rmtree(root, ignore_errors=True)
         out.print(f"cleared {root}", highlight=False)
 
 

@@ -211,6 +211,17 @@ def test_a_cache_folder_that_is_a_link_is_pruned_where_it_points(tmp_path, monke
     assert code == 0 and not old.exists() and (tmp_path / "link").is_symlink()
 
 
+def test_clear_empties_a_cache_folder_that_is_a_link_and_keeps_the_link(tmp_path, monkeypatch, cli):
+    real = tmp_path / "real"
+    entry(real, "fonts/subset-0123456789abcdef0123.bin", days=0)
+    entry(real, "roll-gain-ratio-0123456789abcdef0123.json", days=0)
+    (tmp_path / "link").symlink_to(real, target_is_directory=True)
+    monkeypatch.setenv("SPHERE_TRACK_CACHE", str(tmp_path / "link"))
+    code, out, _ = cli("cache", "--clear")
+    assert code == 0 and "cleared" in out
+    assert (tmp_path / "link").is_symlink() and real.is_dir() and list(real.iterdir()) == []
+
+
 def test_dry_run_removes_nothing_and_says_what_prune_then_removes(root, cli):
     entry(root, "compiled/tracking_nlp-0123456789abcdef0123.so", size=5000)
     entry(root, "compiled/tracking_nlp-0123456789abcdef0123.lock", size=0)
