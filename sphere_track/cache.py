@@ -81,7 +81,8 @@ def hold(path: Path) -> bool:
     exclusively and without waiting, so it never removes one that a living process loaded, or
     may open again by its path (``ctypes``, ``compiled.sibling``). Once per process per file
     (after, a ``stat``). False when ``path`` is gone, or was removed or replaced while this
-    waited for a prune's moment on it: then it is to be looked up again."""
+    waited for a prune's moment on it (then it is to be looked up again), or a prune held it
+    past HOLD_WAIT_S."""
     key = str(path)
     try:
         st = os.stat(key)
@@ -95,7 +96,7 @@ def hold(path: Path) -> bool:
     except OSError:
         return False
     try:
-        fcntl.flock(fd, fcntl.LOCK_SH)  # waits only while a prune holds this file (one unlink)
+        _lock_shared(fd)
         fst, now = os.fstat(fd), os.stat(key)
     except OSError:
         os.close(fd)
@@ -108,6 +109,22 @@ def hold(path: Path) -> bool:
         os.close(held[0])
     _held[key] = (fd, fst.st_dev, fst.st_ino)
     return True
+
+
+HOLD_WAIT_S = 2.0  # a prune holds a library for one unlink; one stopped midway is not waited for longer
+
+
+def _lock_shared(fd: int) -> None:
+    """A shared ``flock`` on ``fd``, waited for at most HOLD_WAIT_S; OSError past it."""
+    deadline = time.monotonic() + HOLD_WAIT_S
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            return
+        except BlockingIOError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.005)
 
 
 def release(path: Path) -> None:

@@ -293,3 +293,45 @@ def test_bad_input_is_one_line_and_exit_2_and_removes_nothing(root, cli, args, m
     code, out, err = cli("cache", *args)
     assert code == 2 and out == "" and err.strip() == f"error: {message}"
     assert old.is_file()
+
+
+@pytest.mark.timeout(120)
+def test_a_loader_that_meets_a_prune_removing_its_library_builds_it_again(root):
+    """The prune's moment on a library (taken exclusively, unlinked, let go) while a run loads it:
+    the run waits that moment, sees the library gone, and compiles it again (policy ``wait``)."""
+    import fcntl
+
+    so = built("prune_race")
+    gone_ino = so.stat().st_ino
+    fd = os.open(so, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # the prune, midway
+
+    def finish():
+        time.sleep(0.3)
+        os.unlink(so)
+        os.close(fd)
+
+    pruner = threading.Thread(target=finish)
+    pruner.start()
+    got = compiled.load("prune_race", {"test": "prune"}, [], lambda: tiny("prune_race"))
+    pruner.join(10)
+    assert got is not None and got[1] == so and so.stat().st_ino != gone_ino  # built again, and held
+    assert float(got[0](ca.DM([1.0, 2.0]))[0]) == pytest.approx(float(tiny("x")(ca.DM([1.0, 2.0]))[0]))
+    cache.release(so)
+
+
+def test_a_prune_stopped_midway_holds_a_loader_up_for_a_bounded_time(root, monkeypatch):
+    import fcntl
+
+    lib = entry(root, "compiled/prune_stuck-0123456789abcdef0123.so")
+    fd = os.open(lib, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # a prune stopped (SIGSTOP) with the library taken
+    monkeypatch.setattr(cache, "HOLD_WAIT_S", 0.2)
+    t0 = time.monotonic()
+    try:
+        assert cache.hold(lib) is False  # not held: the caller looks it up again, or interprets
+    finally:
+        os.close(fd)
+    assert 0.2 <= time.monotonic() - t0 < 5
+    assert cache.hold(lib) is True
+    cache.release(lib)
