@@ -88,7 +88,7 @@ class _Item:
     folder: str  # relative to the cache's folder: "" (its top), "compiled", "fonts", ...
     name: str
     kind: str
-    role: str  # library | lock | marker | tmp | work | entry | link
+    role: str  # library | lock | marker | tmp | work | entry | folder | link
     size: int
     used: float
     files: int = 1
@@ -159,9 +159,10 @@ def _items(root: Path) -> list[_Item]:
             elif stat.S_ISDIR(st.st_mode):
                 if not rel:
                     visit(e.path, name)
-                else:
+                else:  # in compiled/, a build's work folder; elsewhere a folder of entries, as one
+                    role = "work" if rel == "compiled" else "folder"
                     files, size, used = _tree(Path(e.path))
-                    out.append(_Item(e.path, rel, name, _kind(rel, name, "work"), "work", size, used, max(files, 1)))
+                    out.append(_Item(e.path, rel, name, _kind(rel, name, role), role, size, used, max(files, 1)))
             elif stat.S_ISREG(st.st_mode):
                 role = ("library" if rel == "compiled" and name.endswith(".so")
                         else "lock" if name.endswith(".lock")
@@ -205,7 +206,7 @@ def _remove(item: _Item, dry_run: bool) -> bool:
     if dry_run:
         return True
     try:
-        if item.role == "work":
+        if item.role in ("work", "folder"):
             shutil.rmtree(item.path)  # unlinks links inside, never follows them
         else:
             os.unlink(item.path)

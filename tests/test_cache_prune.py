@@ -335,3 +335,13 @@ def test_a_prune_stopped_midway_holds_a_loader_up_for_a_bounded_time(root, monke
     assert 0.2 <= time.monotonic() - t0 < 5
     assert cache.hold(lib) is True
     cache.release(lib)
+
+
+def test_a_folder_outside_compiled_is_an_entry_of_its_age_not_a_build_leftover(root, cli):
+    recent, old = root / "fonts" / "recent", root / "fonts" / "old"
+    entry(recent, "a.bin", days=1)
+    entry(old, "a.bin", days=30)
+    backdate(recent, 1)
+    backdate(old, 30)
+    code, _, _ = cli("cache", "--prune")
+    assert code == 0 and (recent / "a.bin").is_file() and not old.exists()
