@@ -74,7 +74,7 @@ def cache(
         stale = prune(DEFAULT_DAYS * DAY_S, dry_run=True)
         t = stale.total(stale.removed)
         if t.files:
-            out.print(f"  not used in {DEFAULT_DAYS:g} days: {t.files} files ({_size(t.bytes)}); "
+            out.print(f"  not used in {DEFAULT_DAYS:g} days: {_files(t.files)} ({_size(t.bytes)}); "
                       "`sphere-track cache --prune` removes them", highlight=False, soft_wrap=True)
     if clear and root.is_dir():
         if root.is_symlink():  # the cache moved by a link: its contents go, the link stays (rmtree refuses a link)
@@ -111,6 +111,10 @@ def _megabytes(value: float | None) -> int | None:
     return int(value * 1024 * 1024)
 
 
+def _files(n: int) -> str:
+    return f"{n} file{'' if n == 1 else 's'}"
+
+
 def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
     from sphere_track.cache_prune import DAY_S, prune
 
@@ -118,8 +122,8 @@ def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
     gone, kept = done.total(done.removed), done.total(done.kept)
     verb = "would remove" if dry_run else "removed"
     bound = f" and beyond {_size(max_bytes)}" if max_bytes is not None else ""
-    out.print(f"cache: {done.root}: {verb} {gone.files} files ({_size(gone.bytes)}) not used in {days:g} "
-              f"day{'' if days == 1 else 's'}{bound}; kept {kept.files} files ({_size(kept.bytes)})", highlight=False,
+    out.print(f"cache: {done.root}: {verb} {_files(gone.files)} ({_size(gone.bytes)}) not used in {days:g} "
+              f"day{'' if days == 1 else 's'}{bound}; kept {_files(kept.files)} ({_size(kept.bytes)})", highlight=False,
               soft_wrap=True)
     kinds = sorted(set(done.removed) | set(done.kept))
     if kinds:
@@ -129,9 +133,10 @@ def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
         r, k = done.removed.get(kind), done.kept.get(kind)
         cell = lambda t: f"{t.files:>6} {_size(t.bytes):>10}" if t else f"{'-':>17}"  # noqa: E731
         out.print(f"  {kind:{width}}  {cell(r):>20}  {cell(k):>20}", highlight=False)
-    notes = [f"{n} {what}" for n, what in ((done.in_use, "libraries held by running processes"),
-                                           (done.building, "builds in progress"),
-                                           (done.links, "symbolic links, not followed")) if n]
+    notes = [f"{n} {one if n == 1 else many}" for n, one, many in (
+        (done.in_use, "library held by a running process", "libraries held by running processes"),
+        (done.building, "build in progress", "builds in progress"),
+        (done.links, "symbolic link, not followed", "symbolic links, not followed")) if n]
     if notes:
         out.print(f"  kept whatever their age: {'; '.join(notes)}", highlight=False)
 

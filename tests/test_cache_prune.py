@@ -90,7 +90,7 @@ def test_an_old_unused_library_goes_with_its_lock_and_a_fresh_one_stays(root, cl
     code, out, err = cli("cache", "--prune")
     assert code == 0, err
     assert not old.exists() and not old.with_suffix(".lock").exists() and fresh.is_file()
-    assert "removed 2 files" in out and "not used in 14 days" in out and "kept 1 files" in out
+    assert "removed 2 files" in out and "not used in 14 days" in out and "kept 1 file " in out
     row = next(line for line in out.splitlines() if "compiled/prune_old" in line)
     assert row.split()[1] == "1", out  # one library of that kind removed
 
@@ -118,7 +118,7 @@ def test_a_library_a_living_process_holds_is_kept_at_any_age(root, cli):
     fn, so = compiled.load("prune_held", {"test": "prune"}, [], lambda: tiny("prune_held"))
     backdate(so, 30)  # loaded a month ago by a process still running
     code, out, _ = cli("cache", "--prune", "--older-than", "0")
-    assert code == 0 and so.is_file() and "1 libraries held by running processes" in out
+    assert code == 0 and so.is_file() and "1 library held by a running process" in out
     assert float(fn(ca.DM([1.0, 2.0]))[0]) == pytest.approx(float(tiny("x")(ca.DM([1.0, 2.0]))[0]))
     cache.release(so)  # that process has ended
     code, out, _ = cli("cache", "--prune", "--older-than", "0")
@@ -143,7 +143,7 @@ def test_a_foreground_build_in_progress_is_kept(root, cli):
         backdate_tree(work[0], 1)
         backdate(root / "compiled" / "prune_fg-00112233445566778899.lock", 1)
         code, out, _ = cli("cache", "--prune", "--older-than", "0")
-        assert code == 0 and work[0].is_dir() and "1 builds in progress" in out
+        assert code == 0 and work[0].is_dir() and "1 build in progress" in out
         assert (root / "compiled" / "prune_fg-00112233445566778899.lock").is_file()
     finally:
         go.set()
@@ -232,7 +232,7 @@ def test_dry_run_removes_nothing_and_says_what_prune_then_removes(root, cli):
     before = tree(root)
     code, out, _ = cli("cache", "--prune", "--dry-run")
     assert code == 0 and tree(root) == before
-    assert "would remove 5 files (9.8 KB)" in out and "kept 1 files (2.9 KB)" in out
+    assert "would remove 5 files (9.8 KB)" in out and "kept 1 file (2.9 KB)" in out
     code, out, _ = cli("cache")  # the listing says so too
     assert code == 0 and tree(root) == before
     assert "not used in 14 days: 5 files (9.8 KB); `sphere-track cache --prune` removes them" in out
