@@ -11,12 +11,10 @@ The policy, over every file of the cache (``sphere_track.cache.cache_dir``):
 2. then, with ``max_bytes``, the least recently used of the rest go until the cache fits.
 
 *Used* is the later of its modification time (when it was written) and its access time. A process
-that loads a compiled library, or reads a value through ``cache.cached_json``, sets that access
+that loads a compiled library, or reads an entry (``cache.cached_json``, the config cache's
+composed configs, passed checks and YAML parses, the report's font subsets), sets that access
 time itself (``cache.hold``, ``cache.mark_used``, once per process): real use whatever the mount's
-atime option, which can only add reads to it, never take a use away. The config cache's entries and
-the report's font subsets are not marked by their readers (their modules are not this one's): on
-a relatime mount (Linux's default) a read still sets the access time once a day; on a noatime
-one they count as used when written, and a pruned one costs one recompute.
+atime option, which can only add reads to it, never take a use away.
 
 Kept whatever the policy says:
 

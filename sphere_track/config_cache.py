@@ -214,11 +214,20 @@ def load_composed(key: str | None):
     was first composed, and a run's default dir ``runs/${now:...}`` would be that first run's)."""
     if key is None:
         return None
+    path = _path("composed", key)
     try:
-        cfg = pickle.loads(_path("composed", key).read_bytes())
+        cfg = pickle.loads(path.read_bytes())
     except Exception:  # missing, truncated, or from a version that no longer unpickles
         return None
+    _used(path)
     return cfg if _now_again(cfg) else None
+
+
+def _used(path: Path) -> None:
+    """An entry read is in use: `cache --prune` keeps it (sphere_track/cache_prune.py)."""
+    from sphere_track.cache import mark_used
+
+    mark_used(path)
 
 
 def _now_again(cfg) -> bool:
@@ -348,7 +357,10 @@ def checked_dump(key: str | None) -> dict | None:
         dump = pickle.loads(data) if data else None
     except Exception:  # noqa: BLE001 - missing, damaged, or from code that no longer unpickles it
         return None
-    return dump if isinstance(dump, dict) else None
+    if isinstance(dump, dict):
+        _used(_path("checked", key))
+        return dump
+    return None
 
 
 def checked(plain: dict) -> dict:

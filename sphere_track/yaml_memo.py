@@ -58,9 +58,11 @@ def _from_disk(key: str | None):
         return None
     try:
         data = config_cache._path("yaml", key).read_bytes()
-        return data, pickle.loads(data)
+        parsed = data, pickle.loads(data)
     except Exception:  # noqa: BLE001 - missing, truncated, from a version that no longer unpickles
         return None
+    config_cache._used(config_cache._path("yaml", key))  # kept by `cache --prune`
+    return parsed
 
 
 @contextlib.contextmanager

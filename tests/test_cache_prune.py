@@ -280,6 +280,31 @@ def test_a_value_read_from_the_cache_is_marked_used(root, cli):
     assert code == 0 and path.is_file()
 
 
+def test_the_config_caches_entries_read_are_marked_used(root, cli, monkeypatch):
+    """A composed config, its passed check and the YAML parses a new compose reads, read back by a
+    later command, count as used: left unmarked, a noatime mount would prune what every command
+    reads."""
+    from sphere_track import yaml_memo
+    from sphere_track.compose import compose, validate_composed
+
+    monkeypatch.setattr(cache, "_marked", set())
+    validate_composed(compose(["planner=mpc", "seed=3"], cached=True), cached=True)  # written now
+    entries = {p: p.name.split("-")[0] for p in (root / "config").iterdir()}
+    assert {"composed", "checked", "yaml"} <= set(entries.values()), entries
+    for p in entries:
+        backdate(p, 30)
+    monkeypatch.setattr(cache, "_marked", set())  # as a later process: nothing marked, no parse in memory
+    monkeypatch.setattr(yaml_memo, "_YAML", {})
+    validate_composed(compose(["planner=mpc", "seed=3"], cached=True), cached=True)  # its compose and check
+    compose(["planner=mpc", "terrain=flat"], cached=True)  # a new combination: the parses of its files
+    used = {p for p in entries if str(p) in cache._marked}  # marked by this code, whatever the mount adds
+    assert {entries[p] for p in used} == {"composed", "checked", "yaml"}, used
+    assert len(used) < len(entries)  # terrain=grass's parse was not read again
+    assert all(time.time() - p.stat().st_atime < 60 for p in used)
+    code, _, _ = cli("cache", "--prune")
+    assert code == 0 and all(p.is_file() for p in used)
+
+
 @pytest.mark.parametrize("args, message", [
     (["--prune", "--older-than", "-1"], "--older-than must be a number of days >= 0 (got -1)"),
     (["--prune", "--older-than", "nan"], "--older-than must be a number of days >= 0 (got nan)"),
@@ -301,8 +326,7 @@ def test_a_loader_that_meets_a_prune_removing_its_library_builds_it_again(root):
     the run waits that moment, sees the library gone, and compiles it again (policy ``wait``)."""
     import fcntl
 
-    so = built("prune_race")
-    gone_ino = so.stat().st_ino
+    so = built("prune_race")  # written "30 days ago"
     fd = os.open(so, os.O_RDONLY)
     fcntl.flock(fd, fcntl.LOCK_EX)  # the prune, midway
 
@@ -315,7 +339,8 @@ def test_a_loader_that_meets_a_prune_removing_its_library_builds_it_again(root):
     pruner.start()
     got = compiled.load("prune_race", {"test": "prune"}, [], lambda: tiny("prune_race"))
     pruner.join(10)
-    assert got is not None and got[1] == so and so.stat().st_ino != gone_ino  # built again, and held
+    # built again (its mtime now: the inode number of the one unlinked may be handed out again)
+    assert got is not None and got[1] == so and time.time() - so.stat().st_mtime < 60
     assert float(got[0](ca.DM([1.0, 2.0]))[0]) == pytest.approx(float(tiny("x")(ca.DM([1.0, 2.0]))[0]))
     cache.release(so)
 

@@ -76,6 +76,9 @@ def _stored(path: Path | None, make: Callable[[], tuple[bytes, dict[int, int]]])
             raw = path.read_bytes()
             n = int.from_bytes(raw[:4], "big")
             index = json.loads(raw[4:4 + n])
+            from sphere_track.cache import mark_used
+
+            mark_used(path)  # in use: kept by `cache --prune`
             return raw[4 + n:], {int(k): int(v) for k, v in index.items()}
         except (OSError, ValueError):
             pass
