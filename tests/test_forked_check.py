@@ -11,15 +11,15 @@ import textwrap
 
 from conftest import ENV, REPO, run_cli
 
-# One process (the fork is the point: a pytest worker runs threads, where the CLI does not fork),
-# four cases in the order the parent's modules allow: the schema must stay out of the parent for
-# the first three to show that the child did the check.
-SCRIPT = textwrap.dedent("""
+# The command in a process of its own that forks, as a notebook or a batch script calls the library
+# (a pytest worker has the schema imported: it never forks): exit code (or the exception the
+# command itself raised), stdout, stderr, whether a child was left behind and whether the parent
+# imported the schema (if not, the child did the check). tests/test_forked_check_review.py too.
+PRELUDE = textwrap.dedent("""
     import io, json, os, sys
     from contextlib import redirect_stdout, redirect_stderr
     from sphere_track.cli.main import main
     from sphere_track import config_cache, forked_check
-    from sphere_track.compose import compose, to_plain
 
     def config(*args):
         out, err = io.StringIO(), io.StringIO()
@@ -29,14 +29,25 @@ SCRIPT = textwrap.dedent("""
                 code = 0
             except SystemExit as exc:
                 code = exc.code or 0
+            except Exception as exc:  # the command itself failed: never what the check in-process does
+                code = repr(exc)
         try:
-            os.waitpid(-1, os.WNOHANG)
-            children = "left"
+            children = "left" if os.waitpid(-1, os.WNOHANG) else "none"
         except ChildProcessError:
             children = "none"
-        remembered = code == 0 and config_cache.passed_before(config_cache.check_key(to_plain(compose(list(args), cached=True))))
         return {"code": code, "out": out.getvalue(), "err": err.getvalue(), "children": children,
-                "schema_here": "sphere_track.schema.run" in sys.modules, "remembered": remembered}
+                "schema_here": "sphere_track.schema.run" in sys.modules}
+""")
+
+# One process, four cases in the order the parent's modules allow: the schema must stay out of the
+# parent for the first three to show that the child did the check.
+SCRIPT = PRELUDE + textwrap.dedent("""
+    from sphere_track.compose import compose, to_plain
+
+    def checked(*args):
+        res = config(*args)
+        res["remembered"] = res["code"] == 0 and config_cache.passed_before(config_cache.check_key(to_plain(compose(list(args), cached=True))))
+        return res
 
     import threading
     stop = threading.Event()
@@ -46,13 +57,13 @@ SCRIPT = textwrap.dedent("""
     stop.set()
     other.join()
     res["forkable"] = forked_check._forkable()
-    res["valid"] = config("planner=anmpc_large", "terrain=rubber", "seed=11")
-    res["bad"] = config("planner=mpc", "planner.horizon=-1")
-    res["again"] = config("planner=anmpc_large", "terrain=rubber", "seed=11")
-    res["pursuit"] = config("planner=pure_pursuit", "terrain=rubber")  # a packaged _target_: the child's
+    res["valid"] = checked("planner=anmpc_large", "terrain=rubber", "seed=11")
+    res["bad"] = checked("planner=mpc", "planner.horizon=-1")
+    res["again"] = checked("planner=anmpc_large", "terrain=rubber", "seed=11")
+    res["pursuit"] = checked("planner=pure_pursuit", "terrain=rubber")  # a packaged _target_: the child's
     forked_check._child_main = lambda requests, replies: os._exit(3)  # a child that dies unanswered
-    res["died_bad"] = config("planner=vanmpc", "planner.horizon=-2")
-    res["died_valid"] = config("planner=mpc", "terrain=flat", "seed=12")
+    res["died_bad"] = checked("planner=vanmpc", "planner.horizon=-2")
+    res["died_valid"] = checked("planner=mpc", "terrain=flat", "seed=12")
     print(json.dumps(res))
 """)
 

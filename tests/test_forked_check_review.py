@@ -13,42 +13,19 @@ import sys
 import textwrap
 
 from conftest import ENV, REPO, run_cli
+from test_forked_check import PRELUDE
 
-# The command in this process, as a notebook or a batch script calls the library: exit code,
-# stdout, stderr, whether the parent imported the schema, and whether a child was left behind.
-PRELUDE = textwrap.dedent("""
-    import io, json, os, sys
-    from contextlib import redirect_stdout, redirect_stderr
-    from sphere_track.cli.main import main
-    from sphere_track import config_cache, forked_check
-
-    def config(*args):
-        out, err = io.StringIO(), io.StringIO()
-        with redirect_stdout(out), redirect_stderr(err):
-            try:
-                main(["config", *args])
-                code = 0
-            except SystemExit as exc:
-                code = exc.code or 0
-            except Exception as exc:  # the command itself failed: not what the check in-process does
-                code = repr(exc)
-        try:
-            children = "left" if os.waitpid(-1, os.WNOHANG) else "none"
-        except ChildProcessError:
-            children = "none"
-        return {"code": code, "out": out.getvalue(), "err": err.getvalue(), "children": children,
-                "schema_here": "sphere_track.schema.run" in sys.modules}
-
+HELPERS = PRELUDE + textwrap.dedent("""
     def open_fds():
         return set(map(int, os.listdir("/proc/self/fd")))
 """)
 
 
 def _script(body: str, tmp_path, *args: str, timeout: float = 90) -> dict:
-    """``PRELUDE + body`` in a process of its own session (its group killed if it outlives
+    """``HELPERS + body`` in a process of its own session (its group killed if it outlives
     ``timeout``: a hung child must not outlive the test); the JSON its last line prints."""
     env = {**ENV, "SPHERE_TRACK_CACHE": str(tmp_path / "cache")}
-    proc = subprocess.Popen([sys.executable, "-c", PRELUDE + textwrap.dedent(body), *args], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-c", HELPERS + textwrap.dedent(body), *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, cwd=REPO, start_new_session=True)
     try:
         out, err = proc.communicate(timeout=timeout)
