@@ -1,6 +1,9 @@
 """What ``sphere-track cache --prune`` removes from the on-disk cache, and what it keeps.
 
-Nothing else deletes an old entry: a compiled library (sphere_track.compiled) is keyed by the code
+Besides the command, a process that compiles a library (a new key: code edited, a package
+upgraded) runs the default policy once a day (:func:`daily`, as Go's build cache trims itself),
+so a cache whose code changes does not grow without bound unattended. Nothing else deletes an old
+entry: a compiled library (sphere_track.compiled) is keyed by the code
 and settings it derives from, so every edit of a planner's or the plant's source and every upgrade
 makes new keys and leaves the old libraries unused for good; font subsets and derived values
 likewise. (The config cache's kinds are bounded already, 512 entries each: config_cache.)
@@ -152,6 +155,8 @@ def _items(root: Path) -> list[_Item]:
             except OSError:
                 continue  # gone meanwhile
             name = e.name
+            if not rel and name == DAILY_STAMP:
+                continue  # the prune's own bookkeeping, not an entry
             if stat.S_ISLNK(st.st_mode):
                 out.append(_Item(e.path, rel, name, _kind(rel, name, "link"), "link", st.st_size, st.st_mtime))
             elif stat.S_ISDIR(st.st_mode):
@@ -310,3 +315,32 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         for item in which:
             tally.setdefault(item.kind, Tally()).add(item)
     return result
+
+
+DAILY_STAMP = ".last-prune"  # in the cache's folder: when the daily prune last ran
+
+
+def daily(now: float | None = None) -> Pruned | None:
+    """The default policy (entries unused for ``DEFAULT_DAYS``), at most once a day per cache,
+    from a process that is about to compile: None when it ran within the day (or the cache's
+    folder cannot be written). The stamp is set before the prune, so processes that compile at
+    once do not all prune."""
+    from sphere_track.cache import cache_dir
+
+    root = cache_dir()
+    stamp = root / DAILY_STAMP
+    now = time.time() if now is None else now
+    try:
+        if now - stamp.stat().st_mtime < DAY_S:
+            return None
+    except FileNotFoundError:
+        pass
+    except OSError:
+        return None
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        stamp.touch()
+        os.utime(stamp, (now, now))
+    except OSError:
+        return None
+    return prune(DEFAULT_DAYS * DAY_S, now=now)

@@ -204,6 +204,23 @@ def _write_source(path: Path, generate: Callable[[], "ca.Function"], patch: Call
         path.write_text(patch(path.read_text()))
 
 
+def _daily_prune() -> None:
+    """A new key is about to be compiled: old keys' libraries pile up unless something prunes
+    them, so the cache's default prune runs here, at most once a day (cache_prune.daily). It never
+    fails the compile."""
+    from sphere_track import cache_prune
+
+    try:
+        done = cache_prune.daily()
+    except Exception as exc:  # noqa: BLE001 - a prune that fails leaves the cache as it was
+        log.debug("daily cache prune failed: %s", exc)
+        return
+    gone = done.total(done.removed) if done is not None else None
+    if gone is not None and gone.files:
+        log.info("cache: removed %d files (%.1f MB) not used in %g days (`sphere-track cache --prune`)",
+                 gone.files, gone.bytes / 1e6, cache_prune.DEFAULT_DAYS)
+
+
 def compile_in_background(
     name: str,
     key: str,
@@ -219,6 +236,7 @@ def compile_in_background(
 
     so = library_path(name, key)
     cc = _require_compiler(cc)
+    _daily_prune()
     failed = so.with_suffix(".failed")
     if failed.is_file():
         first = (failed.read_text(errors="replace").strip().splitlines() or ["(no output)"])[0]
@@ -278,6 +296,7 @@ def build_library(
     if so.is_file():
         return so
     cc = _require_compiler(cc)
+    _daily_prune()
     with file_lock(so.with_suffix(".lock")):
         if so.is_file():  # another process compiled it while this one waited
             return so

@@ -370,3 +370,25 @@ def test_a_folder_outside_compiled_is_an_entry_of_its_age_not_a_build_leftover(r
     backdate(old, 30)
     code, _, _ = cli("cache", "--prune")
     assert code == 0 and (recent / "a.bin").is_file() and not old.exists()
+
+
+@pytest.mark.timeout(120)
+def test_a_compile_prunes_what_no_run_used_for_two_weeks_once_a_day(root):
+    """Nothing pruned unless a user ran `cache --prune`: every code edit's new keys left the old
+    libraries for good (2,518 files, 115 MB here). A process about to compile runs the default
+    prune, at most once a day."""
+    from sphere_track import cache_prune
+
+    old = entry(root, "compiled/prune_gone-0123456789abcdef0123.so", size=1000, days=30)
+    recent = entry(root, "compiled/prune_kept-0123456789abcdef0123.so", size=1000, days=3)
+    first = compiled.load("prune_daily", {"test": "prune"}, [], lambda: tiny("prune_daily"))
+    assert first is not None and not old.exists() and recent.is_file()
+    stamp = root / cache_prune.DAILY_STAMP
+    assert time.time() - stamp.stat().st_mtime < 60
+    later = entry(root, "compiled/prune_later-0123456789abcdef0123.so", size=1000, days=30)
+    again = compiled.load("prune_daily2", {"test": "prune"}, [], lambda: tiny("prune_daily2"))
+    assert again is not None and later.is_file()  # within the day: no second prune
+    backdate(stamp, 1.5)
+    assert cache_prune.daily() is not None and not later.exists() and recent.is_file()
+    for got in (first, again):
+        cache.release(got[1])
