@@ -20,7 +20,9 @@ import sys
 from contextlib import contextmanager
 from typing import Iterator
 
-EXIT_CLOSED_PIPE = 1  # Typer's (Click's) code for a write to a closed pipe
+from sphere_track.cli.exit_codes import EXIT_FAILED
+
+EXIT_CLOSED_PIPE = EXIT_FAILED  # Typer's (Click's) code for a write to a closed pipe
 
 
 def _to_devnull(stream) -> bool:

@@ -51,10 +51,7 @@ app = typer.Typer(
 err = LazyConsole(stderr=True)
 out = LazyConsole()
 
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
-EXIT_LINK_LOST = 3
-EXIT_INTERRUPTED = 130
+from sphere_track.cli.exit_codes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LINK_LOST  # noqa: E402,F401
 
 
 def _version(value: bool) -> None:

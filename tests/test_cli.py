@@ -407,3 +407,19 @@ def test_output_to_a_closed_pipe_ends_quietly_with_exit_1(args):
         os.close(write)
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert proc.stderr == "", proc.stderr[-2000:]
+
+
+def test_ctrl_c_while_the_cli_imports_is_exit_130_without_a_traceback(tmp_path):
+    """A Ctrl-C in the ~0.15 s the console script spends importing the CLI (before any command
+    handles it) printed a KeyboardInterrupt traceback (cli/entry.py). Here the signal arrives for
+    real, from a stand-in for Typer that the CLI's import reaches first."""
+    import os
+    import subprocess
+
+    from conftest import ENV, EXE
+
+    (tmp_path / "typer.py").write_text("import os, signal\nos.kill(os.getpid(), signal.SIGINT)\n")
+    env = {**ENV, "PYTHONPATH": os.pathsep.join([str(tmp_path), ENV.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    proc = subprocess.run([EXE, "config"], capture_output=True, text=True, env=env, timeout=60)
+    assert proc.returncode == 130, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and proc.stdout == ""

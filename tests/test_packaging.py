@@ -43,7 +43,7 @@ def test_wheel_holds_configs_inside_the_package(wheel):
                  "sphere_track/cli/main.py", "sphere_track/schema/run.py"):
         assert must in names, must
     entry = next(n for n in names if n.endswith("entry_points.txt"))
-    assert "sphere-track = sphere_track.cli.main:main" in zipfile.ZipFile(wheel).read(entry).decode()
+    assert "sphere-track = sphere_track.cli.entry:main" in zipfile.ZipFile(wheel).read(entry).decode()
 
 
 def test_installed_wheel_runs_from_another_directory(wheel, tmp_path):
