@@ -63,9 +63,23 @@ def run_cli(*args: str) -> tuple[int, str, str]:
     from sphere_track.cli.main import app
 
     res = CliRunner(env={"SPHERE_TRACK_NO_PROGRESS": "1"}).invoke(app, list(args))
+    _drop_closed_handlers()
     if res.exception is not None and not isinstance(res.exception, SystemExit):
         raise res.exception
     return res.exit_code, res.stdout, res.stderr
+
+
+def _drop_closed_handlers() -> None:
+    """A command that ran Hydra's job in this process left its logging handlers writing to the
+    runner's captured streams, closed once it returned: every later log line of the worker then
+    printed "--- Logging error --- ValueError: I/O operation on closed file" (~30 in a suite)."""
+    import logging
+
+    for name in [None, *logging.root.manager.loggerDict]:
+        logger = logging.getLogger(name)
+        for h in list(getattr(logger, "handlers", [])):
+            if isinstance(h, logging.StreamHandler) and getattr(h.stream, "closed", False):
+                logger.removeHandler(h)
 
 
 def run_report(*args: str) -> subprocess.CompletedProcess:

@@ -288,6 +288,7 @@ def test_the_config_caches_entries_read_are_marked_used(root, cli, monkeypatch):
     from sphere_track.compose import compose, validate_composed
 
     monkeypatch.setattr(cache, "_marked", set())
+    monkeypatch.setattr(yaml_memo, "_YAML", {})  # this process's parses: none yet, so each is written
     validate_composed(compose(["planner=mpc", "seed=3"], cached=True), cached=True)  # written now
     entries = {p: p.name.split("-")[0] for p in (root / "config").iterdir()}
     assert {"composed", "checked", "yaml"} <= set(entries.values()), entries
