@@ -16,7 +16,7 @@ from conftest import ENV, REPO, run_cli
 # command itself raised), stdout, stderr, whether a child was left behind and whether the parent
 # imported the schema (if not, the child did the check). tests/test_forked_check_review.py too.
 PRELUDE = textwrap.dedent("""
-    import io, json, os, sys
+    import io, json, os, sys, time
     from contextlib import redirect_stdout, redirect_stderr
     from sphere_track.cli.main import main
     from sphere_track import config_cache, forked_check
@@ -56,6 +56,10 @@ SCRIPT = PRELUDE + textwrap.dedent("""
     res = {"beside_a_thread": forked_check._forkable()}
     stop.set()
     other.join()
+    for _ in range(500):  # join() returns before the kernel has let the thread go (/proc/self/task)
+        if len(os.listdir("/proc/self/task")) == 1:
+            break
+        time.sleep(0.01)
     res["forkable"] = forked_check._forkable()
     res["valid"] = checked("planner=anmpc_large", "terrain=rubber", "seed=11")
     res["bad"] = checked("planner=mpc", "planner.horizon=-1")
