@@ -73,7 +73,8 @@ def quiet() -> Iterator[None]:
     """Output to a closed pipe ends in silence and exit 1 (see the module doc)."""
     closed: list[bool] = []
     streams = sys.stdout, sys.stderr
-    sys.stdout, sys.stderr = _Quiet(sys.stdout, closed), _Quiet(sys.stderr, closed)
+    # a stream that is None (the process started with it closed) stays None: print() skips it
+    sys.stdout, sys.stderr = (None if s is None else _Quiet(s, closed) for s in streams)
     try:
         yield
     except SystemExit as exc:

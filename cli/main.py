@@ -443,8 +443,7 @@ def config(ctx: typer.Context) -> None:
     except UserError as exc:
         _fail(str(exc))
     # as it is, not through rich: a console wraps long lines, and piped YAML must stay YAML
-    sys.stdout.write(text)
-    sys.stdout.flush()
+    print(text, end="", flush=True)  # a closed stdout (`>&-`, sys.stdout None): nothing to write to
 
 
 # --- commands that live in modules of their own: name -> the module whose register(app) adds it,
