@@ -5,8 +5,11 @@ cache but speed: an emptied cache is rebuilt as runs need it."""
 from __future__ import annotations
 
 import math
+import os
 import shutil
+import stat
 from collections import Counter
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -47,18 +50,21 @@ def cache(
         for name, value in (("--older-than", older_than), ("--max-size", max_size), ("--dry-run", dry_run or None)):
             if value is not None:
                 _fail(f"{name} is an option of --prune")
+    root = cache_dir()
+    if os.path.lexists(root) and not root.is_dir():
+        _fail(f"the cache {root} is not a folder ($SPHERE_TRACK_CACHE names the cache's folder)")
     if prune:
         _prune(_days(older_than), _megabytes(max_size), dry_run)
         return
     if build:
         _build()
 
-    root = cache_dir()
-    files = [p for p in root.rglob("*") if p.is_file()] if root.is_dir() else []
+    sizes = _files_in(root)
+    files = list(sizes)
     libraries = [p for p in files if p.suffix == ".so"]
     building = [p for p in files if p.suffix == ".building"]
     failed = [p for p in files if p.suffix == ".failed"]
-    total = sum(p.stat().st_size for p in files)
+    total = sum(sizes.values())
     out.print(f"cache: {root} ({len(files)} files, {_size(total)}; $SPHERE_TRACK_CACHE moves it)", highlight=False)
     kinds = Counter(p.stem.rsplit("-", 1)[0] for p in libraries)  # <name>-<key>.so
     for kind, n in sorted(kinds.items()):
@@ -66,7 +72,10 @@ def cache(
     if building:
         out.print(f"  {len(building)} being compiled now", highlight=False)
     for p in failed:
-        first = (p.read_text(errors="replace").strip().splitlines() or ["(no output)"])[0]
+        try:
+            first = (p.read_text(errors="replace").strip().splitlines() or ["(no output)"])[0]
+        except OSError:
+            continue  # removed meanwhile (a prune)
         out.print(f"  failed: {p.name}: {first}", highlight=False, soft_wrap=True)
     if not clear and files:
         from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
@@ -86,6 +95,27 @@ def cache(
         else:
             shutil.rmtree(root, ignore_errors=True)
         out.print(f"cleared {root}", highlight=False)
+
+
+def _files_in(root: Path) -> dict[Path, int]:
+    """The cache's regular files and their sizes, as the prune sees them: no link followed (a link
+    is not the cache's, nor what it points to), and a file that a build or a prune removes while
+    this lists is left out, not an error."""
+    from sphere_track.cache_prune import DAILY_STAMP
+
+    sizes: dict[Path, int] = {}
+    for folder, _dirs, names in os.walk(root):  # links to folders are not walked into
+        for name in names:
+            path = Path(folder, name)
+            if name == DAILY_STAMP and folder == str(root):
+                continue  # the daily prune's bookkeeping, not an entry
+            try:
+                st = path.lstat()
+            except OSError:
+                continue
+            if stat.S_ISREG(st.st_mode):
+                sizes[path] = st.st_size
+    return sizes
 
 
 def _fail(message: str) -> None:

@@ -75,6 +75,18 @@ def mark_used(path: Path) -> None:
         pass
 
 
+def max_holds() -> int:
+    """How many libraries one process holds at most (``hold``): a quarter of its open-files limit
+    (``ulimit -n``), so that holds never take the descriptors the process needs for its logs,
+    sockets and the loader's own ``open`` of the next library."""
+    import resource
+
+    soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    if soft == resource.RLIM_INFINITY:
+        return 4096
+    return max(soft // 4, 1)
+
+
 def hold(path: Path) -> bool:
     """Mark the compiled library ``path`` used and hold it shared (``flock``) for the rest of this
     process (and of its forked children), before it is loaded: a prune takes each library
@@ -82,7 +94,10 @@ def hold(path: Path) -> bool:
     may open again by its path (``ctypes``, ``compiled.sibling``). Once per process per file
     (after, a ``stat``). False when ``path`` is gone, or was removed or replaced while this
     waited for a prune's moment on it (then it is to be looked up again), or a prune held it
-    past HOLD_WAIT_S."""
+    past HOLD_WAIT_S. Past ``max_holds()`` libraries (a process that loads one per calibration
+    trial or user terrain) a library is only marked used: a prune may then remove it while this
+    process lives, which the process survives (a loaded library stays mapped, and loading its
+    path again finds the loaded one)."""
     key = str(path)
     try:
         st = os.stat(key)
@@ -90,6 +105,9 @@ def hold(path: Path) -> bool:
         return False
     held = _held.get(key)
     if held is not None and held[1:] == (st.st_dev, st.st_ino):
+        return True
+    if held is None and len(_held) >= max_holds():
+        mark_used(path)
         return True
     try:
         fd = os.open(key, os.O_RDONLY | os.O_CLOEXEC)

@@ -118,6 +118,12 @@ def _used(st: os.stat_result) -> float:
     return max(st.st_mtime, st.st_atime)
 
 
+def _recent(now: float, t: float, window: float) -> bool:
+    """``t`` within ``window`` of ``now``, either side: a time far in the future (a node of a shared
+    cache whose clock is ahead, ``touch -d tomorrow``) is not taken for "just now" for as long."""
+    return abs(now - t) < window
+
+
 def _tree(path: Path) -> tuple[int, int, float]:
     """(files, bytes, last change) of a build's work folder, no link followed. Modification times
     only: listing a folder or reading a link (even to stat through it) sets their access times."""
@@ -164,7 +170,10 @@ def _items(root: Path) -> list[_Item]:
                     visit(e.path, name)
                 else:  # in compiled/, a build's work folder; elsewhere a folder of entries, as one
                     role = "work" if rel == "compiled" else "folder"
-                    files, size, used = _tree(Path(e.path))
+                    try:
+                        files, size, used = _tree(Path(e.path))
+                    except FileNotFoundError:
+                        continue  # a build that finished meanwhile removed its folder (rm -rf)
                     out.append(_Item(e.path, rel, name, _kind(rel, name, role), role, size, used, max(files, 1)))
             elif stat.S_ISREG(st.st_mode):
                 role = ("library" if rel == "compiled" and name.endswith(".so")
@@ -244,7 +253,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         return False
 
     live_markers = {i.name[: -len(".building")] for i in items
-                    if i.role == "marker" and i.folder == "compiled" and now - i.used < STALE_BUILD_S}
+                    if i.role == "marker" and i.folder == "compiled" and _recent(now, i.used, STALE_BUILD_S)}
     libraries = {i.name[:-3] for i in items if i.role == "library"}
     # a builder holds a lock while its library is not there yet (build_library): only those are probed
     held_locks = {i.name[: -len(".lock")] for i in items
@@ -258,11 +267,11 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             kept.append(item)
             result.links += 1
         elif item.role == "marker":
-            if now - item.used < STALE_BUILD_S or not remove(item):  # a stale one: its compiler died
+            if _recent(now, item.used, STALE_BUILD_S) or not remove(item):  # a stale one: its compiler died
                 kept.append(item)
         elif item.role in ("tmp", "work"):
             m = _WORK.fullmatch(item.name) if item.role == "work" else None
-            active = (m is not None and m.group(1) in building) or now - item.used < STALE_BUILD_S
+            active = (m is not None and m.group(1) in building) or _recent(now, item.used, STALE_BUILD_S)
             if active:
                 kept.append(item)
             elif not remove(item):
@@ -289,6 +298,8 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         for item in sorted(rest, key=lambda i: i.used):  # least recently used first
             if size > max_bytes and remove(item):
                 size -= item.size
+            elif size > max_bytes and item.role == "library":
+                in_use.append(item)  # the bound would take it, but a living process holds it
             else:
                 over.append(item)
         rest = over
@@ -302,7 +313,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         stem = item.name[: -len(".lock")]
         if item.folder == "compiled" and (stem in present or stem in held_locks):
             kept.append(item)  # its library's, or a builder's now
-        elif stem in gone or now - item.used >= STALE_BUILD_S:
+        elif stem in gone or not _recent(now, item.used, STALE_BUILD_S):
             # a lock is taken to be removed (a builder that opened it meanwhile builds once more at worst)
             if _try_exclusive(item.path, dry_run, remove=True):
                 removed.append(item)
@@ -322,25 +333,40 @@ DAILY_STAMP = ".last-prune"  # in the cache's folder: when the daily prune last 
 
 def daily(now: float | None = None) -> Pruned | None:
     """The default policy (entries unused for ``DEFAULT_DAYS``), at most once a day per cache,
-    from a process that is about to compile: None when it ran within the day (or the cache's
-    folder cannot be written). The stamp is set before the prune, so processes that compile at
-    once do not all prune."""
+    from a process that is about to compile: None when it ran within the day, another process is
+    running it now, or the cache's folder cannot be written. The stamp is taken exclusively (a
+    ``flock``, not waited for) while it is read, set and the prune runs, and is set before the
+    prune: of the pool workers, SLURM tasks or joblib workers that compile at once, one prunes and
+    the others go on compiling. A stamp more than a day in the future (a clock that was ahead) is
+    as good as none."""
     from sphere_track.cache import cache_dir
 
     root = cache_dir()
     stamp = root / DAILY_STAMP
     now = time.time() if now is None else now
+    made = False
     try:
-        if now - stamp.stat().st_mtime < DAY_S:
-            return None
+        fd = os.open(stamp, os.O_RDONLY | os.O_CLOEXEC | os.O_NOFOLLOW)
     except FileNotFoundError:
-        pass
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            fd = os.open(stamp, os.O_RDONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
+        except OSError:  # a read-only cache; or another process made the stamp just now, and prunes
+            return None
+        made = True
     except OSError:
         return None
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        stamp.touch()
-        os.utime(stamp, (now, now))
-    except OSError:
-        return None
-    return prune(DEFAULT_DAYS * DAY_S, now=now)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return None  # another process is pruning now
+        if not made and _recent(now, os.fstat(fd).st_mtime, DAY_S):
+            return None
+        try:
+            os.utime(fd, (now, now))
+        except OSError:  # a read-only mount, another user's stamp
+            return None
+        return prune(DEFAULT_DAYS * DAY_S, now=now)
+    finally:
+        os.close(fd)  # lets the stamp go

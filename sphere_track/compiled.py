@@ -49,6 +49,7 @@ marks it used and holds it shared for as long as it lives (``sphere_track.cache.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import logging
 import os
@@ -247,8 +248,9 @@ def compile_in_background(
         fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
     except FileExistsError:
         try:
-            if time.time() - marker.stat().st_mtime < STALE_BUILD_S:
-                return False  # someone is on it
+            # someone is on it; a marker far in the future (a clock that was ahead) is not for as long
+            if abs(time.time() - marker.stat().st_mtime) < STALE_BUILD_S:
+                return False
             marker.unlink()
             fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
         except OSError:
@@ -399,10 +401,12 @@ def load(
             return None
         try:
             fn = ca.external(name, str(so))
-        except RuntimeError:
+        except RuntimeError as exc:
+            release(so)
+            if "Too many open files" in str(exc):  # this process's limit (ulimit -n), not the library's fault
+                raise OSError(errno.EMFILE, f"too many open files to load {so.name} (ulimit -n)") from None
             # a library CasADi cannot load (truncated by a full disk, another CasADi build):
             # drop it, so that the next run builds it again, and use the interpreter now
-            release(so)
             so.unlink(missing_ok=True)
             raise CompileError(f"{so} could not be loaded and was removed; the next run rebuilds it") from None
         _live[str(so)] = _live.get(str(so), 0) + 1
