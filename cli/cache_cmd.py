@@ -169,6 +169,10 @@ def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
         (done.links, "symbolic link, not followed", "symbolic links, not followed")) if n]
     if notes:
         out.print(f"  kept whatever their age: {'; '.join(notes)}", highlight=False)
+    if done.refused:  # a read-only cache, another user's folder: the prune did not do what was asked
+        Console(stderr=True).print(f"error: could not remove {_files(done.refused)} the prune would have "
+                                   f"({done.refusal})", highlight=False, soft_wrap=True)
+        raise typer.Exit(1)
 
 
 def _build() -> None:

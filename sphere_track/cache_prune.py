@@ -74,6 +74,8 @@ class Pruned:
     in_use: int = 0  # libraries the policy would remove, kept because a living process holds them
     building: int = 0  # builds in progress (markers, held locks, their work folders)
     links: int = 0
+    refused: int = 0  # entries the policy would remove that could not be (a read-only cache, another user's)
+    refusal: str = ""  # the first such error, as the system said it
 
     def total(self, which: dict[str, Tally]) -> Tally:
         t = Tally()
@@ -189,7 +191,8 @@ def _items(root: Path) -> list[_Item]:
 def _try_exclusive(path: str, dry_run: bool, remove: bool) -> bool | None:
     """Take ``path`` exclusively without waiting; with ``remove`` (and not ``dry_run``) unlink it
     while holding it. None when another process holds it (a loader, a builder), or it is gone or
-    no longer the file that was taken; True when removed (or removable, dry)."""
+    no longer the file that was taken; True when removed (or removable, dry). The unlink's
+    OSError (a read-only cache, a folder of another user's) is the caller's."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
     except OSError:
@@ -212,12 +215,14 @@ def _try_exclusive(path: str, dry_run: bool, remove: bool) -> bool | None:
         os.close(fd)  # releases the lock
 
 
-def _remove(item: _Item, dry_run: bool) -> bool:
-    if item.role == "library":
-        return bool(_try_exclusive(item.path, dry_run, remove=True))
-    if dry_run:
-        return True
+def _remove(item: _Item, dry_run: bool) -> bool | OSError:
+    """True when ``item`` was removed (or, dry, would be); False when a library or lock is held
+    (or gone meanwhile); the OSError when the system refused."""
     try:
+        if item.role in ("library", "lock"):  # taken exclusively for its unlink: never one in use
+            return bool(_try_exclusive(item.path, dry_run, remove=True))
+        if dry_run:
+            return True
         if item.role in ("work", "folder"):
             shutil.rmtree(item.path)  # unlinks links inside, never follows them
         else:
@@ -225,8 +230,8 @@ def _remove(item: _Item, dry_run: bool) -> bool:
         return True
     except FileNotFoundError:
         return True
-    except OSError:
-        return False
+    except OSError as exc:
+        return exc
 
 
 def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = False,
@@ -245,11 +250,17 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
     items = _items(root)
     removed: list[_Item] = []
     kept: list[_Item] = []
+    refused: set[str] = set()
 
     def remove(item: _Item) -> bool:
-        if _remove(item, dry_run):
+        done = _remove(item, dry_run)
+        if done is True:
             removed.append(item)
             return True
+        if isinstance(done, OSError):
+            refused.add(item.path)
+            result.refused += 1
+            result.refusal = result.refusal or f"{done.strerror or done}: {done.filename or item.path}"
         return False
 
     live_markers = {i.name[: -len(".building")] for i in items
@@ -289,7 +300,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         if item.used < cutoff:
             if remove(item):
                 continue
-            (in_use if item.role == "library" else kept).append(item)
+            (in_use if item.role == "library" and item.path not in refused else kept).append(item)
         else:
             rest.append(item)
     if max_bytes is not None:
@@ -298,7 +309,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         for item in sorted(rest, key=lambda i: i.used):  # least recently used first
             if size > max_bytes and remove(item):
                 size -= item.size
-            elif size > max_bytes and item.role == "library":
+            elif size > max_bytes and item.role == "library" and item.path not in refused:
                 in_use.append(item)  # the bound would take it, but a living process holds it
             else:
                 over.append(item)
@@ -315,9 +326,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             kept.append(item)  # its library's, or a builder's now
         elif stem in gone or not _recent(now, item.used, STALE_BUILD_S):
             # a lock is taken to be removed (a builder that opened it meanwhile builds once more at worst)
-            if _try_exclusive(item.path, dry_run, remove=True):
-                removed.append(item)
-            else:
+            if not remove(item):
                 kept.append(item)
         else:
             kept.append(item)

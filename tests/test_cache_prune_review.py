@@ -243,3 +243,43 @@ def test_a_held_library_the_size_bound_would_take_is_said_to_be_held(root, cli):
         cache.release(so)
     code, out, _ = cli("cache", "--prune", "--max-size", "0")
     assert code == 0 and not so.exists() and "held by" not in out
+
+
+def _in_read_only_cache(root: Path, *args: str) -> subprocess.CompletedProcess:
+    """``sphere-track <args>`` on the cache at ``root`` made read-only for the command: a read-only
+    bind mount of it (root, whom permissions do not stop), or folders without write permission."""
+    exe = str(Path(sys.executable).with_name("sphere-track"))
+    env = {**os.environ, "SPHERE_TRACK_CACHE": str(root)}
+    if os.geteuid() == 0:
+        import shlex
+
+        q = shlex.quote(str(root))
+        script = f"mount --bind {q} {q} && mount -o remount,bind,ro {q} && exec {shlex.join([exe, *args])}"
+        return subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, timeout=120,
+                              env=env)
+    folders = [root, *(p for p in root.rglob("*") if p.is_dir())]
+    for p in folders:
+        p.chmod(0o555)
+    try:
+        return subprocess.run([exe, *args], capture_output=True, text=True, timeout=120, env=env)
+    finally:
+        for p in folders:
+            p.chmod(0o755)
+
+
+@pytest.mark.timeout(150)
+def test_a_cache_the_prune_may_not_change_is_one_line_and_exit_1(root):
+    """A read-only cache (a site's, mounted read-only on the nodes; another user's): the first
+    unlink's OSError was a traceback, exit 1. Now each entry is tried, the table says what was
+    kept, and one line says what could not be removed, exit 1 (the prune did not do what was
+    asked); the dry run and the listing, which remove nothing, are exit 0."""
+    lib = entry(root, f"compiled/old_lib-{KEY}.so", size=1000, days=40)
+    font = entry(root, f"fonts/subset-{KEY}.bin", size=100, days=40)
+    proc = _in_read_only_cache(root, "cache", "--prune")
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert proc.stderr.startswith("error: could not remove 2 files the prune would have (")
+    assert "kept 2 files (1.1 KB)" in proc.stdout and lib.is_file() and font.is_file()
+    for args in (["cache", "--prune", "--dry-run"], ["cache"]):
+        proc = _in_read_only_cache(root, *args)
+        assert proc.returncode == 0 and "2 files (1.1 KB)" in proc.stdout, proc.stderr
