@@ -8,6 +8,7 @@ import math
 import os
 import shutil
 import stat
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -86,15 +87,39 @@ def cache(
             out.print(f"  not used in {DEFAULT_DAYS:g} days: {_files(t.files)} ({_size(t.bytes)}); "
                       "`sphere-track cache --prune` removes them", highlight=False, soft_wrap=True)
     if clear and root.is_dir():
-        if root.is_symlink():  # the cache moved by a link: its contents go, the link stays (rmtree refuses a link)
-            for child in root.iterdir():
-                if child.is_dir() and not child.is_symlink():
-                    shutil.rmtree(child, ignore_errors=True)
-                else:
-                    child.unlink(missing_ok=True)
-        else:
-            shutil.rmtree(root, ignore_errors=True)
+        refused = _clear(root)
+        if refused:  # a read-only cache, another user's files: not cleared, whatever was printed above
+            path, exc = refused[0]
+            Console(stderr=True).print(f"error: could not clear {root}: {exc.strerror or exc}: {path}",
+                                       highlight=False, soft_wrap=True)
+            raise typer.Exit(1)
         out.print(f"cleared {root}", highlight=False)
+
+
+def _clear(root: Path) -> list[tuple[str, OSError]]:
+    """Everything in the cache's folder removed (the folder too, unless it is a link: its contents
+    go, the link stays, as rmtree refuses a link); what the system refused, but for files that
+    went meanwhile."""
+    refused: list[tuple[str, OSError]] = []
+
+    def note(_func, path, exc) -> None:
+        exc = exc if isinstance(exc, BaseException) else exc[1]  # onerror gives exc_info, onexc the exception
+        if not isinstance(exc, FileNotFoundError):
+            refused.append((str(path), exc))
+
+    how = {"onexc": note} if sys.version_info >= (3, 12) else {"onerror": note}
+    if not root.is_symlink():
+        shutil.rmtree(root, **how)
+        return refused
+    for child in root.iterdir():
+        if child.is_dir() and not child.is_symlink():
+            shutil.rmtree(child, **how)
+        else:
+            try:
+                child.unlink(missing_ok=True)
+            except OSError as exc:
+                refused.append((str(child), exc))
+    return refused
 
 
 def _files_in(root: Path) -> dict[Path, int]:
@@ -138,7 +163,8 @@ def _megabytes(value: float | None) -> int | None:
         return None
     if not math.isfinite(value) or value < 0:
         _fail(f"--max-size must be a number of MB >= 0 (got {value:g})")
-    return int(value * 1024 * 1024)
+    size = value * 1024 * 1024
+    return int(size) if math.isfinite(size) else None  # more than a float holds: no bound
 
 
 def _files(n: int) -> str:

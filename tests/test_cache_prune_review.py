@@ -283,3 +283,19 @@ def test_a_cache_the_prune_may_not_change_is_one_line_and_exit_1(root):
     for args in (["cache", "--prune", "--dry-run"], ["cache"]):
         proc = _in_read_only_cache(root, *args)
         assert proc.returncode == 0 and "2 files (1.1 KB)" in proc.stdout, proc.stderr
+
+
+@pytest.mark.timeout(150)
+def test_clear_on_a_cache_it_may_not_change_says_so_and_exit_1(root):
+    """``cache --clear`` on a read-only cache printed "cleared" and exit 0, every file still there."""
+    lib = entry(root, f"compiled/old_lib-{KEY}.so", size=1000, days=0)
+    proc = _in_read_only_cache(root, "cache", "--clear")
+    assert proc.returncode == 1 and "cleared" not in proc.stdout and lib.is_file()
+    assert proc.stderr.startswith(f"error: could not clear {root}: ") and len(proc.stderr.splitlines()) == 1, proc.stderr
+
+
+def test_a_size_bound_past_what_a_float_holds_is_no_bound_not_a_traceback(root, cli):
+    """``--max-size 1e308`` (finite, but not in bytes): an OverflowError traceback."""
+    kept = entry(root, f"fonts/subset-{KEY}.bin", days=1)
+    code, out, err = cli("cache", "--prune", "--max-size", "1e308")
+    assert code == 0 and kept.is_file() and "kept 1 file " in out, err
