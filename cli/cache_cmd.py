@@ -62,9 +62,9 @@ def cache(
 
     sizes = _files_in(root)
     files = list(sizes)
-    libraries = [p for p in files if p.suffix == ".so"]
-    building = [p for p in files if p.suffix == ".building"]
-    failed = [p for p in files if p.suffix == ".failed"]
+    # compiled/'s own: not the library a build in progress writes into its work folder
+    libraries, building, failed = ([p for p in files if p.suffix == suffix and p.parent.name == "compiled"
+                                    and p.parent.parent == root] for suffix in (".so", ".building", ".failed"))
     total = sum(sizes.values())
     out.print(f"cache: {root} ({len(files)} files, {_size(total)}; $SPHERE_TRACK_CACHE moves it)", highlight=False)
     kinds = Counter(p.stem.rsplit("-", 1)[0] for p in libraries)  # <name>-<key>.so

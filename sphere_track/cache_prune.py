@@ -355,11 +355,12 @@ def daily(now: float | None = None) -> Pruned | None:
     now = time.time() if now is None else now
     made = False
     try:
-        fd = os.open(stamp, os.O_RDONLY | os.O_CLOEXEC | os.O_NOFOLLOW)
+        # read-write: over NFS an exclusive flock is a POSIX write lock, refused on a read-only descriptor
+        fd = os.open(stamp, os.O_RDWR | os.O_CLOEXEC | os.O_NOFOLLOW)
     except FileNotFoundError:
         try:
             root.mkdir(parents=True, exist_ok=True)
-            fd = os.open(stamp, os.O_RDONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
+            fd = os.open(stamp, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
         except OSError:  # a read-only cache; or another process made the stamp just now, and prunes
             return None
         made = True

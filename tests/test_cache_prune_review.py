@@ -299,3 +299,13 @@ def test_a_size_bound_past_what_a_float_holds_is_no_bound_not_a_traceback(root, 
     kept = entry(root, f"fonts/subset-{KEY}.bin", days=1)
     code, out, err = cli("cache", "--prune", "--max-size", "1e308")
     assert code == 0 and kept.is_file() and "kept 1 file " in out, err
+
+
+def test_the_listing_counts_no_build_in_progress_as_a_library(root, cli):
+    """The library a build writes into its work folder, before it moves it into place, was listed
+    as one more compiled library of that kind."""
+    entry(root, f"compiled/tracking_nlp-{KEY}.so", days=0)
+    entry(root, f"compiled/.tracking_nlp-fedcba9876543210fedc-k2j3h4/tracking_nlp-fedcba9876543210fedc.so", days=0)
+    entry(root, "compiled/tracking_nlp-fedcba9876543210fedc.building", size=0, days=0)
+    code, out, _ = cli("cache")
+    assert code == 0 and "tracking_nlp: 1 compiled library" in out and "1 being compiled now" in out, out
