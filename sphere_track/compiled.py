@@ -43,7 +43,8 @@ killed by a signal, or found the disk full, leaves nothing, and the next run tri
 Nothing here deletes an old key's library: ``sphere-track cache --prune`` does
 (sphere_track.cache_prune). So that it can tell what is in use, a process that loads a library
 marks it used and holds it shared for as long as it lives (``sphere_track.cache.hold``: one
-``open``, ``flock`` and ``futimens`` per library per process).
+``open``, ``flock`` and ``futimens`` per library per process; past a quarter of its open-files
+limit, ``cache.max_holds``, it only marks them).
 """
 
 from __future__ import annotations
