@@ -8,8 +8,8 @@ What a process uses it marks used, once per process per file: the access time is
 the modification time, the build time, is left as it is (``mark_used``; a compiled library also
 stays locked shared for as long as the process lives, ``hold``, up to ``max_holds()`` of them).
 The mount's atime option (relatime, noatime) only changes what plain reads add to that, never
-what the mark sets, so
-``sphere-track cache --prune`` (sphere_track.cache_prune) can tell what was used recently.
+what the mark sets, so ``sphere-track cache --prune`` (sphere_track.cache_prune) can tell what
+was used recently.
 """
 
 from __future__ import annotations

@@ -260,7 +260,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         if isinstance(done, OSError):
             refused.add(item.path)
             result.refused += 1
-            result.refusal = result.refusal or f"{done.strerror or done}: {done.filename or item.path}"
+            result.refusal = result.refusal or f"{done.strerror or done}: {item.path}"
         return False
 
     live_markers = {i.name[: -len(".building")] for i in items
