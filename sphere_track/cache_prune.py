@@ -215,6 +215,18 @@ def _try_exclusive(path: str, dry_run: bool, remove: bool) -> bool | None:
         os.close(fd)  # releases the lock
 
 
+def _in_use_now(path: str) -> None:
+    """A library the prune found held: it is in use now, whenever its holder loaded it (a process
+    that has run for weeks). Marked so (access time now, build time kept): otherwise the first
+    prune after that process ends removes what it used until a moment ago."""
+    try:
+        st = os.lstat(path)
+        if stat.S_ISREG(st.st_mode):
+            os.utime(path, ns=(time.time_ns(), st.st_mtime_ns), follow_symlinks=False)
+    except OSError:
+        pass
+
+
 def _remove(item: _Item, dry_run: bool) -> bool | OSError:
     """True when ``item`` was removed (or, dry, would be); False when a library or lock is held
     (or gone meanwhile); the OSError when the system refused."""
@@ -300,7 +312,12 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         if item.used < cutoff:
             if remove(item):
                 continue
-            (in_use if item.role == "library" and item.path not in refused else kept).append(item)
+            if item.role == "library" and item.path not in refused:
+                in_use.append(item)
+                if not dry_run:
+                    _in_use_now(item.path)
+            else:
+                kept.append(item)
         else:
             rest.append(item)
     if max_bytes is not None:
@@ -311,6 +328,8 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
                 size -= item.size
             elif size > max_bytes and item.role == "library" and item.path not in refused:
                 in_use.append(item)  # the bound would take it, but a living process holds it
+                if not dry_run:
+                    _in_use_now(item.path)
             else:
                 over.append(item)
         rest = over

@@ -309,3 +309,21 @@ def test_the_listing_counts_no_build_in_progress_as_a_library(root, cli):
     entry(root, "compiled/tracking_nlp-fedcba9876543210fedc.building", size=0, days=0)
     code, out, _ = cli("cache")
     assert code == 0 and "tracking_nlp: 1 compiled library" in out and "1 being compiled now" in out, out
+
+
+def test_a_library_found_held_counts_as_used_now(root, cli):
+    """A process that loaded a library 30 days ago and still runs (a long training run) holds it:
+    the prune kept it, but left its last use at 30 days ago, and the first prune after that
+    process ended removed what it had used until a moment before."""
+    fn, so = compiled.load("prune_long_run", {"test": "prune"}, [], lambda: tiny("prune_long_run"))
+    backdate(so, 30)
+    built_ns = so.stat().st_mtime_ns
+    try:
+        code, out, _ = cli("cache", "--prune")
+        assert code == 0 and "1 library held by a running process" in out
+    finally:
+        cache.release(so)  # that process ends
+    st = so.stat()
+    assert time.time() - st.st_atime < 60 and st.st_mtime_ns == built_ns  # used now, build time kept
+    code, out, _ = cli("cache", "--prune")
+    assert code == 0 and so.is_file()
