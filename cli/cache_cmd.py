@@ -74,9 +74,10 @@ def cache(
         out.print(f"  {len(building)} being compiled now", highlight=False)
     for p in failed:
         try:
-            first = (p.read_text(errors="replace").strip().splitlines() or ["(no output)"])[0]
+            text = _read_unmarked(p).decode(errors="replace")
         except OSError:
             continue  # removed meanwhile (a prune)
+        first = (text.strip().splitlines() or ["(no output)"])[0]
         out.print(f"  failed: {p.name}: {first}", highlight=False, soft_wrap=True)
     if not clear and files:
         from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
@@ -120,6 +121,18 @@ def _clear(root: Path) -> list[tuple[str, OSError]]:
             except OSError as exc:
                 refused.append((str(child), exc))
     return refused
+
+
+def _read_unmarked(path: Path) -> bytes:
+    """``path``'s bytes without setting its access time where the system allows it (the owner's
+    O_NOATIME): a listing is no use of a failed build's record, and a read would keep it from
+    being pruned (relatime sets the access time of a file read after it was written)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOATIME", 0) | os.O_CLOEXEC)
+    except PermissionError:  # O_NOATIME is the owner's
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    with os.fdopen(fd, "rb") as fh:
+        return fh.read()
 
 
 def _files_in(root: Path) -> dict[Path, int]:

@@ -327,3 +327,18 @@ def test_a_library_found_held_counts_as_used_now(root, cli):
     assert time.time() - st.st_atime < 60 and st.st_mtime_ns == built_ns  # used now, build time kept
     code, out, _ = cli("cache", "--prune")
     assert code == 0 and so.is_file()
+
+
+def test_listing_the_cache_is_no_use_of_a_failed_builds_record(root, cli):
+    """The listing reads each ``.failed`` to show its first line: on a relatime mount that read set
+    the record's access time, so a month-old record was "used now": the listing kept it from every
+    prune, and its own "not used in 14 days" line left it out."""
+    failed = entry(root, f"compiled/sphere_rhs-{KEY}.failed", days=30)
+    failed.write_text("gcc: error: boom\n")
+    backdate(failed, 30)
+    atime = failed.stat().st_atime_ns
+    code, out, _ = cli("cache")
+    assert code == 0 and "failed: " in out and "gcc: error: boom" in out
+    assert "not used in 14 days: 1 file (17 B)" in out and failed.stat().st_atime_ns == atime
+    code, out, _ = cli("cache", "--prune")
+    assert code == 0 and not failed.exists()
