@@ -5,8 +5,12 @@ cache but speed: an emptied cache is rebuilt as runs need it."""
 from __future__ import annotations
 
 import math
+import os
 import shutil
+import stat
+import sys
 from collections import Counter
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -47,18 +51,21 @@ def cache(
         for name, value in (("--older-than", older_than), ("--max-size", max_size), ("--dry-run", dry_run or None)):
             if value is not None:
                 _fail(f"{name} is an option of --prune")
+    root = cache_dir()
+    if os.path.lexists(root) and not root.is_dir():
+        _fail(f"the cache {root} is not a folder ($SPHERE_TRACK_CACHE names the cache's folder)")
     if prune:
         _prune(_days(older_than), _megabytes(max_size), dry_run)
         return
     if build:
         _build()
 
-    root = cache_dir()
-    files = [p for p in root.rglob("*") if p.is_file()] if root.is_dir() else []
-    libraries = [p for p in files if p.suffix == ".so"]
-    building = [p for p in files if p.suffix == ".building"]
-    failed = [p for p in files if p.suffix == ".failed"]
-    total = sum(p.stat().st_size for p in files)
+    sizes = _files_in(root)
+    files = list(sizes)
+    # compiled/'s own: not the library a build in progress writes into its work folder
+    libraries, building, failed = ([p for p in files if p.suffix == suffix and p.parent.name == "compiled"
+                                    and p.parent.parent == root] for suffix in (".so", ".building", ".failed"))
+    total = sum(sizes.values())
     out.print(f"cache: {root} ({len(files)} files, {_size(total)}; $SPHERE_TRACK_CACHE moves it)", highlight=False)
     kinds = Counter(p.stem.rsplit("-", 1)[0] for p in libraries)  # <name>-<key>.so
     for kind, n in sorted(kinds.items()):
@@ -66,7 +73,11 @@ def cache(
     if building:
         out.print(f"  {len(building)} being compiled now", highlight=False)
     for p in failed:
-        first = (p.read_text(errors="replace").strip().splitlines() or ["(no output)"])[0]
+        try:
+            text = _read_unmarked(p).decode(errors="replace")
+        except OSError:
+            continue  # removed meanwhile (a prune)
+        first = (text.strip().splitlines() or ["(no output)"])[0]
         out.print(f"  failed: {p.name}: {first}", highlight=False, soft_wrap=True)
     if not clear and files:
         from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
@@ -77,15 +88,72 @@ def cache(
             out.print(f"  not used in {DEFAULT_DAYS:g} days: {_files(t.files)} ({_size(t.bytes)}); "
                       "`sphere-track cache --prune` removes them", highlight=False, soft_wrap=True)
     if clear and root.is_dir():
-        if root.is_symlink():  # the cache moved by a link: its contents go, the link stays (rmtree refuses a link)
-            for child in root.iterdir():
-                if child.is_dir() and not child.is_symlink():
-                    shutil.rmtree(child, ignore_errors=True)
-                else:
-                    child.unlink(missing_ok=True)
-        else:
-            shutil.rmtree(root, ignore_errors=True)
+        refused = _clear(root)
+        if refused:  # a read-only cache, another user's files: not cleared, whatever was printed above
+            path, exc = refused[0]
+            Console(stderr=True).print(f"error: could not clear {root}: {exc.strerror or exc}: {path}",
+                                       highlight=False, soft_wrap=True)
+            raise typer.Exit(1)
         out.print(f"cleared {root}", highlight=False)
+
+
+def _clear(root: Path) -> list[tuple[str, OSError]]:
+    """Everything in the cache's folder removed (the folder too, unless it is a link: its contents
+    go, the link stays, as rmtree refuses a link); what the system refused, but for files that
+    went meanwhile."""
+    refused: list[tuple[str, OSError]] = []
+
+    def note(_func, path, exc) -> None:
+        exc = exc if isinstance(exc, BaseException) else exc[1]  # onerror gives exc_info, onexc the exception
+        if not isinstance(exc, FileNotFoundError):
+            refused.append((str(path), exc))
+
+    how = {"onexc": note} if sys.version_info >= (3, 12) else {"onerror": note}
+    if not root.is_symlink():
+        shutil.rmtree(root, **how)
+        return refused
+    for child in root.iterdir():
+        if child.is_dir() and not child.is_symlink():
+            shutil.rmtree(child, **how)
+        else:
+            try:
+                child.unlink(missing_ok=True)
+            except OSError as exc:
+                refused.append((str(child), exc))
+    return refused
+
+
+def _read_unmarked(path: Path) -> bytes:
+    """``path``'s bytes without setting its access time where the system allows it (the owner's
+    O_NOATIME): a listing is no use of a failed build's record, and a read would keep it from
+    being pruned (relatime sets the access time of a file read after it was written)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOATIME", 0) | os.O_CLOEXEC)
+    except PermissionError:  # O_NOATIME is the owner's
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    with os.fdopen(fd, "rb") as fh:
+        return fh.read()
+
+
+def _files_in(root: Path) -> dict[Path, int]:
+    """The cache's regular files and their sizes, as the prune sees them: no link followed (a link
+    is not the cache's, nor what it points to), and a file that a build or a prune removes while
+    this lists is left out, not an error."""
+    from sphere_track.cache_prune import DAILY_STAMP
+
+    sizes: dict[Path, int] = {}
+    for folder, _dirs, names in os.walk(root):  # links to folders are not walked into
+        for name in names:
+            path = Path(folder, name)
+            if name == DAILY_STAMP and folder == str(root):
+                continue  # the daily prune's bookkeeping, not an entry
+            try:
+                st = path.lstat()
+            except OSError:
+                continue
+            if stat.S_ISREG(st.st_mode):
+                sizes[path] = st.st_size
+    return sizes
 
 
 def _fail(message: str) -> None:
@@ -108,7 +176,8 @@ def _megabytes(value: float | None) -> int | None:
         return None
     if not math.isfinite(value) or value < 0:
         _fail(f"--max-size must be a number of MB >= 0 (got {value:g})")
-    return int(value * 1024 * 1024)
+    size = value * 1024 * 1024
+    return int(size) if math.isfinite(size) else None  # more than a float holds: no bound
 
 
 def _files(n: int) -> str:
@@ -139,6 +208,10 @@ def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
         (done.links, "symbolic link, not followed", "symbolic links, not followed")) if n]
     if notes:
         out.print(f"  kept whatever their age: {'; '.join(notes)}", highlight=False)
+    if done.refused:  # a read-only cache, another user's folder: the prune did not do what was asked
+        Console(stderr=True).print(f"error: could not remove {_files(done.refused)} the prune would have "
+                                   f"({done.refusal})", highlight=False, soft_wrap=True)
+        raise typer.Exit(1)
 
 
 def _build() -> None:

@@ -74,6 +74,8 @@ class Pruned:
     in_use: int = 0  # libraries the policy would remove, kept because a living process holds them
     building: int = 0  # builds in progress (markers, held locks, their work folders)
     links: int = 0
+    refused: int = 0  # entries the policy would remove that could not be (a read-only cache, another user's)
+    refusal: str = ""  # the first such error, as the system said it
 
     def total(self, which: dict[str, Tally]) -> Tally:
         t = Tally()
@@ -116,6 +118,12 @@ def _kind(folder: str, name: str, role: str) -> str:
 
 def _used(st: os.stat_result) -> float:
     return max(st.st_mtime, st.st_atime)
+
+
+def _recent(now: float, t: float, window: float) -> bool:
+    """``t`` within ``window`` of ``now``, either side: a time far in the future (a node of a shared
+    cache whose clock is ahead, ``touch -d tomorrow``) is not taken for "just now" for as long."""
+    return abs(now - t) < window
 
 
 def _tree(path: Path) -> tuple[int, int, float]:
@@ -164,7 +172,10 @@ def _items(root: Path) -> list[_Item]:
                     visit(e.path, name)
                 else:  # in compiled/, a build's work folder; elsewhere a folder of entries, as one
                     role = "work" if rel == "compiled" else "folder"
-                    files, size, used = _tree(Path(e.path))
+                    try:
+                        files, size, used = _tree(Path(e.path))
+                    except FileNotFoundError:
+                        continue  # a build that finished meanwhile removed its folder (rm -rf)
                     out.append(_Item(e.path, rel, name, _kind(rel, name, role), role, size, used, max(files, 1)))
             elif stat.S_ISREG(st.st_mode):
                 role = ("library" if rel == "compiled" and name.endswith(".so")
@@ -180,7 +191,8 @@ def _items(root: Path) -> list[_Item]:
 def _try_exclusive(path: str, dry_run: bool, remove: bool) -> bool | None:
     """Take ``path`` exclusively without waiting; with ``remove`` (and not ``dry_run``) unlink it
     while holding it. None when another process holds it (a loader, a builder), or it is gone or
-    no longer the file that was taken; True when removed (or removable, dry)."""
+    no longer the file that was taken; True when removed (or removable, dry). The unlink's
+    OSError (a read-only cache, a folder of another user's) is the caller's."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
     except OSError:
@@ -203,12 +215,26 @@ def _try_exclusive(path: str, dry_run: bool, remove: bool) -> bool | None:
         os.close(fd)  # releases the lock
 
 
-def _remove(item: _Item, dry_run: bool) -> bool:
-    if item.role == "library":
-        return bool(_try_exclusive(item.path, dry_run, remove=True))
-    if dry_run:
-        return True
+def _in_use_now(path: str) -> None:
+    """A library the prune found held: it is in use now, whenever its holder loaded it (a process
+    that has run for weeks). Marked so (access time now, build time kept): otherwise the first
+    prune after that process ends removes what it used until a moment ago."""
     try:
+        st = os.lstat(path)
+        if stat.S_ISREG(st.st_mode):
+            os.utime(path, ns=(time.time_ns(), st.st_mtime_ns), follow_symlinks=False)
+    except OSError:
+        pass
+
+
+def _remove(item: _Item, dry_run: bool) -> bool | OSError:
+    """True when ``item`` was removed (or, dry, would be); False when a library or lock is held
+    (or gone meanwhile); the OSError when the system refused."""
+    try:
+        if item.role in ("library", "lock"):  # taken exclusively for its unlink: never one in use
+            return bool(_try_exclusive(item.path, dry_run, remove=True))
+        if dry_run:
+            return True
         if item.role in ("work", "folder"):
             shutil.rmtree(item.path)  # unlinks links inside, never follows them
         else:
@@ -216,8 +242,8 @@ def _remove(item: _Item, dry_run: bool) -> bool:
         return True
     except FileNotFoundError:
         return True
-    except OSError:
-        return False
+    except OSError as exc:
+        return exc
 
 
 def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = False,
@@ -236,15 +262,21 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
     items = _items(root)
     removed: list[_Item] = []
     kept: list[_Item] = []
+    refused: set[str] = set()
 
     def remove(item: _Item) -> bool:
-        if _remove(item, dry_run):
+        done = _remove(item, dry_run)
+        if done is True:
             removed.append(item)
             return True
+        if isinstance(done, OSError):
+            refused.add(item.path)
+            result.refused += 1
+            result.refusal = result.refusal or f"{done.strerror or done}: {item.path}"
         return False
 
     live_markers = {i.name[: -len(".building")] for i in items
-                    if i.role == "marker" and i.folder == "compiled" and now - i.used < STALE_BUILD_S}
+                    if i.role == "marker" and i.folder == "compiled" and _recent(now, i.used, STALE_BUILD_S)}
     libraries = {i.name[:-3] for i in items if i.role == "library"}
     # a builder holds a lock while its library is not there yet (build_library): only those are probed
     held_locks = {i.name[: -len(".lock")] for i in items
@@ -258,11 +290,11 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             kept.append(item)
             result.links += 1
         elif item.role == "marker":
-            if now - item.used < STALE_BUILD_S or not remove(item):  # a stale one: its compiler died
+            if _recent(now, item.used, STALE_BUILD_S) or not remove(item):  # a stale one: its compiler died
                 kept.append(item)
         elif item.role in ("tmp", "work"):
             m = _WORK.fullmatch(item.name) if item.role == "work" else None
-            active = (m is not None and m.group(1) in building) or now - item.used < STALE_BUILD_S
+            active = (m is not None and m.group(1) in building) or _recent(now, item.used, STALE_BUILD_S)
             if active:
                 kept.append(item)
             elif not remove(item):
@@ -280,7 +312,12 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         if item.used < cutoff:
             if remove(item):
                 continue
-            (in_use if item.role == "library" else kept).append(item)
+            if item.role == "library" and item.path not in refused:
+                in_use.append(item)
+                if not dry_run:
+                    _in_use_now(item.path)
+            else:
+                kept.append(item)
         else:
             rest.append(item)
     if max_bytes is not None:
@@ -289,6 +326,10 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         for item in sorted(rest, key=lambda i: i.used):  # least recently used first
             if size > max_bytes and remove(item):
                 size -= item.size
+            elif size > max_bytes and item.role == "library" and item.path not in refused:
+                in_use.append(item)  # the bound would take it, but a living process holds it
+                if not dry_run:
+                    _in_use_now(item.path)
             else:
                 over.append(item)
         rest = over
@@ -302,11 +343,9 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         stem = item.name[: -len(".lock")]
         if item.folder == "compiled" and (stem in present or stem in held_locks):
             kept.append(item)  # its library's, or a builder's now
-        elif stem in gone or now - item.used >= STALE_BUILD_S:
+        elif stem in gone or not _recent(now, item.used, STALE_BUILD_S):
             # a lock is taken to be removed (a builder that opened it meanwhile builds once more at worst)
-            if _try_exclusive(item.path, dry_run, remove=True):
-                removed.append(item)
-            else:
+            if not remove(item):
                 kept.append(item)
         else:
             kept.append(item)
@@ -322,25 +361,41 @@ DAILY_STAMP = ".last-prune"  # in the cache's folder: when the daily prune last 
 
 def daily(now: float | None = None) -> Pruned | None:
     """The default policy (entries unused for ``DEFAULT_DAYS``), at most once a day per cache,
-    from a process that is about to compile: None when it ran within the day (or the cache's
-    folder cannot be written). The stamp is set before the prune, so processes that compile at
-    once do not all prune."""
+    from a process that is about to compile: None when it ran within the day, another process is
+    running it now, or the cache's folder cannot be written. The stamp is taken exclusively (a
+    ``flock``, not waited for) while it is read, set and the prune runs, and is set before the
+    prune: of the pool workers, SLURM tasks or joblib workers that compile at once, one prunes and
+    the others go on compiling. A stamp more than a day in the future (a clock that was ahead) is
+    as good as none."""
     from sphere_track.cache import cache_dir
 
     root = cache_dir()
     stamp = root / DAILY_STAMP
     now = time.time() if now is None else now
+    made = False
     try:
-        if now - stamp.stat().st_mtime < DAY_S:
-            return None
+        # read-write: over NFS an exclusive flock is a POSIX write lock, refused on a read-only descriptor
+        fd = os.open(stamp, os.O_RDWR | os.O_CLOEXEC | os.O_NOFOLLOW)
     except FileNotFoundError:
-        pass
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            fd = os.open(stamp, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
+        except OSError:  # a read-only cache; or another process made the stamp just now, and prunes
+            return None
+        made = True
     except OSError:
         return None
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        stamp.touch()
-        os.utime(stamp, (now, now))
-    except OSError:
-        return None
-    return prune(DEFAULT_DAYS * DAY_S, now=now)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return None  # another process is pruning now
+        if not made and _recent(now, os.fstat(fd).st_mtime, DAY_S):
+            return None
+        try:
+            os.utime(fd, (now, now))
+        except OSError:  # a read-only mount, another user's stamp
+            return None
+        return prune(DEFAULT_DAYS * DAY_S, now=now)
+    finally:
+        os.close(fd)  # lets the stamp go
