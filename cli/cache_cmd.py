@@ -63,15 +63,21 @@ def cache(
     sizes = _files_in(root)
     files = list(sizes)
     # compiled/'s own: not the library a build in progress writes into its work folder
-    libraries, building, failed = ([p for p in files if p.suffix == suffix and p.parent.name == "compiled"
-                                    and p.parent.parent == root] for suffix in (".so", ".building", ".failed"))
+    libraries, failed = ([p for p in files if p.suffix == suffix and p.parent.name == "compiled"
+                          and p.parent.parent == root] for suffix in (".so", ".failed"))
+    # the prune's own rules, dry: which builds are in progress (not a dead one's marker) and what it removes
+    stale = None
+    if files:
+        from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
+
+        stale = prune(DEFAULT_DAYS * DAY_S, dry_run=True)
     total = sum(sizes.values())
     out.print(f"cache: {root} ({len(files)} files, {_size(total)}; $SPHERE_TRACK_CACHE moves it)", highlight=False)
     kinds = Counter(p.stem.rsplit("-", 1)[0] for p in libraries)  # <name>-<key>.so
     for kind, n in sorted(kinds.items()):
         out.print(f"  {kind}: {n} compiled librar{'y' if n == 1 else 'ies'}", highlight=False)
-    if building:
-        out.print(f"  {len(building)} being compiled now", highlight=False)
+    if stale is not None and stale.building:
+        out.print(f"  {stale.building} being compiled now", highlight=False)
     for p in failed:
         try:
             text = _read_unmarked(p).decode(errors="replace")
@@ -79,13 +85,10 @@ def cache(
             continue  # removed meanwhile (a prune)
         first = (text.strip().splitlines() or ["(no output)"])[0]
         out.print(f"  failed: {p.name}: {first}", highlight=False, soft_wrap=True)
-    if not clear and files:
-        from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
-
-        stale = prune(DEFAULT_DAYS * DAY_S, dry_run=True)
+    if not clear and stale is not None:
         t = stale.total(stale.removed)
         if t.files:
-            out.print(f"  not used in {DEFAULT_DAYS:g} days: {_files(t.files)} ({_size(t.bytes)}); "
+            out.print(f"  not used in {DEFAULT_DAYS:g} days{_left(stale)}: {_files(t.files)} ({_size(t.bytes)}); "
                       "`sphere-track cache --prune` removes them", highlight=False, soft_wrap=True)
     if clear and root.is_dir():
         refused = _clear(root)
@@ -184,6 +187,12 @@ def _files(n: int) -> str:
     return f"{n} file{'' if n == 1 else 's'}"
 
 
+def _left(done) -> str:
+    """What a dead build left goes whatever its age: said so, not counted as unused for days."""
+    n = done.leftovers.files
+    return f" or left by builds that died ({_files(n)})" if n else ""
+
+
 def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
     from sphere_track.cache_prune import DAY_S, prune
 
@@ -192,7 +201,7 @@ def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
     verb = "would remove" if dry_run else "removed"
     bound = f" and beyond {_size(max_bytes)}" if max_bytes is not None else ""
     out.print(f"cache: {done.root}: {verb} {_files(gone.files)} ({_size(gone.bytes)}) not used in {days:g} "
-              f"day{'' if days == 1 else 's'}{bound}; kept {_files(kept.files)} ({_size(kept.bytes)})", highlight=False,
+              f"day{'' if days == 1 else 's'}{bound}{_left(done)}; kept {_files(kept.files)} ({_size(kept.bytes)})", highlight=False,
               soft_wrap=True)
     kinds = sorted(set(done.removed) | set(done.kept))
     if kinds:

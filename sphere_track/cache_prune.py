@@ -76,6 +76,7 @@ class Pruned:
     links: int = 0
     refused: int = 0  # entries the policy would remove that could not be (a read-only cache, another user's)
     refusal: str = ""  # the first such error, as the system said it
+    leftovers: Tally = field(default_factory=Tally)  # of ``removed``: what a dead build left, gone whatever its age
 
     def total(self, which: dict[str, Tally]) -> Tally:
         t = Tally()
@@ -264,10 +265,12 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
     kept: list[_Item] = []
     refused: set[str] = set()
 
-    def remove(item: _Item) -> bool:
+    def remove(item: _Item, leftover: bool = False) -> bool:
         done = _remove(item, dry_run)
         if done is True:
             removed.append(item)
+            if leftover:
+                result.leftovers.add(item)
             return True
         if isinstance(done, OSError):
             refused.add(item.path)
@@ -290,14 +293,14 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             kept.append(item)
             result.links += 1
         elif item.role == "marker":
-            if _recent(now, item.used, STALE_BUILD_S) or not remove(item):  # a stale one: its compiler died
+            if _recent(now, item.used, STALE_BUILD_S) or not remove(item, leftover=True):  # its compiler died
                 kept.append(item)
         elif item.role in ("tmp", "work"):
             m = _WORK.fullmatch(item.name) if item.role == "work" else None
             active = (m is not None and m.group(1) in building) or _recent(now, item.used, STALE_BUILD_S)
             if active:
                 kept.append(item)
-            elif not remove(item):
+            elif not remove(item, leftover=True):
                 kept.append(item)
         elif item.role == "lock":
             continue  # decided after the libraries
@@ -345,7 +348,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             kept.append(item)  # its library's, or a builder's now
         elif stem in gone or not _recent(now, item.used, STALE_BUILD_S):
             # a lock is taken to be removed (a builder that opened it meanwhile builds once more at worst)
-            if not remove(item):
+            if not remove(item, leftover=stem not in gone):
                 kept.append(item)
         else:
             kept.append(item)

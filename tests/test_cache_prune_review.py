@@ -342,3 +342,23 @@ def test_listing_the_cache_is_no_use_of_a_failed_builds_record(root, cli):
     assert "not used in 14 days: 1 file (17 B)" in out and failed.stat().st_atime_ns == atime
     code, out, _ = cli("cache", "--prune")
     assert code == 0 and not failed.exists()
+
+
+def test_the_listing_takes_a_dead_builds_leftovers_for_neither_a_build_nor_two_weeks_unused(root, cli):
+    """A build whose compiler died two hours ago left its marker, and a failed foreground build
+    its lock: the listing said "1 being compiled now" (any marker) and "not used in 14 days: 2
+    files" (the prune's leftovers, which go whatever their age), and `--prune` "removed 2 files
+    not used in 14 days": three wrong statements about files two and three hours old."""
+    entry(root, f"compiled/tracking_nlp-{KEY}.building", size=0, days=2 / 24)
+    entry(root, f"compiled/sphere_rhs-{KEY}.lock", size=0, days=3 / 24)
+    entry(root, f"compiled/pendulum_smc-{KEY}.so", days=0)
+    code, out, _ = cli("cache")
+    assert code == 0 and "being compiled" not in out, out
+    assert "not used in 14 days or left by builds that died (2 files): 2 files (0 B)" in out, out
+    entry(root, "fonts/subset-fedcba9876543210fedc.bin", size=10, days=30)
+    code, out, _ = cli("cache", "--prune")
+    assert code == 0 and "removed 3 files (10 B) not used in 14 days or left by builds that died (2 files)" in out, out
+    assert [p.name for p in (root / "compiled").iterdir()] == [f"pendulum_smc-{KEY}.so"]
+    entry(root, f"compiled/tracking_nlp-{KEY}.building", size=0, days=0)  # a build in progress: said so
+    code, out, _ = cli("cache")
+    assert code == 0 and "1 being compiled now" in out and "not used" not in out, out
