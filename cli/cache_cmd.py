@@ -15,6 +15,8 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from sphere_track.cli.exit_codes import EXIT_BAD_INPUT, EXIT_FAILED
+
 out = Console()
 
 
@@ -96,7 +98,7 @@ def cache(
             path, exc = refused[0]
             Console(stderr=True).print(f"error: could not clear {root}: {exc.strerror or exc}: {path}",
                                        highlight=False, soft_wrap=True)
-            raise typer.Exit(1)
+            raise typer.Exit(EXIT_FAILED)
         out.print(f"cleared {root}", highlight=False)
 
 
@@ -161,7 +163,7 @@ def _files_in(root: Path) -> dict[Path, int]:
 
 def _fail(message: str) -> None:
     Console(stderr=True).print(f"error: {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(2)
+    raise typer.Exit(EXIT_BAD_INPUT)
 
 
 def _days(value: float | None) -> float:
@@ -220,7 +222,7 @@ def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
     if done.refused:  # a read-only cache, another user's folder: the prune did not do what was asked
         Console(stderr=True).print(f"error: could not remove {_files(done.refused)} the prune would have "
                                    f"({done.refusal})", highlight=False, soft_wrap=True)
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_FAILED)
 
 
 def _build() -> None:
