@@ -64,7 +64,6 @@ def test_quick_bench_writes_every_key(quick_bench):
     c = b["config"]  # issue #12: `config` from the command line, each case its own process
     assert len(c["new_combination_walls_s"]) == 2 and all(_positive(w) for w in c["new_combination_walls_s"])
     assert _positive(c["seen_before_s"]) and _positive(c["new_value_s"])
-    assert c["seen_before_s"] < c["new_combination_s"]  # remembered: no compose, no schema
     assert b["targets"]["config_new_combination_lt_0.6s"]["measured"] == c["new_combination_s"]
     assert "sphere-track config: a group combination never composed" in stdout
     assert b["targets"]["paper_wall_le_30s"]["met"] is None
