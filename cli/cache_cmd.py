@@ -34,7 +34,8 @@ def cache(
                                "(minutes on an empty cache), so a first sweep runs none of them interpreted."),
     prune: bool = typer.Option(False, "--prune", help="Delete what no run has used for --older-than days "
                                "(default 14), then, with --max-size, the least recently used until the cache "
-                               "fits; never a library a running process loaded, nor a build in progress."),
+                               "fits; never a library a running process loaded (up to a quarter of its "
+                               "ulimit -n), nor a build in progress."),
     older_than: float = typer.Option(None, "--older-than", metavar="DAYS", show_default=False,
                                      help="With --prune: the age of last use past which an entry goes (default 14)."),
     max_size: float = typer.Option(None, "--max-size", metavar="MB", show_default=False,
@@ -203,8 +204,8 @@ def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
     verb = "would remove" if dry_run else "removed"
     bound = f" and beyond {_size(max_bytes)}" if max_bytes is not None else ""
     out.print(f"cache: {done.root}: {verb} {_files(gone.files)} ({_size(gone.bytes)}) not used in {days:g} "
-              f"day{'' if days == 1 else 's'}{bound}{_left(done)}; kept {_files(kept.files)} ({_size(kept.bytes)})", highlight=False,
-              soft_wrap=True)
+              f"day{'' if days == 1 else 's'}{bound}{_left(done)}; kept {_files(kept.files)} ({_size(kept.bytes)})",
+              highlight=False, soft_wrap=True)
     kinds = sorted(set(done.removed) | set(done.kept))
     if kinds:
         width = max(len(k) for k in kinds)

@@ -210,7 +210,8 @@ class _Child:
 
 @contextmanager
 def started() -> Iterator[Checker]:
-    """A checker (plain config -> the schema's dump; UserError with the schema's one line) whose
+    """A checker (plain config -> the schema's dump; the schema's one line as UserError from the
+    child, as the schema's ConfigError when checked here: ``validate_composed`` takes both) whose
     schema starts loading now in a forked child, where that is safe; the child is gone on exit."""
     from sphere_track import config_cache
 

@@ -357,7 +357,8 @@ def test_the_listing_takes_a_dead_builds_leftovers_for_neither_a_build_nor_two_w
     assert "not used in 14 days or left by builds that died (2 files): 2 files (0 B)" in out, out
     entry(root, "fonts/subset-fedcba9876543210fedc.bin", size=10, days=30)
     code, out, _ = cli("cache", "--prune")
-    assert code == 0 and "removed 3 files (10 B) not used in 14 days or left by builds that died (2 files)" in out, out
+    assert code == 0, out
+    assert "removed 3 files (10 B) not used in 14 days or left by builds that died (2 files)" in out, out
     assert [p.name for p in (root / "compiled").iterdir()] == [f"pendulum_smc-{KEY}.so"]
     entry(root, f"compiled/tracking_nlp-{KEY}.building", size=0, days=0)  # a build in progress: said so
     code, out, _ = cli("cache")
