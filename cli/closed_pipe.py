@@ -11,10 +11,15 @@ write to a closed pipe points the stream at ``/dev/null`` (what follows goes now
 have) and raises nothing, wherever it is made (our commands, Hydra's prints, the logging handlers,
 which take ``sys.stdout`` when Hydra configures them). The command finishes what it was doing (a
 run still writes its run dir) and exits 1, as Typer does for a failed write.
+
+A write that fails for want of room (a full disk, a quota, ``> /dev/full``) or an I/O error ends
+the same way, but is said, in one line on stderr: the output the user asked for is not there
+(before, a traceback; from Hydra's logging, a ``--- Logging error ---`` per line and exit 0).
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import sys
 from contextlib import contextmanager
@@ -23,6 +28,8 @@ from typing import Iterator
 from sphere_track.cli.exit_codes import EXIT_FAILED
 
 EXIT_CLOSED_PIPE = EXIT_FAILED  # Typer's (Click's) code for a write to a closed pipe
+# a write that cannot succeed later: the reader gone, no room, the device failing (not EAGAIN, EINTR)
+_LOST = frozenset({errno.EPIPE, errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO})
 
 
 def _to_devnull(stream) -> bool:
@@ -40,29 +47,29 @@ def _to_devnull(stream) -> bool:
 
 
 class _Quiet:
-    """``stream`` whose writes to a closed pipe point it at /dev/null and succeed (``closed`` says so)."""
+    """``stream`` whose writes to a closed pipe (or a full disk) point it at /dev/null and succeed
+    (``lost`` says so: the stream's name and the error)."""
 
-    def __init__(self, stream, closed: list[bool]) -> None:
-        self._stream, self._closed = stream, closed
+    def __init__(self, stream, name: str, lost: list[tuple[str, OSError]]) -> None:
+        self._stream, self._name, self._lost = stream, name, lost
 
-    def _gone(self) -> None:
-        if _to_devnull(self._stream):
-            self._closed.append(True)
-        else:
-            raise
+    def _gone(self, exc: OSError) -> None:
+        if exc.errno not in _LOST or not _to_devnull(self._stream):
+            raise exc
+        self._lost.append((self._name, exc))
 
     def write(self, text):
         try:
             return self._stream.write(text)
-        except BrokenPipeError:
-            self._gone()
+        except OSError as exc:
+            self._gone(exc)
             return len(text)
 
     def flush(self) -> None:
         try:
             self._stream.flush()
-        except BrokenPipeError:
-            self._gone()
+        except OSError as exc:
+            self._gone(exc)
 
     def __getattr__(self, name: str):  # fileno, isatty, encoding, buffer, ...: the stream's own
         return getattr(self._stream, name)
@@ -71,17 +78,32 @@ class _Quiet:
 @contextmanager
 def quiet() -> Iterator[None]:
     """Output to a closed pipe ends in silence and exit 1 (see the module doc)."""
-    closed: list[bool] = []
+    lost: list[tuple[str, OSError]] = []
     streams = sys.stdout, sys.stderr
     # a stream that is None (the process started with it closed) stays None: print() skips it
-    sys.stdout, sys.stderr = (None if s is None else _Quiet(s, closed) for s in streams)
+    sys.stdout, sys.stderr = (None if s is None else _Quiet(s, name, lost)
+                              for s, name in zip(streams, ("stdout", "stderr")))
     try:
         yield
     except SystemExit as exc:
-        if closed and not exc.code:
+        if lost and not exc.code:
+            _say(lost, streams[1])
             raise SystemExit(EXIT_CLOSED_PIPE) from None
         raise
     finally:
         sys.stdout, sys.stderr = streams
-    if closed:
+    if lost:
+        _say(lost, streams[1])
         raise SystemExit(EXIT_CLOSED_PIPE)
+
+
+def _say(lost: list[tuple[str, OSError]], stderr) -> None:
+    """One line on stderr for the first write that failed for another reason than a reader gone."""
+    failed = next(((name, exc) for name, exc in lost if exc.errno != errno.EPIPE and name != "stderr"), None)
+    if failed is None or stderr is None:
+        return
+    try:
+        stderr.write(f"error: could not write to {failed[0]}: {failed[1].strerror or failed[1]}\n")
+        stderr.flush()
+    except (OSError, ValueError):
+        pass

@@ -409,6 +409,21 @@ def test_output_to_a_closed_pipe_ends_quietly_with_exit_1(args):
     assert proc.stderr == "", proc.stderr[-2000:]
 
 
+@pytest.mark.parametrize("args", [["run", "--info"], ["config"], ["config", "--help"]])
+def test_output_to_a_full_disk_is_one_line_and_exit_1(args):
+    """`sphere-track config > cfg.yaml` on a full disk (here /dev/full): the write's OSError was a
+    traceback (exit 1), and Hydra's logging printed "--- Logging error ---" per line and exit 0:
+    ~5,000 lines, and a YAML file that is not there (cli/closed_pipe.py)."""
+    import subprocess
+
+    from conftest import ENV, EXE
+
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([EXE, *args], stdout=full, stderr=subprocess.PIPE, text=True, env=ENV, timeout=60)
+    assert (proc.returncode, proc.stderr) == (1, "error: could not write to stdout: No space left on device\n"), \
+        proc.stderr[-2000:]
+
+
 def test_ctrl_c_while_the_cli_imports_is_exit_130_without_a_traceback(tmp_path):
     """A Ctrl-C in the ~0.15 s the console script spends importing the CLI (before any command
     handles it) printed a KeyboardInterrupt traceback (cli/entry.py). Here the signal arrives for
