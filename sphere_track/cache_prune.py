@@ -183,7 +183,9 @@ def _items(root: Path) -> list[_Item]:
                         else "lock" if name.endswith(".lock")
                         else "marker" if name.endswith(".building")
                         else "tmp" if name.endswith(".tmp") else "entry")
-                out.append(_Item(e.path, rel, name, _kind(rel, name, role), role, st.st_size, _used(st)))
+                # a marker's write time is its build's (compiled.build_under_way): a read of it is no use
+                used = st.st_mtime if role == "marker" else _used(st)
+                out.append(_Item(e.path, rel, name, _kind(rel, name, role), role, st.st_size, used))
 
     visit(str(root), "")
     return out
@@ -251,7 +253,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
           root: Path | None = None, now: float | None = None) -> Pruned:
     """Apply the policy (module docstring) to the cache at ``root`` (default: ``cache_dir()``)."""
     from sphere_track.cache import cache_dir
-    from sphere_track.compiled import STALE_BUILD_S
+    from sphere_track.compiled import STALE_BUILD_S, build_under_way
 
     root = Path(root if root is not None else cache_dir())
     if os.path.islink(root):
@@ -279,7 +281,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         return False
 
     live_markers = {i.name[: -len(".building")] for i in items
-                    if i.role == "marker" and i.folder == "compiled" and _recent(now, i.used, STALE_BUILD_S)}
+                    if i.role == "marker" and i.folder == "compiled" and build_under_way(i.used, now)}
     libraries = {i.name[:-3] for i in items if i.role == "library"}
     # a builder holds a lock while its library is not there yet (build_library): only those are probed
     held_locks = {i.name[: -len(".lock")] for i in items
@@ -293,7 +295,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             kept.append(item)
             result.links += 1
         elif item.role == "marker":
-            if _recent(now, item.used, STALE_BUILD_S) or not remove(item, leftover=True):  # its compiler died
+            if build_under_way(item.used, now) or not remove(item, leftover=True):  # its compiler died
                 kept.append(item)
         elif item.role in ("tmp", "work"):
             m = _WORK.fullmatch(item.name) if item.role == "work" else None

@@ -223,6 +223,14 @@ def _daily_prune() -> None:
                  gone.files, gone.bytes / 1e6, cache_prune.DEFAULT_DAYS)
 
 
+def build_under_way(marker_mtime: float, now: float) -> bool:
+    """Whether a background build's ``.building`` marker, written at ``marker_mtime``, is a
+    compiler at work: written within STALE_BUILD_S of ``now``, either side (one far in the future,
+    a clock that was ahead, is not "just now" for as long). Its write time only: reading the marker
+    is no build. The one rule for this module and ``cache --prune`` (sphere_track.cache_prune)."""
+    return abs(now - marker_mtime) < STALE_BUILD_S
+
+
 def compile_in_background(
     name: str,
     key: str,
@@ -249,8 +257,7 @@ def compile_in_background(
         fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
     except FileExistsError:
         try:
-            # someone is on it; a marker far in the future (a clock that was ahead) is not for as long
-            if abs(time.time() - marker.stat().st_mtime) < STALE_BUILD_S:
+            if build_under_way(marker.stat().st_mtime, time.time()):  # someone is on it
                 return False
             marker.unlink()
             fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)

@@ -363,3 +363,20 @@ def test_the_listing_takes_a_dead_builds_leftovers_for_neither_a_build_nor_two_w
     entry(root, f"compiled/tracking_nlp-{KEY}.building", size=0, days=0)  # a build in progress: said so
     code, out, _ = cli("cache")
     assert code == 0 and "1 being compiled now" in out and "not used" not in out, out
+
+
+def test_a_dead_builds_marker_that_was_read_is_no_build_in_progress(root, cli):
+    """Two rules for "this build is under way": compiled.py took a marker's write time, the prune
+    the later of its write and access times. A dead build's marker that something read (``cat``, a
+    backup; relatime sets the access time) was stale to the builder, which built again, and live
+    to the prune, which kept it and its work folder and had the listing say "1 being compiled now"."""
+    marker = entry(root, f"compiled/tracking_nlp-{KEY}.building", size=0, days=1 / 24)
+    work = root / "compiled" / f".tracking_nlp-{KEY}-k2j3h4"
+    entry(work, "tracking_nlp.c", days=1 / 24)
+    backdate(work, 1 / 24)
+    os.utime(marker, (time.time(), marker.stat().st_mtime))  # read just now
+    assert not compiled.build_under_way(marker.stat().st_mtime, time.time())  # the builder's view
+    code, out, _ = cli("cache")
+    assert code == 0 and "being compiled" not in out, out
+    code, out, _ = cli("cache", "--prune")
+    assert code == 0 and not marker.exists() and not work.exists(), out
