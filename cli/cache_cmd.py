@@ -15,6 +15,8 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from sphere_track.cli.exit_codes import EXIT_BAD_INPUT, EXIT_FAILED
+
 out = Console()
 
 
@@ -32,7 +34,8 @@ def cache(
                                "(minutes on an empty cache), so a first sweep runs none of them interpreted."),
     prune: bool = typer.Option(False, "--prune", help="Delete what no run has used for --older-than days "
                                "(default 14), then, with --max-size, the least recently used until the cache "
-                               "fits; never a library a running process loaded, nor a build in progress."),
+                               "fits; never a library a running process loaded (up to a quarter of its "
+                               "ulimit -n), nor a build in progress."),
     older_than: float = typer.Option(None, "--older-than", metavar="DAYS", show_default=False,
                                      help="With --prune: the age of last use past which an entry goes (default 14)."),
     max_size: float = typer.Option(None, "--max-size", metavar="MB", show_default=False,
@@ -63,15 +66,21 @@ def cache(
     sizes = _files_in(root)
     files = list(sizes)
     # compiled/'s own: not the library a build in progress writes into its work folder
-    libraries, building, failed = ([p for p in files if p.suffix == suffix and p.parent.name == "compiled"
-                                    and p.parent.parent == root] for suffix in (".so", ".building", ".failed"))
+    libraries, failed = ([p for p in files if p.suffix == suffix and p.parent.name == "compiled"
+                          and p.parent.parent == root] for suffix in (".so", ".failed"))
+    # the prune's own rules, dry: which builds are in progress (not a dead one's marker) and what it removes
+    stale = None
+    if files:
+        from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
+
+        stale = prune(DEFAULT_DAYS * DAY_S, dry_run=True)
     total = sum(sizes.values())
     out.print(f"cache: {root} ({len(files)} files, {_size(total)}; $SPHERE_TRACK_CACHE moves it)", highlight=False)
     kinds = Counter(p.stem.rsplit("-", 1)[0] for p in libraries)  # <name>-<key>.so
     for kind, n in sorted(kinds.items()):
         out.print(f"  {kind}: {n} compiled librar{'y' if n == 1 else 'ies'}", highlight=False)
-    if building:
-        out.print(f"  {len(building)} being compiled now", highlight=False)
+    if stale is not None and stale.building:
+        out.print(f"  {stale.building} being compiled now", highlight=False)
     for p in failed:
         try:
             text = _read_unmarked(p).decode(errors="replace")
@@ -79,13 +88,10 @@ def cache(
             continue  # removed meanwhile (a prune)
         first = (text.strip().splitlines() or ["(no output)"])[0]
         out.print(f"  failed: {p.name}: {first}", highlight=False, soft_wrap=True)
-    if not clear and files:
-        from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
-
-        stale = prune(DEFAULT_DAYS * DAY_S, dry_run=True)
+    if not clear and stale is not None:
         t = stale.total(stale.removed)
         if t.files:
-            out.print(f"  not used in {DEFAULT_DAYS:g} days: {_files(t.files)} ({_size(t.bytes)}); "
+            out.print(f"  not used in {DEFAULT_DAYS:g} days{_left(stale)}: {_files(t.files)} ({_size(t.bytes)}); "
                       "`sphere-track cache --prune` removes them", highlight=False, soft_wrap=True)
     if clear and root.is_dir():
         refused = _clear(root)
@@ -93,7 +99,7 @@ def cache(
             path, exc = refused[0]
             Console(stderr=True).print(f"error: could not clear {root}: {exc.strerror or exc}: {path}",
                                        highlight=False, soft_wrap=True)
-            raise typer.Exit(1)
+            raise typer.Exit(EXIT_FAILED)
         out.print(f"cleared {root}", highlight=False)
 
 
@@ -158,7 +164,7 @@ def _files_in(root: Path) -> dict[Path, int]:
 
 def _fail(message: str) -> None:
     Console(stderr=True).print(f"error: {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(2)
+    raise typer.Exit(EXIT_BAD_INPUT)
 
 
 def _days(value: float | None) -> float:
@@ -184,6 +190,12 @@ def _files(n: int) -> str:
     return f"{n} file{'' if n == 1 else 's'}"
 
 
+def _left(done) -> str:
+    """What a dead build left goes whatever its age: said so, not counted as unused for days."""
+    n = done.leftovers.files
+    return f" or left by builds that died ({_files(n)})" if n else ""
+
+
 def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
     from sphere_track.cache_prune import DAY_S, prune
 
@@ -192,8 +204,8 @@ def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
     verb = "would remove" if dry_run else "removed"
     bound = f" and beyond {_size(max_bytes)}" if max_bytes is not None else ""
     out.print(f"cache: {done.root}: {verb} {_files(gone.files)} ({_size(gone.bytes)}) not used in {days:g} "
-              f"day{'' if days == 1 else 's'}{bound}; kept {_files(kept.files)} ({_size(kept.bytes)})", highlight=False,
-              soft_wrap=True)
+              f"day{'' if days == 1 else 's'}{bound}{_left(done)}; kept {_files(kept.files)} ({_size(kept.bytes)})",
+              highlight=False, soft_wrap=True)
     kinds = sorted(set(done.removed) | set(done.kept))
     if kinds:
         width = max(len(k) for k in kinds)
@@ -211,7 +223,7 @@ def _prune(days: float, max_bytes: int | None, dry_run: bool) -> None:
     if done.refused:  # a read-only cache, another user's folder: the prune did not do what was asked
         Console(stderr=True).print(f"error: could not remove {_files(done.refused)} the prune would have "
                                    f"({done.refusal})", highlight=False, soft_wrap=True)
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_FAILED)
 
 
 def _build() -> None:

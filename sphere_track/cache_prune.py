@@ -76,6 +76,7 @@ class Pruned:
     links: int = 0
     refused: int = 0  # entries the policy would remove that could not be (a read-only cache, another user's)
     refusal: str = ""  # the first such error, as the system said it
+    leftovers: Tally = field(default_factory=Tally)  # of ``removed``: what a dead build left, gone whatever its age
 
     def total(self, which: dict[str, Tally]) -> Tally:
         t = Tally()
@@ -182,7 +183,9 @@ def _items(root: Path) -> list[_Item]:
                         else "lock" if name.endswith(".lock")
                         else "marker" if name.endswith(".building")
                         else "tmp" if name.endswith(".tmp") else "entry")
-                out.append(_Item(e.path, rel, name, _kind(rel, name, role), role, st.st_size, _used(st)))
+                # a marker's write time is its build's (compiled.build_under_way): a read of it is no use
+                used = st.st_mtime if role == "marker" else _used(st)
+                out.append(_Item(e.path, rel, name, _kind(rel, name, role), role, st.st_size, used))
 
     visit(str(root), "")
     return out
@@ -250,7 +253,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
           root: Path | None = None, now: float | None = None) -> Pruned:
     """Apply the policy (module docstring) to the cache at ``root`` (default: ``cache_dir()``)."""
     from sphere_track.cache import cache_dir
-    from sphere_track.compiled import STALE_BUILD_S
+    from sphere_track.compiled import STALE_BUILD_S, build_under_way
 
     root = Path(root if root is not None else cache_dir())
     if os.path.islink(root):
@@ -264,10 +267,12 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
     kept: list[_Item] = []
     refused: set[str] = set()
 
-    def remove(item: _Item) -> bool:
+    def remove(item: _Item, leftover: bool = False) -> bool:
         done = _remove(item, dry_run)
         if done is True:
             removed.append(item)
+            if leftover:
+                result.leftovers.add(item)
             return True
         if isinstance(done, OSError):
             refused.add(item.path)
@@ -276,7 +281,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
         return False
 
     live_markers = {i.name[: -len(".building")] for i in items
-                    if i.role == "marker" and i.folder == "compiled" and _recent(now, i.used, STALE_BUILD_S)}
+                    if i.role == "marker" and i.folder == "compiled" and build_under_way(i.used, now)}
     libraries = {i.name[:-3] for i in items if i.role == "library"}
     # a builder holds a lock while its library is not there yet (build_library): only those are probed
     held_locks = {i.name[: -len(".lock")] for i in items
@@ -290,14 +295,14 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             kept.append(item)
             result.links += 1
         elif item.role == "marker":
-            if _recent(now, item.used, STALE_BUILD_S) or not remove(item):  # a stale one: its compiler died
+            if build_under_way(item.used, now) or not remove(item, leftover=True):  # its compiler died
                 kept.append(item)
         elif item.role in ("tmp", "work"):
             m = _WORK.fullmatch(item.name) if item.role == "work" else None
             active = (m is not None and m.group(1) in building) or _recent(now, item.used, STALE_BUILD_S)
             if active:
                 kept.append(item)
-            elif not remove(item):
+            elif not remove(item, leftover=True):
                 kept.append(item)
         elif item.role == "lock":
             continue  # decided after the libraries
@@ -345,7 +350,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
             kept.append(item)  # its library's, or a builder's now
         elif stem in gone or not _recent(now, item.used, STALE_BUILD_S):
             # a lock is taken to be removed (a builder that opened it meanwhile builds once more at worst)
-            if not remove(item):
+            if not remove(item, leftover=stem not in gone):
                 kept.append(item)
         else:
             kept.append(item)

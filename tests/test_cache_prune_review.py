@@ -342,3 +342,41 @@ def test_listing_the_cache_is_no_use_of_a_failed_builds_record(root, cli):
     assert "not used in 14 days: 1 file (17 B)" in out and failed.stat().st_atime_ns == atime
     code, out, _ = cli("cache", "--prune")
     assert code == 0 and not failed.exists()
+
+
+def test_the_listing_takes_a_dead_builds_leftovers_for_neither_a_build_nor_two_weeks_unused(root, cli):
+    """A build whose compiler died two hours ago left its marker, and a failed foreground build
+    its lock: the listing said "1 being compiled now" (any marker) and "not used in 14 days: 2
+    files" (the prune's leftovers, which go whatever their age), and `--prune` "removed 2 files
+    not used in 14 days": three wrong statements about files two and three hours old."""
+    entry(root, f"compiled/tracking_nlp-{KEY}.building", size=0, days=2 / 24)
+    entry(root, f"compiled/sphere_rhs-{KEY}.lock", size=0, days=3 / 24)
+    entry(root, f"compiled/pendulum_smc-{KEY}.so", days=0)
+    code, out, _ = cli("cache")
+    assert code == 0 and "being compiled" not in out, out
+    assert "not used in 14 days or left by builds that died (2 files): 2 files (0 B)" in out, out
+    entry(root, "fonts/subset-fedcba9876543210fedc.bin", size=10, days=30)
+    code, out, _ = cli("cache", "--prune")
+    assert code == 0, out
+    assert "removed 3 files (10 B) not used in 14 days or left by builds that died (2 files)" in out, out
+    assert [p.name for p in (root / "compiled").iterdir()] == [f"pendulum_smc-{KEY}.so"]
+    entry(root, f"compiled/tracking_nlp-{KEY}.building", size=0, days=0)  # a build in progress: said so
+    code, out, _ = cli("cache")
+    assert code == 0 and "1 being compiled now" in out and "not used" not in out, out
+
+
+def test_a_dead_builds_marker_that_was_read_is_no_build_in_progress(root, cli):
+    """Two rules for "this build is under way": compiled.py took a marker's write time, the prune
+    the later of its write and access times. A dead build's marker that something read (``cat``, a
+    backup; relatime sets the access time) was stale to the builder, which built again, and live
+    to the prune, which kept it and its work folder and had the listing say "1 being compiled now"."""
+    marker = entry(root, f"compiled/tracking_nlp-{KEY}.building", size=0, days=1 / 24)
+    work = root / "compiled" / f".tracking_nlp-{KEY}-k2j3h4"
+    entry(work, "tracking_nlp.c", days=1 / 24)
+    backdate(work, 1 / 24)
+    os.utime(marker, (time.time(), marker.stat().st_mtime))  # read just now
+    assert not compiled.build_under_way(marker.stat().st_mtime, time.time())  # the builder's view
+    code, out, _ = cli("cache")
+    assert code == 0 and "being compiled" not in out, out
+    code, out, _ = cli("cache", "--prune")
+    assert code == 0 and not marker.exists() and not work.exists(), out
