@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from sphere_track.cli.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -196,7 +197,7 @@ def ablation(
         job_list = _jobs(seed_list, extra, skip)
     except UserError as exc:
         err.print(f"[bold red]error:[/] {exc}")
-        raise typer.Exit(2)
+        raise typer.Exit(EXIT_BAD_INPUT)
     dest = out_dir or Path("runs") / f"ablation-{dt.datetime.now():%Y-%m-%d_%H-%M-%S}"
     dest.mkdir(parents=True, exist_ok=True)
     out.print(f"ablation: {len(job_list)} runs on {jobs} processes into {dest}")
@@ -240,7 +241,7 @@ def ablation(
     out.print(body)
     out.print(f"ablation: {dest / 'ablation.md'}" + (f"; section rewritten in {doc}" if doc else ""))
     if interrupted:
-        raise typer.Exit(130)
+        raise typer.Exit(EXIT_INTERRUPTED)
 
 
 def register(app: typer.Typer) -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 import typer
+from sphere_track.cli.exit_codes import EXIT_BAD_INPUT
 from rich.console import Console
 from rich.table import Table
 
@@ -126,7 +127,7 @@ def bench(
             raise PermissionError(13, "not a writable file path")
     except OSError as exc:
         err.print(f"[bold red]error:[/] cannot write {out_path}: {exc.strerror}", highlight=False, soft_wrap=True)
-        raise typer.Exit(2)
+        raise typer.Exit(EXIT_BAD_INPUT)
     show = os.environ.get("SPHERE_TRACK_NO_PROGRESS") != "1"
     try:
         result = run_bench(
@@ -135,7 +136,7 @@ def bench(
         )
     except UserError as exc:  # the configs in conf/ do not compose: say which, exit 2 like `run`
         err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        raise typer.Exit(2)
+        raise typer.Exit(EXIT_BAD_INPUT)
     out_path.write_text(json.dumps(result, indent=2) + "\n")
     _print(result)
     out.print(f"wrote {out_path}", highlight=False)

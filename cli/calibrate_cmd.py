@@ -23,7 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 err = Console(stderr=True, soft_wrap=True, highlight=False)
 out = Console(soft_wrap=True, highlight=False)
 
-EXIT_BAD_INPUT = 2
+from sphere_track.cli.exit_codes import EXIT_BAD_INPUT  # noqa: E402
 
 
 def _bad(message: str) -> None:

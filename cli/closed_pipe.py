@@ -75,13 +75,34 @@ class _Quiet:
         return getattr(self._stream, name)
 
 
+class _Nowhere:
+    """A stream the process started without (``cmd >&-``: sys.stdout is None), where print()
+    dropped what was written without a word and the command exited 0. A write to it is output
+    lost, as one to a closed pipe is (``cat >&-`` exits 1)."""
+
+    encoding, errors = "utf-8", "strict"
+
+    def __init__(self, name: str, lost: list[tuple[str, OSError]]) -> None:
+        self._name, self._lost = name, lost
+
+    def write(self, text):
+        if text:
+            self._lost.append((self._name, OSError(errno.EBADF, f"{self._name} is closed")))
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return False
+
+
 @contextmanager
 def quiet() -> Iterator[None]:
     """Output to a closed pipe ends in silence and exit 1 (see the module doc)."""
     lost: list[tuple[str, OSError]] = []
     streams = sys.stdout, sys.stderr
-    # a stream that is None (the process started with it closed) stays None: print() skips it
-    sys.stdout, sys.stderr = (None if s is None else _Quiet(s, name, lost)
+    sys.stdout, sys.stderr = (_Nowhere(name, lost) if s is None else _Quiet(s, name, lost)
                               for s, name in zip(streams, ("stdout", "stderr")))
     try:
         yield

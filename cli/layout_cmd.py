@@ -10,7 +10,7 @@ from rich.console import Console
 err = Console(stderr=True, soft_wrap=True, highlight=False)
 out = Console(soft_wrap=True, highlight=False)
 
-EXIT_BAD_INPUT = 2
+from sphere_track.cli.exit_codes import EXIT_BAD_INPUT  # noqa: E402
 
 
 def layout(

@@ -39,9 +39,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 err = Console(stderr=True, soft_wrap=True, highlight=False)
 out = Console(soft_wrap=True, highlight=False)
 
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130
+from sphere_track.cli.exit_codes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED  # noqa: E402
 
 PAPER_SWEEPS = ("table1", "table2", "varied")
 PAPER_LAUNCHERS = ("pool", "joblib", "slurm", "local")  # our worker pool (cli/pool.py); hydra/launcher options: joblib, a SLURM cluster, submitit's local mode

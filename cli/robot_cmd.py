@@ -18,7 +18,7 @@ from rich.console import Console
 
 from sphere_track.compose import UserError, compose, to_plain
 
-EXIT_BAD_INPUT = 2
+from sphere_track.cli.exit_codes import EXIT_BAD_INPUT  # noqa: E402
 EXIT_CRASH_FAULT = 70  # the --crash-after fault: the process dies as a crashed bridge would
 
 _err = Console(stderr=True)

@@ -677,8 +677,7 @@ def covering(jobs: list[list[str]]) -> list[list[str]]:
 
 # --- a multirun, watched ----------------------------------------------------------------------
 
-EXIT_FAILED = 1
-EXIT_INTERRUPTED = 130
+from sphere_track.cli.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED  # noqa: E402
 
 
 def _first_line(exc: BaseException) -> str:

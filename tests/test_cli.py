@@ -438,3 +438,17 @@ def test_ctrl_c_while_the_cli_imports_is_exit_130_without_a_traceback(tmp_path):
     proc = subprocess.run([EXE, "config"], capture_output=True, text=True, env=env, timeout=60)
     assert proc.returncode == 130, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr and proc.stdout == ""
+
+
+def test_output_to_a_closed_stdout_is_one_line_and_exit_1():
+    """`sphere-track config >&-` (started without a stdout: sys.stdout is None) printed nothing
+    and exited 0, where `cat >&-` exits 1 (cli/closed_pipe.py)."""
+    import shlex
+    import subprocess
+
+    from conftest import ENV, EXE
+
+    proc = subprocess.run(["/bin/sh", "-c", f"{shlex.quote(EXE)} config >&-"], capture_output=True, text=True,
+                          env=ENV, timeout=60)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert proc.stderr == "error: could not write to stdout: stdout is closed\n"
