@@ -117,7 +117,9 @@ def _kind(folder: str, name: str, role: str) -> str:
     return f"{folder}/{label}" if folder else label
 
 
-def _used(st: os.stat_result) -> float:
+def last_used(st: os.stat_result) -> float:
+    """When a cache entry was last used: written (mtime) or read (atime, which readers set:
+    ``cache.mark_used``). The one rule for the prune and the config cache's bound."""
     return max(st.st_mtime, st.st_atime)
 
 
@@ -184,7 +186,7 @@ def _items(root: Path) -> list[_Item]:
                         else "marker" if name.endswith(".building")
                         else "tmp" if name.endswith(".tmp") else "entry")
                 # a marker's write time is its build's (compiled.build_under_way): a read of it is no use
-                used = st.st_mtime if role == "marker" else _used(st)
+                used = st.st_mtime if role == "marker" else last_used(st)
                 out.append(_Item(e.path, rel, name, _kind(rel, name, role), role, st.st_size, used))
 
     visit(str(root), "")

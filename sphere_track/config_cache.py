@@ -294,7 +294,9 @@ def _prune(folder: Path, kind: str) -> None:
     entries = [e for e in os.scandir(folder) if e.name.startswith(kind + "-") and not e.name.endswith(".tmp")]
     if len(entries) <= MAX_ENTRIES:
         return
-    entries.sort(key=lambda e: e.stat().st_mtime_ns)
+    from sphere_track.cache_prune import last_used
+
+    entries.sort(key=lambda e: last_used(e.stat()))  # the least recently used go, not the oldest written
     for e in entries[: len(entries) - MAX_ENTRIES // 2]:
         try:
             os.unlink(e.path)

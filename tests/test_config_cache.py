@@ -128,6 +128,29 @@ def test_the_cache_stays_bounded(cache, monkeypatch):
     assert f"composed-{newest}" in kept  # the oldest went, the newest stays
 
 
+def test_the_bound_drops_the_least_recently_used_not_the_oldest_written(cache, monkeypatch):
+    """The bound dropped the oldest-written entries: a config read every day but composed long
+    ago went first, where `cache --prune` goes by last use (cache_prune.last_used)."""
+    import os
+    import time
+
+    from sphere_track.compose import conf_root
+
+    monkeypatch.setattr(config_cache, "MAX_ENTRIES", 4)
+    planners = ("mpc", "vanmpc", "anmpc_small", "anmpc_large")
+    keys = [config_cache.compose_key(conf_root(), "config", [f"planner={p}"], False) for p in planners]
+    for p in planners:
+        compose([f"planner={p}"], cached=True)
+    now = time.time()
+    for i, key in enumerate(keys):
+        path = cache / f"composed-{key}"
+        written = now - 86400 * (10 - i)  # planner=mpc's written first, ten days ago
+        os.utime(path, (now if i == 0 else written, written))  # ... and read just now
+    compose(["planner=mpc_oracle"], cached=True)  # a fifth entry: the bound removes three
+    kept = _stored(cache, "composed")
+    assert f"composed-{keys[0]}" in kept and f"composed-{keys[1]}" not in kept, kept
+
+
 @pytest.mark.parametrize("run_dir", ["/tmp/somewhere/r1", "out/${now:%H-%M}_${planner.name}", "'a dir, quoted'"])
 def test_a_run_dir_of_its_own_shares_the_cached_config(cache, run_dir):
     """Runs that differ only in hydra.run.dir share one cache entry, and each gets the config a
