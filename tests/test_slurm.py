@@ -290,7 +290,9 @@ def test_resume_after_scancel_of_half_the_array_skips_the_finished(cluster, tmp_
     # Half the array cancelled in both ways a user meets: task 1 while it runs, task 3 while it
     # waits behind the array's throttle of 2.  Task 2 starts after the cancel and must finish.
     sweep = tmp_path / "s"
-    grid = ["planner=mpc,vanmpc", "seed=0,1", "trajectory.t_end=6"]  # long enough to cancel task 1 mid-run
+    # paced to the wall clock, so task 1 is still running when the cancel lands: 6 s unpaced took
+    # ~0.2 s with the compiled libraries cached, and once it had finished before the cancel came
+    grid = ["planner=mpc,vanmpc", "seed=0,1", "trajectory.t_end=4", "realtime=true"]
     args = ["run", "-m", *SLURM, "hydra.launcher.array_parallelism=2", *grid, f"hydra.sweep.dir={sweep}"]
     proc = subprocess.Popen([EXE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     job = ""
@@ -312,7 +314,7 @@ def test_resume_after_scancel_of_half_the_array_skips_the_finished(cluster, tmp_
     assert _out(["squeue", "-h", "-r", "-j", job]).strip() == ""
     # the cancelled run stopped at a planner step: partial metrics, a closed log
     stopped = json.loads((sweep / NAMES[1] / "metrics.json").read_text())
-    assert stopped["complete"] is False and 0.0 <= stopped["sim_time_s"] < 6.0
+    assert stopped["complete"] is False and 0.0 <= stopped["sim_time_s"] < 4.0
     assert _closed_mcap(sweep / NAMES[1] / "run.mcap")
     first = _sweep_json(sweep)
     assert first["done"] == [NAMES[0], NAMES[2]]
