@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import os
 import shutil
-import stat
 import sys
 from collections import Counter
 from pathlib import Path
@@ -63,23 +62,21 @@ def cache(
     if build:
         _build()
 
-    sizes = _files_in(root)
-    files = list(sizes)
-    # compiled/'s own: not the library a build in progress writes into its work folder
-    libraries, failed = ([p for p in files if p.suffix == suffix and p.parent.name == "compiled"
-                          and p.parent.parent == root] for suffix in (".so", ".failed"))
-    # the prune's own rules, dry: which builds are in progress (not a dead one's marker) and what it removes
-    stale = None
-    if files:
-        from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
+    # one walk, the prune's own, dry: what the cache holds (no link followed, a build's work folder
+    # as one entry), which builds are in progress (not a dead one's marker) and what a prune removes
+    from sphere_track.cache_prune import DAY_S, DEFAULT_DAYS, prune
 
-        stale = prune(DEFAULT_DAYS * DAY_S, dry_run=True)
-    total = sum(sizes.values())
-    out.print(f"cache: {root} ({len(files)} files, {_size(total)}; $SPHERE_TRACK_CACHE moves it)", highlight=False)
-    kinds = Counter(p.stem.rsplit("-", 1)[0] for p in libraries)  # <name>-<key>.so
+    stale = prune(DEFAULT_DAYS * DAY_S, dry_run=True)
+    held = [e for e in stale.entries if e.role != "link"]
+    # compiled/'s own: not the library a build in progress writes into its work folder
+    libraries = [e.name for e in held if e.role == "library"]
+    failed = [Path(e.path) for e in held if e.folder == "compiled" and e.name.endswith(".failed")]
+    out.print(f"cache: {root} ({sum(e.files for e in held)} files, {_size(sum(e.size for e in held))}; "
+              "$SPHERE_TRACK_CACHE moves it)", highlight=False)
+    kinds = Counter(name[: -len(".so")].rsplit("-", 1)[0] for name in libraries)  # <name>-<key>.so
     for kind, n in sorted(kinds.items()):
         out.print(f"  {kind}: {n} compiled librar{'y' if n == 1 else 'ies'}", highlight=False)
-    if stale is not None and stale.building:
+    if stale.building:
         out.print(f"  {stale.building} being compiled now", highlight=False)
     for p in failed:
         try:
@@ -88,7 +85,7 @@ def cache(
             continue  # removed meanwhile (a prune)
         first = (text.strip().splitlines() or ["(no output)"])[0]
         out.print(f"  failed: {p.name}: {first}", highlight=False, soft_wrap=True)
-    if not clear and stale is not None:
+    if not clear:
         t = stale.total(stale.removed)
         if t.files:
             out.print(f"  not used in {DEFAULT_DAYS:g} days{_left(stale)}: {_files(t.files)} ({_size(t.bytes)}); "
@@ -139,27 +136,6 @@ def _read_unmarked(path: Path) -> bytes:
         fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
     with os.fdopen(fd, "rb") as fh:
         return fh.read()
-
-
-def _files_in(root: Path) -> dict[Path, int]:
-    """The cache's regular files and their sizes, as the prune sees them: no link followed (a link
-    is not the cache's, nor what it points to), and a file that a build or a prune removes while
-    this lists is left out, not an error."""
-    from sphere_track.cache_prune import DAILY_STAMP
-
-    sizes: dict[Path, int] = {}
-    for folder, _dirs, names in os.walk(root):  # links to folders are not walked into
-        for name in names:
-            path = Path(folder, name)
-            if name == DAILY_STAMP and folder == str(root):
-                continue  # the daily prune's bookkeeping, not an entry
-            try:
-                st = path.lstat()
-            except OSError:
-                continue
-            if stat.S_ISREG(st.st_mode):
-                sizes[path] = st.st_size
-    return sizes
 
 
 def _fail(message: str) -> None:

@@ -44,6 +44,7 @@ import stat
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 DEFAULT_DAYS = 14.0  # a library unused for two weeks is an old key's: rebuilding one costs ~15 s
 DAY_S = 86400.0
@@ -77,6 +78,7 @@ class Pruned:
     refused: int = 0  # entries the policy would remove that could not be (a read-only cache, another user's)
     refusal: str = ""  # the first such error, as the system said it
     leftovers: Tally = field(default_factory=Tally)  # of ``removed``: what a dead build left, gone whatever its age
+    entries: list[_Item] = field(default_factory=list)  # everything the prune found (`cache` lists them)
 
     def total(self, which: dict[str, Tally]) -> Tally:
         t = Tally()
@@ -129,24 +131,30 @@ def _recent(now: float, t: float, window: float) -> bool:
     return abs(now - t) < window
 
 
+def _scan(folder: str) -> Iterator[tuple[os.DirEntry, os.stat_result]]:
+    """Each entry of ``folder`` with its own stat (a link's, never followed); an entry a build or
+    a prune removes meanwhile, or a folder gone, is left out, not an error."""
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return
+    for e in entries:
+        try:
+            yield e, e.stat(follow_symlinks=False)
+        except OSError:
+            continue
+
+
 def _tree(path: Path) -> tuple[int, int, float]:
     """(files, bytes, last change) of a build's work folder, no link followed. Modification times
     only: listing a folder or reading a link (even to stat through it) sets their access times."""
     files, size, used = 0, 0, os.lstat(path).st_mtime
-    stack = [path]
+    stack = [str(path)]
     while stack:
-        try:
-            entries = list(os.scandir(stack.pop()))
-        except OSError:
-            continue
-        for e in entries:
-            try:
-                s = e.stat(follow_symlinks=False)
-            except OSError:
-                continue
-            if e.is_dir(follow_symlinks=False):
-                stack.append(Path(e.path))
-            files, size, used = files + 1, size + s.st_size, max(used, s.st_mtime)
+        for e, st in _scan(stack.pop()):
+            if stat.S_ISDIR(st.st_mode):
+                stack.append(e.path)
+            files, size, used = files + 1, size + st.st_size, max(used, st.st_mtime)
     return files, size, used
 
 
@@ -156,15 +164,7 @@ def _items(root: Path) -> list[_Item]:
     out: list[_Item] = []
 
     def visit(folder: str, rel: str) -> None:
-        try:
-            entries = list(os.scandir(folder))
-        except OSError:
-            return
-        for e in entries:
-            try:
-                st = e.stat(follow_symlinks=False)
-            except OSError:
-                continue  # gone meanwhile
+        for e, st in _scan(folder):
             name = e.name
             if not rel and name == DAILY_STAMP:
                 continue  # the prune's own bookkeeping, not an entry
@@ -264,7 +264,7 @@ def prune(older_than_s: float, max_bytes: int | None = None, dry_run: bool = Fal
     if not root.is_dir():
         return result
     now = time.time() if now is None else now
-    items = _items(root)
+    items = result.entries = _items(root)
     removed: list[_Item] = []
     kept: list[_Item] = []
     refused: set[str] = set()
