@@ -107,10 +107,8 @@ def quiet() -> Iterator[None]:
     try:
         yield
     except SystemExit as exc:
-        if lost and not exc.code:
-            _say(lost, streams[1])
-            raise SystemExit(EXIT_CLOSED_PIPE) from None
-        raise
+        if exc.code or not lost:  # an error's own code stands; a success whose output was lost is 1
+            raise
     finally:
         sys.stdout, sys.stderr = streams
     if lost:
