@@ -272,18 +272,20 @@ class UserPlanner:
         from sphere_track.interfaces import PlannerOutput
 
         out = self.planner.step(_own(obs), k)
-        said = f"planner {self._target!r}: step(k={k}) returned"
         if not isinstance(out, PlannerOutput):
-            raise TypeError(f"{said} a {type(out).__name__}, not a PlannerOutput")
+            raise TypeError(f"{self._said(k)} a {type(out).__name__}, not a PlannerOutput")
         command = np.asarray(out.command, dtype=float)
         if command.shape != (2,):
-            raise ValueError(f"{said} a command of shape {command.shape}, not (2,) [v_d, q_rd]")
+            raise ValueError(f"{self._said(k)} a command of shape {command.shape}, not (2,) [v_d, q_rd]")
         if not np.all(np.isfinite(command)):
-            raise FloatingPointError(f"{said} a non-finite command {command.tolist()}")
+            raise FloatingPointError(f"{self._said(k)} a non-finite command {command.tolist()}")
         prediction = np.asarray(out.prediction, dtype=float)
         if prediction.ndim != 2 or prediction.shape[1] != 3:
-            raise ValueError(f"{said} a prediction of shape {prediction.shape}, not (n, 3) poses")
+            raise ValueError(f"{self._said(k)} a prediction of shape {prediction.shape}, not (n, 3) poses")
         return out
+
+    def _said(self, k: int) -> str:
+        return f"planner {self._target!r}: step(k={k}) returned"
 
 
 def _own(obs):
