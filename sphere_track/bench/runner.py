@@ -219,6 +219,14 @@ def _wait_for_builds(folder: Path, timeout_s: float = 300.0) -> float:
     return time.perf_counter() - t0
 
 
+def _command_line() -> list[str]:
+    """`sphere-track` as a user types it: this environment's console script (else the module)."""
+    import sys
+
+    exe = Path(sys.executable).with_name("sphere-track")
+    return [str(exe)] if exe.is_file() else [sys.executable, "-m", "sphere_track.cli.main"]
+
+
 def one_run_cli(extra: list[str], cold: bool, repeats: int = 3) -> dict[str, Any]:
     """Wall seconds of `sphere-track run <ONE_RUN>` in a process of its own, as a user types it:
     warm (the compiled artefacts cached; the median of ``repeats`` after one priming run) or cold
@@ -226,10 +234,8 @@ def one_run_cli(extra: list[str], cold: bool, repeats: int = 3) -> dict[str, Any
     background)."""
     import shutil
     import subprocess
-    import sys
 
-    exe = Path(sys.executable).with_name("sphere-track")
-    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "sphere_track.cli.main"]
+    cmd = _command_line()
     walls: list[float] = []
     with tempfile.TemporaryDirectory(prefix="sphere_track_bench_run_") as tmp:
         env = {**os.environ, "SPHERE_TRACK_NO_PROGRESS": "1"}
@@ -274,8 +280,7 @@ def config_cli(quick: bool = False) -> dict[str, Any]:
     import subprocess
     import sys
 
-    exe = Path(sys.executable).with_name("sphere-track")
-    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "sphere_track.cli.main"]
+    cmd = _command_line()
     combos = CONFIG_NEW[:2] if quick else CONFIG_NEW
     with tempfile.TemporaryDirectory(prefix="sphere_track_bench_config_") as tmp:
         env = {**os.environ, "SPHERE_TRACK_CACHE": str(Path(tmp) / "cache")}
