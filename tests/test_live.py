@@ -134,11 +134,19 @@ def test_port_in_use_is_a_one_line_error():
             LiveSink(port=s.getsockname()[1])
 
 
-def _run_live(args: list[str], port: int, want: set[str], watch_s: float) -> tuple[Client, subprocess.CompletedProcess]:
+def _run_live(args: list[str], port: int, want: set[str], watch_s: float,
+              connect_after: Path | None = None) -> tuple[Client, subprocess.CompletedProcess]:
+    """The run with its live view, watched by a client; with ``connect_after``, the client
+    connects 1 s after that file appears (the run's channels made by then, see below)."""
     proc = subprocess.Popen([EXE, "run", *args, "live=true", f"live_port={port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     client = Client(port, want)
     try:
+        if connect_after is not None:
+            deadline = time.monotonic() + 60
+            while not connect_after.exists() and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(1.0)
         asyncio.run(client.run(until=time.monotonic() + watch_s, connect_by=time.monotonic() + 60))
         out, err = proc.communicate(timeout=120)
     finally:
@@ -159,7 +167,10 @@ def test_live_emulator_run_is_received_by_a_websocket_client(tmp_path):
             ["planner=mpc", "terrain=flat", "uncertainty=none", "progress=false", "trajectory.t_end=6",
              "backend=robot", f"backend.port={emu.port}", f"backend.bridge_port={emu.bridge_port}",
              "backend.link_timeout_ms=200", f"hydra.run.dir={tmp_path}"],
-            port, WANT, watch_s=30)
+            # a client that connected within ms of the server's start, while the run made its
+            # channels, had its subscription to /robot/scene refused by the SDK ("attempted to
+            # subscribe to unknown channel: 2", run.log; 2 of ~10 CI rehearsals): not this test's point
+            port, WANT, watch_s=30, connect_after=tmp_path / "run.mcap")
     finally:
         emu.stop()
     assert res.returncode == 0, res.stderr
